@@ -1,0 +1,220 @@
+"""The general insertion error of the paper's section 3.3 (eqs. 9-13), as pure functions of points.
+
+- ``d_gt``: distance from the tip to the target (eq. 9, 10).
+- ``d_on_i``: minimum distance from the inserted needle axis (a polyline through samples of
+  the exact arcs) to obstacle i's centre (eq. 9). This is what plans report as clearance.
+- ``rho_i = 1/s_i - 1/d0`` when ``s_i <= d0`` else 0 (eq. 12), where ``s_i = d_on_i - r_i``
+  is the distance to the obstacle's surface (``r_i = 0`` for the paper's point markers).
+- ``epsilon = kappa_g/2 * d_gt^2 + kappa_o/2 * sum_i rho_i^2`` (eqs. 11, 13).
+- A collision, ``d_on_i <= r_needle + r_i``, is an infinite error; ``rho`` never divides by
+  zero because a collision is decided before it is evaluated.
+
+A path's cost (eq. 17) is the sum of epsilon over samples uniform in insertion depth, so that
+speed and pauses do not change which plan wins.
+
+Distances to a polyline are exact (point to segment, clamped projection). For obstacles that
+do not move, the clearance of every prefix of the needle is a running minimum over its
+segments: O(N K) for N samples and K obstacles. For obstacles that move with the insertion
+(one position per sample), :func:`prefix_clearance` compares every sample's obstacle position
+with every segment inserted so far: O(N^2 K), done in blocks to bound memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from needlesteer.se3 import FloatArray
+
+__all__ = [
+    "CostParameters",
+    "epsilon",
+    "epsilon_gt",
+    "epsilon_on",
+    "point_polyline_distance",
+    "point_segment_distances",
+    "prefix_clearance",
+    "rho",
+]
+
+
+@dataclass(frozen=True)
+class CostParameters:
+    """Weights of the general insertion error.
+
+    Attributes
+    ----------
+    kappa_g : float
+        Attractive factor (1/mm^2 scale), paper value 1.
+    kappa_o : float
+        Repulsive factor, paper value 10.
+    d0_mm : float
+        Safety distance under which an obstacle repels, mm; paper value 2.
+    sample_spacing_mm : float
+        Spacing in insertion depth of the samples summed into a path's cost, mm.
+    """
+
+    kappa_g: float = 1.0
+    kappa_o: float = 10.0
+    d0_mm: float = 2.0
+    sample_spacing_mm: float = 0.5
+
+
+def point_segment_distances(points: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Distances (P, S) from points (P, 3) to segments from ``a`` (S, 3) to ``b`` (S, 3).
+
+    >>> point_segment_distances([[0.0, 1.0, 0.0], [3.0, 0.0, 0.0]],
+    ...                         [[0.0, 0.0, 0.0]], [[2.0, 0.0, 0.0]])
+    array([[1.],
+           [1.]])
+    """
+    p = np.asarray(points, dtype=np.float64)[:, None, :]
+    a = np.asarray(a, dtype=np.float64)[None, :, :]
+    b = np.asarray(b, dtype=np.float64)[None, :, :]
+    ab = b - a
+    denom = np.einsum("...i,...i->...", ab, ab)
+    t = np.einsum("...i,...i->...", p - a, ab) / np.where(denom > 0.0, denom, 1.0)
+    t = np.clip(np.where(denom > 0.0, t, 0.0), 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    return np.asarray(np.linalg.norm(p - closest, axis=-1), dtype=np.float64)
+
+
+def point_polyline_distance(points: ArrayLike, polyline: ArrayLike) -> FloatArray:
+    """Exact distance (P,) from points (P, 3) to a polyline (N, 3), N >= 1.
+
+    >>> point_polyline_distance([[1.0, 1.0, 0.0]], [[0, 0, 0], [2, 0, 0], [2, 2, 0]])
+    array([1.])
+    """
+    line = np.asarray(polyline, dtype=np.float64)
+    if len(line) == 1:
+        line = np.vstack([line, line])
+    return point_segment_distances(points, line[:-1], line[1:]).min(axis=1)
+
+
+def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 256) -> FloatArray:
+    """``d_on`` (N, K): distance from obstacle k to the needle inserted up to sample j.
+
+    Parameters
+    ----------
+    polyline : array_like, shape (N, 3)
+        Needle axis samples in order of insertion depth; sample j is the tip at step j.
+    obstacles : array_like, shape (K, 3) or (N, K, 3)
+        Obstacle centres, fixed, or one position per sample (moving with the tissue).
+    block : int
+        Samples per block in the moving case (memory is block * N * K floats).
+
+    Returns
+    -------
+    d_on : ndarray, shape (N, K)
+
+    Examples
+    --------
+    >>> prefix_clearance([[0, 0, 0], [0, 0, 1], [0, 0, 2]], [[1.0, 0.0, 2.0]])
+    array([[2.23606798],
+           [1.41421356],
+           [1.        ]])
+    """
+    line = np.asarray(polyline, dtype=np.float64)
+    obs = np.asarray(obstacles, dtype=np.float64)
+    n = len(line)
+    if obs.ndim == 2:
+        if obs.shape[0] == 0:
+            return np.zeros((n, 0))
+        first = np.linalg.norm(obs - line[0], axis=1)[None, :]
+        if n == 1:
+            return first
+        seg = point_segment_distances(obs, line[:-1], line[1:]).T  # (N - 1, K)
+        return np.minimum.accumulate(np.vstack([first, seg]), axis=0)
+    k = obs.shape[1]
+    out = np.empty((n, k))
+    out[0] = np.linalg.norm(obs[0] - line[0], axis=1)
+    if n == 1:
+        return out
+    a, b = line[:-1], line[1:]
+    for start in range(1, n, block):
+        stop = min(n, start + block)
+        pts = obs[start:stop].reshape(-1, 3)
+        d = point_segment_distances(pts, a, b).reshape(stop - start, k, n - 1)
+        # sample j sees segments 0 .. j - 1 only
+        mask = np.arange(n - 1)[None, :] >= np.arange(start, stop)[:, None]
+        d[np.broadcast_to(mask[:, None, :], d.shape)] = np.inf
+        out[start:stop] = d.min(axis=2)
+    return out
+
+
+def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:
+    """Repulsion ``1/s - 1/d0`` for ``s <= d0``, else 0 (eq. 12). ``s`` must be > 0.
+
+    >>> rho([1.0, 2.0, 3.0], 2.0)
+    array([0.5, 0. , 0. ])
+    """
+    s = np.asarray(surface_distance_mm, dtype=np.float64)
+    safe = np.where(s > 0.0, s, np.inf)
+    return np.asarray(np.where(s <= d0_mm, 1.0 / safe - 1.0 / d0_mm, 0.0), dtype=np.float64)
+
+
+def epsilon_gt(d_gt_mm: ArrayLike, kappa_g: float) -> FloatArray:
+    """Targeting error ``kappa_g / 2 * d_gt^2`` (eq. 11).
+
+    >>> epsilon_gt([2.0], 1.0)
+    array([2.])
+    """
+    d = np.asarray(d_gt_mm, dtype=np.float64)
+    return np.asarray(0.5 * kappa_g * d * d, dtype=np.float64)
+
+
+def epsilon_on(
+    d_on_mm: ArrayLike, kappa_o: float, d0_mm: float, obstacle_radii_mm: ArrayLike = 0.0
+) -> FloatArray:
+    """Obstacle error ``kappa_o / 2 * sum_i rho_i^2`` over the last axis of ``d_on_mm`` (eq. 11).
+
+    >>> float(epsilon_on([[1.0, 5.0]], 10.0, 2.0)[0])
+    1.25
+    """
+    d = np.asarray(d_on_mm, dtype=np.float64)
+    r = rho(d - np.asarray(obstacle_radii_mm, dtype=np.float64), d0_mm)
+    return np.asarray(0.5 * kappa_o * np.sum(r * r, axis=-1), dtype=np.float64)
+
+
+def epsilon(
+    tip_mm: ArrayLike,
+    target_mm: ArrayLike,
+    d_on_mm: ArrayLike,
+    params: CostParameters,
+    needle_radius_mm: float,
+    obstacle_radii_mm: ArrayLike = 0.0,
+) -> FloatArray:
+    """General insertion error per sample (eq. 13); ``inf`` where the needle hits an obstacle.
+
+    Parameters
+    ----------
+    tip_mm, target_mm : array_like, shape (N, 3)
+        Tip and target positions at each sample.
+    d_on_mm : array_like, shape (N, K)
+        Axis-to-centre clearance of each obstacle at each sample.
+    params : CostParameters
+    needle_radius_mm : float
+    obstacle_radii_mm : float or array_like, shape (K,)
+
+    Returns
+    -------
+    eps : ndarray, shape (N,)
+
+    Examples
+    --------
+    >>> params = CostParameters()
+    >>> epsilon([[0, 0, 0], [0, 0, 0]], [[0, 0, 1], [0, 0, 1]], [[1.0], [0.2]], params, 0.29)
+    array([1., inf])
+    """
+    tip = np.asarray(tip_mm, dtype=np.float64)
+    target = np.asarray(target_mm, dtype=np.float64)
+    d_on = np.asarray(d_on_mm, dtype=np.float64)
+    radii = np.broadcast_to(np.asarray(obstacle_radii_mm, dtype=np.float64), d_on.shape[-1:])
+    hit = np.any(d_on <= needle_radius_mm + radii, axis=-1)
+    d_safe = np.where(d_on <= needle_radius_mm + radii, np.inf, d_on)
+    eps = epsilon_gt(np.linalg.norm(tip - target, axis=-1), params.kappa_g) + epsilon_on(
+        d_safe, params.kappa_o, params.d0_mm, radii
+    )
+    return np.asarray(np.where(hit, np.inf, eps), dtype=np.float64)

@@ -1,0 +1,415 @@
+"""Bevel-tip needle kinematics: segment transforms, forward and inverse kinematics, body curve.
+
+The needle follows the unicycle model of Webster et al. (2006) with SPEC.md's sign of the
+bend: in the tip body frame, z is the insertion direction and the bevel at angle 0 makes
+the tip curve toward body +y. Per unit insertion length the tip frame follows the body
+twist ``xi = (omega, v) = (-kappa, 0, 0, 0, 0, 1)``. A segment is "turn the base by phi
+about body z, then insert l along the arc" (paper eq. 5, Figure 4)::
+
+    g(phi, l) = Rz(phi) @ Arc(kappa, l) = expm(phi * zhat) @ expm(l * xi^)
+
+``Arc`` is a rotation about body x by ``-kappa * l`` with translation
+``[0, 2 sin^2(kappa l / 2) / kappa, sin(kappa l) / kappa]``, evaluated here as
+``[0, l sin(kl/2) sinc(kl/2), l sinc(kl)]`` so that a straight needle (kappa = 0) is the
+same formula and a curvature of 1e-10 /mm loses no digits.
+
+Rotations are RELATIVE turns of the base before each segment (what a rotator is
+commanded); their running sum is the absolute bevel angle of each segment.
+
+Inverse kinematics (:func:`inverse_kinematics`) solves for the n relative turns and the
+length of the last segment (equivalently, the total insertion depth) so that the tip
+stops on a target point: a bounded nonlinear least-squares problem (scipy's trust-region
+reflective method) with the exact Jacobian. The columns are ``z_{i-1} x (p_tip - p_{i-1})``
+for a turn about the axis of the frame before segment i, and the tip tangent for the last
+length. Cost per evaluation: O(n) 4 x 4 products; a solve takes tens of evaluations.
+
+All lengths are in mm, curvature in 1/mm, angles in radians.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.optimize import least_squares
+
+from needlesteer.se3 import FloatArray, make_pose, rot_x, rot_z
+
+__all__ = [
+    "IKSolution",
+    "arc_transform",
+    "body_curve",
+    "forward_kinematics",
+    "inverse_kinematics",
+    "pose_at_depth",
+    "positions_at_depths",
+    "segment_transform",
+    "wrap_angle",
+]
+
+
+def _sinc(x: FloatArray | float) -> FloatArray:
+    """sin(x) / x, exact at 0, elementwise."""
+    return np.asarray(np.sinc(np.asarray(x) / np.pi), dtype=np.float64)
+
+
+def _arc_position(kappa: float, s: FloatArray | float) -> FloatArray:
+    """Position (..., 3) in the segment frame after an arc of length ``s`` mm."""
+    s = np.asarray(s, dtype=np.float64)
+    half = 0.5 * kappa * s
+    y = s * np.sin(half) * _sinc(half)
+    z = s * _sinc(kappa * s)
+    return np.stack([np.zeros_like(s), y, z], axis=-1)
+
+
+def arc_transform(kappa: float, length_mm: float) -> FloatArray:
+    """(4, 4) transform of an arc of curvature ``kappa`` (1/mm) and length ``length_mm``.
+
+    Examples
+    --------
+    A quarter circle of radius 10 mm ends 10 mm ahead and 10 mm to the side (body +y),
+    pointing along +y:
+
+    >>> T = arc_transform(0.1, 10 * np.pi / 2)
+    >>> np.round(T[:3, 3], 9), np.round(T[:3, 2], 9)
+    (array([ 0., 10., 10.]), array([0., 1., 0.]))
+    """
+    return make_pose(rot_x(-kappa * length_mm), _arc_position(kappa, length_mm))
+
+
+def segment_transform(phi_rad: float, length_mm: float, kappa: float) -> FloatArray:
+    """``g(phi, l) = Rz(phi) @ Arc(kappa, l)``: turn about body z, then insert along the arc.
+
+    >>> T = segment_transform(np.pi, 10.0, 0.0)
+    >>> np.round(T[:3, 3], 12)
+    array([ 0.,  0., 10.])
+    """
+    T = arc_transform(kappa, length_mm)
+    R = rot_z(phi_rad)
+    out = np.eye(4)
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ T[:3, 3]
+    return out
+
+
+def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
+    """Wrap angles to [-pi, pi).
+
+    >>> wrap_angle([np.pi, 3 * np.pi / 2]) / np.pi
+    array([-1. , -0.5])
+    """
+    a = np.asarray(angle_rad, dtype=np.float64)
+    return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
+
+
+def forward_kinematics(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+) -> FloatArray:
+    """Tip frames after each segment (paper eq. 5).
+
+    Parameters
+    ----------
+    T_world_start : array_like, shape (4, 4)
+        Tip frame at entry, world frame.
+    rotations_rad : array_like, shape (n,)
+        Relative base turns before each segment, rad.
+    lengths_mm : array_like, shape (n,)
+        Arc length of each segment, mm.
+    kappa : float
+        Needle curvature, 1/mm (0 for a straight needle).
+
+    Returns
+    -------
+    frames : ndarray, shape (n + 1, 4, 4)
+        ``frames[0]`` is the start; ``frames[i]`` the tip after segment i (before turn i + 1).
+
+    Examples
+    --------
+    >>> frames = forward_kinematics(np.eye(4), [0.0, np.pi], [10.0, 10.0], 0.01)
+    >>> frames.shape
+    (3, 4, 4)
+    >>> round(float(frames[-1][1, 3]), 6)  # an S-curve: the second arc undoes the first's turn
+    0.999167
+    """
+    rotations = np.asarray(rotations_rad, dtype=np.float64)
+    lengths = np.asarray(lengths_mm, dtype=np.float64)
+    frames = np.empty((len(rotations) + 1, 4, 4))
+    frames[0] = np.asarray(T_world_start, dtype=np.float64)
+    for i, (phi, length) in enumerate(zip(rotations, lengths, strict=True)):
+        frames[i + 1] = frames[i] @ segment_transform(float(phi), float(length), kappa)
+    return frames
+
+
+def _segment_index(lengths: FloatArray, depths: FloatArray) -> tuple[FloatArray, np.ndarray]:
+    """Segment index (0-based) and arc length within it for each depth."""
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    # a depth exactly at a boundary belongs to the segment that ends there
+    idx = np.searchsorted(ends, depths, side="left")
+    idx = np.clip(idx, 0, len(lengths) - 1)
+    return depths - starts[idx], idx
+
+
+def positions_at_depths(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    depths_mm: ArrayLike,
+) -> FloatArray:
+    """Tip positions (N, 3) in mm, world frame, at insertion depths ``depths_mm`` (N,).
+
+    Depths run from 0 to ``sum(lengths_mm)``; a depth inside a segment lies on its arc.
+
+    >>> positions_at_depths(np.eye(4), [0.0], [10.0], 0.0, [0.0, 2.5])[:, 2]
+    array([0. , 2.5])
+    """
+    lengths = np.asarray(lengths_mm, dtype=np.float64)
+    depths = np.asarray(depths_mm, dtype=np.float64)
+    frames = forward_kinematics(T_world_start, rotations_rad, lengths, kappa)
+    rotations = np.asarray(rotations_rad, dtype=np.float64)
+    local, idx = _segment_index(lengths, depths)
+    arc = _arc_position(kappa, local)  # (N, 3) in the turned segment frame
+    out = np.empty((len(depths), 3))
+    for k in np.unique(idx):
+        sel = idx == k
+        R = frames[k][:3, :3] @ rot_z(float(rotations[k]))
+        out[sel] = frames[k][:3, 3] + arc[sel] @ R.T
+    return out
+
+
+def pose_at_depth(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    depth_mm: float,
+) -> FloatArray:
+    """Tip frame (4, 4) at insertion depth ``depth_mm``, possibly part-way through a segment.
+
+    >>> T = pose_at_depth(np.eye(4), [0.0, 0.0], [10.0, 10.0], 0.0, 15.0)
+    >>> float(T[2, 3])
+    15.0
+    """
+    lengths = np.asarray(lengths_mm, dtype=np.float64)
+    rotations = np.asarray(rotations_rad, dtype=np.float64)
+    total = float(lengths.sum())
+    if not -1e-9 <= depth_mm <= total + 1e-9:
+        raise ValueError(f"depth {depth_mm} mm is outside the plan (0 to {total} mm)")
+    local, idx = _segment_index(lengths, np.array([depth_mm]))
+    k = int(idx[0])
+    frames = forward_kinematics(T_world_start, rotations[:k], lengths[:k], kappa)
+    return frames[-1] @ segment_transform(float(rotations[k]), float(local[0]), kappa)
+
+
+@dataclass(frozen=True)
+class BodyCurve:
+    """The inserted needle sampled along its arcs.
+
+    Attributes
+    ----------
+    points_mm : ndarray, shape (N, 3)
+        World positions of the samples, from the entry point to the tip.
+    depths_mm : ndarray, shape (N,)
+        Insertion depth (arc length from entry) of each sample, increasing.
+    """
+
+    points_mm: FloatArray
+    depths_mm: FloatArray
+
+
+def sample_depths(lengths_mm: ArrayLike, depth_mm: float, spacing_mm: float) -> FloatArray:
+    """Depths from 0 to ``depth_mm`` no more than ``spacing_mm`` apart, with every segment end.
+
+    >>> sample_depths([3.0, 3.0], 4.0, 2.0)
+    array([0. , 1.5, 3. , 4. ])
+    """
+    ends = np.cumsum(np.asarray(lengths_mm, dtype=np.float64))
+    knots = np.concatenate([[0.0], ends[ends < depth_mm], [depth_mm]])
+    pieces = [np.array([0.0])]
+    for a, b in itertools.pairwise(knots):
+        if b - a <= 0.0:
+            continue
+        n = max(1, int(np.ceil((b - a) / spacing_mm - 1e-9)))
+        pieces.append(np.linspace(a, b, n + 1)[1:])
+    return np.concatenate(pieces)
+
+
+def body_curve(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    depth_mm: float | None = None,
+    spacing_mm: float = 0.5,
+) -> BodyCurve:
+    """The needle body inserted to ``depth_mm`` (default: the whole plan), sampled on its arcs.
+
+    Samples are at most ``spacing_mm`` apart and include every turning point exactly.
+
+    >>> c = body_curve(np.eye(4), [0.0], [2.0], 0.0, spacing_mm=0.5)
+    >>> c.depths_mm
+    array([0. , 0.5, 1. , 1.5, 2. ])
+    """
+    lengths = np.asarray(lengths_mm, dtype=np.float64)
+    depth = float(lengths.sum()) if depth_mm is None else float(depth_mm)
+    depths = sample_depths(lengths, depth, spacing_mm)
+    points = positions_at_depths(T_world_start, rotations_rad, lengths, kappa, depths)
+    return BodyCurve(points_mm=points, depths_mm=depths)
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """Result of :func:`inverse_kinematics`.
+
+    Attributes
+    ----------
+    rotations_rad : ndarray, shape (n,)
+        Relative base turns, wrapped to [-pi, pi).
+    lengths_mm : ndarray, shape (n,)
+        Segment lengths; all but the last are the nominal ones.
+    residual_mm : float
+        Distance from the reached tip to the target.
+    reachable : bool
+        ``residual_mm <= tol_mm``.
+    tip_mm : ndarray, shape (3,)
+        The tip position the solution reaches.
+    n_evaluations : int
+        Residual evaluations used by the solver.
+    """
+
+    rotations_rad: FloatArray
+    lengths_mm: FloatArray
+    residual_mm: float
+    reachable: bool
+    tip_mm: FloatArray
+    n_evaluations: int
+
+    @property
+    def depth_mm(self) -> float:
+        """Total insertion depth (arc length), mm."""
+        return float(self.lengths_mm.sum())
+
+
+_PLANAR_NUDGE_RAD = 1e-3
+
+
+def _tip_and_jacobian(
+    T_world_start: FloatArray, rotations: FloatArray, lengths: FloatArray, kappa: float
+) -> tuple[FloatArray, FloatArray]:
+    """Tip position (3,) and its Jacobian (3, n + 1) w.r.t. (rotations, last length)."""
+    frames = forward_kinematics(T_world_start, rotations, lengths, kappa)
+    tip = frames[-1][:3, 3]
+    axes = frames[:-1, :3, 2]  # z of the frame each turn happens about, (n, 3)
+    origins = frames[:-1, :3, 3]
+    J = np.empty((3, len(rotations) + 1))
+    J[:, :-1] = np.cross(axes, tip - origins).T
+    J[:, -1] = frames[-1][:3, 2]
+    return tip, J
+
+
+def inverse_kinematics(
+    T_world_start: ArrayLike,
+    target_mm: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    rotations0_rad: ArrayLike,
+    *,
+    last_length_bounds_mm: tuple[float, float] | None = None,
+    tol_mm: float = 0.5,
+) -> IKSolution:
+    """Relative turns and last-segment length that put the tip on ``target_mm``.
+
+    The first n - 1 segments keep their nominal lengths; the last is shortened or
+    lengthened within ``last_length_bounds_mm`` so that the tip stops at the target.
+
+    Parameters
+    ----------
+    T_world_start : array_like, shape (4, 4)
+        Tip frame where the plan starts.
+    target_mm : array_like, shape (3,)
+        Point to reach, world frame, mm.
+    lengths_mm : array_like, shape (n,)
+        Nominal segment lengths, mm; the last one is the initial guess of its length.
+    kappa : float
+        Curvature, 1/mm.
+    rotations0_rad : array_like, shape (n,)
+        Initial guess of the relative turns.
+    last_length_bounds_mm : (float, float), optional
+        Allowed range of the last segment's length (default: 0 to 10 x its nominal).
+    tol_mm : float
+        Residual under which the target counts as reached.
+
+    Returns
+    -------
+    IKSolution
+
+    Notes
+    -----
+    A guess whose later turns are all 0 or pi describes a planar path, where the residual
+    is stationary in the turns; such a guess is moved by 1e-3 rad before solving so the
+    solver can leave the plane.
+
+    Examples
+    --------
+    >>> sol = inverse_kinematics(np.eye(4), [0.0, 2.0, 50.0], [30.0, 30.0], 1 / 500,
+    ...                          [0.0, 0.0])
+    >>> sol.reachable, sol.residual_mm < 1e-6
+    (True, True)
+    """
+    T0 = np.asarray(T_world_start, dtype=np.float64)
+    target = np.asarray(target_mm, dtype=np.float64)
+    lengths = np.array(lengths_mm, dtype=np.float64)
+    n = len(lengths)
+    lo, hi = last_length_bounds_mm if last_length_bounds_mm else (0.0, 10.0 * lengths[-1])
+    span = hi - lo
+    rot0 = np.array(rotations0_rad, dtype=np.float64)
+    if n > 1 and np.all(np.abs(wrap_angle(2.0 * rot0[1:])) < 1e-6):
+        # A planar guess (every later turn 0 or pi) is a stationary point: the turns'
+        # derivatives are normal to the plane of the path. Nudge it off the plane.
+        rot0[1:] += _PLANAR_NUDGE_RAD
+    x0 = np.concatenate([rot0, [np.clip(lengths[-1], lo + 1e-6 * span, hi - 1e-6 * span)]])
+
+    def unpack(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        ls = lengths.copy()
+        ls[-1] = x[-1]
+        return x[:n], ls
+
+    def fun(x: FloatArray) -> FloatArray:
+        rot, ls = unpack(x)
+        return _tip_and_jacobian(T0, rot, ls, kappa)[0] - target
+
+    def jac(x: FloatArray) -> FloatArray:
+        rot, ls = unpack(x)
+        return _tip_and_jacobian(T0, rot, ls, kappa)[1]
+
+    lower = np.concatenate([np.full(n, -np.inf), [lo]])
+    upper = np.concatenate([np.full(n, np.inf), [hi]])
+    res = least_squares(
+        fun,
+        x0,
+        jac=jac,
+        bounds=(lower, upper),
+        method="trf",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=200,
+    )
+    rot, ls = unpack(res.x)
+    rot = wrap_angle(rot)
+    tip = forward_kinematics(T0, rot, ls, kappa)[-1][:3, 3]
+    residual = float(np.linalg.norm(tip - target))
+    return IKSolution(
+        rotations_rad=rot,
+        lengths_mm=ls,
+        residual_mm=residual,
+        reachable=residual <= tol_mm,
+        tip_mm=tip,
+        n_evaluations=int(res.nfev),
+    )

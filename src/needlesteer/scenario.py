@@ -1,0 +1,708 @@
+"""Scenarios: the tissue, the needle, the entry frame, the target and the obstacles.
+
+A scenario is a frozen :class:`Scenario`, read from TOML by :func:`load_scenario` and
+checked once, there. Every problem found gives one line that names the field, the value
+and what is allowed; all of them are raised together as a :class:`ScenarioError`. A
+Scenario that was built is valid, and the code behind it trusts it.
+
+Units are in the key names (``youngs_modulus_kpa``, ``start_mm``, ``curvature_per_mm``):
+mm, s, degrees and kPa in files; the dataclasses keep the file's units and say so in their
+names, and :meth:`Entry.pose` gives the (4, 4) tip frame at entry.
+
+Built-in scenarios live in ``needlesteer/data/scenarios/*.toml``; :func:`builtin_scenarios`
+lists them, and :func:`load_scenario` takes either a built-in name or a path.
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from needlesteer.cost import CostParameters
+from needlesteer.se3 import FloatArray
+
+__all__ = [
+    "FORMAT_VERSION",
+    "Entry",
+    "Insertion",
+    "Marker",
+    "Needle",
+    "PlannerSettings",
+    "Scenario",
+    "ScenarioError",
+    "Tissue",
+    "builtin_scenarios",
+    "load_scenario",
+    "save_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+]
+
+FORMAT_VERSION = 1
+MAX_SEGMENTS = 50  # paper 3.4.2: past 50 segments the target is unreachable
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; ``problems`` holds one line per problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+@dataclass(frozen=True)
+class Tissue:
+    """The tissue block ``[0, size_x] x [0, size_y] x [0, size_z]`` in mm, world frame."""
+
+    size_mm: tuple[float, float, float]
+    youngs_modulus_kpa: float
+    poisson_ratio: float
+    plane: str = "strain"
+
+    def contains(self, point_mm: FloatArray, margin_mm: float = 0.0) -> bool:
+        """True when the point lies in the block (grown by ``margin_mm``)."""
+        p = np.asarray(point_mm, dtype=np.float64)
+        size = np.asarray(self.size_mm)
+        return bool(np.all(p >= -margin_mm) and np.all(p <= size + margin_mm))
+
+
+@dataclass(frozen=True)
+class Needle:
+    """The needle: diameter and length in mm, bevel angle in degrees, curvature in 1/mm."""
+
+    diameter_mm: float
+    length_mm: float
+    bevel_angle_deg: float
+    curvature_per_mm: float
+
+    @property
+    def radius_mm(self) -> float:
+        """Half the diameter, mm."""
+        return 0.5 * self.diameter_mm
+
+
+@dataclass(frozen=True)
+class Entry:
+    """The entry frame: point on the tissue surface, insertion direction, bevel-0 direction.
+
+    ``direction`` is body z and ``bevel_zero_direction`` body y (the way the tip curves at
+    bevel angle 0); both unit vectors in the world frame.
+    """
+
+    start_mm: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    bevel_zero_direction: tuple[float, float, float]
+
+    def pose(self) -> FloatArray:
+        """Tip frame at entry, (4, 4), world frame: columns body x, y, z and the start point.
+
+        >>> e = Entry((53.0, 0.0, 5.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0))
+        >>> e.pose()[:3, 0]  # body x = world -z, as in SPEC.md
+        array([ 0.,  0., -1.])
+        """
+        z = np.asarray(self.direction, dtype=np.float64)
+        y = np.asarray(self.bevel_zero_direction, dtype=np.float64)
+        T = np.eye(4)
+        T[:3, 0] = np.cross(y, z)
+        T[:3, 1] = y
+        T[:3, 2] = z
+        T[:3, 3] = self.start_mm
+        return T
+
+
+@dataclass(frozen=True)
+class Insertion:
+    """How the needle is driven: speed, pauses after rotations, nominal segment lengths."""
+
+    speed_mm_s: float
+    pause_after_rotation_s: float
+    segment_lengths_mm: tuple[float, ...]
+    camera_rate_hz: float = 12.0
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A named point (or sphere of ``radius_mm``) in the tissue, world frame, mm."""
+
+    name: str
+    position_mm: tuple[float, float, float]
+    radius_mm: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Candidate fan size M (paper eq. 20) and the cap on the segment count (paper 3.4.2)."""
+
+    candidates: int = 21
+    max_segments: int = MAX_SEGMENTS
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a planner needs; valid by construction (see :func:`scenario_from_dict`)."""
+
+    name: str
+    description: str
+    tissue: Tissue
+    needle: Needle
+    entry: Entry
+    insertion: Insertion
+    target: Marker
+    tolerance_mm: float
+    obstacles: tuple[Marker, ...]
+    cost: CostParameters = field(default_factory=CostParameters)
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+
+    @property
+    def obstacle_positions_mm(self) -> FloatArray:
+        """Obstacle centres, (K, 3), mm."""
+        return np.array([o.position_mm for o in self.obstacles], dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def obstacle_radii_mm(self) -> FloatArray:
+        """Obstacle radii, (K,), mm."""
+        return np.array([o.radius_mm for o in self.obstacles], dtype=np.float64)
+
+    def with_segments(self, lengths_mm: tuple[float, ...]) -> Scenario:
+        """A copy with other nominal segment lengths (not re-validated: keep them positive)."""
+        return replace(self, insertion=replace(self.insertion, segment_lengths_mm=lengths_mm))
+
+
+# --------------------------------------------------------------------------- reading
+
+_MISSING = object()
+
+
+class _Section:
+    """Reads one TOML table, recording problems instead of raising."""
+
+    def __init__(self, data: Any, path: str, problems: list[str], allowed: list[str]):
+        self.path = path
+        self.problems = problems
+        self.allowed = allowed
+        if not isinstance(data, dict):
+            self.problem(path, data, "must be a table")
+            data = {}
+        self.data = data
+
+    def name(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def problem(self, name: str, value: Any, allowed: str) -> None:
+        shown = _show(value)
+        self.problems.append(f"{name} = {shown} is not allowed: {allowed}")
+
+    def missing(self, key: str, what: str) -> None:
+        self.problems.append(f"{self.name(key)} is missing: give {what}")
+
+    def number(
+        self,
+        key: str,
+        what: str,
+        *,
+        default: Any = _MISSING,
+        gt: float | None = None,
+        ge: float | None = None,
+        lt: float | None = None,
+        le: float | None = None,
+        integer: bool = False,
+    ) -> float:
+        value = self.data.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                self.missing(key, what)
+                return math.nan
+            return float(default)
+        kind = "an integer" if integer else "a number"
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or (integer and not isinstance(value, int))
+        ):
+            self.problem(self.name(key), value, f"must be {kind} ({what})")
+            return math.nan
+        if not math.isfinite(value):
+            self.problem(self.name(key), value, f"must be a finite number ({what})")
+            return math.nan
+        checks = [
+            (gt, gt is None or value > gt, ">"),
+            (ge, ge is None or value >= ge, ">="),
+            (lt, lt is None or value < lt, "<"),
+            (le, le is None or value <= le, "<="),
+        ]
+        for bound, ok, op in checks:
+            if not ok:
+                self.problem(self.name(key), value, f"must be {op} {bound:g} ({what})")
+                return math.nan
+        return float(value)
+
+    def vector(
+        self, key: str, what: str, *, length: int = 3, default: Any = _MISSING
+    ) -> FloatArray:
+        value = self.data.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                self.missing(key, what)
+                return np.full(length, np.nan)
+            return np.asarray(default, dtype=np.float64)
+        if (
+            not isinstance(value, list)
+            or len(value) != length
+            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
+        ):
+            self.problem(self.name(key), value, f"must be a list of {length} numbers ({what})")
+            return np.full(length, np.nan)
+        arr = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(arr)):
+            self.problem(self.name(key), value, f"must hold finite numbers ({what})")
+            return np.full(length, np.nan)
+        return arr
+
+    def string(
+        self,
+        key: str,
+        what: str,
+        *,
+        default: Any = _MISSING,
+        choices: tuple[str, ...] | None = None,
+    ) -> str:
+        value = self.data.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                self.missing(key, what)
+                return ""
+            return str(default)
+        if not isinstance(value, str) or (choices is not None and value not in choices):
+            allowed = f"one of {', '.join(choices)}" if choices else "a string"
+            self.problem(self.name(key), value, f"must be {allowed} ({what})")
+            return ""
+        return value
+
+    def finish(self) -> None:
+        for key in self.data:
+            if key not in self.allowed:
+                hint = difflib.get_close_matches(key, self.allowed, n=1, cutoff=0.5)
+                tip = f"; did you mean '{hint[0]}'?" if hint else ""
+                self.problems.append(
+                    f"{self.name(key)} is not a known key (allowed: {', '.join(self.allowed)}){tip}"
+                )
+
+
+def _show(value: Any) -> str:
+    text = repr(value) if isinstance(value, str) else str(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _unit(v: FloatArray) -> FloatArray:
+    return np.asarray(v / np.linalg.norm(v), dtype=np.float64)
+
+
+def _tuple3(v: FloatArray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _read_marker(data: Any, path: str, problems: list[str], default_name: str) -> Marker:
+    sec = _Section(data, path, problems, ["name", "position_mm", "radius_mm", "tolerance_mm"])
+    name = sec.string("name", "the marker's name", default=default_name)
+    pos = sec.vector("position_mm", "x, y, z in mm, world frame")
+    radius = sec.number("radius_mm", "mm, 0 for a point marker", default=0.0, ge=0.0)
+    return Marker(name=name, position_mm=_tuple3(pos), radius_mm=radius)
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    """Validate a scenario table (as read from TOML) and build the :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        With one line per problem, each naming the field, its value and what is allowed.
+    """
+    problems: list[str] = []
+    top = _Section(
+        data,
+        "",
+        problems,
+        [
+            "format_version",
+            "name",
+            "description",
+            "tissue",
+            "needle",
+            "entry",
+            "insertion",
+            "target",
+            "obstacles",
+            "cost",
+            "planner",
+        ],
+    )
+    version = top.number(
+        "format_version",
+        f"the scenario format, {FORMAT_VERSION}",
+        default=FORMAT_VERSION,
+        integer=True,
+    )
+    if version == version and version != FORMAT_VERSION:
+        top.problem("format_version", int(version), f"this needlesteer reads {FORMAT_VERSION}")
+    name = top.string("name", "the scenario's name", default=source)
+    description = top.string("description", "one line", default="")
+
+    sec = _Section(
+        data.get("tissue", {}),
+        "tissue",
+        problems,
+        ["size_mm", "youngs_modulus_kpa", "poisson_ratio", "plane"],
+    )
+    size = sec.vector("size_mm", "extent along x, y, z in mm")
+    if np.all(np.isfinite(size)) and np.any(size <= 0):
+        sec.problem("tissue.size_mm", size.tolist(), "every extent must be > 0 mm")
+        size = np.full(3, np.nan)
+    tissue = Tissue(
+        size_mm=_tuple3(size),
+        youngs_modulus_kpa=sec.number("youngs_modulus_kpa", "kPa", gt=0.0),
+        poisson_ratio=sec.number("poisson_ratio", "dimensionless, 0 <= nu < 0.5", ge=0.0, lt=0.5),
+        plane=sec.string("plane", "the 2D model", default="strain", choices=("strain", "stress")),
+    )
+    sec.finish()
+
+    sec = _Section(
+        data.get("needle", {}),
+        "needle",
+        problems,
+        ["diameter_mm", "length_mm", "bevel_angle_deg", "curvature_per_mm"],
+    )
+    needle = Needle(
+        diameter_mm=sec.number("diameter_mm", "mm", gt=0.0),
+        length_mm=sec.number("length_mm", "mm", gt=0.0),
+        bevel_angle_deg=sec.number("bevel_angle_deg", "degrees", gt=0.0, lt=90.0, default=30.0),
+        curvature_per_mm=sec.number(
+            "curvature_per_mm", "1/mm, the inverse of the needle's bending radius", ge=0.0
+        ),
+    )
+    sec.finish()
+
+    sec = _Section(
+        data.get("entry", {}), "entry", problems, ["start_mm", "direction", "bevel_zero_direction"]
+    )
+    start = sec.vector("start_mm", "entry point x, y, z in mm, on the tissue surface")
+    direction = sec.vector("direction", "insertion direction, a nonzero vector")
+    bevel0 = sec.vector(
+        "bevel_zero_direction", "where the tip curves at bevel 0, perpendicular to the direction"
+    )
+    for key, vec in (("direction", direction), ("bevel_zero_direction", bevel0)):
+        if np.all(np.isfinite(vec)) and np.linalg.norm(vec) < 1e-12:
+            sec.problem(f"entry.{key}", vec.tolist(), "must be a nonzero vector")
+            vec[:] = np.nan
+    if np.all(np.isfinite(direction)) and np.all(np.isfinite(bevel0)):
+        direction, bevel0 = _unit(direction), _unit(bevel0)
+        if abs(float(direction @ bevel0)) > 1e-6:
+            sec.problem(
+                "entry.bevel_zero_direction",
+                bevel0.tolist(),
+                f"must be perpendicular to entry.direction {direction.tolist()}",
+            )
+    entry = Entry(_tuple3(start), _tuple3(direction), _tuple3(bevel0))
+    sec.finish()
+
+    sec = _Section(
+        data.get("insertion", {}),
+        "insertion",
+        problems,
+        ["speed_mm_s", "pause_after_rotation_s", "segment_lengths_mm", "camera_rate_hz"],
+    )
+    raw = sec.data.get("segment_lengths_mm", _MISSING)
+    lengths: tuple[float, ...] = ()
+    if raw is _MISSING:
+        sec.missing("segment_lengths_mm", "the nominal segment lengths in mm, e.g. [33.33, 33.33]")
+    elif (
+        not isinstance(raw, list)
+        or not raw
+        or any(isinstance(v, bool) or not isinstance(v, int | float) for v in raw)
+    ):
+        sec.problem("insertion.segment_lengths_mm", raw, "must be a non-empty list of numbers (mm)")
+    elif any(not math.isfinite(v) or v <= 0 for v in raw):
+        sec.problem("insertion.segment_lengths_mm", raw, "every length must be > 0 mm")
+    elif any(b > a for a, b in itertools.pairwise(raw)):
+        sec.problem(
+            "insertion.segment_lengths_mm",
+            raw,
+            "lengths must not grow along the plan (paper 3.4.2: l_k-1 >= l_k)",
+        )
+    elif len(raw) > MAX_SEGMENTS:
+        sec.problem(
+            "insertion.segment_lengths_mm",
+            f"{len(raw)} segments",
+            f"at most {MAX_SEGMENTS} segments",
+        )
+    else:
+        lengths = tuple(float(v) for v in raw)
+    insertion = Insertion(
+        speed_mm_s=sec.number("speed_mm_s", "mm/s", gt=0.0),
+        pause_after_rotation_s=sec.number("pause_after_rotation_s", "s", ge=0.0, default=0.0),
+        segment_lengths_mm=lengths,
+        camera_rate_hz=sec.number(
+            "camera_rate_hz", "Hz, the timeline's sampling", gt=0.0, default=12.0
+        ),
+    )
+    sec.finish()
+
+    target = _read_marker(data.get("target", {}), "target", problems, "target")
+    tsec = _Section(data.get("target", {}), "target", [], [])
+    tolerance = tsec.number("tolerance_mm", "mm, the end constraint", gt=0.0, default=0.5)
+    problems.extend(tsec.problems)
+
+    raw_obstacles = data.get("obstacles", [])
+    obstacles: list[Marker] = []
+    if not isinstance(raw_obstacles, list):
+        top.problem("obstacles", raw_obstacles, "must be an array of tables [[obstacles]]")
+    else:
+        for i, item in enumerate(raw_obstacles):
+            obstacles.append(_read_marker(item, f"obstacles[{i}]", problems, f"O{i + 1}"))
+    names = [target.name] + [o.name for o in obstacles]
+    for dup in sorted({n for n in names if names.count(n) > 1}):
+        problems.append(f"marker name {dup!r} is used more than once: names must be unique")
+
+    sec = _Section(
+        data.get("cost", {}), "cost", problems, ["kappa_g", "kappa_o", "d0_mm", "sample_spacing_mm"]
+    )
+    cost = CostParameters(
+        kappa_g=sec.number("kappa_g", "attractive factor", ge=0.0, default=1.0),
+        kappa_o=sec.number("kappa_o", "repulsive factor", ge=0.0, default=10.0),
+        d0_mm=sec.number("d0_mm", "safety distance in mm", gt=0.0, default=2.0),
+        sample_spacing_mm=sec.number("sample_spacing_mm", "mm", gt=0.0, le=5.0, default=0.5),
+    )
+    sec.finish()
+
+    sec = _Section(data.get("planner", {}), "planner", problems, ["candidates", "max_segments"])
+    planner = PlannerSettings(
+        candidates=int(
+            _nan_to(
+                sec.number(
+                    "candidates",
+                    "M, initial angles over the full turn",
+                    ge=2,
+                    integer=True,
+                    default=21,
+                ),
+                21,
+            )
+        ),
+        max_segments=int(
+            _nan_to(
+                sec.number(
+                    "max_segments",
+                    "the cap on the segment count",
+                    ge=1,
+                    le=MAX_SEGMENTS,
+                    integer=True,
+                    default=MAX_SEGMENTS,
+                ),
+                MAX_SEGMENTS,
+            )
+        ),
+    )
+    sec.finish()
+    top.finish()
+
+    scenario = Scenario(
+        name=name,
+        description=description,
+        tissue=tissue,
+        needle=needle,
+        entry=entry,
+        insertion=insertion,
+        target=target,
+        tolerance_mm=tolerance,
+        obstacles=tuple(obstacles),
+        cost=cost,
+        planner=planner,
+    )
+    if not problems:
+        problems.extend(_cross_check(scenario))
+    if problems:
+        raise ScenarioError([f"{source}: {p}" for p in problems])
+    return scenario
+
+
+def _nan_to(value: float, fallback: float) -> float:
+    return fallback if value != value else value
+
+
+def _cross_check(s: Scenario) -> list[str]:
+    """Checks that involve several sections; run only when each section is valid alone."""
+    out: list[str] = []
+    size = np.asarray(s.tissue.size_mm)
+    start = np.asarray(s.entry.start_mm)
+    direction = np.asarray(s.entry.direction)
+    tol_surface = 1e-6 * float(size.max())
+    on_face = np.any(
+        np.isclose(start, 0.0, atol=tol_surface) | np.isclose(start, size, atol=tol_surface)
+    )
+    if not s.tissue.contains(start, tol_surface) or not on_face:
+        out.append(
+            f"entry.start_mm = {list(s.entry.start_mm)} is not on the tissue surface "
+            f"(the block 0..{size.tolist()} mm): the needle enters through a face"
+        )
+    elif not s.tissue.contains(start + 1e-3 * direction, tol_surface):
+        out.append(
+            f"entry.direction = {[round(v, 6) for v in s.entry.direction]} points out of "
+            "the tissue: it must point inward from the entry face"
+        )
+    for label, m in [("target", s.target)] + [(f"obstacle {o.name!r}", o) for o in s.obstacles]:
+        p = np.asarray(m.position_mm)
+        if not s.tissue.contains(p):
+            axis = int(np.argmax(np.maximum(-p, p - size)))
+            out.append(
+                f"{label} position_mm = {list(m.position_mm)} is outside the tissue: "
+                f"{'xyz'[axis]} = {p[axis]:g} mm is not within 0..{size[axis]:g} mm"
+            )
+    for o in s.obstacles:
+        d = float(np.linalg.norm(np.asarray(o.position_mm) - start))
+        if d <= s.needle.radius_mm + o.radius_mm:
+            out.append(
+                f"obstacle {o.name!r} at {list(o.position_mm)} lies on the entry point "
+                f"(distance {d:.3g} mm <= needle radius + obstacle radius): "
+                "move the entry or the obstacle"
+            )
+        dt = float(np.linalg.norm(np.asarray(o.position_mm) - np.asarray(s.target.position_mm)))
+        if dt <= o.radius_mm + s.needle.radius_mm:
+            out.append(
+                f"target {s.target.name!r} lies inside obstacle {o.name!r} "
+                f"(distance {dt:.3g} mm): it can never be reached without a collision"
+            )
+    total = sum(s.insertion.segment_lengths_mm)
+    if total > s.needle.length_mm:
+        out.append(
+            f"insertion.segment_lengths_mm adds up to {total:g} mm, more than "
+            f"needle.length_mm = {s.needle.length_mm:g} mm"
+        )
+    if s.planner.max_segments < len(s.insertion.segment_lengths_mm):
+        n = len(s.insertion.segment_lengths_mm)
+        out.append(
+            f"planner.max_segments = {s.planner.max_segments} is fewer than the "
+            f"{n} segments of insertion.segment_lengths_mm"
+        )
+    if s.needle.curvature_per_mm == 0.0:
+        rel = np.asarray(s.target.position_mm) - start
+        lateral = float(np.linalg.norm(rel - (rel @ direction) * direction))
+        if lateral > s.tolerance_mm:
+            out.append(
+                f"needle.curvature_per_mm = 0 (a straight needle) cannot reach target "
+                f"{s.target.name!r}, {lateral:.3g} mm off the insertion line "
+                f"(tolerance {s.tolerance_mm:g} mm): a curved needle (> 0) is required"
+            )
+    return out
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped with needlesteer.
+
+    >>> 'paper-phantom' in builtin_scenarios()
+    True
+    """
+    folder = resources.files("needlesteer") / "data" / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path, and validate it.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, unreadable file, malformed TOML, or any invalid field.
+
+    Examples
+    --------
+    >>> s = load_scenario("paper-phantom")
+    >>> s.target.name, len(s.obstacles)
+    ('G', 5)
+    """
+    text_name = str(name_or_path)
+    path = Path(text_name)
+    if text_name in builtin_scenarios() and not path.exists():
+        resource = resources.files("needlesteer") / "data" / "scenarios" / f"{text_name}.toml"
+        text = resource.read_text(encoding="utf-8")
+        source = text_name
+    else:
+        if not path.exists():
+            known = ", ".join(builtin_scenarios())
+            raise ScenarioError(
+                [
+                    f"scenario {text_name!r} is neither a built-in name ({known}) "
+                    "nor an existing file"
+                ]
+            )
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError([f"{text_name}: cannot read the file ({exc})"]) from None
+        source = path.name
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([f"{source}: malformed TOML: {exc}"]) from None
+    if "name" not in data:
+        data["name"] = path.stem if source == path.name else source
+    return scenario_from_dict(data, source)
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """The TOML table of a scenario (the inverse of :func:`scenario_from_dict`)."""
+
+    def marker(m: Marker) -> dict[str, Any]:
+        return {"name": m.name, "position_mm": list(m.position_mm), "radius_mm": m.radius_mm}
+
+    target = marker(s.target)
+    target["tolerance_mm"] = s.tolerance_mm
+    return {
+        "format_version": FORMAT_VERSION,
+        "name": s.name,
+        "description": s.description,
+        "tissue": {
+            "size_mm": list(s.tissue.size_mm),
+            "youngs_modulus_kpa": s.tissue.youngs_modulus_kpa,
+            "poisson_ratio": s.tissue.poisson_ratio,
+            "plane": s.tissue.plane,
+        },
+        "needle": {
+            "diameter_mm": s.needle.diameter_mm,
+            "length_mm": s.needle.length_mm,
+            "bevel_angle_deg": s.needle.bevel_angle_deg,
+            "curvature_per_mm": s.needle.curvature_per_mm,
+        },
+        "entry": {
+            "start_mm": list(s.entry.start_mm),
+            "direction": list(s.entry.direction),
+            "bevel_zero_direction": list(s.entry.bevel_zero_direction),
+        },
+        "insertion": {
+            "speed_mm_s": s.insertion.speed_mm_s,
+            "pause_after_rotation_s": s.insertion.pause_after_rotation_s,
+            "segment_lengths_mm": list(s.insertion.segment_lengths_mm),
+            "camera_rate_hz": s.insertion.camera_rate_hz,
+        },
+        "target": target,
+        "obstacles": [marker(o) for o in s.obstacles],
+        "cost": {
+            "kappa_g": s.cost.kappa_g,
+            "kappa_o": s.cost.kappa_o,
+            "d0_mm": s.cost.d0_mm,
+            "sample_spacing_mm": s.cost.sample_spacing_mm,
+        },
+        "planner": {"candidates": s.planner.candidates, "max_segments": s.planner.max_segments},
+    }
+
+
+def save_scenario(s: Scenario, path: str | Path) -> None:
+    """Write a scenario as TOML that :func:`load_scenario` reads back to an equal Scenario."""
+    Path(path).write_text(tomli_w.dumps(scenario_to_dict(s)), encoding="utf-8")
