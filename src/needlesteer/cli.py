@@ -1,0 +1,305 @@
+"""The ``needlesteer`` command line. ``main(argv=None) -> int``; one subcommand, one library call.
+
+Exit codes: 0 a plan that reaches the target, 1 a result that does not (infeasible target,
+collision: the plan file still says why), 2 bad input (one line per problem, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from needlesteer import __version__
+from needlesteer.plan_file import plan_to_dict, write_plan
+from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
+from needlesteer.scenario import MAX_SEGMENTS, ScenarioError, builtin_scenarios, load_scenario
+from needlesteer.simulate import timeline
+
+EXIT_OK, EXIT_RESULT, EXIT_INPUT = 0, 1, 2
+DEFAULT_SCENARIO = "paper-phantom"
+
+
+class _InputError(Exception):
+    """A user's mistake: printed as one line per problem, exit 2."""
+
+    def __init__(self, *lines: str):
+        self.lines = lines
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _int_in(lo: int, hi: int, what: str) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({what})") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: {what} must be {lo}..{hi}")
+        return value
+
+    return parse
+
+
+def _number_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.replace(" ", "").split(",") if v]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of numbers, e.g. 0.2,178.86,-0.24"
+        ) from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r} must hold finite numbers")
+    return values
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="needlesteer",
+        description="Plan and simulate bevel-tip needle insertion into soft tissue.",
+    )
+    p.add_argument("--version", action="version", version=f"needlesteer {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    plan = sub.add_parser(
+        "plan",
+        help="plan an insertion and write plan.json and plan.png",
+        description="Plan an insertion; writes DIR/plan.json and DIR/plan.png.",
+    )
+    plan.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
+    )
+    plan.add_argument(
+        "--planner",
+        choices=["static"],
+        default="static",
+        help="static: the tissue held still (default)",
+    )
+    plan.add_argument(
+        "--segments",
+        type=_int_in(1, MAX_SEGMENTS, "the segment count"),
+        help="start from N equal segments instead of the scenario's",
+    )
+    plan.add_argument(
+        "--candidates",
+        type=_int_in(2, 3600, "M, the candidate fan size"),
+        help="M initial angles over the full turn (default: the scenario's, 21)",
+    )
+    plan.add_argument(
+        "--out",
+        type=Path,
+        default=Path("needlesteer-out"),
+        help="output folder (default needlesteer-out)",
+    )
+    plan.add_argument(
+        "--format",
+        choices=["table", "json"],
+        default="table",
+        help="what to print (the files are always written)",
+    )
+    plan.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="score a given plan (turns or bevel angles, depths)",
+        description="Score a given plan against the scenario's markers "
+        "(held still): tip, target error, clearances, cost.",
+    )
+    ev.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
+    )
+    angles = ev.add_mutually_exclusive_group(required=True)
+    angles.add_argument(
+        "--rotations-deg",
+        type=_number_list,
+        help="relative base turns before each segment, e.g. 0,180,-180",
+    )
+    angles.add_argument(
+        "--bevel-deg",
+        type=_number_list,
+        help="absolute bevel angle of each segment, e.g. 0.20,178.86,-0.24",
+    )
+    ev.add_argument(
+        "--lengths-mm",
+        type=_number_list,
+        required=True,
+        help="segment lengths (arc length of the tip), e.g. 34,33,33",
+    )
+    ev.add_argument("--format", choices=["table", "json"], default="table")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+    return p
+
+
+def _load(name: str) -> Any:
+    try:
+        return load_scenario(name)
+    except ScenarioError as exc:
+        raise _InputError(*exc.problems) from None
+
+
+def _prepare_out(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _InputError(
+            f"--out {str(out)!r}: cannot create the folder ({exc.strerror})"
+        ) from None
+    if not out.is_dir():
+        raise _InputError(f"--out {str(out)!r} is not a folder")
+
+
+def _fmt(values: Any, digits: int = 2) -> str:
+    return ", ".join(f"{v:.{digits}f}" for v in np.asarray(values, dtype=float))
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    scenario = _load(args.scenario)
+    _prepare_out(args.out)
+    result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
+    problem = PlanningProblem.from_scenario(scenario)
+    predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    tl = timeline(
+        problem.T_world_start,
+        result.rotations_rad,
+        result.lengths_mm,
+        problem.kappa,
+        predictor,
+        scenario.cost,
+        problem.needle_radius_mm,
+        problem.obstacle_radii_mm,
+        speed_mm_s=scenario.insertion.speed_mm_s,
+        pause_s=scenario.insertion.pause_after_rotation_s,
+        rate_hz=scenario.insertion.camera_rate_hz,
+    )
+    content = plan_to_dict(scenario, result, tl)
+    plan_path = args.out / "plan.json"
+    write_plan(plan_path, content)
+    written = [str(plan_path)]
+    if not args.no_figure:
+        from needlesteer.plot import plan_figure
+
+        plan_figure(scenario, result, args.out / "plan.png")
+        written.append(str(args.out / "plan.png"))
+    if args.format == "json":
+        summary = {k: v for k, v in content.items() if k != "timeline"}
+        summary["files"] = written
+        print(json.dumps(summary, indent=1, allow_nan=False))
+    else:
+        print(f"scenario      {scenario.name}")
+        print(f"planner       {result.planner}")
+        print(f"status        {result.status}" + (f": {result.reason}" if result.reason else ""))
+        print(
+            f"segments      {result.n_segments} (tried "
+            f"{', '.join(map(str, result.segment_counts_tried))})"
+        )
+        print(f"rotations     [{_fmt(np.degrees(result.rotations_rad))}] deg (relative turns)")
+        print(f"bevel         [{_fmt(np.degrees(result.bevel_rad))}] deg (absolute)")
+        print(f"depths        [{_fmt(result.insertion_depths_mm)}] mm (cumulative)")
+        print(f"tip           [{_fmt(result.tip_final_mm, 3)}] mm")
+        print(
+            f"target error  {result.target_error_mm:.3f} mm "
+            f"(tolerance {scenario.tolerance_mm:g} mm)"
+        )
+        clear = "  ".join(f"{k} {v:.2f}" for k, v in result.clearance_mm.items())
+        print(f"clearance     {clear} mm (needle axis to marker centre)")
+        print(f"wrote         {', '.join(written)}")
+    return EXIT_OK if result.status == "reached" else EXIT_RESULT
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    scenario = _load(args.scenario)
+    lengths = np.asarray(args.lengths_mm, dtype=np.float64)
+    if args.rotations_deg is not None:
+        rotations = np.radians(args.rotations_deg)
+        given = "--rotations-deg"
+    else:
+        bevel = np.radians(args.bevel_deg)
+        rotations = np.diff(bevel, prepend=0.0)
+        given = "--bevel-deg"
+    if len(rotations) != len(lengths):
+        raise _InputError(
+            f"{given} has {len(rotations)} values but --lengths-mm has "
+            f"{len(lengths)}: give one angle per segment"
+        )
+    if np.any(lengths <= 0):
+        raise _InputError(
+            f"--lengths-mm {args.lengths_mm} is not allowed: every length must be > 0 mm"
+        )
+    if lengths.sum() > scenario.needle.length_mm:
+        raise _InputError(
+            f"--lengths-mm adds up to {lengths.sum():g} mm, more than the needle's "
+            f"{scenario.needle.length_mm:g} mm"
+        )
+    problem = PlanningProblem.from_scenario(scenario)
+    predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    ev = evaluate_plan(problem, predictor, rotations, lengths)
+    out = {
+        "scenario": scenario.name,
+        "rotations_deg": [round(float(v), 6) for v in np.degrees(rotations)],
+        "bevel_deg": [round(float(v), 6) for v in np.degrees(np.cumsum(rotations))],
+        "segment_lengths_mm": [round(float(v), 6) for v in lengths],
+        "tip_final_mm": [round(float(v), 6) for v in ev.tip_mm],
+        "target_error_mm": round(ev.residual_mm, 6),
+        "clearance_mm": {
+            n: round(float(c), 6)
+            for n, c in zip(problem.obstacle_names, ev.clearance_mm, strict=True)
+        },
+        "cost": round(ev.cost, 6) if math.isfinite(ev.cost) else None,
+        "cost_status": "ok" if math.isfinite(ev.cost) else "collision",
+    }
+    if args.format == "json":
+        print(json.dumps(out, indent=1, allow_nan=False))
+    else:
+        print(f"tip           [{_fmt(ev.tip_mm, 3)}] mm")
+        print(f"target error  {ev.residual_mm:.3f} mm")
+        print(
+            "clearance     "
+            + "  ".join(f"{k} {v:.2f}" for k, v in out["clearance_mm"].items())
+            + " mm"
+        )
+        print(f"cost          {out['cost'] if out['cost'] is not None else 'collision'}")
+    reached = ev.residual_mm <= scenario.tolerance_mm and math.isfinite(ev.cost)
+    return EXIT_OK if reached else EXIT_RESULT
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    for name in builtin_scenarios():
+        print(f"{name:22s} {load_scenario(name).description}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a usage error already printed
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+    commands = {"plan": _cmd_plan, "evaluate": _cmd_evaluate, "scenarios": _cmd_scenarios}
+    try:
+        return commands[args.command](args)
+    except _InputError as exc:
+        for line in exc.lines:
+            print(f"needlesteer: error: {line}", file=sys.stderr)
+        return EXIT_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

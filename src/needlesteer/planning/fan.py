@@ -1,0 +1,348 @@
+"""The candidate-fan rolling planner of the paper's section 3.4 (Figures 7-9, eqs. 17-20).
+
+Algorithm, for a marker predictor P (the identity for the static planner):
+
+1. Segment counts tried: n_0 (the scenario's nominal segments), then 2 j n_0 for
+   j = 1, 2, ... while at most ``max_segments`` (50): 3, 6, 12, 18, ... (paper 3.4.2). The
+   nominal lengths for 2 j n_0 segments split each nominal segment into 2 j equal parts, so
+   lengths never grow along the plan (l_{k-1} >= l_k); they are scaled up together if
+   their sum falls short of the target's depth. The last segment may only be shortened
+   (bounds (0, l_n]), which keeps the order, and the depth within the needle's length.
+2. For one count n, the rolling loop (online rolling prediction, 3.4.1): at step k the
+   executed prefix (turns phi_1..phi_{k-1}) fixes the tip frame. From M initial values of
+   the next relative turn spread uniformly over the full turn, [-180, 180] deg with both
+   ends (M = 21: 18 deg apart, as the paper's Figure 9), and the later turns starting at 0
+   relative (the IK nudges such a planar guess off its plane), inverse kinematics gives M
+   paths from the tip to the predicted target. Each whole path (prefix + candidate) is
+   scored by the general insertion error summed over samples every ``sample_spacing_mm``
+   of insertion depth (eq. 17), against the markers P predicts for that path. The
+   cheapest candidate that meets the end constraint (final tip within the tolerance of the
+   predicted final target, no collision) gives phi_k; the needle advances one segment;
+   the predicted target of the chosen path becomes the next aim; repeat.
+3. If at some step no candidate meets the end constraint, the next count is tried. When
+   every count fails, the result is the closest plan found, with status ``infeasible``
+   (or ``collision``) and the reason: the reachability analysis of
+   :mod:`needlesteer.reachability` (dead zone, out of reach) when it applies.
+
+Cost: a count of n segments runs n steps of M inverse-kinematics solves (tens of O(n)
+evaluations each) and M cost evaluations (O(S K) for S depth samples and K fixed
+obstacles; O(S^2 K) for moving ones). The static plan of the paper phantom is
+3 x 21 solves.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from needlesteer.cost import CostParameters, epsilon, prefix_clearance
+from needlesteer.kinematics import forward_kinematics, inverse_kinematics, positions_at_depths
+from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
+from needlesteer.planning.result import Candidate, PlanResult, Status
+from needlesteer.reachability import reachability
+from needlesteer.scenario import Scenario
+from needlesteer.se3 import FloatArray, inv
+
+__all__ = ["Evaluation", "PlanningProblem", "evaluate_plan", "plan_fan", "plan_static"]
+
+log = logging.getLogger(__name__)
+
+_MIN_LAST_MM = 1e-3
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """What the fan planner needs from a scenario, in the code's units (mm, rad, 1/mm)."""
+
+    T_world_start: FloatArray
+    kappa: float
+    target_mm: FloatArray
+    obstacle_names: tuple[str, ...]
+    obstacle_radii_mm: FloatArray
+    nominal_lengths_mm: FloatArray
+    needle_length_mm: float
+    needle_radius_mm: float
+    tolerance_mm: float
+    cost: CostParameters
+    candidates: int
+    max_segments: int
+
+    @classmethod
+    def from_scenario(cls, s: Scenario, candidates: int | None = None) -> PlanningProblem:
+        """The problem of a (valid) scenario, optionally with another fan size M."""
+        return cls(
+            T_world_start=s.entry.pose(),
+            kappa=s.needle.curvature_per_mm,
+            target_mm=np.asarray(s.target.position_mm, dtype=np.float64),
+            obstacle_names=tuple(o.name for o in s.obstacles),
+            obstacle_radii_mm=s.obstacle_radii_mm,
+            nominal_lengths_mm=np.asarray(s.insertion.segment_lengths_mm, dtype=np.float64),
+            needle_length_mm=s.needle.length_mm,
+            needle_radius_mm=s.needle.radius_mm,
+            tolerance_mm=s.tolerance_mm,
+            cost=s.cost,
+            candidates=s.planner.candidates if candidates is None else candidates,
+            max_segments=s.planner.max_segments,
+        )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A whole plan scored against the markers a predictor gives for it.
+
+    Attributes
+    ----------
+    cost : float
+        Sum of epsilon over the depth samples (eq. 17); inf on a collision.
+    residual_mm : float
+        Final tip to final target.
+    clearance_mm : ndarray, shape (K,)
+        Minimum axis-to-centre distance to each obstacle over the insertion.
+    tip_mm, target_mm : ndarray, shape (3,)
+        Final tip and final (predicted) target.
+    """
+
+    cost: float
+    residual_mm: float
+    clearance_mm: FloatArray
+    tip_mm: FloatArray
+    target_mm: FloatArray
+
+
+def evaluate_plan(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    rotations_rad: FloatArray,
+    lengths_mm: FloatArray,
+) -> Evaluation:
+    """Score a whole plan from the entry: eq. 17's sum of eq. 13 over uniform depth samples."""
+    depth = float(lengths_mm.sum())
+    spacing = problem.cost.sample_spacing_mm
+    uniform = np.append(np.arange(0.0, depth, spacing), depth)
+    knots = np.cumsum(lengths_mm)[:-1]
+    depths = np.unique(np.concatenate([uniform, knots]))
+    points = positions_at_depths(
+        problem.T_world_start, rotations_rad, lengths_mm, problem.kappa, depths
+    )
+    track = predictor.predict(rotations_rad, lengths_mm, depths)
+    d_on = prefix_clearance(points, track.obstacles_mm)
+    eps = epsilon(
+        points,
+        track.target_mm,
+        d_on,
+        problem.cost,
+        problem.needle_radius_mm,
+        problem.obstacle_radii_mm,
+    )
+    in_uniform = np.isin(depths, uniform)
+    cost = float("inf") if np.isinf(eps).any() else float(eps[in_uniform].sum())
+    target = track.final_target_mm
+    clearance = d_on.min(axis=0) if d_on.shape[1] else np.zeros(0)
+    return Evaluation(
+        cost,
+        float(np.linalg.norm(points[-1] - target)),
+        clearance,
+        points[-1],
+        np.asarray(target, dtype=np.float64),
+    )
+
+
+def _nominal_lengths(problem: PlanningProblem, n: int, base: FloatArray) -> FloatArray:
+    """n non-increasing nominal lengths from the base ones, long enough for the target."""
+    n0 = len(base)
+    if n % n0 == 0:
+        lengths = np.repeat(base / (n // n0), n // n0)
+    else:
+        lengths = np.full(n, base.sum() / n)
+    q = (inv(problem.T_world_start) @ np.append(problem.target_mm, 1.0))[:3]
+    axial, radial = max(float(q[2]), 1e-9), float(np.hypot(q[0], q[1]))
+    needed = 1.01 * (axial + radial * radial / (2.0 * axial)) + problem.tolerance_mm
+    if lengths.sum() < needed:
+        lengths = lengths * min(needed, problem.needle_length_mm) / lengths.sum()
+    return lengths
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    status: Status
+    best: Candidate
+    evaluation: Evaluation
+    fan: tuple[Candidate, ...]
+    steps: int
+
+
+def _fan_angles(m: int) -> FloatArray:
+    """M initial turns over the full turn, both ends included (paper eq. 20)."""
+    return np.linspace(-np.pi, np.pi, m)
+
+
+def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatArray) -> _Attempt:
+    """The rolling loop for one segment count."""
+    n = len(nominal)
+    prefix_rot: list[float] = []
+    prefix_len: list[float] = []
+    aim = predictor.predict(np.zeros(n), nominal, np.array([nominal.sum()])).final_target_mm
+    first_fan: tuple[Candidate, ...] = ()
+    chosen: tuple[Candidate, Evaluation] | None = None
+    for k in range(n):
+        T_k = forward_kinematics(problem.T_world_start, prefix_rot, prefix_len, problem.kappa)[-1]
+        remaining = nominal[k:]
+        room = problem.needle_length_mm - sum(prefix_len) - float(remaining[:-1].sum())
+        upper = min(float(remaining[-1]), room)
+        scored: list[tuple[Candidate, Evaluation]] = []
+        for phi in _fan_angles(problem.candidates):
+            guess = np.zeros(n - k)
+            guess[0] = phi
+            sol = inverse_kinematics(
+                T_k,
+                aim,
+                remaining,
+                problem.kappa,
+                guess,
+                last_length_bounds_mm=(_MIN_LAST_MM, upper),
+                tol_mm=problem.tolerance_mm,
+            )
+            rot = np.concatenate([prefix_rot, sol.rotations_rad])
+            lens = np.concatenate([prefix_len, sol.lengths_mm])
+            ev = evaluate_plan(problem, predictor, rot, lens)
+            feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
+            scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
+        if k == 0:
+            first_fan = tuple(c for c, _ in scored)
+        feasible = [item for item in scored if item[0].feasible]
+        if not feasible:
+            reaching = [item for item in scored if item[0].residual_mm <= problem.tolerance_mm]
+            status: Status = "collision" if reaching else "infeasible"
+            pool = reaching or scored
+            cand, ev = min(pool, key=lambda it: (it[0].residual_mm, it[0].cost))
+            log.debug("n=%d step %d: no feasible candidate (%s)", n, k + 1, status)
+            return _Attempt(status, cand, ev, first_fan, k + 1)
+        chosen = min(feasible, key=lambda it: it[0].cost)
+        cand = chosen[0]
+        prefix_rot.append(float(cand.rotations_rad[k]))
+        prefix_len.append(float(cand.lengths_mm[k]))
+        aim = chosen[1].target_mm
+    assert chosen is not None
+    return _Attempt("reached", chosen[0], chosen[1], first_fan, n)
+
+
+def _segment_counts(n0: int, max_segments: int) -> list[int]:
+    """n_0, then 2 j n_0 for j = 1, 2, ... up to the cap (paper 3.4.2)."""
+    counts = [n0]
+    j = 1
+    while 2 * j * n0 <= max_segments:
+        counts.append(2 * j * n0)
+        j += 1
+    return counts
+
+
+def plan_fan(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    *,
+    planner: str,
+    n_segments: int | None = None,
+) -> PlanResult:
+    """Plan with the candidate fan and a marker predictor; see the module docstring.
+
+    Parameters
+    ----------
+    problem : PlanningProblem
+    predictor : MarkerPredictor
+        Where the markers will be for a candidate plan.
+    planner : str
+        Name written into the result.
+    n_segments : int, optional
+        Start from this many equal segments instead of the scenario's nominal ones.
+
+    Returns
+    -------
+    PlanResult
+        Never raises for "no path": the status and reason say what happened.
+    """
+    base = problem.nominal_lengths_mm
+    if n_segments is not None:
+        base = np.full(n_segments, base.sum() / n_segments)
+    counts = _segment_counts(len(base), problem.max_segments)
+    tried: list[int] = []
+    best: _Attempt | None = None
+    rank = {"reached": 0, "collision": 1, "infeasible": 2}
+    for n in counts:
+        tried.append(n)
+        attempt = _roll(problem, predictor, _nominal_lengths(problem, n, base))
+        if best is None or (rank[attempt.status], attempt.best.residual_mm) < (
+            rank[best.status],
+            best.best.residual_mm,
+        ):
+            best = attempt
+        if attempt.status == "reached":
+            break
+    assert best is not None
+    reason = _reason(problem, best, tried, base)
+    ev = best.evaluation
+    return PlanResult(
+        planner=planner,
+        status=best.status,
+        reason=reason,
+        rotations_rad=best.best.rotations_rad,
+        lengths_mm=best.best.lengths_mm,
+        cost=best.best.cost,
+        tip_final_mm=ev.tip_mm,
+        target_final_mm=ev.target_mm,
+        clearance_mm={
+            name: float(c) for name, c in zip(problem.obstacle_names, ev.clearance_mm, strict=True)
+        },
+        segment_counts_tried=tuple(tried),
+        fan=best.fan,
+        replans=best.steps,
+    )
+
+
+def _reason(problem: PlanningProblem, best: _Attempt, tried: list[int], base: FloatArray) -> str:
+    counts = ", ".join(str(n) for n in tried)
+    if best.status == "reached":
+        if len(tried) == 1:
+            return ""
+        return (
+            f"{tried[0]} segments could not meet the end constraint; the segment count was "
+            f"raised (tried {counts}) and {tried[-1]} segments reach the target"
+        )
+    if best.status == "collision":
+        worst = min(zip(best.evaluation.clearance_mm, problem.obstacle_names, strict=True))
+        return (
+            f"every candidate that reaches the target hits an obstacle (closest plan passes "
+            f"{worst[0]:.3g} mm from {worst[1]!r}; tried {counts} segments)"
+        )
+    reach = reachability(
+        problem.T_world_start,
+        problem.target_mm,
+        problem.kappa,
+        base,
+        problem.needle_length_mm,
+        problem.tolerance_mm,
+    )
+    why = (
+        reach.reason
+        if not reach.reachable
+        else (f"no candidate ended within {problem.tolerance_mm:g} mm of the target")
+    )
+    return f"{why} (tried {counts} segments; best plan ends {best.best.residual_mm:.3g} mm away)"
+
+
+def plan_static(
+    scenario: Scenario, *, n_segments: int | None = None, candidates: int | None = None
+) -> PlanResult:
+    """The traditional planner: the fan planner with the tissue held still.
+
+    Examples
+    --------
+    >>> from needlesteer.scenario import load_scenario
+    >>> result = plan_static(load_scenario("paper-phantom"))
+    >>> result.status, result.target_error_mm <= 0.5
+    ('reached', True)
+    """
+    problem = PlanningProblem.from_scenario(scenario, candidates)
+    predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    return plan_fan(problem, predictor, planner="static", n_segments=n_segments)

@@ -1,0 +1,89 @@
+"""Marker predictors: where the target and obstacles will be while a candidate is inserted.
+
+A planner asks a predictor, for a whole candidate plan (relative turns and segment lengths
+from the entry), where the target and the obstacles are at each sampled insertion depth.
+This is the seam through which the tissue model makes planning dynamic: the candidate's
+own insertion is what moves the markers. :class:`StaticPredictor` is the identity (the
+tissue held still, markers at their pre-operative positions): the "traditional" planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from needlesteer.se3 import FloatArray
+
+__all__ = ["MarkerPredictor", "MarkerTrack", "StaticPredictor"]
+
+
+@dataclass(frozen=True)
+class MarkerTrack:
+    """Marker positions along an insertion.
+
+    Attributes
+    ----------
+    target_mm : ndarray, shape (N, 3) or (3,)
+        Target position at each sampled depth, or one position when it does not move.
+    obstacles_mm : ndarray, shape (N, K, 3) or (K, 3)
+        Obstacle centres at each sampled depth, or fixed positions.
+    """
+
+    target_mm: FloatArray
+    obstacles_mm: FloatArray
+
+    @property
+    def final_target_mm(self) -> FloatArray:
+        """Target position at the last sample, (3,)."""
+        return self.target_mm if self.target_mm.ndim == 1 else self.target_mm[-1]
+
+    def final_obstacles_mm(self) -> FloatArray:
+        """Obstacle positions at the last sample, (K, 3)."""
+        return self.obstacles_mm if self.obstacles_mm.ndim == 2 else self.obstacles_mm[-1]
+
+    def at(self, i: int) -> tuple[FloatArray, FloatArray]:
+        """Target (3,) and obstacles (K, 3) at sample ``i``."""
+        t = self.target_mm if self.target_mm.ndim == 1 else self.target_mm[i]
+        o = self.obstacles_mm if self.obstacles_mm.ndim == 2 else self.obstacles_mm[i]
+        return t, o
+
+
+class MarkerPredictor(Protocol):
+    """Predicts marker positions for a candidate plan executed from the entry."""
+
+    def predict(
+        self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
+    ) -> MarkerTrack:
+        """Marker positions at insertion depths ``depths_mm`` (N,) along the plan."""
+        ...
+
+
+class StaticPredictor:
+    """The tissue held still: markers stay at their pre-operative positions.
+
+    Parameters
+    ----------
+    target_mm : array_like, shape (3,)
+    obstacles_mm : array_like, shape (K, 3)
+
+    Examples
+    --------
+    >>> p = StaticPredictor([0.0, 0.0, 10.0], [[1.0, 0.0, 5.0]])
+    >>> p.predict(np.zeros(1), np.ones(1), np.linspace(0, 1, 3)).final_target_mm
+    array([ 0.,  0., 10.])
+    """
+
+    def __init__(self, target_mm: ArrayLike, obstacles_mm: ArrayLike):
+        self._track = MarkerTrack(
+            target_mm=np.array(target_mm, dtype=np.float64),
+            obstacles_mm=np.array(obstacles_mm, dtype=np.float64).reshape(-1, 3),
+        )
+
+    def predict(
+        self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
+    ) -> MarkerTrack:
+        """The pre-operative positions, whatever the plan."""
+        return self._track

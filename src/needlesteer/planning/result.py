@@ -1,0 +1,108 @@
+"""What a planner returns: a plan with a status, never an exception for "no path"."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from needlesteer.se3 import FloatArray
+
+__all__ = ["Candidate", "PlanResult", "Status"]
+
+Status = Literal["reached", "infeasible", "collision"]
+"""``reached``: the tip ends within the tolerance and touches no obstacle. ``infeasible``: no
+plan met the end constraint; the result is the closest plan found. ``collision``: plans met
+the end constraint but every one of them hits an obstacle; the result is the closest."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One path of the candidate fan (paper Figure 9), from the entry.
+
+    Attributes
+    ----------
+    rotations_rad, lengths_mm : ndarray, shape (n,)
+        The whole plan (executed prefix and the candidate's remainder).
+    cost : float
+        Sum of the general insertion error over depth samples (eq. 17); inf on a collision.
+    residual_mm : float
+        Distance from the final tip to the (predicted) final target.
+    feasible : bool
+        Meets the end constraint and collides with nothing.
+    """
+
+    rotations_rad: FloatArray
+    lengths_mm: FloatArray
+    cost: float
+    residual_mm: float
+    feasible: bool
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A plan and how good it is.
+
+    Attributes
+    ----------
+    planner : str
+        Which planner produced it (``static``, ...).
+    status : Status
+    reason : str
+        Why the status is not ``reached`` (empty when it is), or notes such as the segment
+        count having been raised.
+    rotations_rad : ndarray, shape (n,)
+        Relative base turns before each segment.
+    lengths_mm : ndarray, shape (n,)
+        Arc length of each segment.
+    cost : float
+        Sum of epsilon over samples uniform in insertion depth; ``inf`` on a collision.
+    tip_final_mm, target_final_mm : ndarray, shape (3,)
+    clearance_mm : dict of str to float
+        Minimum distance from the needle axis to each obstacle's centre over the insertion.
+    segment_counts_tried : tuple of int
+        The segment counts the planner tried, in order (paper 3.4.2).
+    fan : tuple of Candidate
+        The candidates of the first planning step (for figures).
+    replans : int
+        Planning steps taken (one per executed segment).
+    """
+
+    planner: str
+    status: Status
+    reason: str
+    rotations_rad: FloatArray
+    lengths_mm: FloatArray
+    cost: float
+    tip_final_mm: FloatArray
+    target_final_mm: FloatArray
+    clearance_mm: dict[str, float]
+    segment_counts_tried: tuple[int, ...]
+    fan: tuple[Candidate, ...] = field(default=(), repr=False)
+    replans: int = 0
+
+    @property
+    def n_segments(self) -> int:
+        """Number of segments of the plan."""
+        return len(self.lengths_mm)
+
+    @property
+    def bevel_rad(self) -> FloatArray:
+        """Absolute bevel orientation of each segment: the running sum of the turns, wrapped."""
+        return np.asarray((np.cumsum(self.rotations_rad) + np.pi) % (2 * np.pi) - np.pi)
+
+    @property
+    def insertion_depths_mm(self) -> FloatArray:
+        """Cumulative depth at the end of each segment, mm."""
+        return np.cumsum(self.lengths_mm)
+
+    @property
+    def target_error_mm(self) -> float:
+        """Distance from the final tip to the final target, mm."""
+        return float(np.linalg.norm(self.tip_final_mm - self.target_final_mm))
+
+    @property
+    def min_clearance_mm(self) -> float:
+        """Smallest clearance over all obstacles (inf with no obstacles), mm."""
+        return min(self.clearance_mm.values(), default=float("inf"))

@@ -1,0 +1,113 @@
+"""Figures. The only module that imports matplotlib; it reads results and never the reverse.
+
+Figures are drawn on a bare :class:`matplotlib.figure.Figure` with the Agg canvas, so no
+global pyplot state and no display are needed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+
+from needlesteer.kinematics import body_curve
+from needlesteer.planning.result import PlanResult
+from needlesteer.scenario import Scenario
+
+__all__ = ["plan_figure"]
+
+
+def _draw(ax: Axes, scenario: Scenario, result: PlanResult, zoom: bool) -> None:
+    T0 = scenario.entry.pose()
+    kappa = scenario.needle.curvature_per_mm
+    size = scenario.tissue.size_mm
+    ax.add_patch(
+        Rectangle((0, 0), size[0], size[1], fill=True, fc="#f6efe6", ec="#8a7a66", lw=1.0, zorder=0)
+    )
+    for i, cand in enumerate(result.fan):
+        pts = body_curve(T0, cand.rotations_rad, cand.lengths_mm, kappa, spacing_mm=1.0).points_mm
+        ax.plot(
+            pts[:, 0],
+            pts[:, 1],
+            color="#9aa5b1" if cand.feasible else "#e0a0a0",
+            lw=0.6,
+            zorder=1,
+            label="candidate fan (first step)" if i == 0 else None,
+        )
+    body = body_curve(T0, result.rotations_rad, result.lengths_mm, kappa, spacing_mm=0.5)
+    ax.plot(
+        body.points_mm[:, 0],
+        body.points_mm[:, 1],
+        color="#1f4e9c",
+        lw=2.0,
+        zorder=3,
+        label=f"chosen path ({result.n_segments} segments)",
+    )
+    turns = body_curve(
+        T0,
+        result.rotations_rad,
+        result.lengths_mm,
+        kappa,
+        spacing_mm=float(result.lengths_mm.max()) + 1.0,
+    ).points_mm
+    ax.plot(
+        turns[1:-1, 0],
+        turns[1:-1, 1],
+        "o",
+        ms=4,
+        mfc="white",
+        mec="#1f4e9c",
+        zorder=4,
+        label="turning points",
+    )
+    d0 = scenario.cost.d0_mm
+    for o in scenario.obstacles:
+        x, y = o.position_mm[0], o.position_mm[1]
+        ax.add_patch(Circle((x, y), d0, fill=False, ls="--", ec="#c0392b", lw=0.6, zorder=2))
+        ax.plot(x, y, "o", color="#c0392b", ms=5, zorder=5)
+        if not zoom or abs(x - scenario.entry.start_mm[0]) < 6:
+            clear = result.clearance_mm.get(o.name)
+            label = f" {o.name}" + (f" ({clear:.2f} mm)" if zoom and clear is not None else "")
+            ax.annotate(label, (x, y), fontsize=7, color="#c0392b", zorder=6)
+    g = scenario.target.position_mm
+    ax.plot(
+        g[0], g[1], "*", color="#27ae60", ms=12, zorder=6, label=f"target {scenario.target.name}"
+    )
+    s0 = scenario.entry.start_mm
+    ax.plot(s0[0], s0[1], "v", color="black", ms=7, zorder=6, label="entry")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y, insertion depth (mm)")
+    if zoom:
+        xs = np.concatenate([body.points_mm[:, 0], [g[0]]])
+        pad = max(2.5, d0 + 0.5)
+        ax.set_xlim(xs.min() - pad, xs.max() + pad)
+        ax.set_ylim(-3.0, g[1] + 8.0)
+        ax.set_title("around the path (x stretched)", fontsize=9)
+    else:
+        ax.set_xlim(-2, size[0] + 2)
+        ax.set_ylim(-4, size[1] + 2)
+        ax.set_aspect("equal")
+        ax.set_title(f"{scenario.name}: XOY plane", fontsize=9)
+
+
+def plan_figure(scenario: Scenario, result: PlanResult, path: Path) -> None:
+    """Draw the scenario, the candidate fan and the chosen path (paper Figures 9, 15) to PNG."""
+    fig = Figure(figsize=(10.0, 6.5), dpi=120)
+    FigureCanvasAgg(fig)
+    ax_full, ax_zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.3]})
+    _draw(ax_full, scenario, result, zoom=False)
+    _draw(ax_zoom, scenario, result, zoom=True)
+    ax_zoom.legend(loc="lower left", fontsize=7, framealpha=0.9)
+    bevel = ", ".join(f"{b:.2f}" for b in np.degrees(result.bevel_rad))
+    fig.suptitle(
+        f"{result.planner} plan: {result.status}; bevel [{bevel}] deg; "
+        f"target error {result.target_error_mm:.3f} mm; "
+        f"min clearance {result.min_clearance_mm:.2f} mm",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path)

@@ -1,0 +1,140 @@
+"""Executing a plan in time: the 12 Hz timeline of tip, target, obstacles and insertion error.
+
+The insertion follows the paper's protocol: before each segment the base turns by phi_k
+and the needle rests for ``pause_after_rotation_s`` (10 s in the paper), then the base
+advances the segment's length at ``speed_mm_s``. Motion is sampled at the camera rate
+(12 Hz: about 250 samples for the paper's 20 s of motion); each pause is kept in the time
+axis but sampled sparsely (every ``pause_sample_s``, both ends included). Marker positions
+come from a :class:`~needlesteer.planning.MarkerPredictor` (the identity for a static plan).
+
+The insertion error at a sample uses the needle inserted up to that sample's depth, with
+the body sampled on its exact arcs (every ``sample_spacing_mm`` and at every turning point),
+not just the timeline's tip positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from needlesteer.cost import CostParameters, epsilon, prefix_clearance
+from needlesteer.kinematics import positions_at_depths
+from needlesteer.planning.predictor import MarkerPredictor
+from needlesteer.se3 import FloatArray
+
+__all__ = ["Timeline", "timeline", "timeline_samples"]
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Samples of an executed insertion.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (T,)
+        Time from the first rotation, s.
+    depth_mm : ndarray, shape (T,)
+        Insertion depth (arc length of the tip), mm.
+    moving : ndarray of bool, shape (T,)
+        True while the base advances, False during a pause.
+    tip_mm, target_mm : ndarray, shape (T, 3)
+    obstacles_mm : ndarray, shape (T, K, 3)
+    epsilon : ndarray, shape (T,)
+        General insertion error (eq. 13); inf at a collision.
+    """
+
+    t_s: FloatArray
+    depth_mm: FloatArray
+    moving: np.ndarray
+    tip_mm: FloatArray
+    target_mm: FloatArray
+    obstacles_mm: FloatArray
+    epsilon: FloatArray
+
+
+def timeline_samples(
+    lengths_mm: FloatArray,
+    speed_mm_s: float,
+    pause_s: float,
+    rate_hz: float = 12.0,
+    pause_sample_s: float = 2.0,
+) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan.
+
+    >>> t, d, moving = timeline_samples(np.array([1.0]), 1.0, 0.0, rate_hz=2.0)
+    >>> t.tolist(), d.tolist()
+    ([0.0, 0.5, 1.0], [0.0, 0.5, 1.0])
+    """
+    times: list[FloatArray] = []
+    depths: list[FloatArray] = []
+    flags: list[np.ndarray] = []
+    t0, d0 = 0.0, 0.0
+    for length in lengths_mm:
+        if pause_s > 0.0:
+            tp = np.append(np.arange(0.0, pause_s, pause_sample_s), pause_s)
+            times.append(t0 + tp)
+            depths.append(np.full(len(tp), d0))
+            flags.append(np.zeros(len(tp), dtype=bool))
+            t0 += pause_s
+        duration = float(length) / speed_mm_s
+        tm = np.arange(0.0, duration, 1.0 / rate_hz)
+        times.append(t0 + tm)
+        depths.append(d0 + speed_mm_s * tm)
+        flags.append(np.ones(len(tm), dtype=bool))
+        t0 += duration
+        d0 += float(length)
+    times.append(np.array([t0]))
+    depths.append(np.array([d0]))
+    flags.append(np.array([False]))
+    t, d, f = np.concatenate(times), np.concatenate(depths), np.concatenate(flags)
+    keep = np.ones(len(t), dtype=bool)
+    keep[1:] = np.diff(t) > 1e-9  # a pause's end and the motion's start are one sample
+    return t[keep], d[keep], f[keep]
+
+
+def timeline(
+    T_world_start: FloatArray,
+    rotations_rad: FloatArray,
+    lengths_mm: FloatArray,
+    kappa: float,
+    predictor: MarkerPredictor,
+    cost: CostParameters,
+    needle_radius_mm: float,
+    obstacle_radii_mm: FloatArray,
+    *,
+    speed_mm_s: float,
+    pause_s: float,
+    rate_hz: float = 12.0,
+    pause_sample_s: float = 2.0,
+) -> Timeline:
+    """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation."""
+    t, depth, moving = timeline_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
+    total = float(lengths_mm.sum())
+    dense = np.unique(
+        np.concatenate(
+            [
+                depth,
+                np.cumsum(lengths_mm),
+                np.arange(0.0, total, cost.sample_spacing_mm),
+                [total],
+            ]
+        )
+    )
+    points = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, dense)
+    track = predictor.predict(rotations_rad, lengths_mm, dense)
+    d_on = prefix_clearance(points, track.obstacles_mm)
+    eps = epsilon(points, track.target_mm, d_on, cost, needle_radius_mm, obstacle_radii_mm)
+    idx = np.searchsorted(dense, depth)
+    k = len(obstacle_radii_mm)
+    target = np.broadcast_to(track.target_mm, (len(dense), 3))
+    obstacles = np.broadcast_to(track.obstacles_mm, (len(dense), k, 3))
+    return Timeline(
+        t_s=t,
+        depth_mm=depth,
+        moving=moving,
+        tip_mm=points[idx],
+        target_mm=np.array(target[idx]),
+        obstacles_mm=np.array(obstacles[idx]),
+        epsilon=eps[idx],
+    )
