@@ -35,7 +35,7 @@ class _InputError(Exception):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
-        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        self.exit(EXIT_INPUT, f"needlesteer: error: {message} (see '{self.prog} --help')\n")
 
 
 def _int_in(lo: int, hi: int, what: str) -> Any:

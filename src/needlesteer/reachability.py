@@ -58,6 +58,10 @@ class Reachability:
         The best inverse-kinematics solution tried.
     axial_mm, radial_mm : float
         The point's depth along, and distance from, the start axis.
+    kind : str
+        ``reachable``; or why not: ``behind``, ``too_deep``, ``beyond_bend``,
+        ``straight_offset`` (no number of segments helps), ``dead_zone`` or ``no_solution``
+        (more segments may help).
     """
 
     reachable: bool
@@ -66,6 +70,12 @@ class Reachability:
     solution: IKSolution | None
     axial_mm: float
     radial_mm: float
+    kind: str = "reachable"
+
+    @property
+    def more_segments_may_help(self) -> bool:
+        """False when the point is out of reach whatever the number of segments."""
+        return self.kind in ("reachable", "dead_zone", "no_solution")
 
 
 def lengths_to_depth(lengths_mm: ArrayLike, depth_mm: float) -> FloatArray:
@@ -165,11 +175,14 @@ def reachability(
     axial, radial = float(q[2]), float(np.hypot(q[0], q[1]))
     lengths = np.asarray(lengths_mm, dtype=np.float64)
 
-    def fail(reason: str, residual: float, sol: IKSolution | None = None) -> Reachability:
-        return Reachability(False, residual, reason, sol, axial, radial)
+    def fail(
+        kind: str, reason: str, residual: float, sol: IKSolution | None = None
+    ) -> Reachability:
+        return Reachability(False, residual, reason, sol, axial, radial, kind)
 
     if axial <= 0.0:
         return fail(
+            "behind",
             f"the point is {-axial:.3g} mm behind the start (it must lie ahead)",
             float(np.linalg.norm(q)),
         )
@@ -189,17 +202,20 @@ def reachability(
             )
             return Reachability(True, sol.residual_mm, "", sol, axial, radial)
         return fail(
+            "straight_offset",
             f"a straight needle passes {radial:.3g} mm from the point (tolerance {tol_mm:g} mm)",
             residual,
         )
     if axial > max_depth_mm:
         return fail(
+            "too_deep",
             f"the point is {axial:.4g} mm deep, beyond the {max_depth_mm:.4g} mm of needle left",
             axial - max_depth_mm,
         )
     r_out = outer_offset_mm(kappa, axial)
     if radial > r_out + tol_mm:
         return fail(
+            "beyond_bend",
             f"the point is {radial:.3g} mm off the axis at {axial:.4g} mm depth; a needle "
             f"of radius {1 / kappa:.4g} mm bends at most {r_out:.3g} mm there",
             radial - r_out,
@@ -227,7 +243,8 @@ def reachability(
             return Reachability(True, sol.residual_mm, "", sol, axial, radial)
     assert best is not None
     dz = dead_zone_offset_mm(kappa, lengths, axial)
-    if radial < dz:
+    kind = "dead_zone" if radial < dz else "no_solution"
+    if kind == "dead_zone":
         reason = (
             f"the point lies in the dead zone near the straight line: {radial:.3g} mm off "
             f"the axis, but {len(nominal)} segments of these lengths cannot end less than "
@@ -238,7 +255,7 @@ def reachability(
             f"no turn sequence of {len(nominal)} segments ends within {tol_mm:g} mm "
             f"(best {best.residual_mm:.3g} mm)"
         )
-    return fail(reason, best.residual_mm, best)
+    return fail(kind, reason, best.residual_mm, best)
 
 
 def insertion_pose(

@@ -189,6 +189,7 @@ class _Section:
         self.path = path
         self.problems = problems
         self.allowed = allowed
+        self.reported: set[str] = set()
         if not isinstance(data, dict):
             self.problem(path, data, "must be a table")
             data = {}
@@ -202,6 +203,15 @@ class _Section:
         self.problems.append(f"{name} = {shown} is not allowed: {allowed}")
 
     def missing(self, key: str, what: str) -> None:
+        # a misspelt key (a wrong unit, say) is one mistake: report it once, as the misspelling
+        unknown = [k for k in self.data if k not in self.allowed and k not in self.reported]
+        close = difflib.get_close_matches(key, unknown, n=1, cutoff=0.6)
+        if close:
+            self.reported.add(close[0])
+            self.problems.append(
+                f"{self.name(close[0])} is not a known key; did you mean '{key}' ({what})?"
+            )
+            return
         self.problems.append(f"{self.name(key)} is missing: give {what}")
 
     def number(
@@ -289,7 +299,7 @@ class _Section:
 
     def finish(self) -> None:
         for key in self.data:
-            if key not in self.allowed:
+            if key not in self.allowed and key not in self.reported:
                 hint = difflib.get_close_matches(key, self.allowed, n=1, cutoff=0.5)
                 tip = f"; did you mean '{hint[0]}'?" if hint else ""
                 self.problems.append(
@@ -403,12 +413,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
             sec.problem(f"entry.{key}", vec.tolist(), "must be a nonzero vector")
             vec[:] = np.nan
     if np.all(np.isfinite(direction)) and np.all(np.isfinite(bevel0)):
+        raw_direction, raw_bevel0 = direction.tolist(), bevel0.tolist()
         direction, bevel0 = _unit(direction), _unit(bevel0)
         if abs(float(direction @ bevel0)) > 1e-6:
             sec.problem(
                 "entry.bevel_zero_direction",
-                bevel0.tolist(),
-                f"must be perpendicular to entry.direction {direction.tolist()}",
+                raw_bevel0,
+                f"must be perpendicular to entry.direction {raw_direction}",
             )
     entry = Entry(_tuple3(start), _tuple3(direction), _tuple3(bevel0))
     sec.finish()

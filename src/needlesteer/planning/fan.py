@@ -41,7 +41,7 @@ from needlesteer.cost import CostParameters, epsilon, prefix_clearance
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics, positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.result import Candidate, PlanResult, Status
-from needlesteer.reachability import reachability
+from needlesteer.reachability import Reachability, reachability
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray, inv
 
@@ -266,6 +266,16 @@ def plan_fan(
     if n_segments is not None:
         base = np.full(n_segments, base.sum() / n_segments)
     counts = _segment_counts(len(base), problem.max_segments)
+    reach = reachability(
+        problem.T_world_start,
+        problem.target_mm,
+        problem.kappa,
+        base,
+        problem.needle_length_mm,
+        problem.tolerance_mm,
+    )
+    if not reach.more_segments_may_help:
+        counts = counts[:1]  # out of reach whatever the count: plan once for the closest path
     tried: list[int] = []
     best: _Attempt | None = None
     rank = {"reached": 0, "collision": 1, "infeasible": 2}
@@ -280,7 +290,7 @@ def plan_fan(
         if attempt.status == "reached":
             break
     assert best is not None
-    reason = _reason(problem, best, tried, base)
+    reason = _reason(problem, best, tried, reach)
     ev = best.evaluation
     return PlanResult(
         planner=planner,
@@ -300,7 +310,7 @@ def plan_fan(
     )
 
 
-def _reason(problem: PlanningProblem, best: _Attempt, tried: list[int], base: FloatArray) -> str:
+def _reason(problem: PlanningProblem, best: _Attempt, tried: list[int], reach: Reachability) -> str:
     counts = ", ".join(str(n) for n in tried)
     if best.status == "reached":
         if len(tried) == 1:
@@ -315,19 +325,13 @@ def _reason(problem: PlanningProblem, best: _Attempt, tried: list[int], base: Fl
             f"every candidate that reaches the target hits an obstacle (closest plan passes "
             f"{worst[0]:.3g} mm from {worst[1]!r}; tried {counts} segments)"
         )
-    reach = reachability(
-        problem.T_world_start,
-        problem.target_mm,
-        problem.kappa,
-        base,
-        problem.needle_length_mm,
-        problem.tolerance_mm,
-    )
     why = (
         reach.reason
         if not reach.reachable
         else (f"no candidate ended within {problem.tolerance_mm:g} mm of the target")
     )
+    if not reach.more_segments_may_help:
+        why += "; more segments cannot help"
     return f"{why} (tried {counts} segments; best plan ends {best.best.residual_mm:.3g} mm away)"
 
 

@@ -1,0 +1,307 @@
+"""Bad input through the CLI: exit code 2, one 'needlesteer: error:' line per problem.
+
+Every case is a user's mistake: a scenario file edited from the built-in ``paper-phantom.toml``
+(one problem each), a name or path that does not exist, or a bad command-line flag. The CLI
+must answer with exit code 2, only lines starting ``needlesteer: error:`` on stderr, no
+traceback, and for a single problem exactly one line that names the field and the bad value.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pytest
+import tomli_w
+
+from needlesteer.cli import main
+
+PREFIX = "needlesteer: error:"
+BASE_TEXT = (
+    resources.files("needlesteer")
+    .joinpath("data", "scenarios", "paper-phantom.toml")
+    .read_text(encoding="utf-8")
+)
+
+TextEdit = Callable[[str], str]
+Argv = Callable[[Path], list[str]]
+
+
+def _replace(old: str, new: str) -> TextEdit:
+    """A text edit that replaces ``old`` (which must occur exactly once) by ``new``."""
+
+    def edit(text: str) -> str:
+        assert text.count(old) == 1, f"{old!r} must occur once in paper-phantom.toml"
+        return text.replace(old, new)
+
+    return edit
+
+
+def _table(change: Callable[[dict[str, Any]], None]) -> TextEdit:
+    """A text edit made on the parsed TOML table and written back with tomli_w."""
+
+    def edit(text: str) -> str:
+        data = tomllib.loads(text)
+        change(data)
+        return tomli_w.dumps(data)
+
+    return edit
+
+
+def _set(section: str, key: str, value: Any) -> TextEdit:
+    def change(data: dict[str, Any]) -> None:
+        assert key in data[section]
+        data[section][key] = value
+
+    return _table(change)
+
+
+def _delete(section: str, key: str) -> TextEdit:
+    def change(data: dict[str, Any]) -> None:
+        del data[section][key]
+
+    return _table(change)
+
+
+def _set_obstacle(index: int, key: str, value: Any) -> TextEdit:
+    def change(data: dict[str, Any]) -> None:
+        data["obstacles"][index][key] = value
+
+    return _table(change)
+
+
+def _straight_needle_off_line_target(data: dict[str, Any]) -> None:
+    """Curvature 0 and the target moved to x = 45 mm, 8 mm off the straight insertion line."""
+    data["needle"]["curvature_per_mm"] = 0.0
+    data["target"]["position_mm"] = [45.0, 97.64, 5.08]
+
+
+def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _plan_argv(tmp_path: Path, scenario: str) -> list[str]:
+    return ["plan", scenario, "--out", str(tmp_path / "out"), "--no-figure"]
+
+
+def _error_lines(rc: int, out: str, err: str) -> list[str]:
+    """Check what every bad input must give and return the stderr lines."""
+    shown = f"rc={rc}\n--- stdout\n{out}\n--- stderr\n{err}"
+    assert rc == 2, shown
+    assert "Traceback" not in out and "Traceback" not in err, shown
+    lines = err.splitlines()
+    assert lines, shown
+    for line in lines:
+        assert line.startswith(PREFIX), f"line does not start with {PREFIX!r}: {line!r}\n{shown}"
+    return lines
+
+
+def _assert_single(lines: list[str], expected: tuple[str, ...]) -> None:
+    assert len(lines) == 1, "expected exactly one error line, got:\n" + "\n".join(lines)
+    for text in expected:
+        assert text in lines[0], f"{text!r} not in {lines[0]!r}"
+
+
+# (edit of paper-phantom.toml, substrings the single error line must hold: field and value)
+FILE_CASES = [
+    pytest.param(
+        _delete("needle", "curvature_per_mm"),
+        ("needle.curvature_per_mm", "missing"),
+        id="missing-curvature",
+    ),
+    pytest.param(
+        _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_pa = 30.0"),
+        ("tissue.youngs_modulus_pa", "youngs_modulus_kpa"),
+        id="wrong-unit-key",
+    ),
+    pytest.param(
+        _set("insertion", "segment_lengths_mm", [33.33, 33.33, -10.0]),
+        ("insertion.segment_lengths_mm", "-10.0", "> 0"),
+        id="negative-segment-length",
+    ),
+    pytest.param(
+        _set("insertion", "segment_lengths_mm", [20.0, 30.0, 40.0]),
+        ("insertion.segment_lengths_mm", "[20.0, 30.0, 40.0]", "grow"),
+        id="growing-segment-lengths",
+    ),
+    pytest.param(
+        _set("insertion", "segment_lengths_mm", [60.0, 50.0, 50.0]),
+        ("insertion.segment_lengths_mm", "160", "needle.length_mm"),
+        id="segments-longer-than-needle",
+    ),
+    pytest.param(
+        _set("target", "position_mm", [52.66, 170.0, 5.08]),
+        ("target", "position_mm", "170", "outside the tissue"),
+        id="target-outside-tissue",
+    ),
+    pytest.param(
+        _set_obstacle(0, "position_mm", [-5.0, 38.18, 4.98]),
+        ("O1", "position_mm", "-5", "outside the tissue"),
+        id="obstacle-outside-tissue",
+    ),
+    pytest.param(
+        _set_obstacle(0, "position_mm", [53.0, 0.0, 5.0]),
+        ("O1", "[53.0, 0.0, 5.0]", "entry point"),
+        id="obstacle-on-entry-point",
+    ),
+    pytest.param(
+        _set("needle", "curvature_per_mm", -4.1e-4),
+        ("needle.curvature_per_mm", "-0.00041", ">= 0"),
+        id="negative-curvature",
+    ),
+    pytest.param(
+        _table(_straight_needle_off_line_target),
+        ("needle.curvature_per_mm", "= 0", "curved needle"),
+        id="straight-needle-off-line-target",
+    ),
+    pytest.param(
+        _set("planner", "candidates", 1),
+        ("planner.candidates", "= 1", ">= 2"),
+        id="one-candidate",
+    ),
+    pytest.param(
+        _set("tissue", "poisson_ratio", 0.5),
+        ("tissue.poisson_ratio", "0.5", "< 0.5"),
+        id="poisson-ratio-0.5",
+    ),
+    pytest.param(
+        _set("tissue", "youngs_modulus_kpa", "thirty"),
+        ("tissue.youngs_modulus_kpa", "'thirty'", "number"),
+        id="string-for-number",
+    ),
+    pytest.param(
+        _set("target", "position_mm", [52.66, 97.64]),
+        ("target.position_mm", "[52.66, 97.64]", "3 numbers"),
+        id="two-numbers-for-3-vector",
+    ),
+    pytest.param(
+        _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_kpa = nan"),
+        ("tissue.youngs_modulus_kpa", "nan", "finite"),
+        id="nan-value",
+    ),
+    pytest.param(
+        _replace("[needle]", "[needle"),
+        ("bad.toml", "malformed TOML"),
+        id="malformed-toml",
+    ),
+    pytest.param(
+        _set("entry", "bevel_zero_direction", [0.0, 1.0, 0.0]),
+        ("entry.bevel_zero_direction", "[0.0, 1.0, 0.0]", "perpendicular"),
+        id="bevel-zero-not-perpendicular",
+    ),
+    pytest.param(
+        _set("entry", "start_mm", [53.0, 10.0, 5.0]),
+        ("entry.start_mm", "[53.0, 10.0, 5.0]", "surface"),
+        id="entry-not-on-surface",
+    ),
+    pytest.param(
+        _set_obstacle(1, "name", "O1"),
+        ("'O1'", "more than once"),
+        id="duplicate-marker-names",
+    ),
+    pytest.param(
+        _replace("[planner]", "[solver]\nsteps = 3\n\n[planner]"),
+        ("solver", "not a known key"),
+        id="unknown-top-level-section",
+    ),
+]
+
+
+@pytest.mark.parametrize(("edit", "expected"), FILE_CASES)
+def test_bad_scenario_file_gives_one_clear_line(
+    edit: TextEdit, expected: tuple[str, ...], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _write(tmp_path, edit(BASE_TEXT))
+    rc = main(_plan_argv(tmp_path, str(path)))
+    captured = capsys.readouterr()
+    lines = _error_lines(rc, captured.out, captured.err)
+    _assert_single(lines, expected)
+    assert not (tmp_path / "out" / "plan.json").exists()
+
+
+# (argv built from tmp_path, substrings the single error line must hold)
+ARGV_CASES = [
+    pytest.param(
+        lambda tmp: _plan_argv(tmp, "no-such-scenario"),
+        ("'no-such-scenario'", "paper-phantom"),
+        id="unknown-scenario-name",
+    ),
+    pytest.param(
+        lambda tmp: _plan_argv(tmp, str(tmp / "absent.toml")),
+        ("absent.toml", "existing file"),
+        id="missing-file",
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--foo", "--out", str(tmp / "out"), "--no-figure"],
+        ("--foo",),
+        id="unknown-flag",
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--candidates", "1", "--out", str(tmp / "out"), "--no-figure"],
+        ("--candidates", "1"),
+        id="candidates-1",
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--segments", "0", "--out", str(tmp / "out"), "--no-figure"],
+        ("--segments", "0"),
+        id="segments-0",
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--segments", "51", "--out", str(tmp / "out"), "--no-figure"],
+        ("--segments", "51"),
+        id="segments-51",
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--format", "xml", "--out", str(tmp / "out"), "--no-figure"],
+        ("--format", "xml"),
+        id="format-xml",
+    ),
+    pytest.param(
+        lambda tmp: ["evaluate", "--bevel-deg", "0,180", "--lengths-mm", "34,33,33"],
+        ("--bevel-deg", "2", "--lengths-mm", "3"),
+        id="evaluate-count-mismatch",
+    ),
+    pytest.param(
+        lambda tmp: ["evaluate", "--bevel-deg", "a,b", "--lengths-mm", "1,2"],
+        ("--bevel-deg", "'a,b'"),
+        id="evaluate-non-numeric-angles",
+    ),
+    pytest.param(
+        lambda tmp: [
+            "plan",
+            "--out",
+            str(_write(tmp, "not a folder\n", "a-file")),
+            "--no-figure",
+        ],
+        ("--out", "a-file"),
+        id="out-is-a-file",
+    ),
+]
+
+
+@pytest.mark.parametrize(("argv", "expected"), ARGV_CASES)
+def test_bad_command_line_gives_one_clear_line(
+    argv: Argv, expected: tuple[str, ...], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(argv(tmp_path))
+    captured = capsys.readouterr()
+    lines = _error_lines(rc, captured.out, captured.err)
+    _assert_single(lines, expected)
+
+
+def test_two_problems_are_reported_together(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = _replace("poisson_ratio = 0.45", "poisson_ratio = 0.5")(BASE_TEXT)
+    text = _replace("curvature_per_mm = 4.1e-4", "curvature_per_mm = -4.1e-4")(text)
+    rc = main(_plan_argv(tmp_path, str(_write(tmp_path, text))))
+    captured = capsys.readouterr()
+    lines = _error_lines(rc, captured.out, captured.err)
+    assert len(lines) == 2, lines
+    assert any("tissue.poisson_ratio" in line and "0.5" in line for line in lines), lines
+    assert any("needle.curvature_per_mm" in line and "-0.00041" in line for line in lines), lines

@@ -1,0 +1,91 @@
+"""The general insertion error (eqs. 9-13) against hand-computed values and a direct reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from needlesteer.cost import (
+    CostParameters,
+    epsilon,
+    epsilon_gt,
+    epsilon_on,
+    point_polyline_distance,
+    prefix_clearance,
+    rho,
+)
+
+STRAIGHT = np.array([[0.0, 0.0, z] for z in np.arange(0.0, 10.5, 0.5)])
+
+
+def test_hand_computed_case() -> None:
+    # needle along z to depth 10, obstacle 1 mm off the axis at z = 5, target at z = 12
+    d_on = prefix_clearance(STRAIGHT, [[1.0, 0.0, 5.0]])
+    assert d_on[-1, 0] == pytest.approx(1.0)
+    assert d_on[0, 0] == pytest.approx(np.hypot(1.0, 5.0))
+    assert d_on[4, 0] == pytest.approx(np.hypot(1.0, 3.0))  # tip at z = 2
+    # rho = 1/1 - 1/2 = 0.5; eps_on = 10/2 * 0.25 = 1.25; eps_gt = 1/2 * 2^2 = 2
+    eps = epsilon(STRAIGHT[-1:], [[0.0, 0.0, 12.0]], d_on[-1:], CostParameters(), 0.29)
+    assert eps[0] == pytest.approx(3.25)
+
+
+def test_rho_and_terms() -> None:
+    np.testing.assert_allclose(rho([0.5, 1.0, 2.0, 2.5], 2.0), [1.5, 0.5, 0.0, 0.0])
+    np.testing.assert_allclose(epsilon_gt([0.0, 3.0], 2.0), [0.0, 9.0])
+    # two obstacles: rho = 1/0.5 - 1/2 = 1.5 and 0; kappa_o = 10 -> 5 * 2.25
+    assert epsilon_on([[0.5, 4.0]], 10.0, 2.0)[0] == pytest.approx(11.25)
+    # a sphere of radius 0.5 at 1.0 mm from the axis repels like a point at 0.5 mm
+    assert epsilon_on([[1.0]], 10.0, 2.0, [0.5])[0] == pytest.approx(
+        epsilon_on([[0.5]], 10.0, 2.0)[0]
+    )
+
+
+def test_collision_is_infinite_never_a_division_by_zero() -> None:
+    params = CostParameters()
+    with np.errstate(all="raise"):
+        eps = epsilon(np.zeros((3, 3)), np.ones((3, 3)), [[0.0], [0.29], [0.2900001]], params, 0.29)
+    assert np.isinf(eps[0]) and np.isinf(eps[1]) and np.isfinite(eps[2])
+    # a sphere obstacle: collision when the axis is within needle + obstacle radius
+    eps = epsilon(np.zeros((1, 3)), np.ones((1, 3)), [[1.0]], params, 0.29, [0.8])
+    assert np.isinf(eps[0])
+
+
+def test_point_polyline_distance_is_exact() -> None:
+    line = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]]
+    pts = [[5.0, 3.0, 0.0], [12.0, 5.0, 0.0], [-3.0, -4.0, 0.0], [5.0, 5.0, 4.0]]
+    np.testing.assert_allclose(
+        point_polyline_distance(pts, line), [3.0, 2.0, 5.0, np.hypot(5.0, 4.0)]
+    )
+    assert point_polyline_distance([[1.0, 1.0, 1.0]], [[0.0, 0.0, 0.0]])[0] == pytest.approx(
+        np.sqrt(3.0)
+    )
+
+
+def _direct_prefix_clearance(line: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """Reference: for every sample, the distance to the polyline inserted so far."""
+    out = np.empty(obs.shape[:2])
+    for j in range(len(line)):
+        out[j] = point_polyline_distance(obs[j], line[: j + 1])
+    return out
+
+
+def test_moving_and_fixed_obstacles_agree_with_direct_reference() -> None:
+    rng = np.random.default_rng(3)
+    line = np.cumsum(rng.normal(size=(300, 3)), axis=0)
+    fixed = rng.normal(scale=5.0, size=(4, 3))
+    moving = fixed + rng.normal(scale=0.5, size=(300, 4, 3))
+    np.testing.assert_allclose(
+        prefix_clearance(line, moving, block=64), _direct_prefix_clearance(line, moving), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        prefix_clearance(line, fixed),
+        _direct_prefix_clearance(line, np.broadcast_to(fixed, (300, 4, 3))),
+        atol=1e-12,
+    )
+    # the fixed fast path equals the moving path with a constant track
+    np.testing.assert_allclose(
+        prefix_clearance(line, fixed),
+        prefix_clearance(line, np.broadcast_to(fixed, (300, 4, 3))),
+        atol=1e-12,
+    )
+    assert prefix_clearance(line, np.zeros((0, 3))).shape == (300, 0)

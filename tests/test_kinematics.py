@@ -1,0 +1,197 @@
+"""Needle kinematics against independent references (SPEC.md "Kinematics")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+
+from needlesteer.kinematics import (
+    arc_transform,
+    body_curve,
+    forward_kinematics,
+    inverse_kinematics,
+    pose_at_depth,
+    positions_at_depths,
+    sample_depths,
+    segment_transform,
+)
+from needlesteer.se3 import hat6, is_se3
+
+ZHAT = hat6([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def twist_hat(kappa: float) -> np.ndarray:
+    """The needle's body twist per unit length, (omega, v) = (-kappa, 0, 0, 0, 0, 1)."""
+    return hat6([-kappa, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+def product_of_exponentials(phi: float, length: float, kappa: float) -> np.ndarray:
+    return expm(phi * ZHAT) @ expm(length * twist_hat(kappa))
+
+
+# curvatures from 1e-10 /mm (straight for all purposes) up to a 20 mm radius
+curvatures = st.one_of(
+    st.just(0.0),
+    st.floats(1e-10, 0.05).map(float),
+    st.floats(-10.0, -1.3).map(lambda e: 10.0**e),
+)
+lengths = st.floats(0.0, 150.0, allow_nan=False)
+angles = st.floats(-2 * np.pi, 2 * np.pi, allow_nan=False)
+
+
+@given(angles, lengths, curvatures)
+def test_segment_equals_product_of_exponentials(phi: float, length: float, kappa: float) -> None:
+    np.testing.assert_allclose(
+        segment_transform(phi, length, kappa),
+        product_of_exponentials(phi, length, kappa),
+        atol=1e-9,
+    )
+
+
+@settings(max_examples=50)
+@given(st.lists(st.tuples(angles, st.floats(0.0, 40.0)), min_size=1, max_size=6), curvatures)
+def test_plan_equals_product_of_exponentials(
+    segments: list[tuple[float, float]], kappa: float
+) -> None:
+    T0 = segment_transform(0.3, 5.0, 0.01)  # any start pose
+    expected = T0.copy()
+    for phi, length in segments:
+        expected = expected @ product_of_exponentials(phi, length, kappa)
+    rot, lens = zip(*segments, strict=True)
+    frames = forward_kinematics(T0, rot, lens, kappa)
+    np.testing.assert_allclose(frames[-1], expected, atol=1e-9)
+    assert all(is_se3(F) for F in frames)
+
+
+@given(st.floats(1e-10, 1e-4), st.floats(1.0, 150.0))
+def test_small_curvature_loses_no_digits(kappa: float, length: float) -> None:
+    # offset = (1 - cos(kl)) / k, computed here in a form without cancellation
+    T = arc_transform(kappa, length)
+    expected = 2.0 * np.sin(kappa * length / 2) ** 2 / kappa
+    assert T[1, 3] == pytest.approx(expected, rel=1e-12)
+    kl = kappa * length
+    assert T[1, 3] == pytest.approx(kappa * length**2 / 2 * (1 - kl * kl / 12), rel=1e-9)
+
+
+@given(st.floats(1e-3, 0.05), st.floats(0.1, 100.0))
+def test_arc_lies_on_its_circle(kappa: float, length: float) -> None:
+    # the circle of radius 1/kappa centred at body y = 1/kappa, in the body y-z plane
+    s = np.linspace(0.0, length, 25)
+    pts = positions_at_depths(np.eye(4), [0.0], [length], kappa, s)
+    radius = np.hypot(pts[:, 1] - 1.0 / kappa, pts[:, 2])
+    np.testing.assert_allclose(radius, 1.0 / kappa, rtol=1e-10)
+    np.testing.assert_allclose(pts[:, 0], 0.0, atol=1e-12)
+    # and the arc length between dense samples adds up to the depth
+    dense = positions_at_depths(np.eye(4), [0.0], [length], kappa, np.linspace(0, length, 2001))
+    chord_sum = np.linalg.norm(np.diff(dense, axis=0), axis=1).sum()
+    assert chord_sum == pytest.approx(length, rel=1e-6)
+
+
+def test_bevel_zero_bends_toward_body_y_and_pi_toward_minus_y() -> None:
+    assert arc_transform(0.01, 10.0)[1, 3] > 0
+    assert segment_transform(np.pi, 10.0, 0.01)[1, 3] < 0
+
+
+@settings(max_examples=50)
+@given(
+    st.lists(st.tuples(angles, st.floats(1.0, 40.0)), min_size=1, max_size=5),
+    st.floats(0.0, 0.02),
+    st.floats(0.0, 1.0),
+)
+def test_pose_and_positions_part_way(
+    segments: list[tuple[float, float]], kappa: float, frac: float
+) -> None:
+    rot, lens = (np.array(v) for v in zip(*segments, strict=True))
+    depth = frac * lens.sum()
+    T = pose_at_depth(np.eye(4), rot, lens, kappa, depth)
+    # reference: cut the plan at the depth and run full forward kinematics
+    ends = np.cumsum(lens)
+    k = int(np.searchsorted(ends, depth, side="left"))
+    k = min(k, len(lens) - 1)
+    cut = lens[: k + 1].copy()
+    cut[-1] = depth - (ends[k - 1] if k else 0.0)
+    expected = forward_kinematics(np.eye(4), rot[: k + 1], cut, kappa)[-1]
+    np.testing.assert_allclose(T, expected, atol=1e-9)
+    pos = positions_at_depths(np.eye(4), rot, lens, kappa, [depth])[0]
+    np.testing.assert_allclose(pos, T[:3, 3], atol=1e-9)
+
+
+def test_pose_at_depth_rejects_depth_past_the_plan() -> None:
+    with pytest.raises(ValueError, match="outside the plan"):
+        pose_at_depth(np.eye(4), [0.0], [10.0], 0.0, 10.5)
+
+
+def test_body_curve_spacing_and_turning_points() -> None:
+    lens = [10.3, 7.1, 5.0]
+    curve = body_curve(np.eye(4), [0.0, 2.0, -1.0], lens, 0.02, depth_mm=20.0, spacing_mm=0.5)
+    d = curve.depths_mm
+    assert d[0] == 0.0 and d[-1] == 20.0
+    assert np.all(np.diff(d) > 0) and np.all(np.diff(d) <= 0.5 + 1e-12)
+    assert np.any(np.isclose(d, 10.3)) and np.any(np.isclose(d, 17.4))
+    assert np.all(np.diff(sample_depths(lens, 22.4, 0.1)) <= 0.1 + 1e-12)
+    frames = forward_kinematics(np.eye(4), [0.0, 2.0, -1.0], lens, 0.02)
+    i = int(np.argmin(np.abs(d - 10.3)))
+    np.testing.assert_allclose(curve.points_mm[i], frames[1][:3, 3], atol=1e-12)
+
+
+def _random_plan(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    return rng.uniform(-np.pi, np.pi, n), np.full(n, 100.0 / n)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6])
+def test_fk_of_ik_is_the_target(n: int) -> None:
+    """Random reachable targets: the ends of random plans; IK from a fresh guess finds them."""
+    rng = np.random.default_rng(n)
+    kappa = 1 / 400
+    T0 = segment_transform(0.0, 0.0, 0.0)
+    for _ in range(10):
+        rot, lens = _random_plan(rng, n)
+        lens[-1] *= rng.uniform(0.5, 1.0)
+        target = forward_kinematics(T0, rot, lens, kappa)[-1][:3, 3]
+        guesses = [np.r_[phi, np.zeros(n - 1)] for phi in np.linspace(-np.pi, np.pi, 9)]
+        sols = [
+            inverse_kinematics(
+                T0, target, np.full(n, 100.0 / n), kappa, g, last_length_bounds_mm=(1e-3, 100.0 / n)
+            )
+            for g in guesses
+        ]
+        best = min(sols, key=lambda s: s.residual_mm)
+        assert best.reachable and best.residual_mm < 1e-6
+        tip = forward_kinematics(T0, best.rotations_rad, best.lengths_mm, kappa)[-1][:3, 3]
+        np.testing.assert_allclose(tip, target, atol=1e-6)
+        np.testing.assert_allclose(best.lengths_mm[:-1], 100.0 / n)  # only the last one moves
+        assert 1e-3 <= best.lengths_mm[-1] <= 100.0 / n
+        assert np.all(np.abs(best.rotations_rad) <= np.pi)
+
+
+def test_ik_stops_at_the_target_and_respects_bounds() -> None:
+    sol = inverse_kinematics(
+        np.eye(4),
+        [0.0, 2.5, 60.0],
+        [33.0, 33.0],
+        1 / 664,
+        [0.0, 0.0],
+        last_length_bounds_mm=(1e-3, 33.0),
+    )
+    assert sol.reachable
+    assert sol.depth_mm == pytest.approx(60.0, abs=0.1)  # not run past the target
+    far = inverse_kinematics(
+        np.eye(4),
+        [0.0, 0.0, 200.0],
+        [33.0, 33.0],
+        1 / 664,
+        [0.0, 0.0],
+        last_length_bounds_mm=(1e-3, 50.0),
+    )
+    assert not far.reachable
+    assert far.lengths_mm[-1] == pytest.approx(50.0)
+
+
+def test_straight_needle_ik() -> None:
+    sol = inverse_kinematics(np.eye(4), [0.0, 0.0, 42.0], [50.0], 0.0, [0.0])
+    assert sol.reachable and sol.depth_mm == pytest.approx(42.0)
+    off = inverse_kinematics(np.eye(4), [3.0, 0.0, 42.0], [50.0], 0.0, [0.0])
+    assert not off.reachable and off.residual_mm == pytest.approx(3.0)

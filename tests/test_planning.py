@@ -1,0 +1,163 @@
+"""The static candidate-fan planner on the paper's phantom and on cases built to fail."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from needlesteer.kinematics import forward_kinematics
+from needlesteer.planning import (
+    MarkerTrack,
+    PlanningProblem,
+    StaticPredictor,
+    evaluate_plan,
+    plan_fan,
+    plan_static,
+)
+from needlesteer.planning.fan import _fan_angles, _segment_counts
+from needlesteer.scenario import Marker, Scenario, load_scenario
+
+
+def _check_plan(s: Scenario, result_status: str = "reached") -> None:
+    r = plan_static(s)
+    assert r.status == result_status, r.reason
+    assert r.target_error_mm <= s.tolerance_mm
+    # recompute the tip from the plan itself
+    tip = forward_kinematics(
+        s.entry.pose(), r.rotations_rad, r.lengths_mm, s.needle.curvature_per_mm
+    )[-1][:3, 3]
+    np.testing.assert_allclose(tip, r.tip_final_mm, atol=1e-9)
+    assert np.linalg.norm(tip - np.asarray(s.target.position_mm)) <= s.tolerance_mm
+    # clears every obstacle (needle radius + marker radius) and lengths never grow
+    for o in s.obstacles:
+        assert r.clearance_mm[o.name] > s.needle.radius_mm + o.radius_mm
+    assert np.all(np.diff(r.lengths_mm) <= 1e-9)
+    assert r.insertion_depths_mm[-1] <= s.needle.length_mm
+    assert np.isfinite(r.cost)
+    np.testing.assert_allclose(r.bevel_rad, np.angle(np.exp(1j * np.cumsum(r.rotations_rad))))
+
+
+@pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
+def test_paper_static_plans_reach_and_clear(name: str) -> None:
+    s = load_scenario(name)
+    _check_plan(s)
+    r = plan_static(s)
+    assert r.n_segments == len(s.insertion.segment_lengths_mm)
+    assert len(r.fan) == 21
+    # O5 lies 0.6 mm off the straight line: the plan must bend away from it
+    assert r.clearance_mm["O5"] > 0.9
+
+
+def test_plan_is_deterministic() -> None:
+    s = load_scenario("paper-phantom")
+    a, b = plan_static(s), plan_static(s)
+    np.testing.assert_array_equal(a.rotations_rad, b.rotations_rad)
+    np.testing.assert_array_equal(a.lengths_mm, b.lengths_mm)
+
+
+def test_fan_and_segment_counts_follow_the_paper() -> None:
+    np.testing.assert_allclose(np.degrees(np.diff(_fan_angles(21))), 18.0)
+    assert np.degrees(_fan_angles(21))[[0, -1]].tolist() == [-180.0, 180.0]
+    assert _segment_counts(3, 50) == [3, 6, 12, 18, 24, 30, 36, 42, 48]
+    assert _segment_counts(4, 50) == [4, 8, 16, 24, 32, 40, 48]
+
+
+def _dead_zone_scenario() -> Scenario:
+    """A stiff-tissue needle (radius 664 mm) aimed 0.3 mm off its straight line."""
+    s = load_scenario("paper-phantom")
+    return replace(
+        s,
+        needle=replace(s.needle, curvature_per_mm=1 / 664),
+        target=replace(s.target, position_mm=(52.7, 97.64, 5.0)),
+        obstacles=(),
+    )
+
+
+def test_dead_zone_raises_the_segment_count() -> None:
+    s = _dead_zone_scenario()
+    r = plan_static(s)
+    assert r.status == "reached"
+    assert r.segment_counts_tried[0] == 3 and r.n_segments >= 6
+    assert "raised" in r.reason
+    _check_plan(s)
+
+
+def test_unreachable_target_is_a_result_with_the_best_plan() -> None:
+    s = load_scenario("paper-phantom")
+    s = replace(s, target=replace(s.target, position_mm=(40.0, 97.64, 5.0)))
+    r = plan_static(s, candidates=5)
+    assert r.status == "infeasible"
+    assert "bends at most" in r.reason and "cannot help" in r.reason
+    assert r.segment_counts_tried == (3,)  # out of reach whatever the count: no escalation
+    assert r.target_error_mm > 5 and np.all(np.isfinite(r.rotations_rad))
+
+
+def test_dead_zone_with_one_segment_count_only_says_why() -> None:
+    s = _dead_zone_scenario()
+    s = replace(s, planner=replace(s.planner, max_segments=5))
+    r = plan_static(s)
+    assert r.status == "infeasible" and "dead zone" in r.reason
+
+
+def test_blocked_target_is_a_collision_result() -> None:
+    s = load_scenario("paper-phantom")
+    wall = Marker("wall", (52.7, 88.0, 5.05), radius_mm=3.0)
+    r = plan_static(replace(s, obstacles=(wall,)), candidates=7)
+    assert r.status == "collision"
+    assert "wall" in r.reason
+    assert r.cost == float("inf")
+
+
+class _ShiftedTarget:
+    """A predictor that says the target will have moved 1 mm deeper."""
+
+    def __init__(self, s: Scenario):
+        self.static = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
+
+    def predict(
+        self, rotations_rad: np.ndarray, lengths_mm: np.ndarray, depths_mm: np.ndarray
+    ) -> MarkerTrack:
+        track = self.static.predict(rotations_rad, lengths_mm, depths_mm)
+        return MarkerTrack(track.target_mm + np.array([0.0, 1.0, 0.0]), track.obstacles_mm)
+
+
+def test_planner_aims_where_the_predictor_says() -> None:
+    s = load_scenario("paper-phantom")
+    r = plan_fan(PlanningProblem.from_scenario(s), _ShiftedTarget(s), planner="shifted")
+    assert r.status == "reached"
+    np.testing.assert_allclose(r.target_final_mm, np.add(s.target.position_mm, [0, 1, 0]))
+    assert r.insertion_depths_mm[-1] > plan_static(s).insertion_depths_mm[-1] + 0.9
+
+
+def test_cost_sums_uniform_depth_samples() -> None:
+    """The plan's cost is independent of where the segment ends fall (uniform samples)."""
+    s = load_scenario("paper-phantom")
+    problem = replace(PlanningProblem.from_scenario(s), kappa=0.0)  # a straight needle
+    static = StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
+    one = evaluate_plan(problem, static, np.zeros(1), np.array([90.0]))
+    three = evaluate_plan(problem, static, np.zeros(3), np.array([33.3, 33.3, 23.4]))
+    assert one.cost == pytest.approx(three.cost, rel=1e-12)
+    # by hand for the straight needle: sum over depths 0, 0.5, ..., 90 of eps_gt + eps_on
+    depths = np.arange(0.0, 90.0 + 1e-9, 0.5)
+    tips = np.asarray(s.entry.start_mm) + depths[:, None] * [0.0, 1.0, 0.0]
+    gt = 0.5 * np.sum(np.linalg.norm(tips - problem.target_mm, axis=1) ** 2)
+    # O5 at 0.6 mm from the line; O2 at 2.38 (> d0): only O5 repels, once the tip passes it
+    o5 = np.asarray(s.obstacles[4].position_mm)
+    d5 = np.array(
+        [
+            np.linalg.norm(np.maximum(0.0, 0.0) + o5 - _closest(tips[: i + 1], o5))
+            for i in range(len(tips))
+        ]
+    )
+    rho = np.where(d5 <= 2.0, 1 / d5 - 0.5, 0.0)
+    assert one.cost == pytest.approx(gt + 5.0 * np.sum(rho**2), rel=1e-9)
+
+
+def _closest(line: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Closest point to p on a straight polyline (a segment here)."""
+    a, b = line[0], line[-1]
+    ab = b - a
+    t = 0.0 if not ab.any() else float(np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0))
+    return a + t * ab
