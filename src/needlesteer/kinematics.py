@@ -29,6 +29,7 @@ All lengths are in mm, curvature in 1/mm, angles in radians.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,16 +83,31 @@ def arc_transform(kappa: float, length_mm: float) -> FloatArray:
 def segment_transform(phi_rad: float, length_mm: float, kappa: float) -> FloatArray:
     """``g(phi, l) = Rz(phi) @ Arc(kappa, l)``: turn about body z, then insert along the arc.
 
-    >>> T = segment_transform(np.pi, 10.0, 0.0)
-    >>> np.round(T[:3, 3], 12)
-    array([ 0.,  0., 10.])
+    Written out in closed form (this is the inner loop of inverse kinematics); the tests
+    check it against the product of exponentials.
+
+    A half turn, then 10 mm of a 100 mm-radius arc: the tip bends toward body -y.
+
+    >>> T = segment_transform(np.pi, 10.0, 0.01)
+    >>> np.round(T[1:3, 3], 6)
+    array([-0.499583,  9.983342])
     """
-    T = arc_transform(kappa, length_mm)
-    R = rot_z(phi_rad)
-    out = np.eye(4)
-    out[:3, :3] = R @ T[:3, :3]
-    out[:3, 3] = R @ T[:3, 3]
-    return out
+    theta = kappa * length_mm
+    half = 0.5 * theta
+    c, s = math.cos(phi_rad), math.sin(phi_rad)
+    ct, st = math.cos(theta), math.sin(theta)
+    sinc_half = math.sin(half) / half if half != 0.0 else 1.0
+    sinc = st / theta if theta != 0.0 else 1.0
+    y = length_mm * math.sin(half) * sinc_half
+    z = length_mm * sinc
+    return np.array(
+        [
+            [c, -s * ct, -s * st, -s * y],
+            [s, c * ct, c * st, c * y],
+            [0.0, -st, ct, z],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
@@ -380,13 +396,21 @@ def inverse_kinematics(
         ls[-1] = x[-1]
         return x[:n], ls
 
+    cache: dict[bytes, tuple[FloatArray, FloatArray]] = {}
+
+    def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        key = x.tobytes()
+        if key not in cache:  # the solver asks for the residual and Jacobian at the same x
+            cache.clear()
+            rot, ls = unpack(x)
+            cache[key] = _tip_and_jacobian(T0, rot, ls, kappa)
+        return cache[key]
+
     def fun(x: FloatArray) -> FloatArray:
-        rot, ls = unpack(x)
-        return _tip_and_jacobian(T0, rot, ls, kappa)[0] - target
+        return tip_jac(x)[0] - target
 
     def jac(x: FloatArray) -> FloatArray:
-        rot, ls = unpack(x)
-        return _tip_and_jacobian(T0, rot, ls, kappa)[1]
+        return tip_jac(x)[1]
 
     lower = np.concatenate([np.full(n, -np.inf), [lo]])
     upper = np.concatenate([np.full(n, np.inf), [hi]])
@@ -396,9 +420,9 @@ def inverse_kinematics(
         jac=jac,
         bounds=(lower, upper),
         method="trf",
-        xtol=1e-12,
-        ftol=1e-12,
-        gtol=1e-12,
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
         max_nfev=200,
     )
     rot, ls = unpack(res.x)

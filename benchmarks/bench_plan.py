@@ -1,0 +1,95 @@
+"""Time the static planner, one inverse-kinematics solve and the whole CLI; write RESULTS.md.
+
+Run: ``python benchmarks/bench_plan.py [--repeats N]``. Medians of N runs (machines are shared
+and noisy: compare ratios measured in one run, not absolute numbers across runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import scipy
+
+from needlesteer import __version__
+from needlesteer.kinematics import inverse_kinematics
+from needlesteer.planning import plan_static
+from needlesteer.scenario import load_scenario
+
+HERE = Path(__file__).resolve().parent
+
+
+def median_s(fn: Callable[[], object], repeats: int) -> tuple[float, float, float]:
+    """Median, min and max wall time of ``fn`` over ``repeats`` runs, s."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), min(times), max(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args()
+    s3 = load_scenario("paper-phantom")
+    s4 = load_scenario("paper-phantom-4seg")
+    T0 = s3.entry.pose()
+    target = np.asarray(s3.target.position_mm)
+    kappa = s3.needle.curvature_per_mm
+
+    def one_ik() -> object:
+        return inverse_kinematics(
+            T0, target, [33.33] * 3, kappa, [0.3, 0.0, 0.0], last_length_bounds_mm=(1e-3, 33.33)
+        )
+
+    def cli() -> object:
+        with tempfile.TemporaryDirectory() as out:
+            return subprocess.run(
+                [sys.executable, "-m", "needlesteer.cli", "plan", "--out", out],
+                check=True,
+                capture_output=True,
+            )
+
+    rows = [
+        ("one IK solve (3 segments, paper target)", median_s(one_ik, 50 * args.repeats)),
+        ("plan_static(paper-phantom)", median_s(lambda: plan_static(s3), args.repeats)),
+        ("plan_static(paper-phantom-4seg)", median_s(lambda: plan_static(s4), args.repeats)),
+        (
+            "`needlesteer plan` (process: import, plan, plan.json, plan.png)",
+            median_s(cli, args.repeats),
+        ),
+    ]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Command: `python benchmarks/bench_plan.py --repeats {args.repeats}`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"scipy {scipy.__version__}; needlesteer {__version__}  ",
+        f"Date: {time.strftime('%Y-%m-%d')}",
+        "",
+        "Wall time, median of the runs (min to max in brackets); the IK row over 50x the runs.",
+        "",
+        "| what | median | range |",
+        "|---|---|---|",
+    ]
+    for name, (med, lo, hi) in rows:
+        lines.append(f"| {name} | {med * 1e3:.1f} ms | {lo * 1e3:.1f} to {hi * 1e3:.1f} ms |")
+    text = "\n".join(lines) + "\n"
+    (HERE / "RESULTS.md").write_text(text, encoding="utf-8")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
