@@ -195,3 +195,43 @@ def test_straight_needle_ik() -> None:
     assert sol.reachable and sol.depth_mm == pytest.approx(42.0)
     off = inverse_kinematics(np.eye(4), [3.0, 0.0, 42.0], [50.0], 0.0, [0.0])
     assert not off.reachable and off.residual_mm == pytest.approx(3.0)
+
+
+def _best(T0: np.ndarray, target: np.ndarray, lens: np.ndarray, kappa: float, solver: str) -> float:
+    sols = [
+        inverse_kinematics(
+            T0,
+            target,
+            lens,
+            kappa,
+            np.r_[phi, np.zeros(len(lens) - 1)],
+            last_length_bounds_mm=(1e-3, float(lens[-1])),
+            solver=solver,
+        )
+        for phi in np.linspace(-np.pi, np.pi, 9)
+    ]
+    return min(s.residual_mm for s in sols)
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_fast_solver_agrees_with_scipy(n: int) -> None:
+    """The damped least-squares iteration against scipy's trust-region solver."""
+    rng = np.random.default_rng(10 + n)
+    kappa = 1 / 300
+    T0 = np.eye(4)
+    lens = np.full(n, 90.0 / n)
+    for _ in range(6):
+        # a reachable target (the end of a random plan) and one on the axis (dead zone
+        # for few segments): the best residual over the same starts must agree
+        rot = rng.uniform(-np.pi, np.pi, n)
+        reach = forward_kinematics(T0, rot, lens, kappa)[-1][:3, 3]
+        on_axis = np.array([0.0, 0.0, rng.uniform(70.0, 89.0)])
+        for target in (reach, on_axis):
+            fast = _best(T0, target, lens, kappa, "dls")
+            ref = _best(T0, target, lens, kappa, "scipy")
+            assert fast == pytest.approx(ref, abs=1e-3), (target, fast, ref)
+
+
+def test_unknown_solver_is_refused() -> None:
+    with pytest.raises(ValueError, match="solver"):
+        inverse_kinematics(np.eye(4), [0, 0, 10], [10.0], 0.0, [0.0], solver="newton")

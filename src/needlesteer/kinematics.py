@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -313,6 +314,56 @@ class IKSolution:
 
 
 _PLANAR_NUDGE_RAD = 1e-3
+_DLS_MAX_ITER = 100
+
+
+def _damped_least_squares(
+    tip_jac: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
+    target: FloatArray,
+    x0: FloatArray,
+    lo: float,
+    hi: float,
+) -> tuple[FloatArray, int]:
+    """Levenberg-Marquardt with minimum-norm steps for 3 equations in n + 1 unknowns.
+
+    Step ``dx = -J^T (J J^T + lambda I)^-1 r`` (a 3 x 3 solve); the last unknown (the last
+    segment's length) is clipped to ``[lo, hi]`` and its column dropped while it sits on a
+    bound that the gradient pushes against. lambda shrinks after a step that lowers |r|
+    and grows after one that does not. Stops at |r| < 1e-10 mm, on a step under 1e-12, or
+    when lambda exceeds 1e8 (a local minimum: the target is not reachable from here).
+    """
+    x = x0.copy()
+    tip, J = tip_jac(x)
+    r = tip - target
+    f = float(r @ r)
+    lam = 1e-3
+    nfev = 1
+    eye = np.eye(3)
+    for _ in range(_DLS_MAX_ITER):
+        if f < 1e-20:
+            break
+        Jw = J.copy()
+        g_len = float(J[:, -1] @ r)
+        if (x[-1] <= lo and g_len > 0.0) or (x[-1] >= hi and g_len < 0.0):
+            Jw[:, -1] = 0.0
+        dx = -Jw.T @ np.linalg.solve(Jw @ Jw.T + lam * eye, r)
+        x_new = x + dx
+        x_new[-1] = min(max(x_new[-1], lo), hi)
+        tip_new, J_new = tip_jac(x_new)
+        nfev += 1
+        r_new = tip_new - target
+        f_new = float(r_new @ r_new)
+        if f_new < f:
+            step = float(np.abs(x_new - x).max())
+            x, J, r, f = x_new, J_new, r_new, f_new
+            lam = max(lam / 3.0, 1e-12)
+            if step < 1e-12:
+                break
+        else:
+            lam *= 4.0
+            if lam > 1e8:
+                break
+    return x, nfev
 
 
 def _tip_and_jacobian(
@@ -338,6 +389,7 @@ def inverse_kinematics(
     *,
     last_length_bounds_mm: tuple[float, float] | None = None,
     tol_mm: float = 0.5,
+    solver: str = "dls",
 ) -> IKSolution:
     """Relative turns and last-segment length that put the tip on ``target_mm``.
 
@@ -360,6 +412,10 @@ def inverse_kinematics(
         Allowed range of the last segment's length (default: 0 to 10 x its nominal).
     tol_mm : float
         Residual under which the target counts as reached.
+    solver : {"dls", "scipy"}
+        ``dls``: the damped least-squares iteration of :func:`_damped_least_squares` (fast,
+        the default); ``scipy``: ``scipy.optimize.least_squares`` (trust-region reflective),
+        the reference the tests compare it with.
 
     Returns
     -------
@@ -412,20 +468,26 @@ def inverse_kinematics(
     def jac(x: FloatArray) -> FloatArray:
         return tip_jac(x)[1]
 
-    lower = np.concatenate([np.full(n, -np.inf), [lo]])
-    upper = np.concatenate([np.full(n, np.inf), [hi]])
-    res = least_squares(
-        fun,
-        x0,
-        jac=jac,
-        bounds=(lower, upper),
-        method="trf",
-        xtol=1e-10,
-        ftol=1e-10,
-        gtol=1e-10,
-        max_nfev=200,
-    )
-    rot, ls = unpack(res.x)
+    if solver == "scipy":
+        lower = np.concatenate([np.full(n, -np.inf), [lo]])
+        upper = np.concatenate([np.full(n, np.inf), [hi]])
+        res = least_squares(
+            fun,
+            x0,
+            jac=jac,
+            bounds=(lower, upper),
+            method="trf",
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-10,
+            max_nfev=200,
+        )
+        x, nfev = res.x, int(res.nfev)
+    elif solver == "dls":
+        x, nfev = _damped_least_squares(tip_jac, target, x0, lo, hi)
+    else:
+        raise ValueError(f"solver {solver!r} is not one of 'dls', 'scipy'")
+    rot, ls = unpack(x)
     rot = wrap_angle(rot)
     tip = forward_kinematics(T0, rot, ls, kappa)[-1][:3, 3]
     residual = float(np.linalg.norm(tip - target))
@@ -435,5 +497,5 @@ def inverse_kinematics(
         residual_mm=residual,
         reachable=residual <= tol_mm,
         tip_mm=tip,
-        n_evaluations=int(res.nfev),
+        n_evaluations=nfev,
     )
