@@ -258,3 +258,16 @@ def test_unreachable_target_is_reported_as_infeasible(tmp_path: Path) -> None:
     assert plan["status"] == "infeasible"
     assert isinstance(plan["reason"], str) and plan["reason"].strip()
     assert plan["target_error_mm"] > 0.5
+
+
+def test_reach_reports_the_target_and_entry_points(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["reach", "--format", "json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["reachable"] is True and out["entry_axis"] == "x"
+    (lo, hi), *_ = out["reachable_entry_intervals_mm"]
+    assert lo < 52.66 < hi and hi - lo < 6.0  # a 2.4 m radius bends about 2 mm at 98 mm
+    assert main(["reach", "--point", "20,60,5"]) == 1
+    text = capsys.readouterr().out
+    assert "not reachable" in text and "19.00..21.00" in text
+    assert main(["reach", "--point", "1,2"]) == 2
+    assert "--point" in capsys.readouterr().err

@@ -19,6 +19,7 @@ import numpy as np
 from needlesteer import __version__
 from needlesteer.plan_file import plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
+from needlesteer.reachability import dead_zone_offset_mm, insertion_points, reachability
 from needlesteer.scenario import MAX_SEGMENTS, ScenarioError, builtin_scenarios, load_scenario
 from needlesteer.simulate import timeline
 
@@ -142,6 +143,28 @@ def _parser() -> argparse.ArgumentParser:
         help="segment lengths (arc length of the tip), e.g. 34,33,33",
     )
     ev.add_argument("--format", choices=["table", "json"], default="table")
+
+    reach = sub.add_parser(
+        "reach",
+        help="is the target reachable, and from which entry points (eq. 14)",
+        description="Reachability of the target (or --point) from the scenario's entry with its "
+        "nominal segments, and the entry points along the entry face, in the insertion plane, "
+        "from which it is reachable (the paper's eq. 14).",
+    )
+    reach.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
+    )
+    reach.add_argument("--point", type=_number_list, help="x,y,z in mm instead of the target")
+    reach.add_argument(
+        "--spacing-mm",
+        type=float,
+        default=0.5,
+        help="spacing of the entry points scanned (default 0.5 mm)",
+    )
+    reach.add_argument("--format", choices=["table", "json"], default="table")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
@@ -279,6 +302,90 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return EXIT_OK if reached else EXIT_RESULT
 
 
+def _intervals(values: np.ndarray, ok: np.ndarray) -> list[tuple[float, float]]:
+    """Runs of consecutive True in ``ok`` as (first, last) values."""
+    runs: list[tuple[float, float]] = []
+    start = None
+    for i, flag in enumerate(ok):
+        if flag and start is None:
+            start = i
+        if start is not None and (not flag or i == len(ok) - 1):
+            end = i if flag else i - 1
+            runs.append((float(values[start]), float(values[end])))
+            start = None
+    return runs
+
+
+def _cmd_reach(args: argparse.Namespace) -> int:
+    scenario = _load(args.scenario)
+    if args.point is not None and len(args.point) != 3:
+        raise _InputError(f"--point {args.point} is not allowed: give x,y,z in mm")
+    if not (math.isfinite(args.spacing_mm) and 0.01 <= args.spacing_mm <= 10.0):
+        raise _InputError(f"--spacing-mm {args.spacing_mm} is not allowed: must be 0.01..10 mm")
+    point = np.asarray(args.point if args.point is not None else scenario.target.position_mm)
+    if not scenario.tissue.contains(point):
+        raise _InputError(
+            f"--point {point.tolist()} is outside the tissue "
+            f"(0..{list(scenario.tissue.size_mm)} mm)"
+        )
+    kappa = scenario.needle.curvature_per_mm
+    lengths = scenario.insertion.segment_lengths_mm
+    r = reachability(
+        scenario.entry.pose(),
+        point,
+        kappa,
+        lengths,
+        scenario.needle.length_mm,
+        scenario.tolerance_mm,
+    )
+    # entry points along the face, in the insertion plane (direction, bevel-0 direction)
+    start = np.asarray(scenario.entry.start_mm)
+    across = np.asarray(scenario.entry.bevel_zero_direction)
+    size = np.asarray(scenario.tissue.size_mm)
+    axis = int(np.argmax(np.abs(across)))
+    coords = np.arange(0.0, size[axis] + 1e-9, args.spacing_mm)
+    candidates = np.repeat(start[None, :], len(coords), axis=0)
+    candidates[:, axis] = coords
+    ok, _ = insertion_points(
+        point,
+        candidates,
+        scenario.entry.direction,
+        across,
+        kappa,
+        lengths,
+        scenario.needle.length_mm,
+        scenario.tolerance_mm,
+    )
+    coord = candidates[:, axis]
+    runs = _intervals(coord, ok)
+    out = {
+        "scenario": scenario.name,
+        "point_mm": [round(float(v), 6) for v in point],
+        "reachable": r.reachable,
+        "residual_mm": round(r.residual_mm, 6),
+        "reason": r.reason,
+        "axial_mm": round(r.axial_mm, 6),
+        "radial_mm": round(r.radial_mm, 6),
+        "dead_zone_offset_mm": round(dead_zone_offset_mm(kappa, lengths, max(r.axial_mm, 0.0)), 6)
+        if kappa > 0 and r.axial_mm > 0
+        else 0.0,
+        "entry_axis": "xyz"[axis],
+        "reachable_entry_intervals_mm": [[round(a, 6), round(b, 6)] for a, b in runs],
+    }
+    if args.format == "json":
+        print(json.dumps(out, indent=1, allow_nan=False))
+    else:
+        verdict = "reachable" if r.reachable else f"not reachable: {r.reason}"
+        print(f"point         [{_fmt(point, 2)}] mm, {verdict}")
+        print(
+            f"from entry    {r.axial_mm:.2f} mm deep, {r.radial_mm:.3f} mm off the axis; "
+            f"dead zone below {out['dead_zone_offset_mm']:.3f} mm"
+        )
+        spans = ", ".join(f"{a:.2f}..{b:.2f}" for a, b in runs) or "none"
+        print(f"entry points  {out['entry_axis']} in {spans} mm (spacing {args.spacing_mm:g} mm)")
+    return EXIT_OK if r.reachable else EXIT_RESULT
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_scenarios():
         print(f"{name:22s} {load_scenario(name).description}")
@@ -292,7 +399,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a usage error already printed
         return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
-    commands = {"plan": _cmd_plan, "evaluate": _cmd_evaluate, "scenarios": _cmd_scenarios}
+    commands = {
+        "plan": _cmd_plan,
+        "evaluate": _cmd_evaluate,
+        "reach": _cmd_reach,
+        "scenarios": _cmd_scenarios,
+    }
     try:
         return commands[args.command](args)
     except _InputError as exc:
