@@ -1,0 +1,290 @@
+"""The finite element core: linear elasticity in 2D, factored once, and its condensation.
+
+Model (built once per scenario, after pinocchio's model/data split):
+
+1. Assemble the stiffness K of ``div sigma(u) + b = 0`` with scikit-fem, P2 triangles by
+   default (P1 locks as nu -> 0.5), plane strain or plane stress, an optional modulus factor
+   per element (inclusions, layers). Cost: O(N) for N dofs.
+2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky
+   (cholespy: K_ff is symmetric positive definite). Measured on a 17.7k-dof P2 mesh, its
+   batched column solves cost about 1.1 ms a column against 8 ms for scipy's SuperLU
+   (``splu``, ``MMD_AT_PLUS_A``), whose LU of this matrix fills to 2.5M entries.
+3. Compliance, lazily: the columns ``K^-1 e_j`` for the dofs j that constraints or forces
+   touch, each one sparse triangular solve pair, computed in batches and cached. Only the
+   rows at the dofs of interest are kept (the touched dofs and the markers' dofs), so memory
+   grows with the needle, not with the mesh. K^-1 is symmetric: a column computed for a new
+   dof also gives its row against every cached column.
+
+Step (the real-time part): constraints ``G u = g`` (m rows, each a combination of the few
+dofs of one element, through barycentric weights) and point forces f. With the compliance
+block C over the touched dofs D,
+
+    (G_D C_DD G_D^T) lambda = g - G_D C_DD f_D,    u_W = C_WD (f_D + G_D^T lambda),
+
+an m x m dense solve plus small products: its cost depends on the needle, not on the mesh.
+:func:`solve_direct` solves the same problem with the full saddle-point (KKT) system and
+Lagrange multipliers; the tests check that the two agree.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from cholespy import CholeskySolverD, MatrixType
+from scipy.sparse.linalg import splu
+from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector, MeshTri, asm
+from skfem.helpers import ddot, sym_grad, trace
+
+from needlesteer.se3 import FloatArray
+
+__all__ = [
+    "EDGES",
+    "Compliance",
+    "ConstraintSet",
+    "ElasticModel",
+    "solve_condensed",
+    "solve_direct",
+]
+
+EDGES = ("x_min", "x_max", "y_min", "y_max")
+_BATCH_BYTES = 64 * 2**20
+
+
+@BilinearForm
+def _elasticity(u, v, w):  # type: ignore[no-untyped-def]
+    eps_u, eps_v = sym_grad(u), sym_grad(v)
+    lam, mu = w["lam"], w["mu"]
+    return lam * trace(eps_u) * trace(eps_v) + 2.0 * mu * ddot(eps_u, eps_v)
+
+
+def _edge_selector(mesh: MeshTri, edge: str) -> Callable[[FloatArray], np.ndarray]:
+    lo, hi = mesh.p.min(axis=1), mesh.p.max(axis=1)
+    axis = 0 if edge.startswith("x") else 1
+    value = lo[axis] if edge.endswith("min") else hi[axis]
+    tol = 1e-9 * float(np.ptp(mesh.p, axis=1).max())
+    return lambda x: np.abs(x[axis] - value) < tol
+
+
+class ElasticModel:
+    """Assembled and factored linear elastic tissue (the unchanging part).
+
+    Parameters
+    ----------
+    mesh : skfem.MeshTri
+        Coordinates in mm.
+    lam_mpa, mu_mpa : float
+        Lame parameters, MPa (see :func:`needlesteer.tissue.material.lame_parameters_mpa`).
+    fixed_edges : sequence of str
+        Edges of the bounding box held at u = 0: any of ``x_min, x_max, y_min, y_max``.
+    order : {1, 2}
+        Lagrange element order.
+    modulus_factor : ndarray, shape (n_elements,), optional
+        Multiplies both Lame parameters element by element (a stiffer inclusion, a layer).
+    """
+
+    def __init__(
+        self,
+        mesh: MeshTri,
+        lam_mpa: float,
+        mu_mpa: float,
+        fixed_edges: Sequence[str] = ("x_min", "x_max", "y_max"),
+        order: int = 2,
+        modulus_factor: FloatArray | None = None,
+    ):
+        element = ElementVector(ElementTriP2() if order == 2 else ElementTriP1())
+        self.mesh = mesh
+        self.order = order
+        self.basis = Basis(mesh, element, intorder=2 * order)
+        nqp = self.basis.X.shape[1]
+        factor = np.ones(mesh.t.shape[1]) if modulus_factor is None else modulus_factor
+        field = np.repeat(np.asarray(factor, dtype=np.float64)[:, None], nqp, axis=1)
+        self.K = asm(_elasticity, self.basis, lam=lam_mpa * field, mu=mu_mpa * field).tocsr()
+        fixed: list[np.ndarray] = [
+            self.basis.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
+        ]
+        self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
+        self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
+        self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
+        self._free_pos[self.free] = np.arange(len(self.free))
+        K_ff = self.K[self.free][:, self.free].tocoo()
+        self._chol = CholeskySolverD(
+            len(self.free),
+            K_ff.row.astype(np.int32),
+            K_ff.col.astype(np.int32),
+            K_ff.data.astype(np.float64),
+            MatrixType.COO,
+        )
+
+    def _solve_free(self, rhs: FloatArray) -> FloatArray:
+        """K_ff^-1 rhs for rhs of shape (n_free,) or (n_free, k)."""
+        b = np.ascontiguousarray(rhs, dtype=np.float64)
+        x = np.zeros_like(b)
+        self._chol.solve(b, x)
+        return x
+
+    @property
+    def n_dofs(self) -> int:
+        """Number of displacement degrees of freedom (2 per node of the element)."""
+        return int(self.basis.N)
+
+    def solve(self, f: FloatArray, u_fixed: FloatArray | None = None) -> FloatArray:
+        """Displacement (N,) for a force vector (N,) in N, with u = ``u_fixed`` on fixed dofs."""
+        u = np.zeros(self.n_dofs)
+        rhs = f[self.free].copy()
+        if u_fixed is not None:
+            u[self.fixed] = u_fixed[self.fixed]
+            rhs -= self.K[self.free][:, self.fixed] @ u[self.fixed]
+        u[self.free] = self._solve_free(rhs)
+        return u
+
+    def probes(self, points_mm: FloatArray) -> sp.csr_matrix:
+        """Interpolation (2P, N) at points (P, 2): rows x-components of all points, then y.
+
+        Uses the element's basis functions (barycentric for P1), so a marker's displacement
+        is interpolated inside its element, not snapped to a node.
+        """
+        pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 2)
+        return sp.csr_matrix(self.basis.probes(pts.T))
+
+    def free_solve_columns(self, dofs: np.ndarray) -> FloatArray:
+        """Columns (N, k) of K^-1 for the given dofs (zero for fixed dofs), in batches."""
+        dofs = np.asarray(dofs, dtype=np.int64)
+        out = np.zeros((self.n_dofs, len(dofs)))
+        pos = self._free_pos[dofs]
+        live = np.flatnonzero(pos >= 0)
+        batch = max(1, _BATCH_BYTES // (8 * max(1, len(self.free))))
+        for start in range(0, len(live), batch):
+            cols = live[start : start + batch]
+            rhs = np.zeros((len(self.free), len(cols)))
+            rhs[pos[cols], np.arange(len(cols))] = 1.0
+            out[self.free[:, None], cols[None, :]] = self._solve_free(rhs)
+        return out
+
+
+class Compliance:
+    """Lazily computed, cached block of K^-1 over a growing set of dofs.
+
+    The set holds the watched dofs (markers) and every dof a constraint or force has
+    touched. Adding a dof costs one column solve; because K^-1 is symmetric that column
+    is also the new dof's row against every cached dof, so the cached block is always the
+    full square ``K^-1[S, S]``. Memory: |S|^2 floats, independent of the mesh size.
+
+    Parameters
+    ----------
+    model : ElasticModel
+    watch_dofs : array of int
+        Dofs whose displacement is always wanted (the markers' dofs).
+    """
+
+    def __init__(self, model: ElasticModel, watch_dofs: np.ndarray):
+        self.model = model
+        self._index: dict[int, int] = {}
+        self._dofs = np.zeros(0, dtype=np.int64)
+        self._C = np.zeros((0, 0))
+        self.n_solves = 0
+        self.ensure(np.asarray(watch_dofs, dtype=np.int64))
+
+    @property
+    def size(self) -> int:
+        """Number of dofs in the cached block."""
+        return len(self._dofs)
+
+    def ensure(self, dofs: np.ndarray) -> None:
+        """Add the dofs that are not cached yet (one batched column solve)."""
+        new = np.array(
+            [d for d in dict.fromkeys(np.asarray(dofs).tolist()) if d not in self._index],
+            dtype=np.int64,
+        )
+        if not len(new):
+            return
+        cols = self.model.free_solve_columns(new)  # (N, k)
+        self.n_solves += len(new)
+        n0, k = len(self._dofs), len(new)
+        dofs_all = np.concatenate([self._dofs, new])
+        C = np.empty((n0 + k, n0 + k))
+        C[:n0, :n0] = self._C
+        C[:, n0:] = cols[dofs_all]
+        C[n0:, :n0] = C[:n0, n0:].T
+        self._C, self._dofs = C, dofs_all
+        for i, d in enumerate(new.tolist()):
+            self._index[d] = n0 + i
+
+    def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
+        """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
+        self.ensure(np.concatenate([rows, cols]))
+        r = np.fromiter((self._index[int(d)] for d in rows), dtype=np.int64, count=len(rows))
+        c = np.fromiter((self._index[int(d)] for d in cols), dtype=np.int64, count=len(cols))
+        return self._C[np.ix_(r, c)]
+
+
+@dataclass(frozen=True)
+class ConstraintSet:
+    """Linear constraints ``G u = g`` and point forces on the tissue.
+
+    Attributes
+    ----------
+    G : scipy.sparse matrix, shape (m, N)
+    g : ndarray, shape (m,)
+        Prescribed values, mm.
+    f : ndarray, shape (N,)
+        Nodal force vector, N (mostly zero: forces act through probe weights).
+    """
+
+    G: sp.csr_matrix
+    g: FloatArray
+    f: FloatArray
+
+
+def _touched(cs: ConstraintSet) -> np.ndarray:
+    G = sp.csr_matrix(cs.G)
+    G.eliminate_zeros()
+    return np.unique(np.concatenate([G.indices, np.flatnonzero(cs.f)])).astype(np.int64)
+
+
+def solve_condensed(
+    compliance: Compliance, cs: ConstraintSet, watch_dofs: np.ndarray
+) -> tuple[FloatArray, FloatArray]:
+    """Constraint forces (m,) and displacements at ``watch_dofs`` by the condensed system.
+
+    ``K u = f + G^T lambda`` with ``G u = g``: lambda are the forces (N) the constraints put
+    on the tissue.
+
+    Cost: the compliance block over the touched dofs (cached), then an m x m dense solve.
+    """
+    D = _touched(cs)
+    G_D = sp.csr_matrix(cs.G)[:, D].toarray()
+    f_D = cs.f[D]
+    C_DD = compliance.block(D, D)
+    lam = np.zeros(0)
+    load = f_D
+    if G_D.shape[0]:
+        A = G_D @ C_DD @ G_D.T
+        lam = np.linalg.solve(A, cs.g - G_D @ (C_DD @ f_D))
+        load = f_D + G_D.T @ lam
+    u_watch = compliance.block(np.asarray(watch_dofs, dtype=np.int64), D) @ load
+    return lam, u_watch
+
+
+def solve_direct(model: ElasticModel, cs: ConstraintSet) -> tuple[FloatArray, FloatArray]:
+    """Multipliers (m,) and the full displacement (N,) from the sparse KKT system.
+
+    The reference for :func:`solve_condensed`: ``[[K_ff, G_f^T], [G_f, 0]] [u; lambda] =
+    [f_f; g]``, one sparse LU of the whole saddle-point matrix.
+    """
+    free = model.free
+    K_ff = model.K[free][:, free]
+    G_f = sp.csr_matrix(cs.G)[:, free]
+    m = G_f.shape[0]
+    kkt = sp.bmat([[K_ff, G_f.T], [G_f, None]], format="csc")
+    rhs = np.concatenate([cs.f[free], cs.g])
+    sol = splu(kkt).solve(rhs)
+    u = np.zeros(model.n_dofs)
+    u[free] = sol[: len(free)]
+    # the KKT system reads K u + G^T mu = f; the force the constraints put on the tissue is
+    # lambda = -mu, so that K u = f + G^T lambda as in the condensed form
+    return -sol[len(free) : len(free) + m], u

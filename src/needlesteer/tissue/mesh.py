@@ -1,0 +1,145 @@
+"""Triangle meshes of the tissue: a graded structured block, or a file read through meshio.
+
+:func:`block_mesh` meshes ``[0, X] x [0, Y]`` (mm) with a tensor grid whose x spacing is
+finer in an optional needle corridor. Each grid cell is split into two triangles along
+the diagonal that mirrors about the corridor's centre line, so that a mesh of a symmetric
+problem is itself symmetric (scikit-fem's ``init_tensor`` splits every cell the same way).
+
+:func:`read_mesh` takes any 2D triangle mesh meshio reads (gmsh ``.msh``, VTK, ...),
+and refuses one whose triangles are degenerate.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from skfem import MeshTri
+
+from needlesteer.se3 import FloatArray
+
+__all__ = ["MeshError", "block_mesh", "graded_coordinates", "read_mesh"]
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be used (unreadable, no triangles, degenerate elements)."""
+
+
+def graded_coordinates(
+    length_mm: float,
+    size_mm: float,
+    fine: tuple[float, float, float] | None = None,
+) -> FloatArray:
+    """Grid coordinates on ``[0, length_mm]``: spacing ``size_mm``, finer inside ``fine``.
+
+    Parameters
+    ----------
+    length_mm : float
+    size_mm : float
+        Spacing outside the fine band, mm.
+    fine : (centre_mm, half_width_mm, size_mm), optional
+        A band of finer spacing.
+
+    Examples
+    --------
+    >>> graded_coordinates(10.0, 5.0)
+    array([ 0.,  5., 10.])
+    >>> graded_coordinates(10.0, 5.0, (5.0, 1.0, 1.0))
+    array([ 0.,  4.,  5.,  6., 10.])
+    """
+
+    def spaced(a: float, b: float, h: float) -> FloatArray:
+        n = max(1, int(np.ceil((b - a) / h - 1e-9)))
+        return np.linspace(a, b, n + 1)
+
+    if fine is None:
+        return spaced(0.0, length_mm, size_mm)
+    centre, half, h_fine = fine
+    a, b = max(0.0, centre - half), min(length_mm, centre + half)
+    pieces = []
+    if a > 0.0:
+        pieces.append(spaced(0.0, a, size_mm))
+    # the fine band is laid out from its centre so it mirrors about it
+    left = spaced(a, centre, h_fine) if centre > a else np.array([centre])
+    right = spaced(centre, b, h_fine) if b > centre else np.array([centre])
+    pieces += [left, right]
+    if b < length_mm:
+        pieces.append(spaced(b, length_mm, size_mm))
+    return np.unique(np.concatenate(pieces))
+
+
+def block_mesh(
+    size_x_mm: float,
+    size_y_mm: float,
+    element_size_mm: float,
+    corridor: tuple[float, float, float] | None = None,
+) -> MeshTri:
+    """A triangle mesh of the block, mirror-symmetric about the corridor centre line.
+
+    Parameters
+    ----------
+    size_x_mm, size_y_mm : float
+        The block ``[0, size_x] x [0, size_y]``.
+    element_size_mm : float
+        Grid spacing away from the corridor.
+    corridor : (x_centre_mm, half_width_mm, element_size_mm), optional
+        A band along y where the x spacing is finer (the needle's path).
+
+    Examples
+    --------
+    >>> m = block_mesh(4.0, 2.0, 1.0)
+    >>> m.p.shape, m.t.shape
+    ((2, 15), (3, 16))
+    """
+    xs = graded_coordinates(size_x_mm, element_size_mm, corridor)
+    h_y = element_size_mm if corridor is None else min(element_size_mm, corridor[2] * 2.0)
+    ys = graded_coordinates(size_y_mm, h_y)
+    centre = 0.5 * size_x_mm if corridor is None else corridor[0]
+    nx, ny = len(xs), len(ys)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    p = np.vstack([X.ravel(), Y.ravel()])
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()  # (i, j), (i + 1, j)
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()  # (i + 1, j + 1), (i, j + 1)
+    mid_x = 0.5 * (xs[:-1] + xs[1:])
+    left = np.repeat(mid_x < centre, ny - 1)
+    # diagonal a-c on the left of the centre line, b-d on the right: a mirror image
+    t1 = np.where(left, [a, b, c], [a, b, d])
+    t2 = np.where(left, [a, c, d], [b, c, d])
+    return MeshTri(p, np.hstack([t1, t2]))
+
+
+def read_mesh(path: str | Path) -> MeshTri:
+    """Read a 2D triangle mesh with meshio (gmsh ``.msh``, VTK, ...); z is dropped.
+
+    Raises
+    ------
+    MeshError
+        The file cannot be read, holds no triangles, or has degenerate triangles.
+    """
+    import meshio
+
+    try:
+        m = meshio.read(str(path))
+    except Exception as exc:  # meshio raises many types for unreadable files
+        raise MeshError(f"mesh file {str(path)!r} cannot be read: {exc}") from None
+    tris = [c.data for c in m.cells if c.type == "triangle"]
+    if not tris:
+        raise MeshError(f"mesh file {str(path)!r} holds no triangles (a 2D triangle mesh)")
+    t = np.vstack(tris).T.astype(np.int64)
+    used = np.unique(t)
+    remap = np.full(len(m.points), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    p = np.asarray(m.points, dtype=np.float64)[used, :2].T
+    t = remap[t]
+    area = 0.5 * np.abs(
+        (p[0, t[1]] - p[0, t[0]]) * (p[1, t[2]] - p[1, t[0]])
+        - (p[0, t[2]] - p[0, t[0]]) * (p[1, t[1]] - p[1, t[0]])
+    )
+    scale = float(np.ptp(p, axis=1).max()) ** 2
+    if np.any(area <= 1e-12 * scale):
+        bad = int(np.argmin(area))
+        raise MeshError(
+            f"mesh file {str(path)!r}: triangle {bad} is degenerate (area {area[bad]:.3g} mm^2)"
+        )
+    return MeshTri(p, t)
