@@ -257,14 +257,15 @@ def solve_condensed(
     Cost: the compliance block over the touched dofs (cached), then an m x m dense solve.
     """
     D = _touched(cs)
-    G_D = sp.csr_matrix(cs.G)[:, D].toarray()
+    G_D = sp.csr_matrix(cs.G)[:, D]  # sparse: a dozen entries a row
     f_D = cs.f[D]
     C_DD = compliance.block(D, D)
     lam = np.zeros(0)
     load = f_D
     if G_D.shape[0]:
-        A = G_D @ C_DD @ G_D.T
-        lam = np.linalg.solve(A, cs.g - G_D @ (C_DD @ f_D))
+        GC = np.asarray(G_D @ C_DD)  # (m, |D|), O(m nnz_row |D|)
+        A = np.asarray(G_D @ GC.T).T  # G C G^T, symmetric positive definite
+        lam = np.linalg.solve(A, cs.g - GC @ f_D)
         load = f_D + G_D.T @ lam
     u_watch = compliance.block(np.asarray(watch_dofs, dtype=np.int64), D) @ load
     return lam, u_watch

@@ -1,0 +1,602 @@
+"""The real-time tissue model: needle-tissue interaction by a modified local constraint method.
+
+After DiMaio and Salcudean (IEEE TBME 2005) and the paper's reference [33] (Gao et al. 2016),
+with SOFA-style constraint points placed by barycentric mapping inside elements (no
+re-meshing). 2D, in the insertion (XOY) plane; forces are per unit thickness inside the FE
+model (N/mm) and totals through the phantom's thickness outside it (N).
+
+Phases and what each step solves (one quasi-static equilibrium per step):
+
+1. Contact, before the puncture: the tissue point at the entry is bonded to the tip and
+   pushed in with the base. The reaction grows linearly with the indentation; when it
+   reaches ``puncture_force_n`` the tip cuts in. The base travel spent indenting is lost
+   (``puncture_base_mm``) and, after the puncture, a fraction ``axial_loss`` of every
+   millimetre of base travel is lost too (shaft compression, slack): tip arc length
+   ``s = (b - b_p)(1 - axial_loss)``. Plans report both.
+2. Insertion: every ``constraint_spacing_mm`` of new arc length the tissue point under the
+   tip becomes a constraint point, a material point X (barycentric in its element). Each
+   point is held radially on the path (normal to the needle: one equation). Tangentially
+   it sticks (it moves with the needle: its arc-length coordinate advances with the tip) or
+   slips (a kinetic friction force ``friction_kinetic_n_per_mm * spacing`` drags it). An
+   active-set iteration per step switches a stuck point whose tangential force exceeds the
+   static limit to slip, and a slipping point that would overtake the needle back to stick.
+   The tip pushes the tissue ahead with ``cutting_force_n`` on the material point half a
+   spacing ahead of it.
+3. Pause and hold (the base at rest): the cutting force goes away; every point sticks
+   where it is unless its force exceeds the static limit, where it slips back to it. Then
+   the interface relaxes (a standard linear solid's single time constant, lumped at the
+   needle-tissue interface): the tangential forces decay by ``relaxation_fraction`` with
+   time constant ``relaxation_time_s``, and the tissue follows.
+4. Retraction (the base moving back): points ahead of the tip are released and the
+   friction reverses through the same active set.
+
+Cost per step: the constraint points touch the dofs of their elements; their compliance
+columns are computed once each (one batched sparse Cholesky solve, see
+:mod:`needlesteer.tissue.fe`) and cached. The step itself assembles the m x m Delassus
+matrix ``G C G^T`` from the cached block and solves it (dense), a few times for the active
+set: O(m^3 + m |D|) for m constraint rows and |D| touched dofs, independent of the mesh.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from needlesteer.se3 import FloatArray
+from needlesteer.tissue.fe import Compliance, ConstraintSet, ElasticModel, solve_condensed
+from needlesteer.tissue.material import lame_parameters_mpa
+from needlesteer.tissue.mesh import block_mesh
+from needlesteer.tissue.path import NeedlePath
+
+__all__ = [
+    "InteractionParameters",
+    "MeshSettings",
+    "TissueModel",
+    "TissueState",
+    "Trajectory",
+    "initial_state",
+    "run",
+    "step",
+    "tip_arc_for_base",
+]
+
+log = logging.getLogger(__name__)
+
+_MAX_ACTIVE_SET_ITERATIONS = 25
+
+
+@dataclass(frozen=True)
+class InteractionParameters:
+    """Needle-tissue interaction, in totals through the phantom's thickness.
+
+    Attributes
+    ----------
+    friction_static_n_per_mm, friction_kinetic_n_per_mm : float
+        Friction force per mm of inserted shaft at the stick limit and while slipping, N/mm.
+    cutting_force_n : float
+        Force with which the tip pushes the tissue ahead while it cuts, N.
+    puncture_force_n : float
+        Reaction of the indented surface at which the tip cuts in, N.
+    axial_loss : float
+        Fraction of base travel that does not reach the tip after the puncture, 0..0.5.
+    relaxation_time_s : float
+        Time constant of the interface relaxation during pauses, s (> 0).
+    relaxation_fraction : float
+        Fraction of the interface forces that relax during a long pause, 0..1.
+    constraint_spacing_mm : float
+        Arc length between constraint points, mm.
+    thickness_mm : float
+        Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
+    """
+
+    friction_static_n_per_mm: float = 0.03
+    friction_kinetic_n_per_mm: float = 0.022
+    cutting_force_n: float = 0.6
+    puncture_force_n: float = 0.25
+    axial_loss: float = 0.0105
+    relaxation_time_s: float = 3.0
+    relaxation_fraction: float = 0.3
+    constraint_spacing_mm: float = 1.0
+    thickness_mm: float = 20.0
+
+
+@dataclass(frozen=True)
+class MeshSettings:
+    """How the tissue block is meshed (see :func:`needlesteer.tissue.mesh.block_mesh`)."""
+
+    element_size_mm: float = 2.0
+    corridor_half_width_mm: float = 6.0
+    corridor_element_size_mm: float = 1.0
+    order: int = 2
+    fixed_edges: tuple[str, ...] = ("x_min", "x_max", "y_max")
+
+
+class TissueModel:
+    """The unchanging part: mesh, factored stiffness, markers, compliance cache.
+
+    Parameters
+    ----------
+    size_mm : (float, float)
+        Block extents in x and y, mm.
+    youngs_modulus_kpa, poisson_ratio : float
+    plane : {"strain", "stress"}
+    marker_names : sequence of str
+    markers_mm : array_like, shape (K, 3)
+        Marker positions at rest; the model moves their x, y and keeps their z.
+    entry_xy_mm, direction_xy : array_like, shape (2,)
+        Entry point and insertion direction in the plane.
+    interaction : InteractionParameters
+    mesh : MeshSettings
+    corridor_x_mm : float, optional
+        Centre of the refined corridor (default: the entry's x).
+    """
+
+    def __init__(
+        self,
+        size_mm: tuple[float, float],
+        youngs_modulus_kpa: float,
+        poisson_ratio: float,
+        plane: str,
+        marker_names: tuple[str, ...],
+        markers_mm: FloatArray,
+        entry_xy_mm: FloatArray,
+        direction_xy: FloatArray,
+        interaction: InteractionParameters | None = None,
+        mesh: MeshSettings | None = None,
+        corridor_x_mm: float | None = None,
+    ):
+        self.interaction = interaction or InteractionParameters()
+        self.mesh_settings = mesh or MeshSettings()
+        ms = self.mesh_settings
+        self.entry_xy = np.asarray(entry_xy_mm, dtype=np.float64)
+        d = np.asarray(direction_xy, dtype=np.float64)
+        self.direction_xy = d / np.linalg.norm(d)
+        cx = float(self.entry_xy[0]) if corridor_x_mm is None else corridor_x_mm
+        self.mesh = block_mesh(
+            size_mm[0],
+            size_mm[1],
+            ms.element_size_mm,
+            (cx, ms.corridor_half_width_mm, ms.corridor_element_size_mm),
+        )
+        lam, mu = lame_parameters_mpa(youngs_modulus_kpa, poisson_ratio, plane)
+        self.youngs_modulus_kpa = youngs_modulus_kpa
+        self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order)
+        self.marker_names = tuple(marker_names)
+        self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
+        self.marker_probes = self.elastic.probes(self.markers_mm[:, :2])
+        self.marker_dofs = np.unique(self.marker_probes.indices)
+        self.compliance = Compliance(self.elastic, self.marker_dofs)
+        self._entry_probe = self.elastic.probes(self.entry_xy[None, :])
+        self._indent_stiffness: float | None = None
+
+    @classmethod
+    def from_scenario(
+        cls,
+        scenario: object,
+        interaction: InteractionParameters | None = None,
+        mesh: MeshSettings | None = None,
+    ) -> TissueModel:
+        """The model of a :class:`~needlesteer.scenario.Scenario` (target first, then obstacles)."""
+        from needlesteer.scenario import Scenario
+
+        assert isinstance(scenario, Scenario)
+        s = scenario
+        names = (s.target.name, *(o.name for o in s.obstacles))
+        pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm])
+        inter = interaction or InteractionParameters(thickness_mm=s.tissue.size_mm[2])
+        return cls(
+            (s.tissue.size_mm[0], s.tissue.size_mm[1]),
+            s.tissue.youngs_modulus_kpa,
+            s.tissue.poisson_ratio,
+            s.tissue.plane,
+            names,
+            pts,
+            np.asarray(s.entry.start_mm[:2]),
+            np.asarray(s.entry.direction[:2]),
+            inter,
+            mesh,
+        )
+
+    def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
+        """Interpolation rows (2M, N) at points (M, 2): x components first, then y."""
+        return self.elastic.probes(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
+
+    def clamp(self, xy_mm: FloatArray) -> FloatArray:
+        """Points moved inside the block (by at most a rounding distance), (M, 2)."""
+        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
+        eps = 1e-9 * float((hi - lo).max())
+        return np.clip(xy_mm, lo + eps, hi - eps)
+
+    def displacement_at(
+        self, xy_mm: FloatArray, load_dofs: np.ndarray, load: FloatArray
+    ) -> FloatArray:
+        """Displacement (M, 2) at points under a load (dofs, values) in N/mm."""
+        P = self.probe(xy_mm)
+        m = P.shape[0] // 2
+        if not len(load_dofs):
+            return np.zeros((m, 2))
+        rows = np.unique(P.indices)
+        u_rows = self.compliance.block(rows, load_dofs) @ load
+        u = P[:, rows] @ u_rows
+        return np.stack([u[:m], u[m:]], axis=1)
+
+    def prefetch(self, path: NeedlePath, spacing_mm: float = 0.25) -> None:
+        """Compute, in one batch, the compliance of every dof the path's elements hold."""
+        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
+        s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
+        xy, _ = path.at(s)
+        inside = np.all((xy > lo) & (xy < hi), axis=1)
+        P = self.probe(xy[inside])
+        self.compliance.ensure(np.unique(P.indices))
+
+    @property
+    def indent_stiffness_n_per_mm(self) -> float:
+        """Total reaction (N) per mm of surface indentation at the entry point."""
+        if self._indent_stiffness is None:
+            P = self._entry_probe
+            d = self.direction_xy
+            G = sp.vstack([P[0], P[1]]).tocsr()
+            cs = ConstraintSet(G, d.copy(), np.zeros(self.elastic.n_dofs))
+            lam, _ = solve_condensed(self.compliance, cs, self.marker_dofs)
+            self._indent_stiffness = float(np.linalg.norm(lam)) * self.interaction.thickness_mm
+        return self._indent_stiffness
+
+    @property
+    def puncture_base_mm(self) -> float:
+        """Base travel spent indenting the surface before the tip cuts in, mm."""
+        return self.interaction.puncture_force_n / self.indent_stiffness_n_per_mm
+
+
+@dataclass(frozen=True)
+class TissueState:
+    """The cheap state one step writes.
+
+    Attributes
+    ----------
+    base_mm : float
+        Base travel from the first contact, mm.
+    tip_arc_mm : float
+        Arc length of the tip inside the tissue, mm.
+    points_xy0 : ndarray, shape (M, 2)
+        Constraint points' material (rest) positions.
+    points_s : ndarray, shape (M,)
+        Their arc-length coordinates on the path.
+    stick : ndarray of bool, shape (M,)
+    tangential_n : ndarray, shape (M,)
+        Tangential force on the tissue at each point (total through the thickness), N.
+    markers_mm : ndarray, shape (K, 3)
+        Marker positions.
+    load_dofs, load : ndarray
+        The current load on the tissue (constraint and applied forces), dofs and N/mm:
+        the displacement anywhere is ``C[:, load_dofs] @ load``.
+    pause_s : float
+        Time since the base stopped (0 while it moves), s.
+    pause_forces_n : ndarray, shape (M,)
+        Tangential forces when the pause began (the relaxation starts from them).
+    """
+
+    base_mm: float
+    tip_arc_mm: float
+    points_xy0: FloatArray
+    points_s: FloatArray
+    stick: np.ndarray
+    tangential_n: FloatArray
+    markers_mm: FloatArray
+    load_dofs: np.ndarray = field(repr=False)
+    load: FloatArray = field(repr=False)
+    pause_s: float = 0.0
+    pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    probes_x: sp.csr_matrix | None = field(default=None, repr=False)
+    probes_y: sp.csr_matrix | None = field(default=None, repr=False)
+
+    @property
+    def punctured(self) -> bool:
+        """True once the tip has cut into the tissue."""
+        return self.tip_arc_mm > 0.0 or len(self.points_s) > 0
+
+
+def initial_state(model: TissueModel) -> TissueState:
+    """The tissue at rest, the needle touching the entry point."""
+    return TissueState(
+        base_mm=0.0,
+        tip_arc_mm=0.0,
+        points_xy0=np.zeros((0, 2)),
+        points_s=np.zeros(0),
+        stick=np.zeros(0, dtype=bool),
+        tangential_n=np.zeros(0),
+        markers_mm=model.markers_mm.copy(),
+        load_dofs=np.zeros(0, dtype=np.int64),
+        load=np.zeros(0),
+    )
+
+
+def tip_arc_for_base(model: TissueModel, base_mm: float) -> float:
+    """Tip arc length inside the tissue for a base travel (phase 1 and the axial loss)."""
+    b_p = model.puncture_base_mm
+    return max(0.0, (base_mm - b_p) * (1.0 - model.interaction.axial_loss))
+
+
+@dataclass
+class _Solved:
+    lam: FloatArray
+    u_points: FloatArray
+    u_markers: FloatArray
+    load_dofs: np.ndarray
+    load: FloatArray
+
+
+def _equilibrium(
+    model: TissueModel,
+    path: NeedlePath,
+    X: FloatArray,
+    Px: sp.csr_matrix,
+    Py: sp.csr_matrix,
+    s: FloatArray,
+    tangential_fixed: np.ndarray,
+    tangential_force_n: FloatArray,
+    extra_force: tuple[FloatArray, FloatArray] | None,
+    indent_mm: float | None = None,
+) -> _Solved:
+    """One linear solve: normal rows for every point, tangential rows where fixed."""
+    thick = model.interaction.thickness_mm
+    n_dofs = model.elastic.n_dofs
+    M = len(X)
+    f = np.zeros(n_dofs)
+    rows: list[sp.csr_matrix] = []
+    g: list[float] = []
+    if M:
+        p, t = path.at(s)
+        nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        gap = p - X
+        Gn = sp.diags(nrm[:, 0]) @ Px + sp.diags(nrm[:, 1]) @ Py
+        rows.append(Gn)
+        g.extend(np.einsum("ij,ij->i", nrm, gap))
+        fixed = np.flatnonzero(tangential_fixed)
+        if len(fixed):
+            Gt = sp.diags(t[fixed, 0]) @ Px[fixed] + sp.diags(t[fixed, 1]) @ Py[fixed]
+            rows.append(Gt)
+            g.extend(np.einsum("ij,ij->i", t[fixed], gap[fixed]))
+        free = np.flatnonzero(~tangential_fixed)
+        if len(free):
+            F = tangential_force_n[free] / thick
+            f += Px[free].T @ (F * t[free, 0]) + Py[free].T @ (F * t[free, 1])
+    if indent_mm is not None:
+        Pe = model._entry_probe
+        rows.append(sp.vstack([Pe[0], Pe[1]]).tocsr())
+        g.extend(indent_mm * model.direction_xy)
+    if extra_force is not None:
+        xy, force_n = extra_force
+        Pc = model.probe(xy)
+        f += (Pc[0].T * (force_n[0] / thick) + Pc[1].T * (force_n[1] / thick)).toarray().ravel()
+    G = sp.vstack(rows).tocsr() if rows else sp.csr_matrix((0, n_dofs))
+    cs = ConstraintSet(G, np.asarray(g, dtype=np.float64), f)
+    point_dofs = (
+        np.unique(np.concatenate([Px.indices, Py.indices])) if M else np.zeros(0, dtype=np.int64)
+    )
+    watch = np.concatenate([model.marker_dofs, point_dofs])
+    lam, u_watch = solve_condensed(model.compliance, cs, watch)
+    k = len(model.marker_dofs)
+    u_m_dofs = np.zeros(n_dofs)
+    u_m_dofs[model.marker_dofs] = u_watch[:k]
+    um = model.marker_probes @ u_m_dofs
+    K = len(model.markers_mm)
+    u_markers = np.stack([um[:K], um[K:]], axis=1)
+    u_points = np.zeros((M, 2))
+    if M:
+        u_p = np.zeros(n_dofs)
+        u_p[point_dofs] = u_watch[k:]
+        u_points = np.stack([Px @ u_p, Py @ u_p], axis=1)
+    # the load on the tissue: applied forces plus constraint forces G^T lambda
+    load_vec = f + (G.T @ lam if G.shape[0] else 0.0)
+    load_dofs = np.flatnonzero(load_vec)
+    return _Solved(lam, u_points, u_markers, load_dofs, load_vec[load_dofs])
+
+
+def step(
+    model: TissueModel,
+    path: NeedlePath,
+    state: TissueState,
+    base_mm: float,
+    dt_s: float = 0.0,
+) -> TissueState:
+    """Advance the base to ``base_mm`` (or rest for ``dt_s`` when it does not move).
+
+    Parameters
+    ----------
+    model : TissueModel
+    path : NeedlePath
+        The path the needle follows (its plan, projected onto the plane).
+    state : TissueState
+    base_mm : float
+        New base travel, mm. Equal to ``state.base_mm``: the base rests (pause, hold).
+    dt_s : float
+        Time since the previous step, s (used by the relaxation during rests).
+
+    Returns
+    -------
+    TissueState
+    """
+    ip = model.interaction
+    thick = ip.thickness_mm
+    h = ip.constraint_spacing_mm
+    moving = base_mm != state.base_mm
+    s_tip = tip_arc_for_base(model, base_mm)
+    d_tip = s_tip - state.tip_arc_mm
+
+    if s_tip <= 0.0 and not state.punctured:
+        # phase 1: the surface is indented, the tip has not cut in
+        empty = sp.csr_matrix((0, model.elastic.n_dofs))
+        sol = _equilibrium(
+            model,
+            path,
+            np.zeros((0, 2)),
+            empty,
+            empty,
+            np.zeros(0),
+            np.zeros(0, bool),
+            np.zeros(0),
+            None,
+            indent_mm=base_mm,
+        )
+        return replace(
+            state,
+            base_mm=base_mm,
+            markers_mm=_moved(model, sol.u_markers),
+            load_dofs=sol.load_dofs,
+            load=sol.load,
+        )
+
+    # the indentation springs back when the tip cuts in: the first cut sees the tissue at rest
+    load_dofs, load = (
+        (state.load_dofs, state.load)
+        if state.punctured
+        else (np.zeros(0, dtype=np.int64), np.zeros(0))
+    )
+    X, s = state.points_xy0.copy(), state.points_s.copy()
+    n_dofs = model.elastic.n_dofs
+    Px = state.probes_x if state.probes_x is not None else sp.csr_matrix((0, n_dofs))
+    Py = state.probes_y if state.probes_y is not None else sp.csr_matrix((0, n_dofs))
+    stick = state.stick.copy()
+    tang = state.tangential_n.copy()
+    if moving:
+        # stuck points ride with the needle; released ahead of a retracting tip
+        s = np.where(stick, s + d_tip, s)
+        keep = s <= s_tip + 1e-9
+        X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
+        kept = np.flatnonzero(keep)
+        Px, Py = Px[kept], Py[kept]
+        # new constraint points under the advancing tip, at rest where the tissue is now
+        # points sit at s_k = (k + 1/2) h; add those the tip has passed in this step
+        k0 = int(np.ceil(state.tip_arc_mm / h - 0.5 + 1e-9)) if state.tip_arc_mm > 0 else 0
+        k1 = int(np.floor(s_tip / h - 0.5 + 1e-9))
+        new_s: FloatArray = (
+            (np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)
+        ).astype(np.float64)
+        if len(new_s):
+            p_new, _ = path.at(new_s)
+            X_new = p_new.copy()
+            for _ in range(2):  # X = p - u(X): the material point now under the tip
+                X_new = model.clamp(p_new - model.displacement_at(X_new, load_dofs, load))
+            X = np.vstack([X, X_new])
+            P_new = model.probe(X_new)
+            Px = sp.vstack([Px, P_new[: len(new_s)]]).tocsr()
+            Py = sp.vstack([Py, P_new[len(new_s) :]]).tocsr()
+            s = np.concatenate([s, new_s])
+            stick = np.concatenate([stick, np.ones(len(new_s), dtype=bool)])
+            tang = np.concatenate([tang, np.zeros(len(new_s))])
+        limit = ip.friction_kinetic_n_per_mm * h
+        pause_s, pause_forces = 0.0, np.zeros(0)
+    else:
+        stick = np.ones(len(X), dtype=bool)
+        limit = ip.friction_static_n_per_mm * h
+        pause_s = state.pause_s + dt_s
+        pause_forces = state.pause_forces_n
+
+    cut = None
+    if moving and d_tip > 0 and ip.cutting_force_n > 0:
+        p_tip, t_tip = path.at(np.array([s_tip + 0.5 * h]))
+        x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
+        cut = (x_cut, ip.cutting_force_n * t_tip[0])
+
+    static_limit = ip.friction_static_n_per_mm * h
+    relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
+    if relaxing:
+        decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
+        forces = pause_forces * decay
+        sol = _equilibrium(model, path, X, Px, Py, s, np.zeros(len(X), bool), forces, None)
+        tang = forces
+        stick = np.zeros(len(X), dtype=bool)
+    else:
+        slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
+        slipped_now = np.zeros(len(X), dtype=bool)
+        for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
+            sol = _equilibrium(model, path, X, Px, Py, s, stick, slip_force, cut)
+            n_stuck = int(stick.sum())
+            lam_t = np.zeros(len(X))
+            lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + n_stuck] * thick
+            lam_t[~stick] = slip_force[~stick]
+            # where each point went along the path, relative to the needle
+            s_now = path.project(X + sol.u_points, s) if len(X) else s
+            # a slipping point's slide relative to the needle (which moved d_tip)
+            rel = s_now - s - (d_tip if moving else 0.0)
+            to_slip = stick & (np.abs(lam_t) > (static_limit if not moving else limit) * 1.0001)
+            # a point that started slipping in this step does not stick again in it: the
+            # active set then only moves one way and settles
+            to_stick = (
+                ~stick & ~slipped_now & (np.sign(rel) == np.sign(slip_force)) & (np.abs(rel) > 1e-9)
+            )
+            slipped_now |= to_slip
+            if not to_slip.any() and not to_stick.any():
+                break
+            stick = (stick & ~to_slip) | to_stick
+            slip_force = np.where(to_slip, np.sign(lam_t) * limit, slip_force)
+            slip_force = np.where(stick, 0.0, slip_force)
+        else:
+            log.warning("active set did not settle at base %.2f mm", base_mm)
+        tang = lam_t
+        if len(X):
+            s = np.where(stick, s, path.project(X + sol.u_points, s))
+        if not moving and len(pause_forces) != len(X):
+            pause_forces = tang.copy()
+    return TissueState(
+        base_mm=base_mm,
+        tip_arc_mm=s_tip,
+        points_xy0=X,
+        points_s=s,
+        stick=stick,
+        tangential_n=tang,
+        markers_mm=_moved(model, sol.u_markers),
+        load_dofs=sol.load_dofs,
+        load=sol.load,
+        pause_s=pause_s,
+        pause_forces_n=pause_forces,
+        probes_x=Px,
+        probes_y=Py,
+    )
+
+
+def _moved(model: TissueModel, u_markers: FloatArray) -> FloatArray:
+    out = model.markers_mm.copy()
+    out[:, :2] += u_markers
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Marker positions and tip progress over a sequence of base positions.
+
+    Attributes
+    ----------
+    t_s, base_mm, tip_arc_mm : ndarray, shape (T,)
+    markers_mm : ndarray, shape (T, K, 3)
+    final : TissueState
+    """
+
+    t_s: FloatArray
+    base_mm: FloatArray
+    tip_arc_mm: FloatArray
+    markers_mm: FloatArray
+    final: TissueState
+
+
+def run(model: TissueModel, path: NeedlePath, t_s: FloatArray, base_mm: FloatArray) -> Trajectory:
+    """Step the model through base positions ``base_mm`` (T,) at times ``t_s`` (T,)."""
+    state = initial_state(model)
+    markers = np.empty((len(t_s), len(model.markers_mm), 3))
+    tips = np.empty(len(t_s))
+    t_prev = float(t_s[0])
+    for i, (t, b) in enumerate(zip(t_s, base_mm, strict=True)):
+        state = step(model, path, state, float(b), float(t) - t_prev)
+        t_prev = float(t)
+        markers[i] = state.markers_mm
+        tips[i] = state.tip_arc_mm
+    return Trajectory(
+        np.asarray(t_s, dtype=np.float64),
+        np.asarray(base_mm, dtype=np.float64),
+        tips,
+        markers,
+        state,
+    )

@@ -1,0 +1,76 @@
+"""The needle's path projected onto the tissue model's plane, as a function of arc length.
+
+The needle follows its own path (the kinematics of :mod:`needlesteer.kinematics`): a point of
+the shaft that is at arc length s from the entry stays on the path as the needle advances.
+The 2D tissue model sees the path's projection onto its XOY plane, sampled every 0.1 mm of
+arc length and interpolated linearly (chord error under 1e-6 mm for radii over 1 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from needlesteer.kinematics import positions_at_depths
+from needlesteer.se3 import FloatArray
+
+__all__ = ["NeedlePath"]
+
+
+@dataclass(frozen=True)
+class NeedlePath:
+    """Path samples: arc length (n,), XY positions (n, 2) and unit XY tangents (n, 2)."""
+
+    s_mm: FloatArray
+    xy_mm: FloatArray
+    tangent: FloatArray
+
+    @classmethod
+    def from_plan(
+        cls,
+        T_world_start: FloatArray,
+        rotations_rad: FloatArray,
+        lengths_mm: FloatArray,
+        kappa: float,
+        extra_mm: float = 5.0,
+        spacing_mm: float = 0.1,
+    ) -> NeedlePath:
+        """The path of a plan, continued straight for ``extra_mm`` past its end.
+
+        Examples
+        --------
+        A straight needle entering along world +y (body z = y, body y = -z):
+
+        >>> T = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+        >>> xy, t = NeedlePath.from_plan(T, np.zeros(1), np.array([10.0]), 0.0).at(4.0)
+        >>> xy.round(9), t.round(9)
+        (array([0., 4.]), array([0., 1.]))
+        """
+        total = float(np.sum(lengths_mm))
+        s = np.arange(0.0, total + 1e-9, spacing_mm)
+        if s[-1] < total:
+            s = np.append(s, total)
+        pts = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, s)[:, :2]
+        d = np.gradient(pts, s, axis=0)
+        end_dir = d[-1] / max(float(np.linalg.norm(d[-1])), 1e-12)
+        ext = total + np.arange(spacing_mm, extra_mm + 1e-9, spacing_mm)
+        pts = np.vstack([pts, pts[-1] + (ext - total)[:, None] * end_dir])
+        s = np.concatenate([s, ext])
+        d = np.gradient(pts, s, axis=0)
+        norm = np.linalg.norm(d, axis=1, keepdims=True)
+        tangent = d / np.where(norm > 1e-12, norm, 1.0)
+        return cls(s_mm=s, xy_mm=pts, tangent=tangent)
+
+    def at(self, s_mm: FloatArray | float) -> tuple[FloatArray, FloatArray]:
+        """XY positions and unit tangents at arc lengths ``s_mm`` (clamped to the samples)."""
+        s = np.asarray(s_mm, dtype=np.float64)
+        xy = np.stack([np.interp(s, self.s_mm, self.xy_mm[:, i]) for i in range(2)], axis=-1)
+        t = np.stack([np.interp(s, self.s_mm, self.tangent[:, i]) for i in range(2)], axis=-1)
+        t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
+        return xy, t
+
+    def project(self, xy_mm: FloatArray, s_guess: FloatArray) -> FloatArray:
+        """Arc lengths of the path points nearest to points (M, 2), near ``s_guess`` (M,)."""
+        p, t = self.at(s_guess)
+        return np.asarray(s_guess + np.einsum("ij,ij->i", xy_mm - p, t), dtype=np.float64)
