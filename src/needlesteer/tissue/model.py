@@ -88,6 +88,10 @@ class InteractionParameters:
         Fraction of the interface forces that relax during a long pause, 0..1.
     constraint_spacing_mm : float
         Arc length between constraint points, mm.
+    capture_deformed : bool
+        A new constraint point is the material point under the tip in the deformed tissue
+        (True, the physics), or at rest (False: then the model is exactly linear in the
+        loads when no point sticks, which the tests use).
     thickness_mm : float
         Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
     """
@@ -101,6 +105,7 @@ class InteractionParameters:
     relaxation_fraction: float = 0.3
     constraint_spacing_mm: float = 1.0
     thickness_mm: float = 20.0
+    capture_deformed: bool = True
 
 
 @dataclass(frozen=True)
@@ -464,6 +469,8 @@ def step(
     if moving:
         # stuck points ride with the needle; released ahead of a retracting tip
         s = np.where(stick, s + d_tip, s)
+        # points ahead of the tip are off the needle: a retracting tip withdraws from them,
+        # and tissue the cutting force pushed past the tip has left the shaft
         keep = s <= s_tip + 1e-9
         X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
         kept = np.flatnonzero(keep)
@@ -478,7 +485,7 @@ def step(
         if len(new_s):
             p_new, _ = path.at(new_s)
             X_new = p_new.copy()
-            for _ in range(2):  # X = p - u(X): the material point now under the tip
+            for _ in range(2 if ip.capture_deformed else 0):  # X = p - u(X), under the tip
                 X_new = model.clamp(p_new - model.displacement_at(X_new, load_dofs, load))
             X = np.vstack([X, X_new])
             P_new = model.probe(X_new)
@@ -498,7 +505,9 @@ def step(
     cut = None
     if moving and d_tip > 0 and ip.cutting_force_n > 0:
         p_tip, t_tip = path.at(np.array([s_tip + 0.5 * h]))
-        x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
+        x_cut = p_tip
+        if ip.capture_deformed:
+            x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
         cut = (x_cut, ip.cutting_force_n * t_tip[0])
 
     static_limit = ip.friction_static_n_per_mm * h
@@ -511,7 +520,7 @@ def step(
         stick = np.zeros(len(X), dtype=bool)
     else:
         slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
-        slipped_now = np.zeros(len(X), dtype=bool)
+        flips = np.zeros(len(X), dtype=np.int64)
         for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
             sol = _equilibrium(model, path, X, Px, Py, s, stick, slip_force, cut)
             n_stuck = int(stick.sum())
@@ -522,13 +531,15 @@ def step(
             s_now = path.project(X + sol.u_points, s) if len(X) else s
             # a slipping point's slide relative to the needle (which moved d_tip)
             rel = s_now - s - (d_tip if moving else 0.0)
-            to_slip = stick & (np.abs(lam_t) > (static_limit if not moving else limit) * 1.0001)
-            # a point that started slipping in this step does not stick again in it: the
-            # active set then only moves one way and settles
+            # a stuck point holds up to the static limit, then slips at the kinetic force;
+            # a slipping point that would overtake the needle (move relative to it in the
+            # direction of its friction force) sticks. Each point may change at most twice
+            # in a step, so the active set settles.
+            to_slip = stick & (np.abs(lam_t) > static_limit * 1.0001) & (flips < 2)
             to_stick = (
-                ~stick & ~slipped_now & (np.sign(rel) == np.sign(slip_force)) & (np.abs(rel) > 1e-9)
+                ~stick & (np.sign(rel) == np.sign(slip_force)) & (np.abs(rel) > 1e-9) & (flips < 2)
             )
-            slipped_now |= to_slip
+            flips += to_slip | to_stick
             if not to_slip.any() and not to_stick.any():
                 break
             stick = (stick & ~to_slip) | to_stick

@@ -1,0 +1,193 @@
+"""Physics of the needle-tissue interaction model on a small block (fast meshes)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from needlesteer.tissue.model import (
+    InteractionParameters,
+    MeshSettings,
+    TissueModel,
+    Trajectory,
+    run,
+    tip_arc_for_base,
+)
+from needlesteer.tissue.path import NeedlePath
+
+ENTRY = np.array([20.0, 0.0])
+# beside the shaft at 2, 6 and 15 mm; its mirror image; ahead of the tip; far away
+MARKERS = np.array(
+    [
+        [22.0, 20.0, 0.0],
+        [26.0, 20.0, 0.0],
+        [35.0, 20.0, 0.0],
+        [18.0, 20.0, 0.0],
+        [20.0, 40.0, 0.0],
+        [3.0, 50.0, 0.0],
+    ]
+)
+NAMES = ("near", "mid", "far", "mirror", "ahead", "corner")
+MESH = MeshSettings(element_size_mm=2.0, corridor_half_width_mm=4.0, corridor_element_size_mm=1.0)
+T_ENTRY = np.array(
+    [[0.0, -1.0, 0.0, 20.0], [0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)  # body z = +y, body y = -x
+
+
+def _model(inter: InteractionParameters | None = None, E: float = 30.0) -> TissueModel:
+    return TissueModel(
+        (40.0, 60.0),
+        E,
+        0.45,
+        "strain",
+        NAMES,
+        MARKERS,
+        ENTRY,
+        np.array([0.0, 1.0]),
+        inter or InteractionParameters(),
+        MESH,
+    )
+
+
+def _straight_path(depth: float = 60.0) -> NeedlePath:
+    return NeedlePath.from_plan(T_ENTRY, np.zeros(1), np.array([depth]), 0.0)
+
+
+def _insert(
+    model: TissueModel, depth: float, pause_s: float = 0.0, back_to: float | None = None
+) -> Trajectory:
+    t = np.arange(0.0, depth / 5.0 + 1e-9, 1 / 12)
+    base = 5.0 * t
+    if pause_s:
+        tp = t[-1] + np.arange(0.5, pause_s + 1e-9, 0.5)
+        t, base = np.concatenate([t, tp]), np.concatenate([base, np.full(len(tp), depth)])
+    if back_to is not None:
+        tr = t[-1] + np.arange(1 / 12, (depth - back_to) / 5.0 + 1e-9, 1 / 12)
+        t = np.concatenate([t, tr])
+        base = np.concatenate([base, depth - 5.0 * (tr - tr[0] + 1 / 12)])
+        base[-1] = back_to
+    return run(model, _straight_path(), t, base)
+
+
+@pytest.fixture(scope="module")
+def inserted() -> tuple[TissueModel, Trajectory]:
+    model = _model()
+    return model, _insert(model, 35.0)
+
+
+def _disp(model: TissueModel, traj: Trajectory) -> np.ndarray:
+    return traj.markers_mm[:, :, :2] - model.markers_mm[None, :, :2]
+
+
+def test_displacement_decays_with_distance_from_the_needle(
+    inserted: tuple[TissueModel, Trajectory],
+) -> None:
+    model, traj = inserted
+    u = np.linalg.norm(_disp(model, traj)[-1], axis=1)
+    near, mid, far, corner = u[0], u[1], u[2], u[5]
+    assert near > mid > far > corner
+    assert near > 0.1  # a real drag, mm
+
+
+def test_beside_the_shaft_markers_move_in_the_insertion_direction(
+    inserted: tuple[TissueModel, Trajectory],
+) -> None:
+    model, traj = inserted
+    d = _disp(model, traj)[-1]
+    assert d[0, 1] > 0 and d[1, 1] > 0 and abs(d[0, 0]) < d[0, 1]
+
+
+def test_the_marker_ahead_of_the_tip_is_pushed_ahead(
+    inserted: tuple[TissueModel, Trajectory],
+) -> None:
+    model, traj = inserted
+    d = _disp(model, traj)
+    ahead = d[:, 4, 1]
+    assert ahead[-1] > 0.05
+    # it moves more as the tip comes closer
+    assert ahead[len(ahead) // 2] < ahead[-1]
+
+
+def test_insertion_along_a_symmetry_line_gives_a_symmetric_field(
+    inserted: tuple[TissueModel, Trajectory],
+) -> None:
+    model, traj = inserted
+    d = _disp(model, traj)[-1]
+    scale = np.abs(d).max()
+    assert d[0, 0] == pytest.approx(-d[3, 0], abs=1e-6 * scale)
+    assert d[0, 1] == pytest.approx(d[3, 1], abs=1e-6 * scale)
+    assert abs(d[4, 0]) < 1e-6 * scale  # on the line itself: no sideways motion
+
+
+def test_pure_force_loading_scales_with_force_and_inversely_with_modulus() -> None:
+    """Every point slipping (no static hold) at the kinetic friction, no cutting force and no
+    puncture: the loads are forces only, and the tissue lags the needle everywhere."""
+    base = InteractionParameters(
+        friction_static_n_per_mm=0.0,
+        friction_kinetic_n_per_mm=0.01,
+        cutting_force_n=0.0,
+        puncture_force_n=0.0,
+        axial_loss=0.0,
+        capture_deformed=False,
+    )
+    ref = _model(base)
+    u1 = _disp(ref, _insert(ref, 20.0))[-1]
+    doubled = replace(base, friction_kinetic_n_per_mm=0.02)
+    m2 = _model(doubled)
+    t2 = _insert(m2, 20.0)
+    assert not t2.final.stick.any()  # every point slips
+    u2 = _disp(m2, t2)[-1]
+    stiff = _model(base, E=60.0)
+    u3 = _disp(stiff, _insert(stiff, 20.0))[-1]
+    scale = np.abs(u1).max()
+    np.testing.assert_allclose(u2, 2.0 * u1, atol=1e-8 * scale)
+    np.testing.assert_allclose(u3, 0.5 * u1, atol=1e-8 * scale)
+    # capturing the deformed tissue makes it nonlinear, but only a little at these loads
+    real = _model(replace(base, capture_deformed=True))
+    u4 = _disp(real, _insert(real, 20.0))[-1]
+    assert np.abs(u4 - u1).max() < 0.1 * scale
+
+
+def test_full_retraction_without_friction_returns_the_tissue_to_rest() -> None:
+    inter = InteractionParameters(
+        friction_static_n_per_mm=0.0,
+        friction_kinetic_n_per_mm=0.0,
+        puncture_force_n=0.0,
+        axial_loss=0.0,
+    )
+    model = _model(inter)
+    traj = _insert(model, 25.0, back_to=0.0)
+    d = _disp(model, traj)
+    assert np.abs(d).max() > 0.01  # the cutting force moved the tissue on the way in
+    np.testing.assert_allclose(d[-1], 0.0, atol=1e-10)
+    assert len(traj.final.points_s) == 0
+
+
+def test_markers_relax_toward_rest_during_a_pause() -> None:
+    model = _model()
+    traj = _insert(model, 25.0, pause_s=10.0)
+    u = np.linalg.norm(_disp(model, traj)[:, 0], axis=1)
+    n_motion = int(np.ceil(25.0 / 5.0 * 12)) + 1
+    pause = u[n_motion - 1 :]
+    assert pause[-1] < 0.9 * pause[0]
+    assert np.all(np.diff(pause) <= 1e-12)  # monotone toward rest
+    assert pause[-1] > 0  # friction still holds some of it
+
+
+def test_base_travel_is_not_tip_travel() -> None:
+    model = _model()
+    b_p = model.puncture_base_mm
+    assert b_p == pytest.approx(
+        model.interaction.puncture_force_n / model.indent_stiffness_n_per_mm
+    )
+    assert b_p > 0
+    assert tip_arc_for_base(model, 0.5 * b_p) == 0.0
+    alpha = model.interaction.axial_loss
+    assert tip_arc_for_base(model, 100.0) == pytest.approx((100.0 - b_p) * (1 - alpha))
+    traj = _insert(model, 10.0)
+    assert traj.final.tip_arc_mm == pytest.approx(tip_arc_for_base(model, 10.0))
+    # before the puncture the surface is pushed in: the marker ahead moves, no point is cut
+    first = int(np.argmax(traj.tip_arc_mm > 0))
+    assert first > 0 and traj.markers_mm[first - 1, 4, 1] > MARKERS[4, 1]
