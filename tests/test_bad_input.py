@@ -209,6 +209,47 @@ FILE_CASES = [
         ("solver", "not a known key"),
         id="unknown-top-level-section",
     ),
+    # found by review: keys and values that once slipped through or exhausted the machine
+    pytest.param(
+        _replace("tolerance_mm = 0.5", "tolerance_m = 0.0005"),
+        ("target.tolerance_m", "tolerance_mm"),
+        id="wrong-unit-key-in-target",
+    ),
+    pytest.param(
+        _set_obstacle(4, "radius_m", 0.004),
+        ("obstacles[4].radius_m", "radius_mm"),
+        id="wrong-unit-key-in-obstacle",
+    ),
+    pytest.param(
+        _set("planner", "candidates", 99999999999),
+        ("planner.candidates", "99999999999", "<= 3600"),
+        id="huge-candidate-count",
+    ),
+    pytest.param(
+        _set("insertion", "speed_mm_s", 1e-6),
+        ("insertion.speed_mm_s", "1e-06", ">= 0.01"),
+        id="crawling-speed",
+    ),
+    pytest.param(
+        _set("insertion", "camera_rate_hz", 1e6),
+        ("insertion.camera_rate_hz", "1000000", "<= 240"),
+        id="huge-camera-rate",
+    ),
+    pytest.param(
+        _set("cost", "sample_spacing_mm", 1e-6),
+        ("cost.sample_spacing_mm", "1e-06", ">= 0.01"),
+        id="tiny-cost-spacing",
+    ),
+    pytest.param(
+        _set("entry", "direction", [0.0, 0.0, 1.0]),
+        ("entry.direction", "into the tissue"),
+        id="direction-along-the-entry-face",
+    ),
+    pytest.param(
+        _set_obstacle(0, "name", ""),
+        ("obstacles[0].name", "non-empty"),
+        id="empty-marker-name",
+    ),
 ]
 
 

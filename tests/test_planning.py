@@ -161,3 +161,15 @@ def _closest(line: np.ndarray, p: np.ndarray) -> np.ndarray:
     ab = b - a
     t = 0.0 if not ab.any() else float(np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0))
     return a + t * ab
+
+
+@pytest.mark.parametrize("depth", [10.0, 45.0, 60.0])
+def test_shallow_targets_stop_inside_an_early_segment(depth: float) -> None:
+    """The tip stops at the target: later nominal segments are not used (review finding)."""
+    s = load_scenario("paper-phantom")
+    s = replace(s, target=replace(s.target, position_mm=(52.5, depth, 5.0)), obstacles=())
+    r = plan_static(s)
+    assert r.status == "reached", r.reason
+    assert r.insertion_depths_mm[-1] == pytest.approx(depth, abs=1.0)
+    assert r.n_segments == int(np.ceil(depth / 33.33 - 1e-9))
+    assert np.all(np.diff(r.lengths_mm) <= 1e-9)

@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.kinematics import wrap_angle
 from needlesteer.plan_file import plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
 from needlesteer.reachability import dead_zone_offset_mm, insertion_points, reachability
@@ -276,7 +277,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     out = {
         "scenario": scenario.name,
         "rotations_deg": [round(float(v), 6) for v in np.degrees(rotations)],
-        "bevel_deg": [round(float(v), 6) for v in np.degrees(np.cumsum(rotations))],
+        "bevel_deg": [round(float(v), 6) for v in np.degrees(wrap_angle(np.cumsum(rotations)))],
         "segment_lengths_mm": [round(float(v), 6) for v in lengths],
         "tip_final_mm": [round(float(v), 6) for v in ev.tip_mm],
         "target_error_mm": round(ev.residual_mm, 6),

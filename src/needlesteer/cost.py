@@ -145,14 +145,15 @@ def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 256
 
 
 def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:
-    """Repulsion ``1/s - 1/d0`` for ``s <= d0``, else 0 (eq. 12). ``s`` must be > 0.
+    """Repulsion ``1/s - 1/d0`` for ``s <= d0``, else 0 (eq. 12); inf at ``s <= 0`` (touching).
 
-    >>> rho([1.0, 2.0, 3.0], 2.0)
-    array([0.5, 0. , 0. ])
+    >>> rho([0.0, 1.0, 2.0, 3.0], 2.0)
+    array([inf, 0.5, 0. , 0. ])
     """
     s = np.asarray(surface_distance_mm, dtype=np.float64)
-    safe = np.where(s > 0.0, s, np.inf)
-    return np.asarray(np.where(s <= d0_mm, 1.0 / safe - 1.0 / d0_mm, 0.0), dtype=np.float64)
+    safe = np.where(s > 0.0, s, 1.0)
+    out = np.where(s <= d0_mm, 1.0 / safe - 1.0 / d0_mm, 0.0)
+    return np.asarray(np.where(s > 0.0, out, np.inf), dtype=np.float64)
 
 
 def epsilon_gt(d_gt_mm: ArrayLike, kappa_g: float) -> FloatArray:

@@ -80,7 +80,7 @@ def _draw(ax: Axes, scenario: Scenario, result: PlanResult, zoom: bool) -> None:
     s0 = scenario.entry.start_mm
     ax.plot(s0[0], s0[1], "v", color="black", ms=7, zorder=6, label="entry")
     ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y, insertion depth (mm)")
+    ax.set_ylabel("y (mm)")
     if zoom:
         xs = np.concatenate([body.points_mm[:, 0], [g[0]]])
         pad = max(2.5, d0 + 0.5)
@@ -106,7 +106,11 @@ def plan_figure(scenario: Scenario, result: PlanResult, path: Path) -> None:
     fig.suptitle(
         f"{result.planner} plan: {result.status}; bevel [{bevel}] deg; "
         f"target error {result.target_error_mm:.3f} mm; "
-        f"min clearance {result.min_clearance_mm:.2f} mm",
+        + (
+            f"min clearance {result.min_clearance_mm:.2f} mm"
+            if result.clearance_mm
+            else "no obstacles"
+        ),
         fontsize=9,
     )
     fig.tight_layout()

@@ -124,12 +124,19 @@ def dead_zone_offset_mm(kappa: float, lengths_mm: ArrayLike, depth_mm: float) ->
 def outer_offset_mm(kappa: float, axial_mm: float) -> float:
     """Largest lateral offset at axial depth ``axial_mm`` of any path of curvature ``kappa``.
 
-    >>> round(outer_offset_mm(0.01, 100.0), 6)  # a quarter circle of radius 100 mm
-    100.0
+    The bound holds while the arc has turned less than 90 degrees (``kappa * axial < 1``);
+    past that a path can curl back and reach any offset, and the bound is infinite.
+
+    >>> round(outer_offset_mm(0.01, 60.0), 6)  # an arc of radius 100 mm, 60 mm ahead
+    20.0
+    >>> outer_offset_mm(0.01, 100.0)
+    inf
     """
     if kappa == 0.0:
         return 0.0
-    ka = min(1.0, kappa * axial_mm)
+    ka = kappa * axial_mm
+    if ka >= 1.0:
+        return float("inf")
     return float(ka * ka / (1.0 + np.sqrt(1.0 - ka * ka)) / kappa)
 
 
@@ -183,7 +190,7 @@ def reachability(
     if axial <= 0.0:
         return fail(
             "behind",
-            f"the point is {-axial:.3g} mm behind the start (it must lie ahead)",
+            f"the point is {max(0.0, -axial):.3g} mm behind the start (it must lie ahead)",
             float(np.linalg.norm(q)),
         )
     if kappa == 0.0:

@@ -19,7 +19,7 @@ import difflib
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -172,10 +172,6 @@ class Scenario:
         """Obstacle radii, (K,), mm."""
         return np.array([o.radius_mm for o in self.obstacles], dtype=np.float64)
 
-    def with_segments(self, lengths_mm: tuple[float, ...]) -> Scenario:
-        """A copy with other nominal segment lengths (not re-validated: keep them positive)."""
-        return replace(self, insertion=replace(self.insertion, segment_lengths_mm=lengths_mm))
-
 
 # --------------------------------------------------------------------------- reading
 
@@ -320,12 +316,26 @@ def _tuple3(v: FloatArray) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _read_marker(data: Any, path: str, problems: list[str], default_name: str) -> Marker:
-    sec = _Section(data, path, problems, ["name", "position_mm", "radius_mm", "tolerance_mm"])
+def _read_marker(
+    data: Any, path: str, problems: list[str], default_name: str, *, is_target: bool
+) -> tuple[Marker, float]:
+    """A marker table; the target has a tolerance and no radius, an obstacle a radius."""
+    keys = ["name", "position_mm"] + (["tolerance_mm"] if is_target else ["radius_mm"])
+    sec = _Section(data, path, problems, keys)
     name = sec.string("name", "the marker's name", default=default_name)
+    if sec.data.get("name", default_name) == "" or (name and not name.strip()):
+        sec.problem(sec.name("name"), name, "must be a non-empty name")
     pos = sec.vector("position_mm", "x, y, z in mm, world frame")
-    radius = sec.number("radius_mm", "mm, 0 for a point marker", default=0.0, ge=0.0)
-    return Marker(name=name, position_mm=_tuple3(pos), radius_mm=radius)
+    radius = 0.0
+    tolerance = 0.0
+    if is_target:
+        tolerance = sec.number(
+            "tolerance_mm", "mm, the end constraint", gt=0.0, le=50.0, default=0.5
+        )
+    else:
+        radius = sec.number("radius_mm", "mm, 0 for a point marker", default=0.0, ge=0.0)
+    sec.finish()
+    return Marker(name=name, position_mm=_tuple3(pos), radius_mm=radius), tolerance
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenario:
@@ -457,19 +467,20 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     else:
         lengths = tuple(float(v) for v in raw)
     insertion = Insertion(
-        speed_mm_s=sec.number("speed_mm_s", "mm/s", gt=0.0),
-        pause_after_rotation_s=sec.number("pause_after_rotation_s", "s", ge=0.0, default=0.0),
+        speed_mm_s=sec.number("speed_mm_s", "mm/s", ge=0.01, le=100.0),
+        pause_after_rotation_s=sec.number(
+            "pause_after_rotation_s", "s", ge=0.0, le=3600.0, default=0.0
+        ),
         segment_lengths_mm=lengths,
         camera_rate_hz=sec.number(
-            "camera_rate_hz", "Hz, the timeline's sampling", gt=0.0, default=12.0
+            "camera_rate_hz", "Hz, the timeline's sampling", gt=0.0, le=240.0, default=12.0
         ),
     )
     sec.finish()
 
-    target = _read_marker(data.get("target", {}), "target", problems, "target")
-    tsec = _Section(data.get("target", {}), "target", [], [])
-    tolerance = tsec.number("tolerance_mm", "mm, the end constraint", gt=0.0, default=0.5)
-    problems.extend(tsec.problems)
+    target, tolerance = _read_marker(
+        data.get("target", {}), "target", problems, "target", is_target=True
+    )
 
     raw_obstacles = data.get("obstacles", [])
     obstacles: list[Marker] = []
@@ -477,7 +488,10 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         top.problem("obstacles", raw_obstacles, "must be an array of tables [[obstacles]]")
     else:
         for i, item in enumerate(raw_obstacles):
-            obstacles.append(_read_marker(item, f"obstacles[{i}]", problems, f"O{i + 1}"))
+            marker, _ = _read_marker(
+                item, f"obstacles[{i}]", problems, f"O{i + 1}", is_target=False
+            )
+            obstacles.append(marker)
     names = [target.name] + [o.name for o in obstacles]
     for dup in sorted({n for n in names if names.count(n) > 1}):
         problems.append(f"marker name {dup!r} is used more than once: names must be unique")
@@ -489,7 +503,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         kappa_g=sec.number("kappa_g", "attractive factor", ge=0.0, default=1.0),
         kappa_o=sec.number("kappa_o", "repulsive factor", ge=0.0, default=10.0),
         d0_mm=sec.number("d0_mm", "safety distance in mm", gt=0.0, default=2.0),
-        sample_spacing_mm=sec.number("sample_spacing_mm", "mm", gt=0.0, le=5.0, default=0.5),
+        sample_spacing_mm=sec.number("sample_spacing_mm", "mm", ge=0.01, le=5.0, default=0.5),
     )
     sec.finish()
 
@@ -501,6 +515,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
                     "candidates",
                     "M, initial angles over the full turn",
                     ge=2,
+                    le=3600,
                     integer=True,
                     default=21,
                 ),
@@ -563,17 +578,32 @@ def _cross_check(s: Scenario) -> list[str]:
             f"entry.start_mm = {list(s.entry.start_mm)} is not on the tissue surface "
             f"(the block 0..{size.tolist()} mm): the needle enters through a face"
         )
-    elif not s.tissue.contains(start + 1e-3 * direction, tol_surface):
-        out.append(
-            f"entry.direction = {[round(v, 6) for v in s.entry.direction]} points out of "
-            "the tissue: it must point inward from the entry face"
-        )
-    for label, m in [("target", s.target)] + [(f"obstacle {o.name!r}", o) for o in s.obstacles]:
+    else:
+        # inward normals of the faces the entry lies on; the direction must enter through one
+        inward = [
+            sign * np.eye(3)[axis]
+            for axis in range(3)
+            for sign, on in (
+                (1.0, np.isclose(start[axis], 0.0, atol=tol_surface)),
+                (-1.0, np.isclose(start[axis], size[axis], atol=tol_surface)),
+            )
+            if on
+        ]
+        if max(float(direction @ n) for n in inward) < 1e-3:
+            out.append(
+                f"entry.direction = {[round(v, 6) for v in s.entry.direction]} does not point "
+                "into the tissue from the entry face: it needs a component along the face's "
+                "inward normal"
+            )
+    labelled = [("target.position_mm", s.target)] + [
+        (f"obstacles[{i}].position_mm ({o.name})", o) for i, o in enumerate(s.obstacles)
+    ]
+    for label, m in labelled:
         p = np.asarray(m.position_mm)
         if not s.tissue.contains(p):
             axis = int(np.argmax(np.maximum(-p, p - size)))
             out.append(
-                f"{label} position_mm = {list(m.position_mm)} is outside the tissue: "
+                f"{label} = {list(m.position_mm)} is outside the tissue: "
                 f"{'xyz'[axis]} = {p[axis]:g} mm is not within 0..{size[axis]:g} mm"
             )
     for o in s.obstacles:
@@ -673,8 +703,11 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     def marker(m: Marker) -> dict[str, Any]:
         return {"name": m.name, "position_mm": list(m.position_mm), "radius_mm": m.radius_mm}
 
-    target = marker(s.target)
-    target["tolerance_mm"] = s.tolerance_mm
+    target = {
+        "name": s.target.name,
+        "position_mm": list(s.target.position_mm),
+        "tolerance_mm": s.tolerance_mm,
+    }
     return {
         "format_version": FORMAT_VERSION,
         "name": s.name,

@@ -119,7 +119,11 @@ def exp6(xi: ArrayLike) -> FloatArray:
 
 
 def rot_x(angle_rad: float) -> FloatArray:
-    """(3, 3) rotation about x by ``angle_rad``."""
+    """(3, 3) rotation about x by ``angle_rad``.
+
+    >>> np.round(rot_x(np.pi / 2) @ [0.0, 1.0, 0.0], 12)
+    array([0., 0., 1.])
+    """
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
@@ -135,7 +139,11 @@ def rot_z(angle_rad: float) -> FloatArray:
 
 
 def make_pose(R: ArrayLike, p: ArrayLike) -> FloatArray:
-    """(4, 4) pose from a (3, 3) rotation and a (3,) position in mm."""
+    """(4, 4) pose from a (3, 3) rotation and a (3,) position in mm.
+
+    >>> make_pose(np.eye(3), [1.0, 2.0, 3.0])[:, 3]
+    array([1., 2., 3., 1.])
+    """
     T = np.eye(4)
     T[:3, :3] = np.asarray(R, dtype=np.float64)
     T[:3, 3] = np.asarray(p, dtype=np.float64)

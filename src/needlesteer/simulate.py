@@ -62,9 +62,12 @@ def timeline_samples(
 ) -> tuple[FloatArray, FloatArray, np.ndarray]:
     """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan.
 
-    >>> t, d, moving = timeline_samples(np.array([1.0]), 1.0, 0.0, rate_hz=2.0)
+    Motion is sampled on one camera clock (frames at k / rate_hz), with the start and end
+    of each motion added, so that no frame is skipped at a segment boundary.
+
+    >>> t, d, moving = timeline_samples(np.array([1.0, 0.7]), 1.0, 0.0, rate_hz=2.0)
     >>> t.tolist(), d.tolist()
-    ([0.0, 0.5, 1.0], [0.0, 0.5, 1.0])
+    ([0.0, 0.5, 1.0, 1.5, 1.7], [0.0, 0.5, 1.0, 1.5, 1.7])
     """
     times: list[FloatArray] = []
     depths: list[FloatArray] = []
@@ -78,7 +81,11 @@ def timeline_samples(
             flags.append(np.zeros(len(tp), dtype=bool))
             t0 += pause_s
         duration = float(length) / speed_mm_s
-        tm = np.arange(0.0, duration, 1.0 / rate_hz)
+        # camera frames on one clock (k / rate from t = 0), plus the start of the motion
+        k0 = int(np.ceil(t0 * rate_hz - 1e-9))
+        frames = np.arange(k0, int(np.ceil((t0 + duration) * rate_hz - 1e-9))) / rate_hz
+        tm = np.unique(np.concatenate([[0.0], frames - t0]))
+        tm = tm[(tm >= 0.0) & (tm < duration - 1e-9)]
         times.append(t0 + tm)
         depths.append(d0 + speed_mm_s * tm)
         flags.append(np.ones(len(tm), dtype=bool))

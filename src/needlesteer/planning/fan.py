@@ -5,13 +5,16 @@ Algorithm, for a marker predictor P (the identity for the static planner):
 1. Segment counts tried: n_0 (the scenario's nominal segments), then 2 j n_0 for
    j = 1, 2, ... while at most ``max_segments`` (50): 3, 6, 12, 18, ... (paper 3.4.2). The
    nominal lengths for 2 j n_0 segments split each nominal segment into 2 j equal parts, so
-   lengths never grow along the plan (l_{k-1} >= l_k); they are scaled up together if
-   their sum falls short of the target's depth. The last segment may only be shortened
-   (bounds (0, l_n]), which keeps the order, and the depth within the needle's length.
+   lengths never grow along the plan (l_{k-1} >= l_k). They are then fitted to the
+   target's depth (with a 1 % + tolerance margin): cut after the segment the tip stops in
+   when the target is shallower (a target at 60 mm with 3 x 33.33 mm uses 2 segments), or
+   scaled up together when it is deeper. The last segment may only be shortened (bounds
+   (0, l_n]), which keeps the order, and the depth within the needle's length.
 2. For one count n, the rolling loop (online rolling prediction, 3.4.1): at step k the
    executed prefix (turns phi_1..phi_{k-1}) fixes the tip frame. From M initial values of
    the next relative turn spread uniformly over the full turn, [-180, 180] deg with both
-   ends (M = 21: 18 deg apart, as the paper's Figure 9), and the later turns starting at 0
+   ends (M = 21: 18 deg apart, as the paper's Figure 9; the two ends are the same turn, so
+   M values give M - 1 distinct starts), and the later turns starting at 0
    relative (the IK nudges such a planar guess off its plane), inverse kinematics gives M
    paths from the tip to the predicted target. Each whole path (prefix + candidate) is
    scored by the general insertion error summed over samples every ``sample_spacing_mm``
@@ -41,7 +44,7 @@ from needlesteer.cost import CostParameters, epsilon, prefix_clearance
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics, positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.result import Candidate, PlanResult, Status
-from needlesteer.reachability import Reachability, reachability
+from needlesteer.reachability import Reachability, lengths_to_depth, reachability
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray, inv
 
@@ -150,18 +153,23 @@ def evaluate_plan(
 
 
 def _nominal_lengths(problem: PlanningProblem, n: int, base: FloatArray) -> FloatArray:
-    """n non-increasing nominal lengths from the base ones, long enough for the target."""
-    n0 = len(base)
-    if n % n0 == 0:
-        lengths = np.repeat(base / (n // n0), n // n0)
-    else:
-        lengths = np.full(n, base.sum() / n)
+    """Non-increasing nominal lengths for n segments (n a multiple of the base count).
+
+    Each base segment is split into n / n_0 equal parts. The lengths then just cover the
+    target's depth, with a margin: cut where the target is shallower (the tip stops there,
+    so later segments are not used and the last one is shortened), or scaled up together
+    where it is deeper, within the needle's length.
+    """
+    lengths = np.repeat(base / (n // len(base)), n // len(base))
     q = (inv(problem.T_world_start) @ np.append(problem.target_mm, 1.0))[:3]
     axial, radial = max(float(q[2]), 1e-9), float(np.hypot(q[0], q[1]))
-    needed = 1.01 * (axial + radial * radial / (2.0 * axial)) + problem.tolerance_mm
+    needed = min(
+        problem.needle_length_mm,
+        1.01 * (axial + radial * radial / (2.0 * axial)) + problem.tolerance_mm,
+    )
     if lengths.sum() < needed:
-        lengths = lengths * min(needed, problem.needle_length_mm) / lengths.sum()
-    return lengths
+        return lengths * needed / lengths.sum()
+    return lengths_to_depth(lengths, needed)
 
 
 @dataclass(frozen=True)
@@ -280,8 +288,11 @@ def plan_fan(
     best: _Attempt | None = None
     rank = {"reached": 0, "collision": 1, "infeasible": 2}
     for n in counts:
-        tried.append(n)
-        attempt = _roll(problem, predictor, _nominal_lengths(problem, n, base))
+        nominal = _nominal_lengths(problem, n, base)
+        if tried and len(nominal) == tried[-1]:
+            continue  # a shallow target: this count gives the same segments as the last
+        tried.append(len(nominal))
+        attempt = _roll(problem, predictor, nominal)
         if best is None or (rank[attempt.status], attempt.best.residual_mm) < (
             rank[best.status],
             best.best.residual_mm,

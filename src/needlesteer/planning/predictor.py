@@ -40,16 +40,6 @@ class MarkerTrack:
         """Target position at the last sample, (3,)."""
         return self.target_mm if self.target_mm.ndim == 1 else self.target_mm[-1]
 
-    def final_obstacles_mm(self) -> FloatArray:
-        """Obstacle positions at the last sample, (K, 3)."""
-        return self.obstacles_mm if self.obstacles_mm.ndim == 2 else self.obstacles_mm[-1]
-
-    def at(self, i: int) -> tuple[FloatArray, FloatArray]:
-        """Target (3,) and obstacles (K, 3) at sample ``i``."""
-        t = self.target_mm if self.target_mm.ndim == 1 else self.target_mm[i]
-        o = self.obstacles_mm if self.obstacles_mm.ndim == 2 else self.obstacles_mm[i]
-        return t, o
-
 
 class MarkerPredictor(Protocol):
     """Predicts marker positions for a candidate plan executed from the entry."""

@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from needlesteer.kinematics import wrap_angle
 from needlesteer.se3 import FloatArray
 
 __all__ = ["Candidate", "PlanResult", "Status"]
@@ -90,7 +91,7 @@ class PlanResult:
     @property
     def bevel_rad(self) -> FloatArray:
         """Absolute bevel orientation of each segment: the running sum of the turns, wrapped."""
-        return np.asarray((np.cumsum(self.rotations_rad) + np.pi) % (2 * np.pi) - np.pi)
+        return wrap_angle(np.cumsum(self.rotations_rad))
 
     @property
     def insertion_depths_mm(self) -> FloatArray:
