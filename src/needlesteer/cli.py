@@ -167,6 +167,49 @@ def _parser() -> argparse.ArgumentParser:
     )
     reach.add_argument("--format", choices=["table", "json"], default="table")
 
+    sim = sub.add_parser(
+        "simulate",
+        help="insert a plan into the tissue model: markers.csv, simulation.json, figures, VTU",
+        description="Insert a plan into the scenario's tissue model at its speed, with a pause "
+        "after each rotation and a hold at the end. Writes DIR/markers.csv, "
+        "DIR/simulation.json, DIR/markers.png, DIR/field.png and DIR/field.vtu.",
+    )
+    sim.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help=f"built-in name or TOML path (default: the plan's scenario, or {DEFAULT_SCENARIO})",
+    )
+    src = sim.add_mutually_exclusive_group(required=True)
+    src.add_argument("--plan", type=Path, help="a plan.json written by 'needlesteer plan'")
+    src.add_argument(
+        "--rotations-deg",
+        type=_number_list,
+        help="relative base turns before each segment, e.g. 0.2,178.66,-179.1",
+    )
+    src.add_argument(
+        "--bevel-deg",
+        type=_number_list,
+        help="absolute bevel angle of each segment, e.g. 0.20,178.86,-0.24",
+    )
+    travel = sim.add_mutually_exclusive_group()
+    travel.add_argument(
+        "--depths-mm",
+        type=_number_list,
+        help="cumulative base travel at the end of each segment, e.g. 34,67,100",
+    )
+    travel.add_argument(
+        "--lengths-mm", type=_number_list, help="base travel of each segment, e.g. 34,33,33"
+    )
+    sim.add_argument(
+        "--out",
+        type=Path,
+        default=Path("needlesteer-out"),
+        help="output folder (default needlesteer-out)",
+    )
+    sim.add_argument("--format", choices=["table", "json"], default="table")
+    sim.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
 
@@ -387,6 +430,151 @@ def _cmd_reach(args: argparse.Namespace) -> int:
     return EXIT_OK if r.reachable else EXIT_RESULT
 
 
+def _read_plan_file(path: Path) -> tuple[str, list[float], list[float]]:
+    """Scenario name, relative turns (deg) and segment base travel (mm) of a plan.json."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _InputError(f"--plan {str(path)!r}: cannot read the file ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise _InputError(f"--plan {str(path)!r} is not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise _InputError(f"--plan {str(path)!r} is not a plan file (a JSON object)")
+    missing = [k for k in ("rotations_deg", "insertion_depths_mm") if k not in data]
+    if missing:
+        raise _InputError(
+            f"--plan {str(path)!r} has no {', '.join(missing)}: is it a "
+            "plan.json written by 'needlesteer plan'?"
+        )
+    rot, depths = data["rotations_deg"], data["insertion_depths_mm"]
+    ok = (
+        all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            for v in [*rot, *depths]
+        )
+        and isinstance(rot, list)
+        and isinstance(depths, list)
+    )
+    if not ok or len(rot) != len(depths) or not rot:
+        raise _InputError(
+            f"--plan {str(path)!r}: rotations_deg and insertion_depths_mm must be "
+            "lists of finite numbers of the same length"
+        )
+    lengths = np.diff(np.asarray(depths, dtype=float), prepend=0.0).tolist()
+    return str(data.get("scenario", DEFAULT_SCENARIO)), [float(v) for v in rot], lengths
+
+
+def _progress(done: int, total: int) -> None:
+    if sys.stderr.isatty() and (done == total or done % 10 == 0):
+        end = "\n" if done == total else ""
+        print(f"\rsimulating: step {done}/{total}", end=end, file=sys.stderr, flush=True)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    if args.plan is not None:
+        plan_scenario, rotations_deg, lengths = _read_plan_file(args.plan)
+        scenario = _load(args.scenario or plan_scenario)
+        if args.depths_mm is not None or args.lengths_mm is not None:
+            raise _InputError(
+                "--plan gives the insertion depths: do not add --depths-mm or --lengths-mm"
+            )
+        given = "--plan"
+    else:
+        scenario = _load(args.scenario or DEFAULT_SCENARIO)
+        if args.rotations_deg is not None:
+            rotations_deg, given = list(args.rotations_deg), "--rotations-deg"
+        else:
+            bevel = np.asarray(args.bevel_deg, dtype=float)
+            rotations_deg, given = np.diff(bevel, prepend=0.0).tolist(), "--bevel-deg"
+        if args.depths_mm is not None:
+            lengths = np.diff(np.asarray(args.depths_mm, dtype=float), prepend=0.0).tolist()
+        elif args.lengths_mm is not None:
+            lengths = list(args.lengths_mm)
+        else:
+            raise _InputError(
+                f"{given} needs the insertion: add --depths-mm (cumulative) or "
+                "--lengths-mm (per segment)"
+            )
+    if len(rotations_deg) != len(lengths):
+        raise _InputError(
+            f"{given} has {len(rotations_deg)} angles but the insertion has "
+            f"{len(lengths)} segments: give one angle per segment"
+        )
+    if any(v <= 0 for v in lengths):
+        raise _InputError(
+            f"the segment base travel {[round(v, 6) for v in lengths]} mm is not "
+            "allowed: every segment must advance (> 0 mm; depths must increase)"
+        )
+    total = float(sum(lengths))
+    if total > scenario.needle.length_mm:
+        raise _InputError(
+            f"the plan inserts {total:g} mm, more than needle.length_mm = "
+            f"{scenario.needle.length_mm:g} mm"
+        )
+    if total > max(scenario.tissue.size_mm) * 2:
+        raise _InputError(
+            f"the plan inserts {total:g} mm, far beyond the tissue "
+            f"({list(scenario.tissue.size_mm)} mm)"
+        )
+    _prepare_out(args.out)
+    from needlesteer.simulate import simulate_in_tissue
+    from needlesteer.simulation_file import (
+        simulation_to_dict,
+        write_markers_csv,
+        write_simulation,
+        write_vtu,
+    )
+    from needlesteer.tissue import MeshError
+    from needlesteer.tissue.model import TissueModel
+
+    try:
+        model = TissueModel.from_scenario(scenario)
+    except MeshError as exc:
+        raise _InputError(str(exc)) from None
+    run = simulate_in_tissue(
+        scenario, np.radians(rotations_deg), np.asarray(lengths), model, progress=_progress
+    )
+    content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs)
+    out = args.out
+    write_markers_csv(out / "markers.csv", run)
+    write_simulation(out / "simulation.json", content)
+    u = model.field(run.load_dofs, run.load)
+    vertex_u = model.vertex_displacements(u)
+    write_vtu(out / "field.vtu", model.mesh.p.T, model.mesh.t.T, vertex_u)
+    written = [str(out / n) for n in ("markers.csv", "simulation.json", "field.vtu")]
+    if not args.no_figure:
+        from needlesteer.plot import field_figure, markers_figure
+
+        markers_figure(run, out / "markers.png")
+        field_figure(
+            model.mesh.p.T,
+            model.mesh.t.T,
+            vertex_u,
+            run.markers_mm[-1],
+            run.marker_names,
+            run.tip_mm,
+            out / "field.png",
+        )
+        written += [str(out / "markers.png"), str(out / "field.png")]
+    if args.format == "json":
+        print(json.dumps({**content, "files": written}, indent=1, allow_nan=False))
+    else:
+        print(f"scenario      {scenario.name} (tissue model, {model.elastic.n_dofs} dofs)")
+        print(
+            f"base travel   {content['base_travel_mm']:.2f} mm; tip arc "
+            f"{content['tip_arc_mm']:.2f} mm"
+        )
+        print(f"tip           [{_fmt(run.tip_mm[-1], 3)}] mm")
+        for name, m in content["markers"].items():
+            md = m["max_displacement_mm"]
+            print(
+                f"{name:13s} final [{_fmt(m['final_mm'][:2])}] mm, max |dx| {md['x']:.2f} "
+                f"|dy| {md['y']:.2f} mm"
+            )
+        print(f"wrote         {', '.join(written)}")
+    return EXIT_OK
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_scenarios():
         print(f"{name:22s} {load_scenario(name).description}")
@@ -404,6 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "plan": _cmd_plan,
         "evaluate": _cmd_evaluate,
         "reach": _cmd_reach,
+        "simulate": _cmd_simulate,
         "scenarios": _cmd_scenarios,
     }
     try:

@@ -20,24 +20,30 @@ from needlesteer.planning.result import PlanResult
 from needlesteer.scenario import Scenario
 from needlesteer.simulate import Timeline
 
-__all__ = ["PLAN_FORMAT_VERSION", "plan_to_dict", "write_plan"]
+__all__ = [
+    "PLAN_FORMAT_VERSION",
+    "finite_or_none",
+    "plan_to_dict",
+    "rounded",
+    "write_plan",
+]
 
 PLAN_FORMAT_VERSION = 1
 _DIGITS = 6
 
 
-def _num(x: float) -> float | None:
+def finite_or_none(x: float) -> float | None:
     """A finite number rounded for the file, or None for inf/NaN."""
     x = float(x)
     return round(x, _DIGITS) if math.isfinite(x) else None
 
 
-def _arr(a: Any) -> Any:
+def rounded(a: Any) -> Any:
     """Nested lists of rounded numbers (None for non-finite values)."""
     arr = np.asarray(a, dtype=np.float64)
     if arr.ndim == 0:
-        return _num(float(arr))
-    return [_arr(v) for v in arr]
+        return finite_or_none(float(arr))
+    return [rounded(v) for v in arr]
 
 
 def plan_to_dict(scenario: Scenario, result: PlanResult, tl: Timeline) -> dict[str, Any]:
@@ -60,26 +66,26 @@ def plan_to_dict(scenario: Scenario, result: PlanResult, tl: Timeline) -> dict[s
         ),
         "n_segments": result.n_segments,
         "segment_counts_tried": list(result.segment_counts_tried),
-        "rotations_deg": _arr(np.degrees(result.rotations_rad)),
-        "bevel_deg": _arr(np.degrees(result.bevel_rad)),
-        "segment_lengths_mm": _arr(result.lengths_mm),
-        "insertion_depths_mm": _arr(result.insertion_depths_mm),
-        "start_pose": _arr(scenario.entry.pose()),
-        "tip_final_mm": _arr(result.tip_final_mm),
-        "target_final_mm": _arr(result.target_final_mm),
-        "target_error_mm": _num(result.target_error_mm),
-        "clearance_mm": {k: _num(v) for k, v in result.clearance_mm.items()},
-        "min_clearance_mm": _num(result.min_clearance_mm),
-        "cost": _num(result.cost),
+        "rotations_deg": rounded(np.degrees(result.rotations_rad)),
+        "bevel_deg": rounded(np.degrees(result.bevel_rad)),
+        "segment_lengths_mm": rounded(result.lengths_mm),
+        "insertion_depths_mm": rounded(result.insertion_depths_mm),
+        "start_pose": rounded(scenario.entry.pose()),
+        "tip_final_mm": rounded(result.tip_final_mm),
+        "target_final_mm": rounded(result.target_final_mm),
+        "target_error_mm": finite_or_none(result.target_error_mm),
+        "clearance_mm": {k: finite_or_none(v) for k, v in result.clearance_mm.items()},
+        "min_clearance_mm": finite_or_none(result.min_clearance_mm),
+        "cost": finite_or_none(result.cost),
         "cost_status": "ok" if cost_finite else "collision",
         "timeline": {
-            "t_s": _arr(tl.t_s),
-            "depth_mm": _arr(tl.depth_mm),
+            "t_s": rounded(tl.t_s),
+            "depth_mm": rounded(tl.depth_mm),
             "moving": [bool(m) for m in tl.moving],
-            "tip_mm": _arr(tl.tip_mm),
-            "target_mm": _arr(tl.target_mm),
-            "obstacles_mm": {n: _arr(tl.obstacles_mm[:, i]) for i, n in enumerate(names)},
-            "epsilon": _arr(eps),
+            "tip_mm": rounded(tl.tip_mm),
+            "target_mm": rounded(tl.target_mm),
+            "obstacles_mm": {n: rounded(tl.obstacles_mm[:, i]) for i, n in enumerate(names)},
+            "epsilon": rounded(eps),
             "epsilon_status": ["ok" if math.isfinite(e) else "collision" for e in eps],
         },
         "parameters": {

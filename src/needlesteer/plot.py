@@ -17,8 +17,9 @@ from matplotlib.patches import Circle, Rectangle
 from needlesteer.kinematics import body_curve
 from needlesteer.planning.result import PlanResult
 from needlesteer.scenario import Scenario
+from needlesteer.simulate import TissueRun
 
-__all__ = ["plan_figure"]
+__all__ = ["field_figure", "markers_figure", "plan_figure"]
 
 
 def _draw(ax: Axes, scenario: Scenario, result: PlanResult, zoom: bool) -> None:
@@ -113,5 +114,74 @@ def plan_figure(scenario: Scenario, result: PlanResult, path: Path) -> None:
         ),
         fontsize=9,
     )
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def markers_figure(run: TissueRun, path: Path) -> None:
+    """Displacement of every marker over time, x and y (like the paper's Figure 13)."""
+    fig = Figure(figsize=(9.0, 6.0), dpi=110)
+    FigureCanvasAgg(fig)
+    ax_x, ax_y = fig.subplots(2, 1, sharex=True)
+    disp = run.markers_mm[:, :, :2] - run.markers_mm[:1, :, :2]
+    for k, name in enumerate(run.marker_names):
+        ax_x.plot(run.t_s, disp[:, k, 0], lw=1.2, label=name)
+        ax_y.plot(run.t_s, disp[:, k, 1], lw=1.2, label=name)
+    for ax in (ax_x, ax_y):
+        rest = ~run.moving
+        ax.fill_between(
+            run.t_s,
+            0,
+            1,
+            where=rest,
+            color="0.92",
+            transform=ax.get_xaxis_transform(),
+            step="mid",
+            zorder=0,
+        )
+        ax.axhline(0.0, color="0.5", lw=0.6)
+    ax_x.set_ylabel("x displacement (mm)")
+    ax_y.set_ylabel("y displacement (mm)")
+    ax_y.set_xlabel("time (s); shaded: base at rest (pauses, hold)")
+    ax_x.legend(fontsize=7, ncol=min(6, len(run.marker_names)), loc="upper left")
+    fig.suptitle(
+        f"marker displacements; tip arc {run.tip_arc_mm[-1]:.2f} mm after "
+        f"{run.base_mm.max():.2f} mm of base travel",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def field_figure(
+    points_xy: np.ndarray,
+    triangles: np.ndarray,
+    displacement_xy: np.ndarray,
+    markers_mm: np.ndarray,
+    names: tuple[str, ...],
+    tip_mm: np.ndarray,
+    path: Path,
+) -> None:
+    """The deformed mesh coloured by the displacement magnitude, with markers and the needle."""
+    from matplotlib.tri import Triangulation
+
+    fig = Figure(figsize=(6.0, 8.0), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    deformed = points_xy + displacement_xy
+    tri = Triangulation(deformed[:, 0], deformed[:, 1], triangles)
+    mag = np.linalg.norm(displacement_xy, axis=1)
+    shade = ax.tripcolor(tri, mag, shading="gouraud", cmap="viridis")
+    ax.triplot(tri, color="white", lw=0.1, alpha=0.4)
+    ax.plot(tip_mm[:, 0], tip_mm[:, 1], color="red", lw=1.0, label="needle tip path")
+    ax.plot(markers_mm[:, 0], markers_mm[:, 1], "o", mfc="none", mec="white", ms=5)
+    for name, m in zip(names, markers_mm, strict=True):
+        ax.annotate(f" {name}", (m[0], m[1]), color="white", fontsize=7)
+    fig.colorbar(shade, ax=ax, label="|u| (mm)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title("final displacement field (deformed mesh)", fontsize=9)
+    ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)

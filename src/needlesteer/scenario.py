@@ -19,7 +19,7 @@ import difflib
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,9 @@ __all__ = [
     "FORMAT_VERSION",
     "Entry",
     "Insertion",
+    "InteractionParameters",
     "Marker",
+    "MeshSettings",
     "Needle",
     "PlannerSettings",
     "Scenario",
@@ -127,6 +129,7 @@ class Insertion:
     pause_after_rotation_s: float
     segment_lengths_mm: tuple[float, ...]
     camera_rate_hz: float = 12.0
+    hold_at_end_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -136,6 +139,59 @@ class Marker:
     name: str
     position_mm: tuple[float, float, float]
     radius_mm: float = 0.0
+
+
+@dataclass(frozen=True)
+class InteractionParameters:
+    """Needle-tissue interaction, in totals through the phantom's thickness.
+
+    Attributes
+    ----------
+    friction_static_n_per_mm, friction_kinetic_n_per_mm : float
+        Friction force per mm of inserted shaft at the stick limit and while slipping, N/mm.
+    cutting_force_n : float
+        Force with which the tip pushes the tissue ahead while it cuts, N.
+    puncture_force_n : float
+        Reaction of the indented surface at which the tip cuts in, N.
+    axial_loss : float
+        Fraction of base travel that does not reach the tip after the puncture, 0..0.5.
+    relaxation_time_s : float
+        Time constant of the interface relaxation during pauses, s (> 0).
+    relaxation_fraction : float
+        Fraction of the interface forces that relax during a long pause, 0..1.
+    constraint_spacing_mm : float
+        Arc length between constraint points, mm.
+    capture_deformed : bool
+        A new constraint point is the material point under the tip in the deformed tissue
+        (True, the physics), or at rest (False: then the model is exactly linear in the
+        loads when no point sticks, which the tests use).
+    thickness_mm : float
+        Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
+    """
+
+    friction_static_n_per_mm: float = 0.03
+    friction_kinetic_n_per_mm: float = 0.022
+    cutting_force_n: float = 0.6
+    puncture_force_n: float = 0.25
+    axial_loss: float = 0.0105
+    relaxation_time_s: float = 3.0
+    relaxation_fraction: float = 0.3
+    constraint_spacing_mm: float = 1.0
+    thickness_mm: float = 20.0
+    capture_deformed: bool = True
+
+
+@dataclass(frozen=True)
+class MeshSettings:
+    """How the tissue block is meshed (see :func:`needlesteer.tissue.mesh.block_mesh`)."""
+
+    element_size_mm: float = 2.0
+    corridor_half_width_mm: float = 6.0
+    corridor_element_size_mm: float = 1.0
+    order: int = 2
+    fixed_edges: tuple[str, ...] = ("x_min", "x_max", "y_max")
+    file: str = ""
+    """A mesh file (gmsh ``.msh``, VTK, ...) instead of the structured block; "" for none."""
 
 
 @dataclass(frozen=True)
@@ -161,6 +217,8 @@ class Scenario:
     obstacles: tuple[Marker, ...]
     cost: CostParameters = field(default_factory=CostParameters)
     planner: PlannerSettings = field(default_factory=PlannerSettings)
+    interaction: InteractionParameters = field(default_factory=InteractionParameters)
+    mesh: MeshSettings = field(default_factory=MeshSettings)
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
@@ -363,6 +421,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
             "obstacles",
             "cost",
             "planner",
+            "interaction",
+            "mesh",
         ],
     )
     version = top.number(
@@ -438,7 +498,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         data.get("insertion", {}),
         "insertion",
         problems,
-        ["speed_mm_s", "pause_after_rotation_s", "segment_lengths_mm", "camera_rate_hz"],
+        [
+            "speed_mm_s",
+            "pause_after_rotation_s",
+            "segment_lengths_mm",
+            "camera_rate_hz",
+            "hold_at_end_s",
+        ],
     )
     raw = sec.data.get("segment_lengths_mm", _MISSING)
     lengths: tuple[float, ...] = ()
@@ -474,6 +540,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         segment_lengths_mm=lengths,
         camera_rate_hz=sec.number(
             "camera_rate_hz", "Hz, the timeline's sampling", gt=0.0, le=240.0, default=12.0
+        ),
+        hold_at_end_s=sec.number(
+            "hold_at_end_s",
+            "s, the rest after the last segment",
+            ge=0.0,
+            le=3600.0,
+            default=10.0,
         ),
     )
     sec.finish()
@@ -537,6 +610,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         ),
     )
     sec.finish()
+    interaction = _read_interaction(data.get("interaction", {}), problems, tissue)
+    mesh = _read_mesh_settings(data.get("mesh", {}), problems)
     top.finish()
 
     scenario = Scenario(
@@ -551,12 +626,98 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         obstacles=tuple(obstacles),
         cost=cost,
         planner=planner,
+        interaction=interaction,
+        mesh=mesh,
     )
     if not problems:
         problems.extend(_cross_check(scenario))
     if problems:
         raise ScenarioError([f"{source}: {p}" for p in problems])
     return scenario
+
+
+_INTERACTION_FIELDS = {
+    "friction_static_n_per_mm": ("N per mm of inserted shaft, the stick limit", 0.0, 1.0),
+    "friction_kinetic_n_per_mm": ("N per mm of inserted shaft, while slipping", 0.0, 1.0),
+    "cutting_force_n": ("N, the push of the tip on the tissue ahead", 0.0, 20.0),
+    "puncture_force_n": ("N, the surface reaction at which the tip cuts in", 0.0, 20.0),
+    "axial_loss": ("fraction of base travel lost after the puncture", 0.0, 0.5),
+    "relaxation_time_s": ("s, the interface relaxation time constant", 1e-3, 1e4),
+    "relaxation_fraction": ("fraction of interface force that relaxes in a pause", 0.0, 1.0),
+    "constraint_spacing_mm": ("mm between constraint points", 0.1, 10.0),
+    "thickness_mm": ("mm of phantom the 2D model stands for", 0.1, 1e3),
+}
+
+
+def _read_interaction(data: Any, problems: list[str], tissue: Tissue) -> InteractionParameters:
+    sec = _Section(data, "interaction", problems, [*_INTERACTION_FIELDS, "capture_deformed"])
+    defaults = InteractionParameters(thickness_mm=tissue.size_mm[2])
+    values: dict[str, Any] = {}
+    for key, (what, lo, hi) in _INTERACTION_FIELDS.items():
+        v = sec.number(key, what, ge=lo, le=hi, default=getattr(defaults, key))
+        values[key] = v if v == v else getattr(defaults, key)
+    capture = sec.data.get("capture_deformed", True)
+    if not isinstance(capture, bool):
+        sec.problem("interaction.capture_deformed", capture, "must be true or false")
+        capture = True
+    sec.finish()
+    out = InteractionParameters(**values, capture_deformed=capture)
+    if out.friction_kinetic_n_per_mm > out.friction_static_n_per_mm > 0.0:
+        problems.append(
+            f"interaction.friction_kinetic_n_per_mm = {out.friction_kinetic_n_per_mm:g} is "
+            f"not allowed: must be <= friction_static_n_per_mm = "
+            f"{out.friction_static_n_per_mm:g} (kinetic friction does not exceed static)"
+        )
+    return out
+
+
+def _read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
+    sec = _Section(
+        data,
+        "mesh",
+        problems,
+        [
+            "element_size_mm",
+            "corridor_half_width_mm",
+            "corridor_element_size_mm",
+            "order",
+            "fixed_edges",
+            "file",
+        ],
+    )
+    d = MeshSettings()
+    size = sec.number("element_size_mm", "mm", ge=0.05, le=100.0, default=d.element_size_mm)
+    half = sec.number(
+        "corridor_half_width_mm", "mm, 0 for none", ge=0.0, le=1e3, default=d.corridor_half_width_mm
+    )
+    fine = sec.number(
+        "corridor_element_size_mm", "mm", ge=0.05, le=100.0, default=d.corridor_element_size_mm
+    )
+    order = sec.number(
+        "order",
+        "1 or 2 (P2 avoids locking near nu = 0.5)",
+        ge=1,
+        le=2,
+        integer=True,
+        default=d.order,
+    )
+    edges = sec.data.get("fixed_edges", list(d.fixed_edges))
+    allowed_edges = ("x_min", "x_max", "y_min", "y_max")
+    if not isinstance(edges, list) or any(e not in allowed_edges for e in edges) or not edges:
+        sec.problem(
+            "mesh.fixed_edges", edges, f"must be a non-empty list of {', '.join(allowed_edges)}"
+        )
+        edges = list(d.fixed_edges)
+    file = sec.string("file", "a mesh file path, relative to the scenario", default="")
+    sec.finish()
+    return MeshSettings(
+        element_size_mm=_nan_to(size, d.element_size_mm),
+        corridor_half_width_mm=_nan_to(half, d.corridor_half_width_mm),
+        corridor_element_size_mm=_nan_to(fine, d.corridor_element_size_mm),
+        order=int(_nan_to(order, d.order)),
+        fixed_edges=tuple(dict.fromkeys(edges)),
+        file=file,
+    )
 
 
 def _nan_to(value: float, fallback: float) -> float:
@@ -694,7 +855,20 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError([f"{source}: malformed TOML: {exc}"]) from None
     if "name" not in data:
         data["name"] = path.stem if source == path.name else source
-    return scenario_from_dict(data, source)
+    scenario = scenario_from_dict(data, source)
+    if scenario.mesh.file:
+        mesh_path = Path(scenario.mesh.file)
+        if not mesh_path.is_absolute() and source == path.name:
+            mesh_path = path.parent / mesh_path
+        if not mesh_path.is_file():
+            raise ScenarioError(
+                [
+                    f"{source}: mesh.file = {scenario.mesh.file!r} is not an "
+                    "existing file (a path relative to the scenario file)"
+                ]
+            )
+        scenario = replace(scenario, mesh=replace(scenario.mesh, file=str(mesh_path)))
+    return scenario
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
@@ -734,6 +908,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "pause_after_rotation_s": s.insertion.pause_after_rotation_s,
             "segment_lengths_mm": list(s.insertion.segment_lengths_mm),
             "camera_rate_hz": s.insertion.camera_rate_hz,
+            "hold_at_end_s": s.insertion.hold_at_end_s,
         },
         "target": target,
         "obstacles": [marker(o) for o in s.obstacles],
@@ -744,6 +919,18 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "sample_spacing_mm": s.cost.sample_spacing_mm,
         },
         "planner": {"candidates": s.planner.candidates, "max_segments": s.planner.max_segments},
+        "interaction": {
+            **{k: getattr(s.interaction, k) for k in _INTERACTION_FIELDS},
+            "capture_deformed": s.interaction.capture_deformed,
+        },
+        "mesh": {
+            "element_size_mm": s.mesh.element_size_mm,
+            "corridor_half_width_mm": s.mesh.corridor_half_width_mm,
+            "corridor_element_size_mm": s.mesh.corridor_element_size_mm,
+            "order": s.mesh.order,
+            "fixed_edges": list(s.mesh.fixed_edges),
+            "file": s.mesh.file,
+        },
     }
 
 

@@ -14,16 +14,22 @@ not just the timeline's tip positions.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance
 from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor
+from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
-__all__ = ["Timeline", "timeline", "timeline_samples"]
+if TYPE_CHECKING:  # the tissue model imports scikit-fem: only when a run needs it
+    from needlesteer.tissue.model import TissueModel
+
+__all__ = ["Timeline", "TissueRun", "simulate_in_tissue", "timeline", "timeline_samples"]
 
 
 @dataclass(frozen=True)
@@ -144,4 +150,110 @@ def timeline(
         target_mm=np.array(target[idx]),
         obstacles_mm=np.array(obstacles[idx]),
         epsilon=eps[idx],
+    )
+
+
+@dataclass(frozen=True)
+class TissueRun:
+    """A plan executed in the tissue model.
+
+    Attributes
+    ----------
+    t_s, base_mm, tip_arc_mm : ndarray, shape (T,)
+        Time, base travel and the tip's arc length in the tissue.
+    moving : ndarray of bool, shape (T,)
+    tip_mm : ndarray, shape (T, 3)
+        Tip position (the kinematics at the tip's arc length).
+    markers_mm : ndarray, shape (T, K, 3)
+    marker_names : tuple of str
+    base_lengths_mm, arc_lengths_mm : ndarray, shape (n,)
+        Base travel of each segment, and its arc length in the tissue (less the losses).
+    load_dofs, load : ndarray
+        The final load on the tissue, for the full displacement field.
+    """
+
+    t_s: FloatArray
+    base_mm: FloatArray
+    tip_arc_mm: FloatArray
+    moving: np.ndarray
+    tip_mm: FloatArray
+    markers_mm: FloatArray
+    marker_names: tuple[str, ...]
+    base_lengths_mm: FloatArray
+    arc_lengths_mm: FloatArray
+    load_dofs: np.ndarray
+    load: FloatArray
+
+
+def simulate_in_tissue(
+    scenario: Scenario,
+    rotations_rad: FloatArray,
+    base_lengths_mm: FloatArray,
+    model: TissueModel | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> TissueRun:
+    """Insert a plan into the tissue model at the scenario's speed, with its pauses and hold.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    rotations_rad : ndarray, shape (n,)
+        Relative base turns before each segment.
+    base_lengths_mm : ndarray, shape (n,)
+        Base travel of each segment, mm (what the linear stage is commanded).
+    model : TissueModel, optional
+        A model already built for this scenario (building is the expensive part).
+    progress : callable(done, total), optional
+        Called after every step.
+    """
+    from needlesteer.tissue.model import TissueModel as _TissueModel
+    from needlesteer.tissue.model import initial_state, step, tip_arc_for_base
+    from needlesteer.tissue.path import NeedlePath
+
+    tm = model if model is not None else _TissueModel.from_scenario(scenario)
+    ins = scenario.insertion
+    base_lengths = np.asarray(base_lengths_mm, dtype=np.float64)
+    t, base, moving = timeline_samples(
+        base_lengths,
+        ins.speed_mm_s,
+        ins.pause_after_rotation_s,
+        ins.camera_rate_hz,
+        pause_sample_s=0.5,
+    )
+    if ins.hold_at_end_s > 0:
+        hold = np.append(np.arange(0.5, ins.hold_at_end_s, 0.5), ins.hold_at_end_s)
+        t = np.concatenate([t, t[-1] + hold])
+        base = np.concatenate([base, np.full(len(hold), base[-1])])
+        moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
+    ends = np.array([tip_arc_for_base(tm, float(b)) for b in np.cumsum(base_lengths)])
+    arcs = np.diff(ends, prepend=0.0)
+    arcs = np.maximum(arcs, 1e-9)
+    T0 = scenario.entry.pose()
+    kappa = scenario.needle.curvature_per_mm
+    path = NeedlePath.from_plan(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
+    tm.prefetch(path)
+    state = initial_state(tm)
+    markers = np.empty((len(t), len(tm.markers_mm), 3))
+    tips = np.empty(len(t))
+    t_prev = float(t[0])
+    for i, (ti, bi) in enumerate(zip(t, base, strict=True)):
+        state = step(tm, path, state, float(bi), float(ti) - t_prev)
+        t_prev = float(ti)
+        markers[i] = state.markers_mm
+        tips[i] = state.tip_arc_mm
+        if progress is not None:
+            progress(i + 1, len(t))
+    tip_xyz = positions_at_depths(T0, rotations_rad, arcs, kappa, np.minimum(tips, arcs.sum()))
+    return TissueRun(
+        t,
+        base,
+        tips,
+        moving,
+        tip_xyz,
+        markers,
+        tm.marker_names,
+        base_lengths,
+        arcs,
+        state.load_dofs,
+        state.load,
     )

@@ -11,6 +11,8 @@ and refuses one whose triangles are degenerate.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -119,10 +121,13 @@ def read_mesh(path: str | Path) -> MeshTri:
     """
     import meshio
 
+    chatter = io.StringIO()
     try:
-        m = meshio.read(str(path))
-    except Exception as exc:  # meshio raises many types for unreadable files
-        raise MeshError(f"mesh file {str(path)!r} cannot be read: {exc}") from None
+        with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
+            m = meshio.read(str(path))
+    except (Exception, SystemExit) as exc:  # meshio raises many types, and its XML reader exits
+        why = str(exc) if not isinstance(exc, SystemExit) else "not a mesh meshio can read"
+        raise MeshError(f"mesh file {str(path)!r} cannot be read: {why}") from None
     tris = [c.data for c in m.cells if c.type == "triangle"]
     if not tris:
         raise MeshError(f"mesh file {str(path)!r} holds no triangles (a 2D triangle mesh)")

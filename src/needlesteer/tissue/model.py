@@ -44,11 +44,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
+from skfem import MeshTri
 
+from needlesteer.scenario import InteractionParameters, MeshSettings, Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import Compliance, ConstraintSet, ElasticModel, solve_condensed
 from needlesteer.tissue.material import lame_parameters_mpa
-from needlesteer.tissue.mesh import block_mesh
+from needlesteer.tissue.mesh import block_mesh, read_mesh
 from needlesteer.tissue.path import NeedlePath
 
 __all__ = [
@@ -66,57 +68,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _MAX_ACTIVE_SET_ITERATIONS = 25
-
-
-@dataclass(frozen=True)
-class InteractionParameters:
-    """Needle-tissue interaction, in totals through the phantom's thickness.
-
-    Attributes
-    ----------
-    friction_static_n_per_mm, friction_kinetic_n_per_mm : float
-        Friction force per mm of inserted shaft at the stick limit and while slipping, N/mm.
-    cutting_force_n : float
-        Force with which the tip pushes the tissue ahead while it cuts, N.
-    puncture_force_n : float
-        Reaction of the indented surface at which the tip cuts in, N.
-    axial_loss : float
-        Fraction of base travel that does not reach the tip after the puncture, 0..0.5.
-    relaxation_time_s : float
-        Time constant of the interface relaxation during pauses, s (> 0).
-    relaxation_fraction : float
-        Fraction of the interface forces that relax during a long pause, 0..1.
-    constraint_spacing_mm : float
-        Arc length between constraint points, mm.
-    capture_deformed : bool
-        A new constraint point is the material point under the tip in the deformed tissue
-        (True, the physics), or at rest (False: then the model is exactly linear in the
-        loads when no point sticks, which the tests use).
-    thickness_mm : float
-        Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
-    """
-
-    friction_static_n_per_mm: float = 0.03
-    friction_kinetic_n_per_mm: float = 0.022
-    cutting_force_n: float = 0.6
-    puncture_force_n: float = 0.25
-    axial_loss: float = 0.0105
-    relaxation_time_s: float = 3.0
-    relaxation_fraction: float = 0.3
-    constraint_spacing_mm: float = 1.0
-    thickness_mm: float = 20.0
-    capture_deformed: bool = True
-
-
-@dataclass(frozen=True)
-class MeshSettings:
-    """How the tissue block is meshed (see :func:`needlesteer.tissue.mesh.block_mesh`)."""
-
-    element_size_mm: float = 2.0
-    corridor_half_width_mm: float = 6.0
-    corridor_element_size_mm: float = 1.0
-    order: int = 2
-    fixed_edges: tuple[str, ...] = ("x_min", "x_max", "y_max")
 
 
 class TissueModel:
@@ -137,6 +88,8 @@ class TissueModel:
     mesh : MeshSettings
     corridor_x_mm : float, optional
         Centre of the refined corridor (default: the entry's x).
+    mesh_override : skfem.MeshTri, optional
+        A mesh to use instead of the structured block (read from a file).
     """
 
     def __init__(
@@ -152,6 +105,7 @@ class TissueModel:
         interaction: InteractionParameters | None = None,
         mesh: MeshSettings | None = None,
         corridor_x_mm: float | None = None,
+        mesh_override: MeshTri | None = None,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -160,11 +114,16 @@ class TissueModel:
         d = np.asarray(direction_xy, dtype=np.float64)
         self.direction_xy = d / np.linalg.norm(d)
         cx = float(self.entry_xy[0]) if corridor_x_mm is None else corridor_x_mm
-        self.mesh = block_mesh(
-            size_mm[0],
-            size_mm[1],
-            ms.element_size_mm,
-            (cx, ms.corridor_half_width_mm, ms.corridor_element_size_mm),
+        corridor = (cx, ms.corridor_half_width_mm, ms.corridor_element_size_mm)
+        self.mesh = (
+            mesh_override
+            if mesh_override is not None
+            else block_mesh(
+                size_mm[0],
+                size_mm[1],
+                ms.element_size_mm,
+                corridor if ms.corridor_half_width_mm > 0 else None,
+            )
         )
         lam, mu = lame_parameters_mpa(youngs_modulus_kpa, poisson_ratio, plane)
         self.youngs_modulus_kpa = youngs_modulus_kpa
@@ -178,20 +137,19 @@ class TissueModel:
         self._indent_stiffness: float | None = None
 
     @classmethod
-    def from_scenario(
-        cls,
-        scenario: object,
-        interaction: InteractionParameters | None = None,
-        mesh: MeshSettings | None = None,
-    ) -> TissueModel:
-        """The model of a :class:`~needlesteer.scenario.Scenario` (target first, then obstacles)."""
-        from needlesteer.scenario import Scenario
+    def from_scenario(cls, s: Scenario) -> TissueModel:
+        """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
-        assert isinstance(scenario, Scenario)
-        s = scenario
+        Markers are the target first, then the obstacles in order.
+
+        Raises
+        ------
+        MeshError
+            The scenario's mesh file cannot be read or is degenerate.
+        """
         names = (s.target.name, *(o.name for o in s.obstacles))
         pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm])
-        inter = interaction or InteractionParameters(thickness_mm=s.tissue.size_mm[2])
+        mesh_obj = read_mesh(s.mesh.file) if s.mesh.file else None
         return cls(
             (s.tissue.size_mm[0], s.tissue.size_mm[1]),
             s.tissue.youngs_modulus_kpa,
@@ -201,8 +159,9 @@ class TissueModel:
             pts,
             np.asarray(s.entry.start_mm[:2]),
             np.asarray(s.entry.direction[:2]),
-            inter,
-            mesh,
+            s.interaction,
+            s.mesh,
+            mesh_override=mesh_obj,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
@@ -227,6 +186,16 @@ class TissueModel:
         u_rows = self.compliance.block(rows, load_dofs) @ load
         u = P[:, rows] @ u_rows
         return np.stack([u[:m], u[m:]], axis=1)
+
+    def field(self, load_dofs: np.ndarray, load: FloatArray) -> FloatArray:
+        """The full displacement (N,) under a load: one sparse solve, only when asked for."""
+        f = np.zeros(self.elastic.n_dofs)
+        f[load_dofs] = load
+        return self.elastic.solve(f)
+
+    def vertex_displacements(self, u: FloatArray) -> FloatArray:
+        """Displacement at the mesh vertices, (n_vertices, 2), from a full dof vector."""
+        return np.asarray(u[self.elastic.basis.nodal_dofs].T, dtype=np.float64)
 
     def prefetch(self, path: NeedlePath, spacing_mm: float = 0.25) -> None:
         """Compute, in one batch, the compliance of every dof the path's elements hold."""

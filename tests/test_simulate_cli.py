@@ -1,0 +1,176 @@
+"""`needlesteer simulate`: the tissue model from the command line, its files and bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from needlesteer.cli import main
+
+BASE = (resources.files("needlesteer") / "data" / "scenarios" / "paper-phantom.toml").read_text(
+    encoding="utf-8"
+)
+# a coarse mesh and short pauses keep the test fast
+FAST = BASE + (
+    "\n[mesh]\nelement_size_mm = 5.0\ncorridor_half_width_mm = 4.0\n"
+    "corridor_element_size_mm = 2.0\n"
+).replace("\n[mesh]", "\n[mesh]")
+
+
+def _scenario(tmp_path: Path, text: str = FAST) -> Path:
+    text = text.replace("pause_after_rotation_s = 10.0", "pause_after_rotation_s = 2.0")
+    path = tmp_path / "fast.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _no_nan(text: str) -> None:
+    def refuse(token: str) -> float:
+        raise AssertionError(f"{token} in a JSON file")
+
+    json.loads(text, parse_constant=refuse)
+
+
+def test_simulate_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "simulate",
+            str(_scenario(tmp_path)),
+            "--bevel-deg",
+            "0,180",
+            "--lengths-mm",
+            "20,15",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    for name in ("markers.csv", "simulation.json", "markers.png", "field.png", "field.vtu"):
+        assert (out / name).stat().st_size > 0, name
+    with (out / "markers.csv").open(encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["t_s", "marker", "x_mm", "y_mm", "z_mm"]
+    names = {r["marker"] for r in rows}
+    assert names == {"tip", "G", "O1", "O2", "O3", "O4", "O5"}
+    assert all(math.isfinite(float(r[k])) for r in rows for k in ("t_s", "x_mm", "y_mm", "z_mm"))
+    text = (out / "simulation.json").read_text(encoding="utf-8")
+    _no_nan(text)
+    sim = json.loads(text)
+    assert sim["base_travel_mm"] == pytest.approx(35.0)
+    assert 30.0 < sim["tip_arc_mm"] < 35.0  # base travel is not tip travel
+    assert sim["segment_base_travel_mm"] == [20.0, 15.0]
+    o2 = sim["markers"]["O2"]
+    assert set(o2["max_displacement_mm"]) == {"x", "y", "resultant"}
+    assert o2["max_displacement_mm"]["y"] > 0.05  # dragged by the needle passing at 2.4 mm
+    assert o2["initial_mm"] == [55.38, 39.87, 5.13]
+    # the marker far from a 35 mm insertion barely moves
+    assert (
+        sim["markers"]["G"]["max_displacement_mm"]["resultant"]
+        < o2["max_displacement_mm"]["resultant"]
+    )
+    vtu = (out / "field.vtu").read_text(encoding="utf-8", errors="replace")
+    assert "displacement_mm" in vtu
+
+
+def test_simulate_takes_a_plan_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = _scenario(tmp_path)
+    plan_dir = tmp_path / "plan"
+    assert main(["plan", str(scenario), "--out", str(plan_dir), "--no-figure"]) == 0
+    capsys.readouterr()
+    rc = main(
+        [
+            "simulate",
+            str(scenario),
+            "--plan",
+            str(plan_dir / "plan.json"),
+            "--out",
+            str(tmp_path / "sim"),
+            "--no-figure",
+            "--format",
+            "json",
+        ]
+    )
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    plan = json.loads((plan_dir / "plan.json").read_text(encoding="utf-8"))
+    assert out["base_travel_mm"] == pytest.approx(plan["insertion_depths_mm"][-1], abs=1e-6)
+    np.testing.assert_allclose(out["rotations_deg"], plan["rotations_deg"], atol=1e-6)
+
+
+def test_simulate_is_reproducible(tmp_path: Path) -> None:
+    scenario = _scenario(tmp_path)
+    args = ["simulate", str(scenario), "--rotations-deg", "0", "--depths-mm", "12", "--no-figure"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert main([*args, "--out", str(tmp_path / "b")]) == 0
+    for name in ("markers.csv", "simulation.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def _expect_error(argv: list[str], capsys: pytest.CaptureFixture[str], *words: str) -> None:
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("needlesteer: error:"), err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_simulate_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = str(_scenario(tmp_path))
+    out = ["--out", str(tmp_path / "o"), "--no-figure"]
+    _expect_error(
+        ["simulate", sc, "--bevel-deg", "0,180", "--lengths-mm", "100,60", *out],
+        capsys,
+        "160",
+        "needle.length_mm",
+    )
+    _expect_error(
+        ["simulate", sc, "--bevel-deg", "0,180", "--lengths-mm", "30", *out],
+        capsys,
+        "2 angles",
+        "1 segments",
+    )
+    _expect_error(
+        ["simulate", sc, "--bevel-deg", "0,180", "--depths-mm", "30,20", *out], capsys, "advance"
+    )
+    _expect_error(["simulate", sc, "--bevel-deg", "0", *out], capsys, "--depths-mm")
+    bad_plan = tmp_path / "bad.json"
+    bad_plan.write_text("{not json", encoding="utf-8")
+    _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "not JSON")
+    bad_plan.write_text(json.dumps({"rotations_deg": [0.0]}), encoding="utf-8")
+    _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "insertion_depths_mm")
+
+
+def test_bad_mesh_files_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = ["--out", str(tmp_path / "o"), "--no-figure", "--rotations-deg", "0", "--depths-mm", "10"]
+    missing = FAST + 'file = "absent.msh"\n'
+    _expect_error(
+        ["simulate", str(_scenario(tmp_path, missing)), *out], capsys, "mesh.file", "absent.msh"
+    )
+    garbage = tmp_path / "garbage.vtu"
+    garbage.write_text("this is not a mesh", encoding="utf-8")
+    _expect_error(
+        ["simulate", str(_scenario(tmp_path, FAST + 'file = "garbage.vtu"\n')), *out],
+        capsys,
+        "garbage.vtu",
+        "cannot be read",
+    )
+    import meshio
+
+    flat = tmp_path / "flat.vtu"
+    pts = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    meshio.write(str(flat), meshio.Mesh(pts, [("triangle", np.array([[0, 1, 2], [0, 1, 3]]))]))
+    _expect_error(
+        ["simulate", str(_scenario(tmp_path, FAST + 'file = "flat.vtu"\n')), *out],
+        capsys,
+        "degenerate",
+    )
