@@ -191,3 +191,23 @@ def test_base_travel_is_not_tip_travel() -> None:
     # before the puncture the surface is pushed in: the marker ahead moves, no point is cut
     first = int(np.argmax(traj.tip_arc_mm > 0))
     assert first > 0 and traj.markers_mm[first - 1, 4, 1] > MARKERS[4, 1]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_real_time_steps_equal_the_full_lagrange_solve(seed: int) -> None:
+    """Random curved plans and depths, every step solved both ways (condensed vs full KKT)."""
+    rng = np.random.default_rng(seed)
+    rot = rng.uniform(-np.pi, np.pi, 3)
+    lens = np.array([10.0, 10.0, 10.0])
+    path = NeedlePath.from_plan(T_ENTRY, rot, lens, 1 / 150)
+    depth = float(rng.uniform(12.0, 28.0))
+    t = np.append(np.arange(0.0, depth / 5.0, 1 / 12), [depth / 5.0, depth / 5.0 + 2.0])
+    base = np.minimum(5.0 * t, depth)
+    fast, slow = _model(), _model()
+    slow.reference_solver = True
+    a, b = run(fast, path, t, base), run(slow, path, t, base)
+    scale = np.abs(a.markers_mm - fast.markers_mm[None]).max()
+    assert scale > 0.01
+    np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-8 * scale)
+    np.testing.assert_array_equal(a.final.stick, b.final.stick)
+    np.testing.assert_allclose(a.final.tangential_n, b.final.tangential_n, rtol=1e-8, atol=1e-10)

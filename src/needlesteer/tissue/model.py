@@ -48,7 +48,13 @@ from skfem import MeshTri
 
 from needlesteer.scenario import InteractionParameters, MeshSettings, Scenario
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.fe import Compliance, ConstraintSet, ElasticModel, solve_condensed
+from needlesteer.tissue.fe import (
+    Compliance,
+    ConstraintSet,
+    ElasticModel,
+    solve_condensed,
+    solve_direct,
+)
 from needlesteer.tissue.material import lame_parameters_mpa
 from needlesteer.tissue.mesh import block_mesh, read_mesh
 from needlesteer.tissue.path import NeedlePath
@@ -134,6 +140,9 @@ class TissueModel:
         self.marker_dofs = np.unique(self.marker_probes.indices)
         self.compliance = Compliance(self.elastic, self.marker_dofs)
         self._entry_probe = self.elastic.probes(self.entry_xy[None, :])
+        # True: every step by the full sparse KKT solve instead of the condensed one (slow;
+        # the reference the tests and benchmarks compare the real-time step with)
+        self.reference_solver = False
         self._indent_stiffness: float | None = None
 
     @classmethod
@@ -351,7 +360,11 @@ def _equilibrium(
         np.unique(np.concatenate([Px.indices, Py.indices])) if M else np.zeros(0, dtype=np.int64)
     )
     watch = np.concatenate([model.marker_dofs, point_dofs])
-    lam, u_watch = solve_condensed(model.compliance, cs, watch)
+    if model.reference_solver:
+        lam, u_full = solve_direct(model.elastic, cs)
+        u_watch = u_full[watch]
+    else:
+        lam, u_watch = solve_condensed(model.compliance, cs, watch)
     k = len(model.marker_dofs)
     u_m_dofs = np.zeros(n_dofs)
     u_m_dofs[model.marker_dofs] = u_watch[:k]
