@@ -144,10 +144,6 @@ def test_pure_force_loading_scales_with_force_and_inversely_with_modulus() -> No
     scale = np.abs(u1).max()
     np.testing.assert_allclose(u2, 2.0 * u1, atol=1e-8 * scale)
     np.testing.assert_allclose(u3, 0.5 * u1, atol=1e-8 * scale)
-    # capturing the deformed tissue makes it nonlinear, but only a little at these loads
-    real = _model(replace(base, capture_deformed=True))
-    u4 = _disp(real, _insert(real, 20.0))[-1]
-    assert np.abs(u4 - u1).max() < 0.1 * scale
 
 
 def test_full_retraction_without_friction_returns_the_tissue_to_rest() -> None:

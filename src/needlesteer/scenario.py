@@ -149,6 +149,8 @@ class InteractionParameters:
     ----------
     friction_static_n_per_mm, friction_kinetic_n_per_mm : float
         Friction force per mm of inserted shaft at the stick limit and while slipping, N/mm.
+        Equal by default: a static limit above the kinetic force makes the tissue jerk
+        (stick-slip), and the marker paths then depend on the step size.
     cutting_force_n : float
         Force with which the tip pushes the tissue ahead while it cuts, N.
     puncture_force_n : float
@@ -169,8 +171,8 @@ class InteractionParameters:
         Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
     """
 
-    friction_static_n_per_mm: float = 0.03
-    friction_kinetic_n_per_mm: float = 0.022
+    friction_static_n_per_mm: float = 0.026
+    friction_kinetic_n_per_mm: float = 0.026
     cutting_force_n: float = 0.6
     puncture_force_n: float = 0.25
     axial_loss: float = 0.0105

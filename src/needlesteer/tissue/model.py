@@ -450,11 +450,14 @@ def step(
     tang = state.tangential_n.copy()
     if moving:
         # stuck points ride with the needle; released ahead of a retracting tip
-        s = np.where(stick, s + d_tip, s)
+        # each point's needle station (the shaft point it touched) moves with the needle
+        station = s + d_tip
+        s = np.where(stick, station, s)
         # points ahead of the tip are off the needle: a retracting tip withdraws from them,
         # and tissue the cutting force pushed past the tip has left the shaft
         keep = s <= s_tip + 1e-9
         X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
+        station = station[keep]
         kept = np.flatnonzero(keep)
         Px, Py = Px[kept], Py[kept]
         # new constraint points under the advancing tip, at rest where the tissue is now
@@ -474,12 +477,14 @@ def step(
             Px = sp.vstack([Px, P_new[: len(new_s)]]).tocsr()
             Py = sp.vstack([Py, P_new[len(new_s) :]]).tocsr()
             s = np.concatenate([s, new_s])
+            station = np.concatenate([station, new_s])
             stick = np.concatenate([stick, np.ones(len(new_s), dtype=bool)])
             tang = np.concatenate([tang, np.zeros(len(new_s))])
         limit = ip.friction_kinetic_n_per_mm * h
         pause_s, pause_forces = 0.0, np.zeros(0)
     else:
         stick = np.ones(len(X), dtype=bool)
+        station = s.copy()
         limit = ip.friction_static_n_per_mm * h
         pause_s = state.pause_s + dt_s
         pause_forces = state.pause_forces_n
@@ -494,13 +499,7 @@ def step(
 
     static_limit = ip.friction_static_n_per_mm * h
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
-    if relaxing:
-        decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
-        forces = pause_forces * decay
-        sol = _equilibrium(model, path, X, Px, Py, s, np.zeros(len(X), bool), forces, None)
-        tang = forces
-        stick = np.zeros(len(X), dtype=bool)
-    else:
+    if not relaxing:
         slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
         flips = np.zeros(len(X), dtype=np.int64)
         for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
@@ -511,8 +510,8 @@ def step(
             lam_t[~stick] = slip_force[~stick]
             # where each point went along the path, relative to the needle
             s_now = path.project(X + sol.u_points, s) if len(X) else s
-            # a slipping point's slide relative to the needle (which moved d_tip)
-            rel = s_now - s - (d_tip if moving else 0.0)
+            # a slipping point's slide relative to its needle station
+            rel = s_now - station
             # a stuck point holds up to the static limit, then slips at the kinetic force;
             # a slipping point that would overtake the needle (move relative to it in the
             # direction of its friction force) sticks. Each point may change at most twice
@@ -533,7 +532,15 @@ def step(
         if len(X):
             s = np.where(stick, s, path.project(X + sol.u_points, s))
         if not moving and len(pause_forces) != len(X):
+            # the pause begins: the forces the interface holds now are where it relaxes from
             pause_forces = tang.copy()
+            relaxing = pause_s > 0
+    if relaxing:
+        decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
+        forces = pause_forces * decay
+        sol = _equilibrium(model, path, X, Px, Py, s, np.zeros(len(X), bool), forces, None)
+        tang = forces
+        stick = np.zeros(len(X), dtype=bool)
     return TissueState(
         base_mm=base_mm,
         tip_arc_mm=s_tip,
