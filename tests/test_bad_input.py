@@ -246,6 +246,15 @@ FILE_CASES = [
         id="direction-along-the-entry-face",
     ),
     pytest.param(
+        _replace(
+            "[planner]",
+            '[[regions]]\nshape = "box"\nyoungs_modulus_kpa = 90.0\n'
+            "min_mm = [10.0, 10.0]\nmax_mm = [5.0, 20.0]\n\n[planner]",
+        ),
+        ("regions[0].max_mm", "[5.0, 20.0]", "exceed"),
+        id="region-box-inside-out",
+    ),
+    pytest.param(
         _set_obstacle(0, "name", ""),
         ("obstacles[0].name", "non-empty"),
         id="empty-marker-name",

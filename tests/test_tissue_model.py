@@ -207,3 +207,26 @@ def test_real_time_steps_equal_the_full_lagrange_solve(seed: int) -> None:
     np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-8 * scale)
     np.testing.assert_array_equal(a.final.stick, b.final.stick)
     np.testing.assert_allclose(a.final.tangential_n, b.final.tangential_n, rtol=1e-8, atol=1e-10)
+
+
+def test_a_stiff_region_deforms_less() -> None:
+    """The right of the needle made 10x stiffer: it shears less than the soft left."""
+    from needlesteer.scenario import Region
+
+    stiff = TissueModel(
+        (40.0, 60.0),
+        30.0,
+        0.45,
+        "strain",
+        NAMES,
+        MARKERS,
+        ENTRY,
+        np.array([0.0, 1.0]),
+        InteractionParameters(),
+        MESH,
+        regions=(Region("layer", "box", 300.0, min_mm=(21.0, 0.0), max_mm=(40.0, 60.0)),),
+    )
+    assert (stiff.modulus_factor > 1).sum() > 20 and (stiff.modulus_factor == 1).sum() > 100
+    u = np.linalg.norm(_disp(stiff, _insert(stiff, 30.0))[-1], axis=1)
+    near_right, mirror_left = u[0], u[3]
+    assert near_right < 0.8 * mirror_left

@@ -39,6 +39,7 @@ __all__ = [
     "MeshSettings",
     "Needle",
     "PlannerSettings",
+    "Region",
     "Scenario",
     "ScenarioError",
     "Tissue",
@@ -75,6 +76,37 @@ class Tissue:
         p = np.asarray(point_mm, dtype=np.float64)
         size = np.asarray(self.size_mm)
         return bool(np.all(p >= -margin_mm) and np.all(p <= size + margin_mm))
+
+
+@dataclass(frozen=True)
+class Region:
+    """A part of the tissue with another Young's modulus (an inclusion, a stiffer layer).
+
+    ``shape`` is ``circle`` (``centre_mm``, ``radius_mm``) or ``box`` (``min_mm``,
+    ``max_mm``), in the XOY plane of the 2D model; elements whose centroid lies inside take
+    ``youngs_modulus_kpa`` (the Poisson ratio stays the tissue's).
+    """
+
+    name: str
+    shape: str
+    youngs_modulus_kpa: float
+    centre_mm: tuple[float, float] = (0.0, 0.0)
+    radius_mm: float = 0.0
+    min_mm: tuple[float, float] = (0.0, 0.0)
+    max_mm: tuple[float, float] = (0.0, 0.0)
+
+    def contains(self, xy_mm: FloatArray) -> np.ndarray:
+        """Which points (N, 2) lie inside, (N,) bool.
+
+        >>> Region("r", "circle", 60.0, centre_mm=(0.0, 0.0), radius_mm=1.0).contains(
+        ...     np.array([[0.5, 0.0], [2.0, 0.0]])).tolist()
+        [True, False]
+        """
+        xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
+        if self.shape == "circle":
+            return np.asarray(np.hypot(*(xy - self.centre_mm).T) <= self.radius_mm)
+        lo, hi = np.asarray(self.min_mm), np.asarray(self.max_mm)
+        return np.asarray(np.all((xy >= lo) & (xy <= hi), axis=1))
 
 
 @dataclass(frozen=True)
@@ -221,6 +253,7 @@ class Scenario:
     planner: PlannerSettings = field(default_factory=PlannerSettings)
     interaction: InteractionParameters = field(default_factory=InteractionParameters)
     mesh: MeshSettings = field(default_factory=MeshSettings)
+    regions: tuple[Region, ...] = ()
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
@@ -425,6 +458,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
             "planner",
             "interaction",
             "mesh",
+            "regions",
         ],
     )
     version = top.number(
@@ -613,6 +647,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     )
     sec.finish()
     interaction = _read_interaction(data.get("interaction", {}), problems, tissue)
+    regions = _read_regions(data.get("regions", []), problems, top)
     mesh = _read_mesh_settings(data.get("mesh", {}), problems)
     top.finish()
 
@@ -630,6 +665,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         planner=planner,
         interaction=interaction,
         mesh=mesh,
+        regions=regions,
     )
     if not problems:
         problems.extend(_cross_check(scenario))
@@ -671,6 +707,49 @@ def _read_interaction(data: Any, problems: list[str], tissue: Tissue) -> Interac
             f"{out.friction_static_n_per_mm:g} (kinetic friction does not exceed static)"
         )
     return out
+
+
+def _read_regions(raw: Any, problems: list[str], top: _Section) -> tuple[Region, ...]:
+    if not isinstance(raw, list):
+        top.problem("regions", raw, "must be an array of tables [[regions]]")
+        return ()
+    out = []
+    for i, item in enumerate(raw):
+        path = f"regions[{i}]"
+        sec = _Section(
+            item,
+            path,
+            problems,
+            ["name", "shape", "youngs_modulus_kpa", "centre_mm", "radius_mm", "min_mm", "max_mm"],
+        )
+        name = sec.string("name", "the region's name", default=f"region{i + 1}")
+        shape = sec.string("shape", "the region's outline", choices=("circle", "box"))
+        e = sec.number("youngs_modulus_kpa", "kPa", gt=0.0)
+        if shape == "circle":
+            c = sec.vector("centre_mm", "x, y in mm", length=2)
+            r = sec.number("radius_mm", "mm", gt=0.0)
+            region = Region(name, shape, e, centre_mm=(float(c[0]), float(c[1])), radius_mm=r)
+            for key in ("min_mm", "max_mm"):
+                if key in sec.data:
+                    sec.problem(f"{path}.{key}", sec.data[key], "is for a box, not a circle")
+        else:
+            lo = sec.vector("min_mm", "x, y of the lower corner in mm", length=2)
+            hi = sec.vector("max_mm", "x, y of the upper corner in mm", length=2)
+            if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.any(hi <= lo):
+                sec.problem(f"{path}.max_mm", hi.tolist(), f"must exceed min_mm {lo.tolist()}")
+            region = Region(
+                name,
+                shape,
+                e,
+                min_mm=(float(lo[0]), float(lo[1])),
+                max_mm=(float(hi[0]), float(hi[1])),
+            )
+            for key in ("centre_mm", "radius_mm"):
+                if key in sec.data:
+                    sec.problem(f"{path}.{key}", sec.data[key], "is for a circle, not a box")
+        sec.finish()
+        out.append(region)
+    return tuple(out)
 
 
 def _read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
@@ -925,6 +1004,19 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             **{k: getattr(s.interaction, k) for k in _INTERACTION_FIELDS},
             "capture_deformed": s.interaction.capture_deformed,
         },
+        "regions": [
+            {
+                "name": r.name,
+                "shape": r.shape,
+                "youngs_modulus_kpa": r.youngs_modulus_kpa,
+                **(
+                    {"centre_mm": list(r.centre_mm), "radius_mm": r.radius_mm}
+                    if r.shape == "circle"
+                    else {"min_mm": list(r.min_mm), "max_mm": list(r.max_mm)}
+                ),
+            }
+            for r in s.regions
+        ],
         "mesh": {
             "element_size_mm": s.mesh.element_size_mm,
             "corridor_half_width_mm": s.mesh.corridor_half_width_mm,

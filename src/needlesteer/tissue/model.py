@@ -46,7 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import MeshTri
 
-from needlesteer.scenario import InteractionParameters, MeshSettings, Scenario
+from needlesteer.scenario import InteractionParameters, MeshSettings, Region, Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import (
     Compliance,
@@ -96,6 +96,8 @@ class TissueModel:
         Centre of the refined corridor (default: the entry's x).
     mesh_override : skfem.MeshTri, optional
         A mesh to use instead of the structured block (read from a file).
+    regions : sequence of Region
+        Parts of the tissue with another Young's modulus (by element centroid).
     """
 
     def __init__(
@@ -112,6 +114,7 @@ class TissueModel:
         mesh: MeshSettings | None = None,
         corridor_x_mm: float | None = None,
         mesh_override: MeshTri | None = None,
+        regions: tuple[Region, ...] = (),
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -133,7 +136,12 @@ class TissueModel:
         )
         lam, mu = lame_parameters_mpa(youngs_modulus_kpa, poisson_ratio, plane)
         self.youngs_modulus_kpa = youngs_modulus_kpa
-        self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order)
+        centroids = self.mesh.p[:, self.mesh.t].mean(axis=1).T
+        factor = np.ones(self.mesh.t.shape[1])
+        for r in regions:  # later regions win where they overlap
+            factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
+        self.modulus_factor = factor
+        self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
         self.marker_probes = self.elastic.probes(self.markers_mm[:, :2])
@@ -171,6 +179,7 @@ class TissueModel:
             s.interaction,
             s.mesh,
             mesh_override=mesh_obj,
+            regions=s.regions,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:

@@ -1,0 +1,157 @@
+"""Benchmark the tissue model on meshes of about 5k, 20k, 100k and 400k nodes.
+
+For each mesh, in a fresh process (so that peak memory is its own): build time (mesh,
+assembly, Cholesky factorisation), prefetch of the compliance columns the paper's
+3-rotation path touches, the median and worst real-time step over the whole insertion
+(12 Hz at 5 mm/s, pauses and hold included), peak resident memory, and a few steps of
+the same insertion solved instead as a full sparse KKT re-solve (the reference), with the
+ratio. Appends a table to ``benchmarks/RESULTS.md``.
+
+Run: ``python benchmarks/tissue.py [--sizes 5000,20000,100000,400000] [--reference-steps 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
+    from needlesteer.scenario import MeshSettings, load_scenario
+    from needlesteer.simulate import timeline_samples
+    from needlesteer.tissue.model import TissueModel, initial_state, step, tip_arc_for_base
+    from needlesteer.tissue.path import NeedlePath
+
+    s = load_scenario("paper-phantom")
+    # P2 on a uniform grid: about 4 nodes per vertex, 80 x 150 / h^2 vertices
+    h = float(np.sqrt(4 * 80 * 150 / target_nodes))
+    s = replace(s, mesh=MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0))
+    t0 = time.perf_counter()
+    model = TissueModel.from_scenario(s)
+    build = time.perf_counter() - t0
+    rot = np.diff(np.radians([0.20, 178.86, -0.24]), prepend=0.0)
+    base_len = np.array([34.0, 33.0, 33.0])
+    t, base, _ = timeline_samples(base_len, 5.0, 10.0, 12.0, pause_sample_s=0.5)
+    t = np.concatenate([t, t[-1] + np.arange(0.5, 10.01, 0.5)])
+    base = np.concatenate([base, np.full(20, base[-1])])
+    ends = np.array([tip_arc_for_base(model, float(b)) for b in np.cumsum(base_len)])
+    path = NeedlePath.from_plan(
+        s.entry.pose(), rot, np.diff(ends, prepend=0.0), s.needle.curvature_per_mm
+    )
+    t0 = time.perf_counter()
+    model.prefetch(path)
+    prefetch = time.perf_counter() - t0
+    state = initial_state(model)
+    times = []
+    mid_state = None
+    t_prev = float(t[0])
+    for i, (ti, bi) in enumerate(zip(t, base, strict=True)):
+        t1 = time.perf_counter()
+        state = step(model, path, state, float(bi), float(ti) - t_prev)
+        times.append(time.perf_counter() - t1)
+        t_prev = float(ti)
+        if mid_state is None and state.base_mm >= 60.0:
+            mid_state, mid_i = state, i
+    # the same steps as full sparse re-solves, from mid-insertion
+    model.reference_solver = True
+    ref = []
+    state = mid_state
+    for j in range(reference_steps):
+        i = mid_i + 1 + j
+        t1 = time.perf_counter()
+        state = step(model, path, state, float(base[i]), float(t[i] - t[i - 1]))
+        ref.append(time.perf_counter() - t1)
+    fast_same = times[mid_i + 1 : mid_i + 1 + reference_steps]
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {
+        "nodes": int(model.elastic.basis.N // 2),
+        "dofs": int(model.elastic.n_dofs),
+        "element_mm": h,
+        "build_s": build,
+        "prefetch_s": prefetch,
+        "compliance_columns": int(model.compliance.n_solves),
+        "steps": len(times),
+        "step_median_ms": 1e3 * statistics.median(times),
+        "step_worst_ms": 1e3 * max(times),
+        "reference_step_median_ms": 1e3 * statistics.median(ref),
+        "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
+        "peak_rss_mb": peak_mb,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sizes", default="5000,20000,100000,400000")
+    parser.add_argument("--reference-steps", type=int, default=3)
+    parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        print(json.dumps(one(args.one, args.reference_steps)))
+        return
+    rows = []
+    for n in [int(v) for v in args.sizes.split(",")]:
+        out = subprocess.run(
+            [
+                sys.executable,
+                __file__,
+                "--one",
+                str(n),
+                "--reference-steps",
+                str(args.reference_steps),
+            ],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if out.returncode != 0:
+            print(f"size {n}: failed\n{out.stderr[-2000:]}", file=sys.stderr)
+            continue
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(row, flush=True)
+    lines = [
+        "",
+        "## Tissue model (the paper's 3-rotation insertion)",
+        "",
+        f"Command: `python benchmarks/tissue.py --sizes {args.sizes} --reference-steps "
+        f"{args.reference_steps}`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        "",
+        "P2 triangles on a uniform grid. Step: one real-time step (condensed, active set "
+        "included) over the whole insertion (12 Hz motion, pauses, hold). Reference: the same "
+        "steps from mid-insertion as full sparse KKT re-solves (scipy SuperLU), ratio against "
+        "the real-time steps at the same states.",
+        "",
+        "| nodes | dofs | build | prefetch (columns) | step median / worst | reference step | "
+        "ratio | peak RSS |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
+        lines.append(
+            f"| {r['nodes']} | {r['dofs']} | {r['build_s']:.2f} s | {r['prefetch_s']:.1f} s "
+            f"({r['compliance_columns']}) | {r['step_median_ms']:.1f} / {r['step_worst_ms']:.1f}"
+            f" ms | {r['reference_step_median_ms']:.0f} ms | {ratio:.0f}x | "
+            f"{r['peak_rss_mb']:.0f} MB |"
+        )
+    with (HERE / "RESULTS.md").open("a", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
