@@ -17,10 +17,12 @@ BASE = (resources.files("needlesteer") / "data" / "scenarios" / "paper-phantom.t
     encoding="utf-8"
 )
 # a coarse mesh and short pauses keep the test fast
-FAST = BASE + (
-    "\n[mesh]\nelement_size_mm = 5.0\ncorridor_half_width_mm = 4.0\n"
-    "corridor_element_size_mm = 2.0\n"
-).replace("\n[mesh]", "\n[mesh]")
+FAST = (
+    BASE.replace("element_size_mm = 2.0", "element_size_mm = 5.0")
+    .replace("corridor_half_width_mm = 6.0", "corridor_half_width_mm = 4.0")
+    .replace("corridor_element_size_mm = 1.0", "corridor_element_size_mm = 2.0")
+)
+assert FAST != BASE and FAST.rstrip().endswith("]")  # [mesh] is the last table: files go there
 
 
 def _scenario(tmp_path: Path, text: str = FAST) -> Path:
