@@ -176,3 +176,26 @@ def test_bad_mesh_files_are_refused(tmp_path: Path, capsys: pytest.CaptureFixtur
         capsys,
         "degenerate",
     )
+
+
+def test_simulate_reuses_a_cached_model(tmp_path: Path) -> None:
+    scenario = _scenario(tmp_path)
+    cache = tmp_path / "cache"
+    args = [
+        "simulate",
+        str(scenario),
+        "--rotations-deg",
+        "0",
+        "--depths-mm",
+        "12",
+        "--no-figure",
+        "--cache",
+        str(cache),
+    ]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    saved = list(cache.glob("tissue-*.npz"))
+    assert len(saved) == 1
+    assert main([*args, "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "a" / "markers.csv").read_bytes() == (
+        tmp_path / "b" / "markers.csv"
+    ).read_bytes()

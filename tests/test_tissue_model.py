@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,3 +231,18 @@ def test_a_stiff_region_deforms_less() -> None:
     u = np.linalg.norm(_disp(stiff, _insert(stiff, 30.0))[-1], axis=1)
     near_right, mirror_left = u[0], u[3]
     assert near_right < 0.8 * mirror_left
+
+
+def test_a_saved_model_reloads_without_solving(tmp_path: Path) -> None:
+    first = _model()
+    a = _insert(first, 20.0)
+    first.save(tmp_path / "m.npz")
+    second = _model()
+    solves_at_build = second.compliance.n_solves
+    assert second.load(tmp_path / "m.npz")
+    b = _insert(second, 20.0)
+    assert second.compliance.n_solves == solves_at_build  # every column came from the file
+    np.testing.assert_allclose(b.markers_mm, a.markers_mm, atol=1e-12)
+    other = _model(E=60.0)
+    assert not other.load(tmp_path / "m.npz")  # another tissue: refused
+    assert not other.load(tmp_path / "absent.npz")

@@ -209,6 +209,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--format", choices=["table", "json"], default="table")
     sim.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
+    sim.add_argument(
+        "--cache",
+        type=Path,
+        help="a folder where the tissue model's compliance "
+        "is saved and reused by later runs of the same tissue and mesh",
+    )
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
@@ -531,9 +537,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         model = TissueModel.from_scenario(scenario)
     except MeshError as exc:
         raise _InputError(str(exc)) from None
+    cache_file = None
+    if args.cache is not None:
+        _prepare_out(args.cache)
+        cache_file = args.cache / f"tissue-{model.fingerprint[:16]}.npz"
+        if cache_file.exists() and not model.load(cache_file):
+            print(f"needlesteer: note: {cache_file} is not usable; rebuilding it", file=sys.stderr)
     run = simulate_in_tissue(
         scenario, np.radians(rotations_deg), np.asarray(lengths), model, progress=_progress
     )
+    if cache_file is not None:
+        model.save(cache_file)
     content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs)
     out = args.out
     write_markers_csv(out / "markers.csv", run)

@@ -212,6 +212,16 @@ class Compliance:
         for i, d in enumerate(new.tolist()):
             self._index[d] = n0 + i
 
+    def export(self) -> tuple[np.ndarray, FloatArray]:
+        """The cached dofs (S,) and block (S, S), to save."""
+        return self._dofs.copy(), self._C.copy()
+
+    def restore(self, dofs: np.ndarray, block: FloatArray) -> None:
+        """Replace the cache by a saved one (of the same model: the caller checks that)."""
+        self._dofs = np.asarray(dofs, dtype=np.int64).copy()
+        self._C = np.asarray(block, dtype=np.float64).copy()
+        self._index = {int(d): i for i, d in enumerate(self._dofs)}
+
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""
         rows = np.asarray(rows, dtype=np.int64)

@@ -39,8 +39,10 @@ set: O(m^3 + m |D|) for m constraint rows and |D| touched dofs, independent of t
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -135,6 +137,7 @@ class TissueModel:
             )
         )
         lam, mu = lame_parameters_mpa(youngs_modulus_kpa, poisson_ratio, plane)
+        self._material = (poisson_ratio, plane)
         self.youngs_modulus_kpa = youngs_modulus_kpa
         centroids = self.mesh.p[:, self.mesh.t].mean(axis=1).T
         factor = np.ones(self.mesh.t.shape[1])
@@ -204,6 +207,40 @@ class TissueModel:
         u_rows = self.compliance.block(rows, load_dofs) @ load
         u = P[:, rows] @ u_rows
         return np.stack([u[:m], u[m:]], axis=1)
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of everything the stiffness depends on (mesh, material, order, supports)."""
+        h = hashlib.sha256()
+        for a in (self.mesh.p, self.mesh.t, self.modulus_factor):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(
+            repr(
+                (
+                    self.youngs_modulus_kpa,
+                    self._material,
+                    self.mesh_settings.order,
+                    tuple(self.mesh_settings.fixed_edges),
+                )
+            ).encode()
+        )
+        return h.hexdigest()
+
+    def save(self, path: Path) -> None:
+        """Save the compliance cache (the expensive part of the model) to an ``.npz`` file."""
+        dofs, block = self.compliance.export()
+        np.savez(path, fingerprint=np.array(self.fingerprint), dofs=dofs, block=block)
+
+    def load(self, path: Path) -> bool:
+        """Restore a saved compliance cache; False (nothing changed) if it is another model's."""
+        try:
+            with np.load(path) as data:
+                if str(data["fingerprint"]) != self.fingerprint:
+                    return False
+                self.compliance.restore(data["dofs"], data["block"])
+        except (OSError, KeyError, ValueError):
+            return False
+        return True
 
     def field(self, load_dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """The full displacement (N,) under a load: one sparse solve, only when asked for."""
