@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
+from results_file import update_section
 
 from needlesteer import __version__
 from needlesteer.kinematics import inverse_kinematics
@@ -71,7 +72,7 @@ def main() -> None:
         ),
     ]
     lines = [
-        "# Benchmarks",
+        "## Planner and CLI",
         "",
         f"Command: `python benchmarks/bench_plan.py --repeats {args.repeats}`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
@@ -87,7 +88,7 @@ def main() -> None:
     for name, (med, lo, hi) in rows:
         lines.append(f"| {name} | {med * 1e3:.1f} ms | {lo * 1e3:.1f} to {hi * 1e3:.1f} ms |")
     text = "\n".join(lines) + "\n"
-    (HERE / "RESULTS.md").write_text(text, encoding="utf-8")
+    update_section("planner", text)
     print(text)
 
 

@@ -25,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from results_file import update_section
 
 HERE = Path(__file__).resolve().parent
 
@@ -123,7 +124,6 @@ def main() -> None:
         rows.append(row)
         print(row, flush=True)
     lines = [
-        "",
         "## Tissue model (the paper's 3-rotation insertion)",
         "",
         f"Command: `python benchmarks/tissue.py --sizes {args.sizes} --reference-steps "
@@ -148,8 +148,7 @@ def main() -> None:
             f" ms | {r['reference_step_median_ms']:.0f} ms | {ratio:.0f}x | "
             f"{r['peak_rss_mb']:.0f} MB |"
         )
-    with (HERE / "RESULTS.md").open("a", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
+    update_section("tissue", "\n".join(lines))
     print("\n".join(lines))
 
 
