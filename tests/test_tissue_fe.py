@@ -197,3 +197,17 @@ def test_compliance_cache_grows_and_stays_symmetric() -> None:
     assert comp.n_solves == 4  # cached
     fixed = int(model.fixed[0])
     assert np.all(comp.block(np.array([fixed]), np.array([5, 40])) == 0.0)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_fast_probes_equal_scikit_fem_probes(order: int) -> None:
+    model = ElasticModel(block_mesh(10.0, 8.0, 1.0, (4.0, 2.0, 0.5)), LAM, MU, order=order)
+    pts = np.random.default_rng(order).uniform([0.0, 0.0], [10.0, 8.0], size=(25, 2))
+    ours = model.probes(pts).toarray()
+    reference = sp.csr_matrix(model.basis.probes(pts.T)).toarray()
+    np.testing.assert_allclose(ours, reference, atol=1e-14)
+    u = model.basis.project(lambda x: np.array([x[0] ** 2, x[0] * x[1]]))
+    if order == 2:  # a quadratic field is interpolated exactly
+        np.testing.assert_allclose(
+            ours @ u, np.concatenate([pts[:, 0] ** 2, pts[:, 0] * pts[:, 1]]), atol=1e-12
+        )

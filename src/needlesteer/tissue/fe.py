@@ -107,6 +107,7 @@ class ElasticModel:
         ]
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
+        self._finder: Callable[..., np.ndarray] | None = None
         self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
         K_ff = self.K[self.free][:, self.free].tocoo()
@@ -144,10 +145,41 @@ class ElasticModel:
         """Interpolation (2P, N) at points (P, 2): rows x-components of all points, then y.
 
         Uses the element's basis functions (barycentric for P1), so a marker's displacement
-        is interpolated inside its element, not snapped to a node.
+        is interpolated inside its element, not snapped to a node. This is scikit-fem's
+        ``Basis.probes`` with the element finder built once and the Lagrange shape functions
+        written out (the tests check the two agree): it runs at every step.
         """
         pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 2)
-        return sp.csr_matrix(self.basis.probes(pts.T))
+        n = len(pts)
+        if n == 0:
+            return sp.csr_matrix((0, self.n_dofs))
+        if self._finder is None:
+            self._finder = self.mesh.element_finder(mapping=self.basis.mapping)
+        cells = self._finder(pts[:, 0], pts[:, 1])
+        ref = self.basis.mapping.invF(pts.T[:, :, None], tind=cells)[:, :, 0]
+        l1, l2 = ref
+        l0 = 1.0 - l1 - l2
+        if self.order == 2:
+            phi = [
+                l0 * (2 * l0 - 1),
+                l1 * (2 * l1 - 1),
+                l2 * (2 * l2 - 1),
+                4 * l0 * l1,
+                4 * l1 * l2,
+                4 * l0 * l2,
+            ]
+        else:
+            phi = [l0, l1, l2]
+        rows, cols, vals = [], [], []
+        for i, values in enumerate(phi):
+            for c in range(2):  # the vector element interleaves the components
+                rows.append(c * n + np.arange(n))
+                cols.append(self.basis.element_dofs[2 * i + c, cells])
+                vals.append(values)
+        return sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(2 * n, self.n_dofs),
+        )
 
     def free_solve_columns(self, dofs: np.ndarray) -> FloatArray:
         """Columns (N, k) of K^-1 for the given dofs (zero for fixed dofs), in batches."""

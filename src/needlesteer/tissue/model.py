@@ -320,6 +320,8 @@ class TissueState:
     pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     probes_x: sp.csr_matrix | None = field(default=None, repr=False)
     probes_y: sp.csr_matrix | None = field(default=None, repr=False)
+    delassus_points: FloatArray | None = field(default=None, repr=False)
+    delassus_markers: FloatArray | None = field(default=None, repr=False)
 
     @property
     def punctured(self) -> bool:
@@ -428,6 +430,119 @@ def _equilibrium(
     return _Solved(lam, u_points, u_markers, load_dofs, load_vec[load_dofs])
 
 
+def _solve(
+    model: TissueModel,
+    contact: _Contact | None,
+    path: NeedlePath,
+    X: FloatArray,
+    Px: sp.csr_matrix,
+    Py: sp.csr_matrix,
+    P_pts: sp.csr_matrix,
+    P_cut: sp.csr_matrix | None,
+    s: FloatArray,
+    tangential_fixed: np.ndarray,
+    tangential_force_n: FloatArray,
+    cut: tuple[FloatArray, FloatArray] | None,
+) -> _Solved:
+    """The real-time solve, or the reference one (full KKT) when the model asks for it."""
+    if contact is None or not len(X):
+        return _equilibrium(model, path, X, Px, Py, s, tangential_fixed, tangential_force_n, cut)
+    return _fast_equilibrium(
+        model,
+        contact,
+        path,
+        X,
+        P_pts,
+        P_cut,
+        s,
+        tangential_fixed,
+        tangential_force_n,
+        None if cut is None else cut[1],
+    )
+
+
+def _interleaved(Px: sp.csr_matrix, Py: sp.csr_matrix) -> sp.csr_matrix:
+    """Probe rows ordered x0, y0, x1, y1, ... (2M, N)."""
+    M = Px.shape[0]
+    order = np.empty(2 * M, dtype=np.int64)
+    order[0::2], order[1::2] = np.arange(M), M + np.arange(M)
+    return sp.vstack([Px, Py]).tocsr()[order]
+
+
+def _cross(model: TissueModel, Pa: sp.csr_matrix, Pb: sp.csr_matrix) -> FloatArray:
+    """Dense ``Pa K^-1 Pb^T`` (ra, rb) from the cached compliance block."""
+    if Pa.shape[0] == 0 or Pb.shape[0] == 0:
+        return np.zeros((Pa.shape[0], Pb.shape[0]))
+    Da, Db = np.unique(Pa.indices), np.unique(Pb.indices)
+    C = model.compliance.block(Da, Db)
+    return np.asarray(Pa[:, Da].toarray() @ C @ Pb[:, Db].toarray().T)
+
+
+@dataclass
+class _Contact:
+    """The Delassus operator of the current points, in interleaved xy rows.
+
+    B = P K^-1 P^T (2M, 2M) over the points, Q = P_m K^-1 P^T (2K, 2M) for the markers,
+    and the same against the cutting point (Bc (2M, 2), Qc (2K, 2)). With them a solve is
+    O(M^2): no sparse algebra and no gather of the compliance block per iteration.
+    """
+
+    B: FloatArray
+    Q: FloatArray
+    Bc: FloatArray
+    Qc: FloatArray
+
+
+def _fast_equilibrium(
+    model: TissueModel,
+    contact: _Contact,
+    path: NeedlePath,
+    X: FloatArray,
+    P_pts: sp.csr_matrix,
+    P_cut: sp.csr_matrix | None,
+    s: FloatArray,
+    tangential_fixed: np.ndarray,
+    tangential_force_n: FloatArray,
+    cut_force_n: FloatArray | None,
+) -> _Solved:
+    """The same equilibrium as :func:`_equilibrium`, through the Delassus operator."""
+    thick = model.interaction.thickness_mm
+    M = len(X)
+    p, t = path.at(s)
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    gap = p - X
+    fixed = np.flatnonzero(tangential_fixed)
+    free = np.flatnonzero(~tangential_fixed)
+    # constraint rows: (point, direction), normal for every point, tangential where fixed
+    pts = np.concatenate([np.arange(M), fixed])
+    dirs = np.vstack([nrm, t[fixed]])
+    g = np.einsum("ij,ij->i", dirs, gap[pts])
+    # the known forces: slip friction on the free points, the cut on its point
+    F0 = np.zeros((M, 2))
+    F0[free] = (tangential_force_n[free] / thick)[:, None] * t[free]
+    fc = np.zeros(2) if cut_force_n is None else cut_force_n / thick
+    B, Bc = contact.B, contact.Bc
+    u0 = (B @ F0.ravel() + Bc @ fc).reshape(M, 2)
+    # A = D^T B D with D the (2M, m) directions
+    cols = np.stack([2 * pts, 2 * pts + 1])  # (2, m)
+    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]  # (2M, m)
+    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
+    rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
+    mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
+    F = F0.copy()
+    np.add.at(F, pts, mu[:, None] * dirs)
+    Ff = F.ravel()
+    u_points = (B @ Ff + Bc @ fc).reshape(M, 2)
+    um = contact.Q @ Ff + contact.Qc @ fc
+    K = len(model.markers_mm)
+    # the load on the tissue (N/mm), for the capture of new points and the full field
+    load_vec = np.asarray(P_pts.T @ Ff).ravel()
+    if P_cut is not None and cut_force_n is not None:
+        load_vec = load_vec + np.asarray(P_cut.T @ fc).ravel()
+    load_dofs = np.flatnonzero(load_vec)
+    return _Solved(mu, u_points, np.stack([um[:K], um[K:]], axis=1), load_dofs, load_vec[load_dofs])
+
+
 def step(
     model: TissueModel,
     path: NeedlePath,
@@ -505,6 +620,7 @@ def step(
         X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
         station = station[keep]
         kept = np.flatnonzero(keep)
+        kept_old = kept
         Px, Py = Px[kept], Py[kept]
         # new constraint points under the advancing tip, at rest where the tissue is now
         # points sit at s_k = (k + 1/2) h; add those the tip has passed in this step
@@ -529,6 +645,7 @@ def step(
         limit = ip.friction_kinetic_n_per_mm * h
         pause_s, pause_forces = 0.0, np.zeros(0)
     else:
+        kept_old = np.arange(len(X))
         stick = np.ones(len(X), dtype=bool)
         station = s.copy()
         limit = ip.friction_static_n_per_mm * h
@@ -543,13 +660,39 @@ def step(
             x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
         cut = (x_cut, ip.cutting_force_n * t_tip[0])
 
+    contact = None
+    P_pts = _interleaved(Px, Py)
+    P_cut = None
+    if not model.reference_solver:
+        # the Delassus operator: kept rows of the last one, new rows for the new points
+        B_old, Q_old = state.delassus_points, state.delassus_markers
+        n_old = 0 if B_old is None else len(kept_old)
+        K2 = 2 * len(model.markers_mm)
+        B = np.zeros((2 * len(X), 2 * len(X)))
+        Q = np.zeros((K2, 2 * len(X)))
+        if n_old and B_old is not None and Q_old is not None:
+            k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
+            B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
+            Q[:, : 2 * n_old] = Q_old[:, k2]
+        if len(X) > n_old:
+            P_new = P_pts[2 * n_old :]
+            B[2 * n_old :, :] = _cross(model, P_new, P_pts)
+            B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
+            Q[:, 2 * n_old :] = _cross(model, model.marker_probes, P_new)
+        Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
+        if cut is not None:
+            P_cut = model.probe(cut[0])
+            Bc = _cross(model, P_pts, P_cut)
+            Qc = _cross(model, model.marker_probes, P_cut)
+        contact = _Contact(B, Q, Bc, Qc)
+
     static_limit = ip.friction_static_n_per_mm * h
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
     if not relaxing:
         slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
         flips = np.zeros(len(X), dtype=np.int64)
         for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
-            sol = _equilibrium(model, path, X, Px, Py, s, stick, slip_force, cut)
+            sol = _solve(model, contact, path, X, Px, Py, P_pts, P_cut, s, stick, slip_force, cut)
             n_stuck = int(stick.sum())
             lam_t = np.zeros(len(X))
             lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + n_stuck] * thick
@@ -584,7 +727,9 @@ def step(
     if relaxing:
         decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
         forces = pause_forces * decay
-        sol = _equilibrium(model, path, X, Px, Py, s, np.zeros(len(X), bool), forces, None)
+        sol = _solve(
+            model, contact, path, X, Px, Py, P_pts, None, s, np.zeros(len(X), bool), forces, None
+        )
         tang = forces
         stick = np.zeros(len(X), dtype=bool)
     return TissueState(
@@ -601,6 +746,8 @@ def step(
         pause_forces_n=pause_forces,
         probes_x=Px,
         probes_y=Py,
+        delassus_points=None if contact is None else contact.B,
+        delassus_markers=None if contact is None else contact.Q,
     )
 
 
