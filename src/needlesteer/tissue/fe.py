@@ -213,7 +213,7 @@ class Compliance:
 
     def __init__(self, model: ElasticModel, watch_dofs: np.ndarray):
         self.model = model
-        self._index: dict[int, int] = {}
+        self._pos = np.full(model.n_dofs, -1, dtype=np.int64)  # dof -> place in the block
         self._dofs = np.zeros(0, dtype=np.int64)
         self._C = np.zeros((0, 0))
         self.n_solves = 0
@@ -226,10 +226,8 @@ class Compliance:
 
     def ensure(self, dofs: np.ndarray) -> None:
         """Add the dofs that are not cached yet (one batched column solve)."""
-        new = np.array(
-            [d for d in dict.fromkeys(np.asarray(dofs).tolist()) if d not in self._index],
-            dtype=np.int64,
-        )
+        dofs = np.asarray(dofs, dtype=np.int64)
+        new = np.unique(dofs[self._pos[dofs] < 0])
         if not len(new):
             return
         cols = self.model.free_solve_columns(new)  # (N, k)
@@ -241,8 +239,7 @@ class Compliance:
         C[:, n0:] = cols[dofs_all]
         C[n0:, :n0] = C[:n0, n0:].T
         self._C, self._dofs = C, dofs_all
-        for i, d in enumerate(new.tolist()):
-            self._index[d] = n0 + i
+        self._pos[new] = n0 + np.arange(k)
 
     def export(self) -> tuple[np.ndarray, FloatArray]:
         """The cached dofs (S,) and block (S, S), to save."""
@@ -252,16 +249,36 @@ class Compliance:
         """Replace the cache by a saved one (of the same model: the caller checks that)."""
         self._dofs = np.asarray(dofs, dtype=np.int64).copy()
         self._C = np.asarray(block, dtype=np.float64).copy()
-        self._index = {int(d): i for i, d in enumerate(self._dofs)}
+        self._pos[:] = -1
+        self._pos[self._dofs] = np.arange(len(self._dofs))
+
+    def local(self, A: sp.spmatrix) -> sp.csr_matrix:
+        """A sparse (r, N) matrix with its columns moved to the block's order: (r, S).
+
+        The dofs it touches are added to the block first.
+        """
+        A = sp.csr_matrix(A)
+        self.ensure(A.indices)
+        return sp.csr_matrix(
+            (A.data, self._pos[A.indices], A.indptr), shape=(A.shape[0], len(self._dofs))
+        )
+
+    def cross(self, Pa: sp.spmatrix, Pb: sp.spmatrix) -> FloatArray:
+        """Dense ``Pa K^-1 Pb^T`` (ra, rb) for sparse rows over the dofs (ra, N), (rb, N).
+
+        Sparse times dense in the block's order: O(nnz(Pa) S + ra nnz(Pb)), no gather.
+        """
+        Pa, Pb = sp.csr_matrix(Pa), sp.csr_matrix(Pb)
+        self.ensure(np.concatenate([Pa.indices, Pb.indices]))
+        a, b = self.local(Pa), self.local(Pb)
+        return np.asarray((b @ (a @ self._C).T).T)
 
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         self.ensure(np.concatenate([rows, cols]))
-        r = np.fromiter((self._index[int(d)] for d in rows), dtype=np.int64, count=len(rows))
-        c = np.fromiter((self._index[int(d)] for d in cols), dtype=np.int64, count=len(cols))
-        return self._C[np.ix_(r, c)]
+        return self._C[np.ix_(self._pos[rows], self._pos[cols])]
 
 
 @dataclass(frozen=True)

@@ -203,9 +203,11 @@ class TissueModel:
         m = P.shape[0] // 2
         if not len(load_dofs):
             return np.zeros((m, 2))
-        rows = np.unique(P.indices)
-        u_rows = self.compliance.block(rows, load_dofs) @ load
-        u = P[:, rows] @ u_rows
+        F = sp.csr_matrix(
+            (load, (np.zeros(len(load_dofs), dtype=np.int64), load_dofs)),
+            shape=(1, self.elastic.n_dofs),
+        )
+        u = self.compliance.cross(P, F)[:, 0]
         return np.stack([u[:m], u[m:]], axis=1)
 
     @property
@@ -473,9 +475,7 @@ def _cross(model: TissueModel, Pa: sp.csr_matrix, Pb: sp.csr_matrix) -> FloatArr
     """Dense ``Pa K^-1 Pb^T`` (ra, rb) from the cached compliance block."""
     if Pa.shape[0] == 0 or Pb.shape[0] == 0:
         return np.zeros((Pa.shape[0], Pb.shape[0]))
-    Da, Db = np.unique(Pa.indices), np.unique(Pb.indices)
-    C = model.compliance.block(Da, Db)
-    return np.asarray(Pa[:, Da].toarray() @ C @ Pb[:, Db].toarray().T)
+    return model.compliance.cross(Pa, Pb)
 
 
 @dataclass
