@@ -165,6 +165,21 @@ FILE_CASES = [
         id="one-candidate",
     ),
     pytest.param(
+        _set("tissue", "youngs_modulus_kpa", 0.0),
+        ("tissue.youngs_modulus_kpa", "= 0", "> 0"),
+        id="zero-modulus",
+    ),
+    pytest.param(
+        _set("interaction", "axial_loss", 0.9),
+        ("interaction.axial_loss", "0.9", "<= 0.5"),
+        id="axial-loss-out-of-range",
+    ),
+    pytest.param(
+        _set("mesh", "fixed_edges", ["bottom"]),
+        ("mesh.fixed_edges", "bottom", "x_min"),
+        id="unknown-fixed-edge",
+    ),
+    pytest.param(
         _set("tissue", "poisson_ratio", 0.5),
         ("tissue.poisson_ratio", "0.5", "< 0.5"),
         id="poisson-ratio-0.5",

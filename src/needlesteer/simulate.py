@@ -10,6 +10,11 @@ come from a :class:`~needlesteer.planning.MarkerPredictor` (the identity for a s
 The insertion error at a sample uses the needle inserted up to that sample's depth, with
 the body sampled on its exact arcs (every ``sample_spacing_mm`` and at every turning point),
 not just the timeline's tip positions.
+
+:func:`simulate_in_tissue` executes a plan in the tissue model instead: the base travel of
+each segment is what the stage is commanded; the tip's arc length in the tissue is less
+(puncture, axial loss); the markers move with the tissue, rest samples every 0.5 s (the
+relaxation is exact at any sampling), and a hold follows the last segment.
 """
 
 from __future__ import annotations
