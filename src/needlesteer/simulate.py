@@ -212,7 +212,7 @@ def simulate_in_tissue(
         Called after every step.
     """
     from needlesteer.tissue.model import TissueModel as _TissueModel
-    from needlesteer.tissue.model import initial_state, step, tip_arc_for_base
+    from needlesteer.tissue.model import run, tip_arc_for_base
     from needlesteer.tissue.path import NeedlePath
 
     tm = model if model is not None else _TissueModel.from_scenario(scenario)
@@ -237,17 +237,8 @@ def simulate_in_tissue(
     kappa = scenario.needle.curvature_per_mm
     path = NeedlePath.from_plan(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
     tm.prefetch(path)
-    state = initial_state(tm)
-    markers = np.empty((len(t), len(tm.markers_mm), 3))
-    tips = np.empty(len(t))
-    t_prev = float(t[0])
-    for i, (ti, bi) in enumerate(zip(t, base, strict=True)):
-        state = step(tm, path, state, float(bi), float(ti) - t_prev)
-        t_prev = float(ti)
-        markers[i] = state.markers_mm
-        tips[i] = state.tip_arc_mm
-        if progress is not None:
-            progress(i + 1, len(t))
+    traj = run(tm, path, t, base, progress)
+    markers, tips, state = traj.markers_mm, traj.tip_arc_mm, traj.final
     tip_xyz = positions_at_depths(T0, rotations_rad, arcs, kappa, np.minimum(tips, arcs.sum()))
     return TissueRun(
         t,

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -775,8 +776,17 @@ class Trajectory:
     final: TissueState
 
 
-def run(model: TissueModel, path: NeedlePath, t_s: FloatArray, base_mm: FloatArray) -> Trajectory:
-    """Step the model through base positions ``base_mm`` (T,) at times ``t_s`` (T,)."""
+def run(
+    model: TissueModel,
+    path: NeedlePath,
+    t_s: FloatArray,
+    base_mm: FloatArray,
+    progress: Callable[[int, int], None] | None = None,
+) -> Trajectory:
+    """Step the model through base positions ``base_mm`` (T,) at times ``t_s`` (T,).
+
+    ``progress(done, total)`` is called after every step when given.
+    """
     state = initial_state(model)
     markers = np.empty((len(t_s), len(model.markers_mm), 3))
     tips = np.empty(len(t_s))
@@ -786,6 +796,8 @@ def run(model: TissueModel, path: NeedlePath, t_s: FloatArray, base_mm: FloatArr
         t_prev = float(t)
         markers[i] = state.markers_mm
         tips[i] = state.tip_arc_mm
+        if progress is not None:
+            progress(i + 1, len(t_s))
     return Trajectory(
         np.asarray(t_s, dtype=np.float64),
         np.asarray(base_mm, dtype=np.float64),
