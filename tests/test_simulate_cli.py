@@ -71,6 +71,8 @@ def test_simulate_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     o2 = sim["markers"]["O2"]
     assert set(o2["max_displacement_mm"]) == {"x", "y", "resultant"}
     assert o2["max_displacement_mm"]["y"] > 0.05  # dragged by the needle passing at 2.4 mm
+    assert o2["max_displacement_mm"]["resultant"] < 3.0  # and by about the paper's amount
+    assert sim["warnings"] == []
     assert o2["initial_mm"] == [55.38, 39.87, 5.13]
     # the marker far from a 35 mm insertion barely moves
     assert (
@@ -150,6 +152,73 @@ def test_simulate_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "not JSON")
     bad_plan.write_text(json.dumps({"rotations_deg": [0.0]}), encoding="utf-8")
     _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "insertion_depths_mm")
+
+
+def test_plans_and_meshes_the_model_cannot_take(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = ["--out", str(tmp_path / "o"), "--no-figure"]
+    short = FAST.replace("size_mm = [80.0, 150.0, 20.0]", "size_mm = [80.0, 100.0, 20.0]")
+    assert short != FAST
+    _expect_error(
+        [
+            "simulate",
+            str(_scenario(tmp_path, short)),
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "120",
+            *out,
+        ],
+        capsys,
+        "leaves the tissue",
+        "100.0",
+    )
+    fixed_entry = FAST.replace(
+        'fixed_edges = ["x_min", "x_max", "y_max"]', 'fixed_edges = ["x_min", "y_min"]'
+    )
+    _expect_error(
+        [
+            "simulate",
+            str(_scenario(tmp_path, fixed_entry)),
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "10",
+            *out,
+        ],
+        capsys,
+        "mesh.fixed_edges",
+        "entry face",
+    )
+    p1 = FAST.replace("order = 2", "order = 1")
+    _expect_error(
+        ["simulate", str(_scenario(tmp_path, p1)), "--bevel-deg", "0", "--lengths-mm", "10", *out],
+        capsys,
+        "constraint_spacing_mm",
+        "P1",
+    )
+
+
+def test_unphysical_forces_are_flagged(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    huge = FAST.replace("cutting_force_n = 0.6", "cutting_force_n = 20.0")
+    rc = main(
+        [
+            "simulate",
+            str(_scenario(tmp_path, huge)),
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "40",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-figure",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 0 and "needlesteer: warning:" in err and "small strains" in err
+    sim = json.loads((tmp_path / "o" / "simulation.json").read_text(encoding="utf-8"))
+    assert sim["warnings"]
 
 
 def test_bad_mesh_files_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -246,3 +246,66 @@ def test_a_saved_model_reloads_without_solving(tmp_path: Path) -> None:
     other = _model(E=60.0)
     assert not other.load(tmp_path / "m.npz")  # another tissue: refused
     assert not other.load(tmp_path / "absent.npz")
+
+
+def _insert_and_back(model: TissueModel, depth: float, back_to: float) -> list:
+    """States of a straight insertion to ``depth`` and a retraction to ``back_to``."""
+    from needlesteer.tissue.model import initial_state, step
+
+    path = _straight_path()
+    state = initial_state(model)
+    states = []
+    bases = np.concatenate(
+        [
+            np.arange(5 / 12, depth + 1e-9, 5 / 12),
+            np.arange(depth - 5 / 12, back_to - 1e-9, -5 / 12),
+            [back_to],
+        ]
+    )
+    for b in bases:
+        state = step(model, path, state, float(b), 1 / 12)
+        states.append(state)
+    return states
+
+
+def test_friction_holds_within_its_limit_and_reverses_on_retraction() -> None:
+    inter = InteractionParameters(friction_static_n_per_mm=0.03, friction_kinetic_n_per_mm=0.02)
+    model = _model(inter)
+    states = _insert_and_back(model, 25.0, 0.0)
+    limit = inter.friction_static_n_per_mm * inter.constraint_spacing_mm
+    n_in = round(25.0 / (5 / 12))
+    for st in states:
+        assert np.all(np.abs(st.tangential_n) <= limit * (1 + 1e-3))
+    inserting = states[n_in - 1]
+    assert np.mean(inserting.tangential_n) > 0  # the needle drags the tissue inward
+    retracting = states[n_in + 10]
+    assert np.mean(retracting.tangential_n) < 0  # and outward when it comes back
+    assert len(states[-1].points_s) == 0  # all released once the needle is out
+    assert np.all(states[-1].points_s >= 0)
+
+
+def test_points_stick_again_when_the_base_starts_after_a_pause() -> None:
+    from needlesteer.tissue.model import initial_state, step
+
+    model = _model()
+    path = _straight_path()
+    state = initial_state(model)
+    for b in np.arange(5 / 12, 15.0 + 1e-9, 5 / 12):
+        state = step(model, path, state, float(b), 1 / 12)
+    for _ in range(6):  # a 3 s pause: the interface relaxes, points go force-controlled
+        state = step(model, path, state, state.base_mm, 0.5)
+    assert not state.stick.any()
+    state = step(model, path, state, state.base_mm + 5 / 12, 1 / 12)
+    assert state.stick.any()  # points at rest on the shaft are held by static friction again
+    assert np.all(
+        np.abs(state.tangential_n)
+        <= model.interaction.friction_static_n_per_mm
+        * model.interaction.constraint_spacing_mm
+        * (1 + 1e-3)
+    )
+
+
+def test_projection_onto_the_path_stays_on_it() -> None:
+    path = _straight_path(20.0)
+    s = path.project(np.array([[20.0, -30.0], [20.0, 500.0]]), np.array([0.5, 24.0]))
+    assert s[0] == pytest.approx(0.0) and s[1] == pytest.approx(path.s_mm[-1])

@@ -470,6 +470,25 @@ def _read_plan_file(path: Path) -> tuple[str, list[float], list[float]]:
     return str(data.get("scenario", DEFAULT_SCENARIO)), [float(v) for v in rot], lengths
 
 
+def _check_path_in_tissue(scenario: Any, rotations: np.ndarray, lengths: np.ndarray) -> None:
+    """The plan's path (at most its base travel of arc) must stay in the tissue block."""
+    from needlesteer.kinematics import positions_at_depths
+
+    total = float(lengths.sum())
+    depths = np.append(np.arange(0.0, total, 0.5), total)
+    pts = positions_at_depths(
+        scenario.entry.pose(), rotations, lengths, scenario.needle.curvature_per_mm, depths
+    )
+    size = np.asarray(scenario.tissue.size_mm)
+    out = np.flatnonzero(np.any((pts < -1e-9) | (pts > size + 1e-9), axis=1))
+    if len(out):
+        i = int(out[0])
+        raise _InputError(
+            f"the plan leaves the tissue: after {depths[i]:.4g} mm the tip would "
+            f"be at [{_fmt(pts[i], 2)}] mm, outside 0..{size.tolist()} mm"
+        )
+
+
 def _progress(done: int, total: int) -> None:
     if sys.stderr.isatty() and (done == total or done % 10 == 0):
         end = "\n" if done == total else ""
@@ -522,6 +541,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"the plan inserts {total:g} mm, far beyond the tissue "
             f"({list(scenario.tissue.size_mm)} mm)"
         )
+    _check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths))
     _prepare_out(args.out)
     from needlesteer.simulate import simulate_in_tissue
     from needlesteer.simulation_file import (
@@ -549,6 +569,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if cache_file is not None:
         model.save(cache_file)
     content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs)
+    for warning in content["warnings"]:
+        print(f"needlesteer: warning: {warning}", file=sys.stderr)
     out = args.out
     write_markers_csv(out / "markers.csv", run)
     write_simulation(out / "simulation.json", content)

@@ -874,6 +874,34 @@ def _cross_check(s: Scenario) -> list[str]:
             f"planner.max_segments = {s.planner.max_segments} is fewer than the "
             f"{n} segments of insertion.segment_lengths_mm"
         )
+    # the tissue model: the entry face must be free, and the constraint points along the
+    # needle no denser than the mesh's nodes there (else the contact problem degenerates)
+    for edge in s.mesh.fixed_edges:
+        axis, value = (
+            (0 if edge[0] == "x" else 1),
+            (0.0 if edge.endswith("min") else size[0 if edge[0] == "x" else 1]),
+        )
+        if not s.mesh.file and abs(start[axis] - value) <= tol_surface:
+            out.append(
+                f"mesh.fixed_edges holds {edge!r}, the edge the needle enters through "
+                f"(entry.start_mm = {list(s.entry.start_mm)}): the entry face must be free"
+            )
+    if not s.mesh.file:
+        ms = s.mesh
+        corr = ms.corridor_element_size_mm if ms.corridor_half_width_mm > 0 else ms.element_size_mm
+        along = (
+            max(corr, min(ms.element_size_mm, 2.0 * corr))
+            if ms.corridor_half_width_mm > 0
+            else ms.element_size_mm
+        )
+        nodes = along / ms.order
+        if s.interaction.constraint_spacing_mm < 0.5 * nodes - 1e-12:
+            out.append(
+                f"interaction.constraint_spacing_mm = {s.interaction.constraint_spacing_mm:g} is "
+                f"not allowed with this mesh: it must be >= {0.5 * nodes:g} mm, half the "
+                f"{nodes:g} mm between the mesh's nodes along the needle (P{ms.order} elements "
+                f"of {along:g} mm); refine the corridor or space the points wider"
+            )
     if s.needle.curvature_per_mm == 0.0:
         rel = np.asarray(s.target.position_mm) - start
         lateral = float(np.linalg.norm(rel - (rel @ direction) * direction))

@@ -26,6 +26,7 @@ from needlesteer.simulate import TissueRun
 __all__ = [
     "SIMULATION_FORMAT_VERSION",
     "simulation_to_dict",
+    "simulation_warnings",
     "write_markers_csv",
     "write_simulation",
     "write_vtu",
@@ -63,6 +64,7 @@ def simulation_to_dict(
             },
         }
     ip = scenario.interaction
+    warnings = simulation_warnings(scenario, run)
     return {
         "format_version": SIMULATION_FORMAT_VERSION,
         "needlesteer_version": __version__,
@@ -79,6 +81,7 @@ def simulation_to_dict(
         "duration_s": finite_or_none(run.t_s[-1]),
         "samples": len(run.t_s),
         "markers": markers,
+        "warnings": warnings,
         "parameters": {
             "youngs_modulus_kpa": scenario.tissue.youngs_modulus_kpa,
             "poisson_ratio": scenario.tissue.poisson_ratio,
@@ -99,6 +102,29 @@ def simulation_to_dict(
             },
         },
     }
+
+
+def simulation_warnings(scenario: Scenario, run: TissueRun) -> list[str]:
+    """What in a run lies outside the small strains the linear model stands for."""
+    out = []
+    disp = np.linalg.norm(run.markers_mm[:, :, :2] - run.markers_mm[:1, :, :2], axis=2)
+    size = np.asarray(scenario.tissue.size_mm[:2])
+    for k, name in enumerate(run.marker_names):
+        final = run.markers_mm[-1, k, :2]
+        if disp[:, k].max() > 10.0 or np.any(final < 0) or np.any(final > size):
+            out.append(
+                f"marker {name} moved {disp[:, k].max():.3g} mm: far beyond the small "
+                "strains of this linear model; check the interaction forces"
+            )
+    base = float(run.base_mm.max())
+    lost = base - float(run.tip_arc_mm[-1])
+    if base > 0 and lost > 0.2 * base:
+        out.append(
+            f"the tip advanced {run.tip_arc_mm[-1]:.3g} mm for {base:.3g} mm of base "
+            f"travel: {lost:.3g} mm lost to the puncture and the axial loss; check "
+            "puncture_force_n and axial_loss"
+        )
+    return out
 
 
 def write_simulation(path: Path, content: dict[str, Any]) -> None:

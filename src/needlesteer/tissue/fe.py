@@ -306,7 +306,10 @@ def _touched(cs: ConstraintSet) -> np.ndarray:
 
 
 def solve_condensed(
-    compliance: Compliance, cs: ConstraintSet, watch_dofs: np.ndarray
+    compliance: Compliance,
+    cs: ConstraintSet,
+    watch_dofs: np.ndarray,
+    constraint_compliance: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Constraint forces (m,) and displacements at ``watch_dofs`` by the condensed system.
 
@@ -324,23 +327,28 @@ def solve_condensed(
     if G_D.shape[0]:
         GC = np.asarray(G_D @ C_DD)  # (m, |D|), O(m nnz_row |D|)
         A = np.asarray(G_D @ GC.T).T  # G C G^T, symmetric positive definite
+        A[np.diag_indices_from(A)] += constraint_compliance
         lam = np.linalg.solve(A, cs.g - GC @ f_D)
         load = f_D + G_D.T @ lam
     u_watch = compliance.block(np.asarray(watch_dofs, dtype=np.int64), D) @ load
     return lam, u_watch
 
 
-def solve_direct(model: ElasticModel, cs: ConstraintSet) -> tuple[FloatArray, FloatArray]:
+def solve_direct(
+    model: ElasticModel, cs: ConstraintSet, compliance: float = 0.0
+) -> tuple[FloatArray, FloatArray]:
     """Multipliers (m,) and the full displacement (N,) from the sparse KKT system.
 
-    The reference for :func:`solve_condensed`: ``[[K_ff, G_f^T], [G_f, 0]] [u; lambda] =
-    [f_f; g]``, one sparse LU of the whole saddle-point matrix.
+    The reference for :func:`solve_condensed`: ``[[K_ff, G_f^T], [G_f, -c I]] [u; mu] =
+    [f_f; g]``, one sparse LU of the whole saddle-point matrix; ``c`` is the constraints'
+    compliance (0: rigid), so that ``G u = g - c lambda``.
     """
     free = model.free
     K_ff = model.K[free][:, free]
     G_f = sp.csr_matrix(cs.G)[:, free]
     m = G_f.shape[0]
-    kkt = sp.bmat([[K_ff, G_f.T], [G_f, None]], format="csc")
+    corner = -compliance * sp.identity(m, format="csc") if compliance else None
+    kkt = sp.bmat([[K_ff, G_f.T], [G_f, corner]], format="csc")
     rhs = np.concatenate([cs.f[free], cs.g])
     sol = splu(kkt).solve(rhs)
     u = np.zeros(model.n_dofs)

@@ -155,6 +155,9 @@ class TissueModel:
         # True: every step by the full sparse KKT solve instead of the condensed one (slow;
         # the reference the tests and benchmarks compare the real-time step with)
         self.reference_solver = False
+        # a tiny compliance of every constraint (mm^2/N: 1e-7 of a point's own scale 1/mu):
+        # it keeps the contact solve regular when constraints nearly repeat one another
+        self.constraint_compliance = 1e-7 / mu
         self._indent_stiffness: float | None = None
 
     @classmethod
@@ -189,6 +192,12 @@ class TissueModel:
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
         """Interpolation rows (2M, N) at points (M, 2): x components first, then y."""
         return self.elastic.probes(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
+
+    def inside(self, xy_mm: FloatArray) -> np.ndarray:
+        """Which points (M, 2) lie in the tissue block, (M,) bool."""
+        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
+        xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
+        return np.asarray(np.all((xy >= lo) & (xy <= hi), axis=1))
 
     def clamp(self, xy_mm: FloatArray) -> FloatArray:
         """Points moved inside the block (by at most a rounding distance), (M, 2)."""
@@ -412,10 +421,10 @@ def _equilibrium(
     )
     watch = np.concatenate([model.marker_dofs, point_dofs])
     if model.reference_solver:
-        lam, u_full = solve_direct(model.elastic, cs)
+        lam, u_full = solve_direct(model.elastic, cs, model.constraint_compliance)
         u_watch = u_full[watch]
     else:
-        lam, u_watch = solve_condensed(model.compliance, cs, watch)
+        lam, u_watch = solve_condensed(model.compliance, cs, watch, model.constraint_compliance)
     k = len(model.marker_dofs)
     u_m_dofs = np.zeros(n_dofs)
     u_m_dofs[model.marker_dofs] = u_watch[:k]
@@ -529,6 +538,7 @@ def _fast_equilibrium(
     BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]  # (2M, m)
     A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
     rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
+    A[np.diag_indices_from(A)] += model.constraint_compliance
     mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
     F = F0.copy()
     np.add.at(F, pts, mu[:, None] * dirs)
@@ -610,6 +620,8 @@ def step(
     Py = state.probes_y if state.probes_y is not None else sp.csr_matrix((0, n_dofs))
     stick = state.stick.copy()
     tang = state.tangential_n.copy()
+    if moving and state.pause_s > 0:
+        stick[:] = True  # the base starts again: points at rest on the shaft stick first
     if moving:
         # stuck points ride with the needle; released ahead of a retracting tip
         # each point's needle station (the shaft point it touched) moves with the needle
@@ -617,7 +629,7 @@ def step(
         s = np.where(stick, station, s)
         # points ahead of the tip are off the needle: a retracting tip withdraws from them,
         # and tissue the cutting force pushed past the tip has left the shaft
-        keep = s <= s_tip + 1e-9
+        keep = (s <= s_tip + 1e-9) & (s >= 0.0)
         X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
         station = station[keep]
         kept = np.flatnonzero(keep)
@@ -630,6 +642,9 @@ def step(
         new_s: FloatArray = (
             (np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)
         ).astype(np.float64)
+        if len(new_s):
+            inside = model.inside(path.at(new_s)[0])
+            new_s = new_s[inside]  # past the far face the needle is out of the tissue
         if len(new_s):
             p_new, _ = path.at(new_s)
             X_new = p_new.copy()
@@ -656,10 +671,11 @@ def step(
     cut = None
     if moving and d_tip > 0 and ip.cutting_force_n > 0:
         p_tip, t_tip = path.at(np.array([s_tip + 0.5 * h]))
-        x_cut = p_tip
-        if ip.capture_deformed:
-            x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
-        cut = (x_cut, ip.cutting_force_n * t_tip[0])
+        if model.inside(p_tip)[0]:  # the tip at the far face cuts no more
+            x_cut = p_tip
+            if ip.capture_deformed:
+                x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
+            cut = (x_cut, ip.cutting_force_n * t_tip[0])
 
     contact = None
     P_pts = _interleaved(Px, Py)
@@ -718,6 +734,16 @@ def step(
             slip_force = np.where(stick, 0.0, slip_force)
         else:
             log.warning("active set did not settle at base %.2f mm", base_mm)
+        over = stick & (np.abs(lam_t) > static_limit * 1.0001)
+        if over.any():
+            # a point held past the static limit after its last allowed change: Coulomb's
+            # law wins, it slips at the limit (one more solve, no further switching)
+            stick = stick & ~over
+            slip_force = np.where(over, np.sign(lam_t) * static_limit, slip_force)
+            sol = _solve(model, contact, path, X, Px, Py, P_pts, P_cut, s, stick, slip_force, cut)
+            lam_t = np.zeros(len(X))
+            lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + int(stick.sum())] * thick
+            lam_t[~stick] = slip_force[~stick]
         tang = lam_t
         if len(X):
             s = np.where(stick, s, path.project(X + sol.u_points, s))

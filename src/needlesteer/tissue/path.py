@@ -71,6 +71,13 @@ class NeedlePath:
         return xy, t
 
     def project(self, xy_mm: FloatArray, s_guess: FloatArray) -> FloatArray:
-        """Arc lengths of the path points nearest to points (M, 2), near ``s_guess`` (M,)."""
-        p, t = self.at(s_guess)
-        return np.asarray(s_guess + np.einsum("ij,ij->i", xy_mm - p, t), dtype=np.float64)
+        """Arc lengths of the path points nearest to points (M, 2), near ``s_guess`` (M,).
+
+        One Newton step from the guess, kept within the sampled path.
+        """
+        lo, hi = float(self.s_mm[0]), float(self.s_mm[-1])
+        s0 = np.clip(np.asarray(s_guess, dtype=np.float64), lo, hi)
+        p, t = self.at(s0)
+        return np.asarray(
+            np.clip(s0 + np.einsum("ij,ij->i", xy_mm - p, t), lo, hi), dtype=np.float64
+        )
