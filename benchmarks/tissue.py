@@ -75,7 +75,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
         t1 = time.perf_counter()
         state = step(model, path, state, float(base[i]), float(t[i] - t[i - 1]))
         ref.append(time.perf_counter() - t1)
-    fast_same = times[mid_i + 1 : mid_i + 1 + reference_steps]
+    fast_same = times[mid_i + 1 : mid_i + 1 + max(1, reference_steps)]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {
         "nodes": int(model.elastic.basis.N // 2),
@@ -87,7 +87,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
         "steps": len(times),
         "step_median_ms": 1e3 * statistics.median(times),
         "step_worst_ms": 1e3 * max(times),
-        "reference_step_median_ms": 1e3 * statistics.median(ref),
+        "reference_step_median_ms": 1e3 * statistics.median(ref) if ref else float("nan"),
         "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
         "peak_rss_mb": peak_mb,
     }
@@ -97,6 +97,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", default="5000,20000,100000,400000")
     parser.add_argument("--reference-steps", type=int, default=3)
+    parser.add_argument(
+        "--reference-max-nodes",
+        type=int,
+        default=150_000,
+        help="skip the (slow, memory-hungry) full re-solve above this size",
+    )
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
@@ -111,7 +117,7 @@ def main() -> None:
                 "--one",
                 str(n),
                 "--reference-steps",
-                str(args.reference_steps),
+                str(args.reference_steps if n <= args.reference_max_nodes else 0),
             ],
             capture_output=True,
             text=True,
@@ -127,7 +133,7 @@ def main() -> None:
         "## Tissue model (the paper's 3-rotation insertion)",
         "",
         f"Command: `python benchmarks/tissue.py --sizes {args.sizes} --reference-steps "
-        f"{args.reference_steps}`  ",
+        f"{args.reference_steps} --reference-max-nodes {args.reference_max_nodes}`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
         "",
@@ -142,10 +148,11 @@ def main() -> None:
     ]
     for r in rows:
         ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
+        ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
         lines.append(
             f"| {r['nodes']} | {r['dofs']} | {r['build_s']:.2f} s | {r['prefetch_s']:.1f} s "
             f"({r['compliance_columns']}) | {r['step_median_ms']:.1f} / {r['step_worst_ms']:.1f}"
-            f" ms | {r['reference_step_median_ms']:.0f} ms | {ratio:.0f}x | "
+            f" ms | {ref} | {f'{ratio:.0f}x' if ratio == ratio else '-'} | "
             f"{r['peak_rss_mb']:.0f} MB |"
         )
     update_section("tissue", "\n".join(lines))
