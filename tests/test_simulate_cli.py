@@ -268,3 +268,30 @@ def test_simulate_reuses_a_cached_model(tmp_path: Path) -> None:
     assert (tmp_path / "a" / "markers.csv").read_bytes() == (
         tmp_path / "b" / "markers.csv"
     ).read_bytes()
+
+
+def test_simulate_can_retract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "o"
+    rc = main(
+        [
+            "simulate",
+            str(_scenario(tmp_path)),
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "20",
+            "--out",
+            str(out),
+            "--no-figure",
+            "--retract",
+            "--format",
+            "json",
+        ]
+    )
+    assert rc == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert sim["tip_arc_mm"] == pytest.approx(0.0)  # the needle is out again
+    o2 = sim["markers"]["O2"]
+    moved = o2["max_displacement_mm"]["resultant"]
+    back = np.linalg.norm(np.subtract(o2["final_mm"], o2["initial_mm"]))
+    assert moved > 0.02 and back < moved  # the tissue came back toward rest

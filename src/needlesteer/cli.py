@@ -210,6 +210,11 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--format", choices=["table", "json"], default="table")
     sim.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     sim.add_argument(
+        "--retract",
+        action="store_true",
+        help="after the hold, draw the needle back out at the same speed",
+    )
+    sim.add_argument(
         "--cache",
         type=Path,
         help="a folder where the tissue model's compliance "
@@ -564,7 +569,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if cache_file.exists() and not model.load(cache_file):
             print(f"needlesteer: note: {cache_file} is not usable; rebuilding it", file=sys.stderr)
     run = simulate_in_tissue(
-        scenario, np.radians(rotations_deg), np.asarray(lengths), model, progress=_progress
+        scenario,
+        np.radians(rotations_deg),
+        np.asarray(lengths),
+        model,
+        progress=_progress,
+        retract=args.retract,
     )
     if cache_file is not None:
         model.save(cache_file)

@@ -196,8 +196,12 @@ def simulate_in_tissue(
     base_lengths_mm: FloatArray,
     model: TissueModel | None = None,
     progress: Callable[[int, int], None] | None = None,
+    retract: bool = False,
 ) -> TissueRun:
     """Insert a plan into the tissue model at the scenario's speed, with its pauses and hold.
+
+    With ``retract`` the needle is then drawn back out at the same speed (the fourth phase:
+    the points are released as the tip withdraws and the friction reverses).
 
     Parameters
     ----------
@@ -230,6 +234,15 @@ def simulate_in_tissue(
         t = np.concatenate([t, t[-1] + hold])
         base = np.concatenate([base, np.full(len(hold), base[-1])])
         moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
+    if retract:
+        total = float(base[-1])
+        back = np.append(
+            np.arange(1.0, total * ins.camera_rate_hz / ins.speed_mm_s, 1.0) / ins.camera_rate_hz,
+            total / ins.speed_mm_s,
+        )
+        t = np.concatenate([t, t[-1] + back])
+        base = np.concatenate([base, np.maximum(0.0, total - ins.speed_mm_s * back)])
+        moving = np.concatenate([moving, np.ones(len(back), dtype=bool)])
     ends = np.array([tip_arc_for_base(tm, float(b)) for b in np.cumsum(base_lengths)])
     arcs = np.diff(ends, prepend=0.0)
     arcs = np.maximum(arcs, 1e-9)
