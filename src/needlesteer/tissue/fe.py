@@ -230,13 +230,18 @@ class Compliance:
         new = np.unique(dofs[self._pos[dofs] < 0])
         if not len(new):
             return
-        cols = self.model.free_solve_columns(new)  # (N, k)
         self.n_solves += len(new)
         n0, k = len(self._dofs), len(new)
         dofs_all = np.concatenate([self._dofs, new])
         C = np.empty((n0 + k, n0 + k))
         C[:n0, :n0] = self._C
-        C[:, n0:] = cols[dofs_all]
+        # full columns only a batch at a time (N x batch floats), keeping the rows we need
+        batch = max(1, _BATCH_BYTES // (8 * self.model.n_dofs))
+        for start in range(0, k, batch):
+            part = new[start : start + batch]
+            C[:, n0 + start : n0 + start + len(part)] = self.model.free_solve_columns(part)[
+                dofs_all
+            ]
         C[n0:, :n0] = C[:n0, n0:].T
         self._C, self._dofs = C, dofs_all
         self._pos[new] = n0 + np.arange(k)
