@@ -691,16 +691,22 @@ def step(
             k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
             B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
             Q[:, : 2 * n_old] = Q_old[:, k2]
-        if len(X) > n_old:
-            P_new = P_pts[2 * n_old :]
-            B[2 * n_old :, :] = _cross(model, P_new, P_pts)
-            B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
-            Q[:, 2 * n_old :] = _cross(model, model.marker_probes, P_new)
+        # the new rows (new points, the cutting point) against everything, in one product
+        n_new = 2 * (len(X) - n_old)
+        P_cut = model.probe(cut[0]) if cut is not None else None
+        rows = [P_pts[2 * n_old :]] + ([P_cut] if P_cut is not None else [])
         Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
-        if cut is not None:
-            P_cut = model.probe(cut[0])
-            Bc = _cross(model, P_pts, P_cut)
-            Qc = _cross(model, model.marker_probes, P_cut)
+        if n_new or P_cut is not None:
+            W = _cross(
+                model, sp.vstack(rows).tocsr(), sp.vstack([P_pts, model.marker_probes]).tocsr()
+            )  # (r, 2M + 2K)
+            m2 = 2 * len(X)
+            if n_new:
+                B[2 * n_old :, :] = W[:n_new, :m2]
+                B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
+                Q[:, 2 * n_old :] = W[:n_new, m2:].T
+            if P_cut is not None:
+                Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
         contact = _Contact(B, Q, Bc, Qc)
 
     static_limit = ip.friction_static_n_per_mm * h
