@@ -65,6 +65,15 @@ def _number_list(text: str) -> list[float]:
     return values
 
 
+def _add_scenario_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="needlesteer",
@@ -78,12 +87,7 @@ def _parser() -> argparse.ArgumentParser:
         help="plan an insertion and write plan.json and plan.png",
         description="Plan an insertion; writes DIR/plan.json and DIR/plan.png.",
     )
-    plan.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
-    )
+    _add_scenario_argument(plan)
     plan.add_argument(
         "--planner",
         choices=["static"],
@@ -120,12 +124,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Score a given plan against the scenario's markers "
         "(held still): tip, target error, clearances, cost.",
     )
-    ev.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
-    )
+    _add_scenario_argument(ev)
     angles = ev.add_mutually_exclusive_group(required=True)
     angles.add_argument(
         "--rotations-deg",
@@ -152,12 +151,7 @@ def _parser() -> argparse.ArgumentParser:
         "nominal segments, and the entry points along the entry face, in the insertion plane, "
         "from which it is reachable (the paper's eq. 14).",
     )
-    reach.add_argument(
-        "scenario",
-        nargs="?",
-        default=DEFAULT_SCENARIO,
-        help=f"built-in name or TOML path (default {DEFAULT_SCENARIO})",
-    )
+    _add_scenario_argument(reach)
     reach.add_argument("--point", type=_number_list, help="x,y,z in mm instead of the target")
     reach.add_argument(
         "--spacing-mm",
