@@ -211,3 +211,39 @@ def test_fast_probes_equal_scikit_fem_probes(order: int) -> None:
         np.testing.assert_allclose(
             ours @ u, np.concatenate([pts[:, 0] ** 2, pts[:, 0] * pts[:, 1]]), atol=1e-12
         )
+
+
+def test_dense_point_probes_give_the_sparse_products() -> None:
+    model = ElasticModel(block_mesh(20.0, 30.0, 2.0, (10.0, 3.0, 0.5)), LAM, MU)
+    rng = np.random.default_rng(7)
+    a = model.locate(rng.uniform([0.0, 0.0], [20.0, 30.0], size=(4, 2)))
+    b = model.locate(rng.uniform([0.0, 0.0], [20.0, 30.0], size=(9, 2)))
+    comp = Compliance(model, np.zeros(0, dtype=np.int64))
+    Ka = a.csr().toarray()
+    Kb = b.csr().toarray()
+    cols = model.free_solve_columns(np.arange(model.n_dofs))
+    # sparse rows are x-all then y-all; the dense products interleave x0, y0, x1, ...
+    ia = np.ravel(np.column_stack([np.arange(4), 4 + np.arange(4)]))
+    ib = np.ravel(np.column_stack([np.arange(9), 9 + np.arange(9)]))
+    reference = (Ka @ cols @ Kb.T)[np.ix_(ia, ib)]
+    np.testing.assert_allclose(comp.cross_points(a, b), reference, rtol=1e-10, atol=1e-14)
+    forces = rng.normal(size=(9, 2))
+    dofs, load = b.spread(forces)
+    f = np.zeros(model.n_dofs)
+    f[dofs] = load
+    np.testing.assert_allclose(f, Kb.T @ np.concatenate([forces[:, 0], forces[:, 1]]))
+    u = model.solve(f)
+    np.testing.assert_allclose(comp.displacement(a, dofs, load), a.interpolate(u), rtol=1e-10)
+    np.testing.assert_allclose(a.interpolate(u), (Ka @ u).reshape(2, 4).T, rtol=1e-12)
+
+
+def test_the_locator_finds_points_in_stretched_elements_and_refuses_outside_ones() -> None:
+    # elements 40:1: the nearest centroids are often not the element holding the point
+    mesh = MeshTri.init_tensor(np.linspace(0.0, 40.0, 5), np.linspace(0.0, 1.0, 41))
+    model = ElasticModel(mesh, LAM, MU, fixed_edges=("y_min",))
+    pts = np.random.default_rng(3).uniform([0.0, 0.0], [40.0, 1.0], size=(60, 2))
+    ours = model.probes(pts).toarray()
+    reference = sp.csr_matrix(model.basis.probes(pts.T)).toarray()
+    np.testing.assert_allclose(ours, reference, atol=1e-12)
+    with pytest.raises(ValueError, match="outside the mesh"):
+        model.locate(np.array([[41.0, 0.5]]))

@@ -35,6 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from cholespy import CholeskySolverD, MatrixType
 from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
 from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector, MeshTri, asm
 from skfem.helpers import ddot, sym_grad, trace
 
@@ -45,12 +46,14 @@ __all__ = [
     "Compliance",
     "ConstraintSet",
     "ElasticModel",
+    "PointProbes",
     "solve_condensed",
     "solve_direct",
 ]
 
 EDGES = ("x_min", "x_max", "y_min", "y_max")
 _BATCH_BYTES = 64 * 2**20
+_CANDIDATES = 6  # elements tried per point by the locator, nearest centroids first
 
 
 @BilinearForm
@@ -66,6 +69,69 @@ def _edge_selector(mesh: MeshTri, edge: str) -> Callable[[FloatArray], np.ndarra
     value = lo[axis] if edge.endswith("min") else hi[axis]
     tol = 1e-9 * float(np.ptp(mesh.p, axis=1).max())
     return lambda x: np.abs(x[axis] - value) < tol
+
+
+@dataclass(frozen=True)
+class PointProbes:
+    """Interpolation at points, stored densely: each point's element dofs and weights.
+
+    A point's displacement is ``u[dofs[p, c]] @ weights[p]`` for component c (0: x, 1: y):
+    the element's shape functions at the point (barycentric for P1). The same rows as a
+    sparse matrix, for the direct solves, come from :meth:`csr`. Dense arrays cost no
+    sparse bookkeeping, which dominates at the few points a real-time step adds.
+
+    Attributes
+    ----------
+    dofs : ndarray of int, shape (P, 2, nb)
+    weights : ndarray, shape (P, nb)
+    n_dofs : int
+    """
+
+    dofs: np.ndarray
+    weights: FloatArray
+    n_dofs: int
+
+    def __len__(self) -> int:
+        return int(self.weights.shape[0])
+
+    @classmethod
+    def empty(cls, n_dofs: int, nb: int) -> PointProbes:
+        """No points."""
+        return cls(np.zeros((0, 2, nb), dtype=np.int64), np.zeros((0, nb)), n_dofs)
+
+    def take(self, index: np.ndarray) -> PointProbes:
+        """The probes of some of the points (an index or a mask)."""
+        return PointProbes(self.dofs[index], self.weights[index], self.n_dofs)
+
+    def concat(self, *others: PointProbes) -> PointProbes:
+        """These points followed by the others'."""
+        return PointProbes(
+            np.concatenate([self.dofs, *(o.dofs for o in others)]),
+            np.concatenate([self.weights, *(o.weights for o in others)]),
+            self.n_dofs,
+        )
+
+    def csr(self) -> sp.csr_matrix:
+        """The sparse rows (2P, N): x components of every point, then the y components."""
+        n, nb = self.weights.shape
+        rows = np.repeat(np.arange(2 * n).reshape(2, n).T[:, :, None], nb, axis=2)
+        w = np.repeat(self.weights[:, None, :], 2, axis=1)
+        return sp.csr_matrix(
+            (w.ravel(), (rows.ravel(), self.dofs.ravel())), shape=(2 * n, self.n_dofs)
+        )
+
+    def spread(self, forces: FloatArray) -> tuple[np.ndarray, FloatArray]:
+        """Point forces (P, 2) as a load on the dofs: (sorted dofs, values)."""
+        if not len(self):
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        values = self.weights[:, None, :] * np.asarray(forces, dtype=np.float64)[:, :, None]
+        dofs, where = np.unique(self.dofs.ravel(), return_inverse=True)
+        summed = np.bincount(where, weights=values.ravel(), minlength=len(dofs))
+        return dofs, np.asarray(summed, dtype=np.float64)
+
+    def interpolate(self, u: FloatArray) -> FloatArray:
+        """Displacement (P, 2) at the points from a full dof vector (N,)."""
+        return np.asarray(np.einsum("pcj,pj->pc", u[self.dofs], self.weights))
 
 
 class ElasticModel:
@@ -107,7 +173,8 @@ class ElasticModel:
         ]
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
-        self._finder: Callable[..., np.ndarray] | None = None
+        self._tree: cKDTree | None = None
+        self._inv_a = self._origin = np.zeros(0)
         self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
         K_ff = self.K[self.free][:, self.free].tocoo()
@@ -144,23 +211,33 @@ class ElasticModel:
     def probes(self, points_mm: FloatArray) -> sp.csr_matrix:
         """Interpolation (2P, N) at points (P, 2): rows x-components of all points, then y.
 
-        Uses the element's basis functions (barycentric for P1), so a marker's displacement
-        is interpolated inside its element, not snapped to a node. This is scikit-fem's
-        ``Basis.probes`` with the element finder built once and the Lagrange shape functions
-        written out (the tests check the two agree): it runs at every step.
+        The sparse form of :meth:`locate` (scikit-fem's ``Basis.probes``, which the tests
+        compare it with).
+        """
+        return self.locate(points_mm).csr()
+
+    def locate(self, points_mm: FloatArray) -> PointProbes:
+        """Each point's element and shape-function weights, (P, 2) points in the mesh.
+
+        The element is found among the ``_CANDIDATES`` elements with the nearest centroids
+        (a k-d tree built once), by its barycentric coordinates; a point none of them holds
+        (a badly graded mesh) is searched in every element. The weights are the Lagrange
+        shape functions written out, so a marker's displacement is interpolated inside its
+        element, not snapped to a node. Cost: O(P log n_elements).
+
+        Raises
+        ------
+        ValueError
+            A point lies outside the mesh.
         """
         pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 2)
-        n = len(pts)
-        if n == 0:
-            return sp.csr_matrix((0, self.n_dofs))
-        if self._finder is None:
-            self._finder = self.mesh.element_finder(mapping=self.basis.mapping)
-        cells = self._finder(pts[:, 0], pts[:, 1])
-        ref = self.basis.mapping.invF(pts.T[:, :, None], tind=cells)[:, :, 0]
-        l1, l2 = ref
+        nb = 6 if self.order == 2 else 3
+        if len(pts) == 0:
+            return PointProbes.empty(self.n_dofs, nb)
+        cells, l1, l2 = self._find(pts)
         l0 = 1.0 - l1 - l2
         if self.order == 2:
-            phi = [
+            w = [
                 l0 * (2 * l0 - 1),
                 l1 * (2 * l1 - 1),
                 l2 * (2 * l2 - 1),
@@ -169,17 +246,45 @@ class ElasticModel:
                 4 * l0 * l2,
             ]
         else:
-            phi = [l0, l1, l2]
-        rows, cols, vals = [], [], []
-        for i, values in enumerate(phi):
-            for c in range(2):  # the vector element interleaves the components
-                rows.append(c * n + np.arange(n))
-                cols.append(self.basis.element_dofs[2 * i + c, cells])
-                vals.append(values)
-        return sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(2 * n, self.n_dofs),
-        )
+            w = [l0, l1, l2]
+        # the vector element interleaves the components: dof 2i + c is function i, part c
+        dofs = self.basis.element_dofs[:, cells].reshape(nb, 2, -1).transpose(2, 1, 0)
+        return PointProbes(np.ascontiguousarray(dofs), np.stack(w, axis=1), self.n_dofs)
+
+    def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """Elements holding the points (P,) and the points' reference coordinates."""
+        if self._tree is None:
+            p, t = self.mesh.p, self.mesh.t
+            self._tree = cKDTree(p[:, t].mean(axis=1).T)
+            # affine maps x = A xi + b, inverted once: xi = invA (x - b)
+            e1, e2 = p[:, t[1]] - p[:, t[0]], p[:, t[2]] - p[:, t[0]]
+            det = e1[0] * e2[1] - e1[1] * e2[0]
+            self._inv_a = np.stack([[e2[1], -e2[0]], [-e1[1], e1[0]]]) / det  # (2, 2, E)
+            self._origin = p[:, t[0]]
+        k = min(_CANDIDATES, self.mesh.t.shape[1])
+        cand = self._tree.query(pts, k)[1].reshape(len(pts), k)
+        xi = self._reference(pts, cand)  # (2, P, k)
+        worst = np.minimum(np.minimum(xi[0], xi[1]), 1.0 - xi[0] - xi[1])  # (P, k)
+        best = np.argmax(worst, axis=1)
+        rows = np.arange(len(pts))
+        tol = -1e-12
+        lost = np.flatnonzero(worst[rows, best] < tol)
+        cells = cand[rows, best]
+        for i in lost:  # not among the nearest: every element
+            every = np.arange(self.mesh.t.shape[1])[None, :]
+            xe = self._reference(pts[i : i + 1], every)
+            we = np.minimum(np.minimum(xe[0], xe[1]), 1.0 - xe[0] - xe[1])[0]
+            if we.max() < -1e-9:
+                raise ValueError(f"point ({pts[i, 0]:g}, {pts[i, 1]:g}) mm is outside the mesh")
+            cells[i] = int(np.argmax(we))
+        xi = self._reference(pts, cells[:, None])[:, :, 0]
+        return cells, xi[0], xi[1]
+
+    def _reference(self, pts: FloatArray, cells: np.ndarray) -> FloatArray:
+        """Reference coordinates (2, P, k) of points (P, 2) in elements ``cells`` (P, k)."""
+        d = pts.T[:, :, None] - self._origin[:, cells]  # (2, P, k)
+        inv = self._inv_a[:, :, cells]  # (2, 2, P, k)
+        return np.asarray(inv[:, 0] * d[0] + inv[:, 1] * d[1])
 
     def free_solve_columns(self, dofs: np.ndarray) -> FloatArray:
         """Columns (N, k) of K^-1 for the given dofs (zero for fixed dofs), in batches."""
@@ -277,6 +382,33 @@ class Compliance:
         self.ensure(np.concatenate([Pa.indices, Pb.indices]))
         a, b = self.local(Pa), self.local(Pb)
         return np.asarray((b @ (a @ self._C).T).T)
+
+    def _rows(self, a: PointProbes) -> FloatArray:
+        """``P_a K^-1`` restricted to the block's dofs, (2 Pa, S), rows x0, y0, x1, ..."""
+        self.ensure(a.dofs.ravel())
+        n, nb = a.weights.shape
+        rows = self._C[self._pos[a.dofs.ravel()]].reshape(n, 2, nb, -1)
+        return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(2 * n, -1)
+
+    def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:
+        """Dense ``P_a K^-1 P_b^T`` (2 Pa, 2 Pb), rows and columns x0, y0, x1, y1, ...
+
+        Cost: O(Pa nb S + Pa Pb nb): the rows of the block the points touch, weighted.
+        """
+        if not len(a) or not len(b):
+            return np.zeros((2 * len(a), 2 * len(b)))
+        self.ensure(b.dofs.ravel())
+        ra = self._rows(a)
+        n, nb = b.weights.shape
+        cols = ra[:, self._pos[b.dofs.ravel()]].reshape(-1, n, 2, nb)
+        return np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(2 * len(a), 2 * n)
+
+    def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
+        """Displacement (Pa, 2) at points under a load (dofs, values) on cached dofs."""
+        if not len(dofs):
+            return np.zeros((len(a), 2))
+        self.ensure(dofs)
+        return (self._rows(a)[:, self._pos[dofs]] @ load).reshape(-1, 2)
 
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""

@@ -35,6 +35,11 @@ columns are computed once each (one batched sparse Cholesky solve, see
 :mod:`needlesteer.tissue.fe`) and cached. The step itself assembles the m x m Delassus
 matrix ``G C G^T`` from the cached block and solves it (dense), a few times for the active
 set: O(m^3 + m |D|) for m constraint rows and |D| touched dofs, independent of the mesh.
+The points are kept as dense probes (each point's element dofs and shape-function
+weights, :class:`needlesteer.tissue.fe.PointProbes`), so a step does no sparse-matrix
+bookkeeping: the Delassus rows of the new points come from the cached block by a gather
+and a weighted sum, and the operator of the points already on the shaft is carried over
+from the previous step.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ from needlesteer.tissue.fe import (
     Compliance,
     ConstraintSet,
     ElasticModel,
+    PointProbes,
     solve_condensed,
     solve_direct,
 )
@@ -148,7 +154,9 @@ class TissueModel:
         self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
-        self.marker_probes = self.elastic.probes(self.markers_mm[:, :2])
+        self._lo, self._hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
+        self.marker_points = self.elastic.locate(self.markers_mm[:, :2])
+        self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
         self.compliance = Compliance(self.elastic, self.marker_dofs)
         self._entry_probe = self.elastic.probes(self.entry_xy[None, :])
@@ -193,15 +201,18 @@ class TissueModel:
         """Interpolation rows (2M, N) at points (M, 2): x components first, then y."""
         return self.elastic.probes(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
 
+    def locate(self, xy_mm: FloatArray) -> PointProbes:
+        """Interpolation at points (M, 2) in dense form (element dofs and weights)."""
+        return self.elastic.locate(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
+
     def inside(self, xy_mm: FloatArray) -> np.ndarray:
         """Which points (M, 2) lie in the tissue block, (M,) bool."""
-        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
         xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
-        return np.asarray(np.all((xy >= lo) & (xy <= hi), axis=1))
+        return np.asarray(np.all((xy >= self._lo) & (xy <= self._hi), axis=1))
 
     def clamp(self, xy_mm: FloatArray) -> FloatArray:
         """Points moved inside the block (by at most a rounding distance), (M, 2)."""
-        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
+        lo, hi = self._lo, self._hi
         eps = 1e-9 * float((hi - lo).max())
         return np.clip(xy_mm, lo + eps, hi - eps)
 
@@ -209,16 +220,7 @@ class TissueModel:
         self, xy_mm: FloatArray, load_dofs: np.ndarray, load: FloatArray
     ) -> FloatArray:
         """Displacement (M, 2) at points under a load (dofs, values) in N/mm."""
-        P = self.probe(xy_mm)
-        m = P.shape[0] // 2
-        if not len(load_dofs):
-            return np.zeros((m, 2))
-        F = sp.csr_matrix(
-            (load, (np.zeros(len(load_dofs), dtype=np.int64), load_dofs)),
-            shape=(1, self.elastic.n_dofs),
-        )
-        u = self.compliance.cross(P, F)[:, 0]
-        return np.stack([u[:m], u[m:]], axis=1)
+        return self.compliance.displacement(self.locate(xy_mm), load_dofs, load)
 
     @property
     def fingerprint(self) -> str:
@@ -266,12 +268,10 @@ class TissueModel:
 
     def prefetch(self, path: NeedlePath, spacing_mm: float = 0.25) -> None:
         """Compute, in one batch, the compliance of every dof the path's elements hold."""
-        lo, hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
         s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
         xy, _ = path.at(s)
-        inside = np.all((xy > lo) & (xy < hi), axis=1)
-        P = self.probe(xy[inside])
-        self.compliance.ensure(np.unique(P.indices))
+        inside = np.all((xy > self._lo) & (xy < self._hi), axis=1)
+        self.compliance.ensure(np.unique(self.locate(xy[inside]).dofs))
 
     @property
     def indent_stiffness_n_per_mm(self) -> float:
@@ -330,8 +330,7 @@ class TissueState:
     load: FloatArray = field(repr=False)
     pause_s: float = 0.0
     pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
-    probes_x: sp.csr_matrix | None = field(default=None, repr=False)
-    probes_y: sp.csr_matrix | None = field(default=None, repr=False)
+    probes: PointProbes | None = field(default=None, repr=False)
     delassus_points: FloatArray | None = field(default=None, repr=False)
     delassus_markers: FloatArray | None = field(default=None, repr=False)
 
@@ -447,25 +446,30 @@ def _solve(
     contact: _Contact | None,
     path: NeedlePath,
     X: FloatArray,
-    Px: sp.csr_matrix,
-    Py: sp.csr_matrix,
-    P_pts: sp.csr_matrix,
-    P_cut: sp.csr_matrix | None,
+    points: PointProbes,
+    cut_probe: PointProbes | None,
     s: FloatArray,
     tangential_fixed: np.ndarray,
     tangential_force_n: FloatArray,
     cut: tuple[FloatArray, FloatArray] | None,
+    frame: tuple[FloatArray, FloatArray] | None = None,
 ) -> _Solved:
-    """The real-time solve, or the reference one (full KKT) when the model asks for it."""
+    """The real-time solve, or the reference one (full KKT) when the model asks for it.
+
+    ``frame`` is the path's positions and tangents at ``s`` (the same in every active-set
+    iteration of a step, so computed once).
+    """
     if contact is None or not len(X):
+        P = points.csr()
+        Px, Py = P[: len(X)], P[len(X) :]
         return _equilibrium(model, path, X, Px, Py, s, tangential_fixed, tangential_force_n, cut)
     return _fast_equilibrium(
         model,
         contact,
-        path,
+        path.at(s) if frame is None else frame,
         X,
-        P_pts,
-        P_cut,
+        points,
+        cut_probe,
         s,
         tangential_fixed,
         tangential_force_n,
@@ -473,28 +477,14 @@ def _solve(
     )
 
 
-def _interleaved(Px: sp.csr_matrix, Py: sp.csr_matrix) -> sp.csr_matrix:
-    """Probe rows ordered x0, y0, x1, y1, ... (2M, N)."""
-    M = Px.shape[0]
-    order = np.empty(2 * M, dtype=np.int64)
-    order[0::2], order[1::2] = np.arange(M), M + np.arange(M)
-    return sp.vstack([Px, Py]).tocsr()[order]
-
-
-def _cross(model: TissueModel, Pa: sp.csr_matrix, Pb: sp.csr_matrix) -> FloatArray:
-    """Dense ``Pa K^-1 Pb^T`` (ra, rb) from the cached compliance block."""
-    if Pa.shape[0] == 0 or Pb.shape[0] == 0:
-        return np.zeros((Pa.shape[0], Pb.shape[0]))
-    return model.compliance.cross(Pa, Pb)
-
-
 @dataclass
 class _Contact:
     """The Delassus operator of the current points, in interleaved xy rows.
 
-    B = P K^-1 P^T (2M, 2M) over the points, Q = P_m K^-1 P^T (2K, 2M) for the markers,
-    and the same against the cutting point (Bc (2M, 2), Qc (2K, 2)). With them a solve is
-    O(M^2): no sparse algebra and no gather of the compliance block per iteration.
+    B = P K^-1 P^T (2M, 2M) over the points, Q = P_m K^-1 P^T (2K, 2M) for the markers
+    (rows x0, y0, x1, ...), and the same against the cutting point (Bc (2M, 2), Qc (2K, 2)).
+    With them a solve is O(M^2): no sparse algebra and no gather of the compliance block
+    per iteration.
     """
 
     B: FloatArray
@@ -506,10 +496,10 @@ class _Contact:
 def _fast_equilibrium(
     model: TissueModel,
     contact: _Contact,
-    path: NeedlePath,
+    frame: tuple[FloatArray, FloatArray],
     X: FloatArray,
-    P_pts: sp.csr_matrix,
-    P_cut: sp.csr_matrix | None,
+    points: PointProbes,
+    cut_probe: PointProbes | None,
     s: FloatArray,
     tangential_fixed: np.ndarray,
     tangential_force_n: FloatArray,
@@ -518,7 +508,7 @@ def _fast_equilibrium(
     """The same equilibrium as :func:`_equilibrium`, through the Delassus operator."""
     thick = model.interaction.thickness_mm
     M = len(X)
-    p, t = path.at(s)
+    p, t = frame
     nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
     gap = p - X
     fixed = np.flatnonzero(tangential_fixed)
@@ -538,20 +528,20 @@ def _fast_equilibrium(
     BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]  # (2M, m)
     A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
     rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
-    A[np.diag_indices_from(A)] += model.constraint_compliance
+    A.flat[:: len(A) + 1] += model.constraint_compliance
     mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
     F = F0.copy()
-    np.add.at(F, pts, mu[:, None] * dirs)
+    F += mu[:M, None] * nrm  # the fixed points are distinct: no repeated index below
+    F[fixed] += mu[M:, None] * t[fixed]
     Ff = F.ravel()
     u_points = (B @ Ff + Bc @ fc).reshape(M, 2)
-    um = contact.Q @ Ff + contact.Qc @ fc
-    K = len(model.markers_mm)
+    u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, 2)
     # the load on the tissue (N/mm), for the capture of new points and the full field
-    load_vec = np.asarray(P_pts.T @ Ff).ravel()
-    if P_cut is not None and cut_force_n is not None:
-        load_vec = load_vec + np.asarray(P_cut.T @ fc).ravel()
-    load_dofs = np.flatnonzero(load_vec)
-    return _Solved(mu, u_points, np.stack([um[:K], um[K:]], axis=1), load_dofs, load_vec[load_dofs])
+    if cut_probe is not None and cut_force_n is not None:
+        load_dofs, load = points.concat(cut_probe).spread(np.vstack([F, fc[None, :]]))
+    else:
+        load_dofs, load = points.spread(F)
+    return _Solved(mu, u_points, u_markers, load_dofs, load)
 
 
 def step(
@@ -615,9 +605,8 @@ def step(
         else (np.zeros(0, dtype=np.int64), np.zeros(0))
     )
     X, s = state.points_xy0.copy(), state.points_s.copy()
-    n_dofs = model.elastic.n_dofs
-    Px = state.probes_x if state.probes_x is not None else sp.csr_matrix((0, n_dofs))
-    Py = state.probes_y if state.probes_y is not None else sp.csr_matrix((0, n_dofs))
+    nb = 6 if model.elastic.order == 2 else 3
+    pp = state.probes if state.probes is not None else PointProbes.empty(model.elastic.n_dofs, nb)
     stick = state.stick.copy()
     tang = state.tangential_n.copy()
     if moving and state.pause_s > 0:
@@ -634,7 +623,7 @@ def step(
         station = station[keep]
         kept = np.flatnonzero(keep)
         kept_old = kept
-        Px, Py = Px[kept], Py[kept]
+        pp = pp.take(kept)
         # new constraint points under the advancing tip, at rest where the tissue is now
         # points sit at s_k = (k + 1/2) h; add those the tip has passed in this step
         k0 = int(np.ceil(state.tip_arc_mm / h - 0.5 + 1e-9)) if state.tip_arc_mm > 0 else 0
@@ -651,9 +640,7 @@ def step(
             for _ in range(2 if ip.capture_deformed else 0):  # X = p - u(X), under the tip
                 X_new = model.clamp(p_new - model.displacement_at(X_new, load_dofs, load))
             X = np.vstack([X, X_new])
-            P_new = model.probe(X_new)
-            Px = sp.vstack([Px, P_new[: len(new_s)]]).tocsr()
-            Py = sp.vstack([Py, P_new[len(new_s) :]]).tocsr()
+            pp = pp.concat(model.locate(X_new))
             s = np.concatenate([s, new_s])
             station = np.concatenate([station, new_s])
             stick = np.concatenate([stick, np.ones(len(new_s), dtype=bool)])
@@ -678,8 +665,7 @@ def step(
             cut = (x_cut, ip.cutting_force_n * t_tip[0])
 
     contact = None
-    P_pts = _interleaved(Px, Py)
-    P_cut = None
+    cut_probe = model.locate(cut[0]) if cut is not None else None
     if not model.reference_solver:
         # the Delassus operator: kept rows of the last one, new rows for the new points
         B_old, Q_old = state.delassus_points, state.delassus_markers
@@ -693,19 +679,18 @@ def step(
             Q[:, : 2 * n_old] = Q_old[:, k2]
         # the new rows (new points, the cutting point) against everything, in one product
         n_new = 2 * (len(X) - n_old)
-        P_cut = model.probe(cut[0]) if cut is not None else None
-        rows = [P_pts[2 * n_old :]] + ([P_cut] if P_cut is not None else [])
         Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
-        if n_new or P_cut is not None:
-            W = _cross(
-                model, sp.vstack(rows).tocsr(), sp.vstack([P_pts, model.marker_probes]).tocsr()
-            )  # (r, 2M + 2K)
+        if n_new or cut_probe is not None:
+            rows = pp.take(np.arange(n_old, len(X)))
+            if cut_probe is not None:
+                rows = rows.concat(cut_probe)
+            W = model.compliance.cross_points(rows, pp.concat(model.marker_points))
             m2 = 2 * len(X)
             if n_new:
                 B[2 * n_old :, :] = W[:n_new, :m2]
                 B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
                 Q[:, 2 * n_old :] = W[:n_new, m2:].T
-            if P_cut is not None:
+            if cut_probe is not None:
                 Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
         contact = _Contact(B, Q, Bc, Qc)
 
@@ -714,8 +699,9 @@ def step(
     if not relaxing:
         slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
         flips = np.zeros(len(X), dtype=np.int64)
+        frame = path.at(s)
         for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
-            sol = _solve(model, contact, path, X, Px, Py, P_pts, P_cut, s, stick, slip_force, cut)
+            sol = _solve(model, contact, path, X, pp, cut_probe, s, stick, slip_force, cut, frame)
             n_stuck = int(stick.sum())
             lam_t = np.zeros(len(X))
             lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + n_stuck] * thick
@@ -746,7 +732,7 @@ def step(
             # law wins, it slips at the limit (one more solve, no further switching)
             stick = stick & ~over
             slip_force = np.where(over, np.sign(lam_t) * static_limit, slip_force)
-            sol = _solve(model, contact, path, X, Px, Py, P_pts, P_cut, s, stick, slip_force, cut)
+            sol = _solve(model, contact, path, X, pp, cut_probe, s, stick, slip_force, cut, frame)
             lam_t = np.zeros(len(X))
             lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + int(stick.sum())] * thick
             lam_t[~stick] = slip_force[~stick]
@@ -760,9 +746,7 @@ def step(
     if relaxing:
         decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
         forces = pause_forces * decay
-        sol = _solve(
-            model, contact, path, X, Px, Py, P_pts, None, s, np.zeros(len(X), bool), forces, None
-        )
+        sol = _solve(model, contact, path, X, pp, None, s, np.zeros(len(X), bool), forces, None)
         tang = forces
         stick = np.zeros(len(X), dtype=bool)
     return TissueState(
@@ -777,8 +761,7 @@ def step(
         load=sol.load,
         pause_s=pause_s,
         pause_forces_n=pause_forces,
-        probes_x=Px,
-        probes_y=Py,
+        probes=pp,
         delassus_points=None if contact is None else contact.B,
         delassus_markers=None if contact is None else contact.Q,
     )
