@@ -247,3 +247,29 @@ def test_the_locator_finds_points_in_stretched_elements_and_refuses_outside_ones
     np.testing.assert_allclose(ours, reference, atol=1e-12)
     with pytest.raises(ValueError, match="outside the mesh"):
         model.locate(np.array([[41.0, 0.5]]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_warm_started_friction_qp_equals_bounded_least_squares(seed: int) -> None:
+    from needlesteer.tissue.friction import box_qp, box_qp_reference
+
+    rng = np.random.default_rng(seed)
+    m = 30
+    R = rng.normal(size=(m, m))
+    A = R @ R.T + 0.1 * np.eye(m)
+    r = rng.normal(size=m) * 3.0
+    # half the rows free (normal), half boxed (tangential friction)
+    limit = rng.uniform(0.1, 1.0, m)
+    lo = np.where(np.arange(m) < m // 2, -np.inf, -limit)
+    hi = np.where(np.arange(m) < m // 2, np.inf, limit)
+    warm = rng.integers(-1, 2, m).astype(np.int8)
+    x, st = box_qp(A, r, lo, hi, warm)
+    x_ref, st_ref = box_qp_reference(A, r, lo, hi)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-8, atol=1e-9)
+    np.testing.assert_array_equal(st, st_ref)
+    # Coulomb's law: inside the box the row holds; on a bound the gradient points out
+    w = A @ x - r
+    assert np.all((x >= lo - 1e-12) & (x <= hi + 1e-12))
+    np.testing.assert_allclose(w[st == 0], 0.0, atol=1e-9)
+    assert np.all(w[st == 1] <= 1e-9) and np.all(w[st == -1] >= -1e-9)
+    assert (st != 0).any() and (st == 0).any()  # a real mix of stick and slip

@@ -309,3 +309,53 @@ def test_projection_onto_the_path_stays_on_it() -> None:
     path = _straight_path(20.0)
     s = path.project(np.array([[20.0, -30.0], [20.0, 500.0]]), np.array([0.5, 24.0]))
     assert s[0] == pytest.approx(0.0) and s[1] == pytest.approx(path.s_mm[-1])
+
+
+def test_at_rest_the_interface_holds_the_tissue_one_way_without_chatter() -> None:
+    # the cutting force goes when the base stops; the tissue springs back toward the entry
+    # and friction holds it forward: every point that carries force pulls the same way
+    # (an active set that switched points one by one left neighbours pulling at opposite
+    # limits, +-0.026 N, on this mesh and path)
+    from needlesteer.scenario import load_scenario
+    from needlesteer.tissue.model import initial_state, step
+
+    s = load_scenario("paper-phantom")
+    s = replace(
+        s,
+        mesh=MeshSettings(
+            element_size_mm=4.0, corridor_half_width_mm=4.0, corridor_element_size_mm=1.0
+        ),
+    )
+    model = TissueModel.from_scenario(s)
+    rot = np.diff(np.radians([0.20, 178.86, -0.24]), prepend=0.0)
+    path = NeedlePath.from_plan(
+        s.entry.pose(), rot, np.array([20.0, 15.0, 12.0]), s.needle.curvature_per_mm
+    )
+    state = initial_state(model)
+    for b in np.arange(0.2, 19.0 + 1e-9, 0.2):
+        state = step(model, path, state, float(b))
+    state = step(model, path, state, state.base_mm)
+    forces = state.tangential_n
+    held = np.abs(forces) > 1e-6
+    assert held.sum() > 10
+    assert np.all(forces[held] > 0), forces
+
+
+def test_the_final_state_is_continuous_in_the_tip_travel() -> None:
+    """No jump when the tip reaches the next constraint point: its contact grows in."""
+    from needlesteer.tissue.model import initial_state, step
+
+    h = InteractionParameters().constraint_spacing_mm
+    finals = []
+    # tip ends from 0.3 to 0.7 spacings past a point's station: the point is born inside
+    for end in 24.5 * h + np.linspace(-0.2, 0.2, 17) * h:
+        model = _model()
+        path = _straight_path()
+        state = initial_state(model)
+        b_end = end / (1 - model.interaction.axial_loss) + model.puncture_base_mm
+        for b in np.append(np.arange(5 / 12, b_end, 5 / 12), b_end):
+            state = step(model, path, state, float(b), 1 / 12)
+        state = step(model, path, state, state.base_mm, 3.0)  # the rest: relaxation
+        finals.append(state.markers_mm[:, :2])
+    jumps = np.abs(np.diff(np.asarray(finals), axis=0)).max(axis=(1, 2))
+    assert jumps.max() <= 4.0 * np.median(jumps) + 1e-6, jumps

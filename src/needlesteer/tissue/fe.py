@@ -446,12 +446,12 @@ def solve_condensed(
     compliance: Compliance,
     cs: ConstraintSet,
     watch_dofs: np.ndarray,
-    constraint_compliance: float = 0.0,
+    constraint_compliance: float | FloatArray = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Constraint forces (m,) and displacements at ``watch_dofs`` by the condensed system.
 
-    ``K u = f + G^T lambda`` with ``G u = g``: lambda are the forces (N) the constraints put
-    on the tissue.
+    ``K u = f + G^T lambda`` with ``G u = g - c lambda``: lambda are the forces (N) the
+    constraints put on the tissue, c their compliance (mm/N, a number or one per row).
 
     Cost: the compliance block over the touched dofs (cached), then an m x m dense solve.
     """
@@ -472,19 +472,20 @@ def solve_condensed(
 
 
 def solve_direct(
-    model: ElasticModel, cs: ConstraintSet, compliance: float = 0.0
+    model: ElasticModel, cs: ConstraintSet, compliance: float | FloatArray = 0.0
 ) -> tuple[FloatArray, FloatArray]:
     """Multipliers (m,) and the full displacement (N,) from the sparse KKT system.
 
     The reference for :func:`solve_condensed`: ``[[K_ff, G_f^T], [G_f, -c I]] [u; mu] =
     [f_f; g]``, one sparse LU of the whole saddle-point matrix; ``c`` is the constraints'
-    compliance (0: rigid), so that ``G u = g - c lambda``.
+    compliance (0: rigid; a number or one per row), so that ``G u = g - c lambda``.
     """
     free = model.free
     K_ff = model.K[free][:, free]
     G_f = sp.csr_matrix(cs.G)[:, free]
     m = G_f.shape[0]
-    corner = -compliance * sp.identity(m, format="csc") if compliance else None
+    c = np.broadcast_to(np.asarray(compliance, dtype=np.float64), (m,))
+    corner = -sp.diags(c, format="csc") if np.any(c) else None
     kkt = sp.bmat([[K_ff, G_f.T], [G_f, corner]], format="csc")
     rhs = np.concatenate([cs.f[free], cs.g])
     sol = splu(kkt).solve(rhs)

@@ -16,26 +16,34 @@ Phases and what each step solves (one quasi-static equilibrium per step):
 2. Insertion: every ``constraint_spacing_mm`` of new arc length the tissue point under the
    tip becomes a constraint point, a material point X (barycentric in its element). Each
    point is held radially on the path (normal to the needle: one equation). Tangentially
-   it sticks (it moves with the needle: its arc-length coordinate advances with the tip) or
-   slips (a kinetic friction force ``friction_kinetic_n_per_mm * spacing`` drags it). An
-   active-set iteration per step switches a stuck point whose tangential force exceeds the
-   static limit to slip, and a slipping point that would overtake the needle back to stick.
+   it sticks (it moves with its needle station, the shaft point it touches) or slips at
+   the friction limit ``friction_kinetic_n_per_mm * spacing`` (N through the thickness).
+   Which, is Coulomb's law over the step solved as one convex box-constrained QP over all
+   the rows (:mod:`needlesteer.tissue.friction`): its solution is unique and continuous
+   in the data, so no point chatters between stick and slip. A point's contact grows in
+   as the tip advances one spacing past it (its friction limit scales with the growth
+   w in 0..1, and its rows have a compliance ``(1 - w) / w`` times the tissue's own
+   ``1 / mu``): the state does not jump when the tip reaches the next point, which keeps
+   the model continuous in its parameters (calibration differentiates it) and in time.
    The tip pushes the tissue ahead with ``cutting_force_n`` on the material point half a
    spacing ahead of it.
-3. Pause and hold (the base at rest): the cutting force goes away; every point sticks
-   where it is unless its force exceeds the static limit, where it slips back to it. Then
-   the interface relaxes (a standard linear solid's single time constant, lumped at the
-   needle-tissue interface): the tangential forces decay by ``relaxation_fraction`` with
-   time constant ``relaxation_time_s``, and the tissue follows.
-4. Retraction (the base moving back): points ahead of the tip are released and the
-   friction reverses through the same active set.
+3. Pause and hold (the base at rest): the cutting force goes away; the same QP with the
+   static limit ``friction_static_n_per_mm * spacing``: points stick where they are
+   unless held past the limit, where they slip back to it. Then the interface relaxes (a
+   standard linear solid's single time constant, lumped at the needle-tissue interface):
+   the tangential forces decay by ``relaxation_fraction`` with time constant
+   ``relaxation_time_s``, and the tissue follows.
+4. Retraction (the base moving back): the stations move back with the needle, so the
+   friction reverses through the same QP; points ahead of the tip are released, their
+   contact fading over the last spacing.
 
 Cost per step: the constraint points touch the dofs of their elements; their compliance
 columns are computed once each (one batched sparse Cholesky solve, see
-:mod:`needlesteer.tissue.fe`) and cached. The step itself assembles the m x m Delassus
-matrix ``G C G^T`` from the cached block and solves it (dense), a few times for the active
-set: O(m^3 + m |D|) for m constraint rows and |D| touched dofs, independent of the mesh.
-The points are kept as dense probes (each point's element dofs and shape-function
+:mod:`needlesteer.tissue.fe`) and cached. The step itself assembles the 2M x 2M Delassus
+matrix ``G C G^T`` of the M points' normal and tangential rows from the cached operator
+and solves the friction QP, warm-started from the last step (usually one or two dense
+Cholesky solves of the free rows): O(M^3 + M |D|) for |D| touched dofs, independent of the
+mesh. The points are kept as dense probes (each point's element dofs and shape-function
 weights, :class:`needlesteer.tissue.fe.PointProbes`), so a step does no sparse-matrix
 bookkeeping: the Delassus rows of the new points come from the cached block by a gather
 and a weighted sum, and the operator of the points already on the shaft is carried over
@@ -64,6 +72,7 @@ from needlesteer.tissue.fe import (
     solve_condensed,
     solve_direct,
 )
+from needlesteer.tissue.friction import box_qp
 from needlesteer.tissue.material import lame_parameters_mpa
 from needlesteer.tissue.mesh import block_mesh, read_mesh
 from needlesteer.tissue.path import NeedlePath
@@ -81,8 +90,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_MAX_ACTIVE_SET_ITERATIONS = 25
 
 
 class TissueModel:
@@ -166,6 +173,10 @@ class TissueModel:
         # a tiny compliance of every constraint (mm^2/N: 1e-7 of a point's own scale 1/mu):
         # it keeps the contact solve regular when constraints nearly repeat one another
         self.constraint_compliance = 1e-7 / mu
+        # a contact the tip has just made grows over one constraint spacing: its compliance
+        # is this times (1 - w) / w, w the tip's advance past it over the spacing (0..1),
+        # so a new point holds the tissue (and drags it) gradually, not all at once
+        self.new_contact_compliance = 1.0 / mu
         self._indent_stiffness: float | None = None
 
     @classmethod
@@ -317,6 +328,9 @@ class TissueState:
         Time since the base stopped (0 while it moves), s.
     pause_forces_n : ndarray, shape (M,)
         Tangential forces when the pause began (the relaxation starts from them).
+    points_born_mm : ndarray, shape (M,)
+        Tip arc length at which each point was made: its contact grows as the tip
+        advances one spacing past it (and fades as a retracting tip comes back).
     """
 
     base_mm: float
@@ -330,6 +344,7 @@ class TissueState:
     load: FloatArray = field(repr=False)
     pause_s: float = 0.0
     pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    points_born_mm: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     probes: PointProbes | None = field(default=None, repr=False)
     delassus_points: FloatArray | None = field(default=None, repr=False)
     delassus_markers: FloatArray | None = field(default=None, repr=False)
@@ -381,14 +396,23 @@ def _equilibrium(
     tangential_force_n: FloatArray,
     extra_force: tuple[FloatArray, FloatArray] | None,
     indent_mm: float | None = None,
+    point_compliance: FloatArray | None = None,
+    tangential_offset: FloatArray | None = None,
 ) -> _Solved:
-    """One linear solve: normal rows for every point, tangential rows where fixed."""
+    """One linear solve: normal rows for every point, tangential rows where fixed.
+
+    A fixed point's tangential row holds it at ``tangential_offset`` (mm, default 0) along
+    the path from ``s``: its needle station.
+    """
     thick = model.interaction.thickness_mm
     n_dofs = model.elastic.n_dofs
     M = len(X)
     f = np.zeros(n_dofs)
     rows: list[sp.csr_matrix] = []
     g: list[float] = []
+    c0 = model.constraint_compliance
+    c_pts = np.full(M, c0) if point_compliance is None else point_compliance
+    compliance: list[FloatArray] = []
     if M:
         p, t = path.at(s)
         nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
@@ -396,11 +420,14 @@ def _equilibrium(
         Gn = sp.diags(nrm[:, 0]) @ Px + sp.diags(nrm[:, 1]) @ Py
         rows.append(Gn)
         g.extend(np.einsum("ij,ij->i", nrm, gap))
+        compliance.append(c_pts)
         fixed = np.flatnonzero(tangential_fixed)
         if len(fixed):
             Gt = sp.diags(t[fixed, 0]) @ Px[fixed] + sp.diags(t[fixed, 1]) @ Py[fixed]
             rows.append(Gt)
-            g.extend(np.einsum("ij,ij->i", t[fixed], gap[fixed]))
+            offset = np.zeros(M) if tangential_offset is None else tangential_offset
+            g.extend(np.einsum("ij,ij->i", t[fixed], gap[fixed]) + offset[fixed])
+            compliance.append(c_pts[fixed])
         free = np.flatnonzero(~tangential_fixed)
         if len(free):
             F = tangential_force_n[free] / thick
@@ -409,6 +436,7 @@ def _equilibrium(
         Pe = model._entry_probe
         rows.append(sp.vstack([Pe[0], Pe[1]]).tocsr())
         g.extend(indent_mm * model.direction_xy)
+        compliance.append(np.full(2, c0))
     if extra_force is not None:
         xy, force_n = extra_force
         Pc = model.probe(xy)
@@ -419,11 +447,12 @@ def _equilibrium(
         np.unique(np.concatenate([Px.indices, Py.indices])) if M else np.zeros(0, dtype=np.int64)
     )
     watch = np.concatenate([model.marker_dofs, point_dofs])
+    c_rows = np.concatenate(compliance) if compliance else np.zeros(0)
     if model.reference_solver:
-        lam, u_full = solve_direct(model.elastic, cs, model.constraint_compliance)
+        lam, u_full = solve_direct(model.elastic, cs, c_rows)
         u_watch = u_full[watch]
     else:
-        lam, u_watch = solve_condensed(model.compliance, cs, watch, model.constraint_compliance)
+        lam, u_watch = solve_condensed(model.compliance, cs, watch, c_rows)
     k = len(model.marker_dofs)
     u_m_dofs = np.zeros(n_dofs)
     u_m_dofs[model.marker_dofs] = u_watch[:k]
@@ -452,21 +481,28 @@ def _solve(
     tangential_fixed: np.ndarray,
     tangential_force_n: FloatArray,
     cut: tuple[FloatArray, FloatArray] | None,
-    frame: tuple[FloatArray, FloatArray] | None = None,
+    point_compliance: FloatArray | None = None,
 ) -> _Solved:
-    """The real-time solve, or the reference one (full KKT) when the model asks for it.
-
-    ``frame`` is the path's positions and tangents at ``s`` (the same in every active-set
-    iteration of a step, so computed once).
-    """
-    if contact is None or not len(X):
+    """The real-time solve, or the reference one (full KKT) when the model asks for it."""
+    if model.reference_solver or contact is None or not len(X):
         P = points.csr()
         Px, Py = P[: len(X)], P[len(X) :]
-        return _equilibrium(model, path, X, Px, Py, s, tangential_fixed, tangential_force_n, cut)
+        return _equilibrium(
+            model,
+            path,
+            X,
+            Px,
+            Py,
+            s,
+            tangential_fixed,
+            tangential_force_n,
+            cut,
+            point_compliance=point_compliance,
+        )
     return _fast_equilibrium(
         model,
         contact,
-        path.at(s) if frame is None else frame,
+        path.at(s),
         X,
         points,
         cut_probe,
@@ -474,6 +510,7 @@ def _solve(
         tangential_fixed,
         tangential_force_n,
         None if cut is None else cut[1],
+        point_compliance,
     )
 
 
@@ -504,6 +541,7 @@ def _fast_equilibrium(
     tangential_fixed: np.ndarray,
     tangential_force_n: FloatArray,
     cut_force_n: FloatArray | None,
+    point_compliance: FloatArray | None = None,
 ) -> _Solved:
     """The same equilibrium as :func:`_equilibrium`, through the Delassus operator."""
     thick = model.interaction.thickness_mm
@@ -528,20 +566,104 @@ def _fast_equilibrium(
     BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]  # (2M, m)
     A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
     rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
-    A.flat[:: len(A) + 1] += model.constraint_compliance
+    c_pts = (
+        np.full(M, model.constraint_compliance) if point_compliance is None else point_compliance
+    )
+    A.flat[:: len(A) + 1] += c_pts[pts]
     mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
     F = F0.copy()
     F += mu[:M, None] * nrm  # the fixed points are distinct: no repeated index below
     F[fixed] += mu[M:, None] * t[fixed]
+    return _response(contact, points, cut_probe if cut_force_n is not None else None, F, fc, mu)
+
+
+def _response(
+    contact: _Contact,
+    points: PointProbes,
+    cut_probe: PointProbes | None,
+    F: FloatArray,
+    fc: FloatArray,
+    lam: FloatArray,
+) -> _Solved:
+    """Displacements and the load from the point forces (M, 2) and the cut (2,), N/mm."""
+    M = len(F)
     Ff = F.ravel()
-    u_points = (B @ Ff + Bc @ fc).reshape(M, 2)
+    u_points = (contact.B @ Ff + contact.Bc @ fc).reshape(M, 2)
     u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, 2)
     # the load on the tissue (N/mm), for the capture of new points and the full field
-    if cut_probe is not None and cut_force_n is not None:
+    if cut_probe is not None:
         load_dofs, load = points.concat(cut_probe).spread(np.vstack([F, fc[None, :]]))
     else:
         load_dofs, load = points.spread(F)
-    return _Solved(mu, u_points, u_markers, load_dofs, load)
+    return _Solved(lam, u_points, u_markers, load_dofs, load)
+
+
+def _friction_step(
+    model: TissueModel,
+    contact: _Contact,
+    path: NeedlePath,
+    X: FloatArray,
+    points: PointProbes,
+    cut_probe: PointProbes | None,
+    s: FloatArray,
+    station: FloatArray,
+    stick: np.ndarray,
+    tangential_n: FloatArray,
+    limit_n: FloatArray,
+    cut: tuple[FloatArray, FloatArray] | None,
+    point_compliance: FloatArray,
+) -> tuple[FloatArray, np.ndarray, _Solved]:
+    """Coulomb friction over a step as a box QP (:mod:`needlesteer.tissue.friction`).
+
+    Rows: the normal of every point (free), then its tangential row, within plus or minus
+    its friction limit, whose target is the point's needle station. Warm-started from the
+    last stick/slip state. Returns the tangential forces (M,) in N, the stick flags and the
+    solution (the reference solver re-solves the same active set by the full KKT system).
+    """
+    thick = model.interaction.thickness_mm
+    M = len(X)
+    p, t = path.at(s)
+    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    gap = p - X
+    fc = np.zeros(2) if cut is None else cut[1] / thick
+    u0 = (contact.Bc @ fc).reshape(M, 2)
+    pts = np.concatenate([np.arange(M), np.arange(M)])
+    dirs = np.vstack([nrm, t])
+    g = np.concatenate(
+        [np.einsum("ij,ij->i", nrm, gap), np.einsum("ij,ij->i", t, gap) + (station - s)]
+    )
+    B = contact.B
+    cols = np.stack([2 * pts, 2 * pts + 1])
+    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]
+    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
+    A.flat[:: len(A) + 1] += np.concatenate([point_compliance, point_compliance])
+    r = g - np.einsum("ij,ij->i", dirs, u0[pts])
+    bound = limit_n / thick
+    lo = np.concatenate([np.full(M, -np.inf), -bound])
+    hi = np.concatenate([np.full(M, np.inf), bound])
+    warm = np.concatenate([np.zeros(M), np.where(stick, 0.0, np.sign(tangential_n))])
+    lam, state = box_qp(A, r, lo, hi, warm.astype(np.int8))
+    stuck = state[M:] == 0
+    lam_t = lam[M:] * thick
+    if model.reference_solver:
+        P = points.csr()
+        sol = _equilibrium(
+            model,
+            path,
+            X,
+            P[:M],
+            P[M:],
+            s,
+            stuck,
+            lam_t,
+            cut,
+            point_compliance=point_compliance,
+            tangential_offset=station - s,
+        )
+    else:
+        F = nrm * lam[:M, None] + t * lam[M:, None]
+        sol = _response(contact, points, cut_probe, F, fc, lam)
+    return lam_t, stuck, sol
 
 
 def step(
@@ -569,7 +691,6 @@ def step(
     TissueState
     """
     ip = model.interaction
-    thick = ip.thickness_mm
     h = ip.constraint_spacing_mm
     moving = base_mm != state.base_mm
     s_tip = tip_arc_for_base(model, base_mm)
@@ -605,6 +726,7 @@ def step(
         else (np.zeros(0, dtype=np.int64), np.zeros(0))
     )
     X, s = state.points_xy0.copy(), state.points_s.copy()
+    born = state.points_born_mm.copy()
     nb = 6 if model.elastic.order == 2 else 3
     pp = state.probes if state.probes is not None else PointProbes.empty(model.elastic.n_dofs, nb)
     stick = state.stick.copy()
@@ -619,7 +741,7 @@ def step(
         # points ahead of the tip are off the needle: a retracting tip withdraws from them,
         # and tissue the cutting force pushed past the tip has left the shaft
         keep = (s <= s_tip + 1e-9) & (s >= 0.0)
-        X, s, stick, tang = X[keep], s[keep], stick[keep], tang[keep]
+        X, s, stick, tang, born = X[keep], s[keep], stick[keep], tang[keep], born[keep]
         station = station[keep]
         kept = np.flatnonzero(keep)
         kept_old = kept
@@ -642,16 +764,17 @@ def step(
             X = np.vstack([X, X_new])
             pp = pp.concat(model.locate(X_new))
             s = np.concatenate([s, new_s])
+            born = np.concatenate([born, new_s])
             station = np.concatenate([station, new_s])
             stick = np.concatenate([stick, np.ones(len(new_s), dtype=bool)])
             tang = np.concatenate([tang, np.zeros(len(new_s))])
-        limit = ip.friction_kinetic_n_per_mm * h
+        friction = ip.friction_kinetic_n_per_mm
         pause_s, pause_forces = 0.0, np.zeros(0)
     else:
         kept_old = np.arange(len(X))
         stick = np.ones(len(X), dtype=bool)
         station = s.copy()
-        limit = ip.friction_static_n_per_mm * h
+        friction = ip.friction_static_n_per_mm
         pause_s = state.pause_s + dt_s
         pause_forces = state.pause_forces_n
 
@@ -666,79 +789,61 @@ def step(
 
     contact = None
     cut_probe = model.locate(cut[0]) if cut is not None else None
-    if not model.reference_solver:
-        # the Delassus operator: kept rows of the last one, new rows for the new points
-        B_old, Q_old = state.delassus_points, state.delassus_markers
-        n_old = 0 if B_old is None else len(kept_old)
-        K2 = 2 * len(model.markers_mm)
-        B = np.zeros((2 * len(X), 2 * len(X)))
-        Q = np.zeros((K2, 2 * len(X)))
-        if n_old and B_old is not None and Q_old is not None:
-            k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
-            B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
-            Q[:, : 2 * n_old] = Q_old[:, k2]
-        # the new rows (new points, the cutting point) against everything, in one product
-        n_new = 2 * (len(X) - n_old)
-        Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
-        if n_new or cut_probe is not None:
-            rows = pp.take(np.arange(n_old, len(X)))
-            if cut_probe is not None:
-                rows = rows.concat(cut_probe)
-            W = model.compliance.cross_points(rows, pp.concat(model.marker_points))
-            m2 = 2 * len(X)
-            if n_new:
-                B[2 * n_old :, :] = W[:n_new, :m2]
-                B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
-                Q[:, 2 * n_old :] = W[:n_new, m2:].T
-            if cut_probe is not None:
-                Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
-        contact = _Contact(B, Q, Bc, Qc)
+    # the Delassus operator: kept rows of the last one, new rows for the new points
+    B_old, Q_old = state.delassus_points, state.delassus_markers
+    n_old = 0 if B_old is None else len(kept_old)
+    K2 = 2 * len(model.markers_mm)
+    B = np.zeros((2 * len(X), 2 * len(X)))
+    Q = np.zeros((K2, 2 * len(X)))
+    if n_old and B_old is not None and Q_old is not None:
+        k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
+        B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
+        Q[:, : 2 * n_old] = Q_old[:, k2]
+    # the new rows (new points, the cutting point) against everything, in one product
+    n_new = 2 * (len(X) - n_old)
+    Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
+    if n_new or cut_probe is not None:
+        rows = pp.take(np.arange(n_old, len(X)))
+        if cut_probe is not None:
+            rows = rows.concat(cut_probe)
+        W = model.compliance.cross_points(rows, pp.concat(model.marker_points))
+        m2 = 2 * len(X)
+        if n_new:
+            B[2 * n_old :, :] = W[:n_new, :m2]
+            B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
+            Q[:, 2 * n_old :] = W[:n_new, m2:].T
+        if cut_probe is not None:
+            Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
+    contact = _Contact(B, Q, Bc, Qc)
 
-    static_limit = ip.friction_static_n_per_mm * h
+    # each point stands for one spacing of shaft, its contact grown by w (0..1)
+    grown = np.clip((s_tip - born) / h, 1e-6, 1.0)
+    c_pts = model.constraint_compliance + model.new_contact_compliance * (1.0 - grown) / grown
+    limit = friction * h * grown  # N through the thickness: kinetic moving, static at rest
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
     if not relaxing:
-        slip_force = np.where(stick, 0.0, np.sign(tang) * limit)
-        flips = np.zeros(len(X), dtype=np.int64)
-        frame = path.at(s)
-        for _ in range(_MAX_ACTIVE_SET_ITERATIONS):
-            sol = _solve(model, contact, path, X, pp, cut_probe, s, stick, slip_force, cut, frame)
-            n_stuck = int(stick.sum())
-            lam_t = np.zeros(len(X))
-            lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + n_stuck] * thick
-            lam_t[~stick] = slip_force[~stick]
-            # where each point went along the path, relative to the needle
-            s_now = path.project(X + sol.u_points, s) if len(X) else s
-            # a slipping point's slide relative to its needle station
-            rel = s_now - station
-            # a stuck point holds up to the static limit, then slips at the kinetic force;
-            # a slipping point that would overtake the needle (move relative to it in the
-            # direction of its friction force) sticks. Each point may change at most twice
-            # in a step, so the active set settles.
-            to_slip = stick & (np.abs(lam_t) > static_limit * 1.0001) & (flips < 2)
-            to_stick = (
-                ~stick & (np.sign(rel) == np.sign(slip_force)) & (np.abs(rel) > 1e-9) & (flips < 2)
+        if len(X) and contact is not None:
+            lam_t, stick, sol = _friction_step(
+                model, contact, path, X, pp, cut_probe, s, station, stick, tang, limit, cut, c_pts
             )
-            flips += to_slip | to_stick
-            if not to_slip.any() and not to_stick.any():
-                break
-            stick = (stick & ~to_slip) | to_stick
-            slip_force = np.where(to_slip, np.sign(lam_t) * limit, slip_force)
-            slip_force = np.where(stick, 0.0, slip_force)
-        else:
-            log.warning("active set did not settle at base %.2f mm", base_mm)
-        over = stick & (np.abs(lam_t) > static_limit * 1.0001)
-        if over.any():
-            # a point held past the static limit after its last allowed change: Coulomb's
-            # law wins, it slips at the limit (one more solve, no further switching)
-            stick = stick & ~over
-            slip_force = np.where(over, np.sign(lam_t) * static_limit, slip_force)
-            sol = _solve(model, contact, path, X, pp, cut_probe, s, stick, slip_force, cut, frame)
+        else:  # no points yet (the cut alone), or the reference solver without a contact
+            sol = _solve(
+                model,
+                contact,
+                path,
+                X,
+                pp,
+                cut_probe,
+                s,
+                stick,
+                np.zeros(len(X)),
+                cut,
+                point_compliance=c_pts,
+            )
             lam_t = np.zeros(len(X))
-            lam_t[np.flatnonzero(stick)] = sol.lam[len(X) : len(X) + int(stick.sum())] * thick
-            lam_t[~stick] = slip_force[~stick]
         tang = lam_t
         if len(X):
-            s = np.where(stick, s, path.project(X + sol.u_points, s))
+            s = np.where(stick, station, path.project(X + sol.u_points, s))
         if not moving and len(pause_forces) != len(X):
             # the pause begins: the forces the interface holds now are where it relaxes from
             pause_forces = tang.copy()
@@ -746,7 +851,19 @@ def step(
     if relaxing:
         decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
         forces = pause_forces * decay
-        sol = _solve(model, contact, path, X, pp, None, s, np.zeros(len(X), bool), forces, None)
+        sol = _solve(
+            model,
+            contact,
+            path,
+            X,
+            pp,
+            None,
+            s,
+            np.zeros(len(X), bool),
+            forces,
+            None,
+            point_compliance=c_pts,
+        )
         tang = forces
         stick = np.zeros(len(X), dtype=bool)
     return TissueState(
@@ -761,6 +878,7 @@ def step(
         load=sol.load,
         pause_s=pause_s,
         pause_forces_n=pause_forces,
+        points_born_mm=born,
         probes=pp,
         delassus_points=None if contact is None else contact.B,
         delassus_markers=None if contact is None else contact.Q,

@@ -1,0 +1,131 @@
+"""Coulomb friction at the needle-tissue interface, one step at a time, as a box QP.
+
+With the Delassus operator A (m x m, symmetric positive definite: the compliance of the
+constraint rows seen through the tissue, plus each row's own compliance) and r the rows'
+targets less the displacement the known forces cause, the forces lambda the constraints put
+on the tissue minimise
+
+    1/2 lambda^T A lambda - r^T lambda    subject to    lo <= lambda <= hi,
+
+normal rows free (lo = -inf, hi = +inf) and each tangential row within plus or minus its
+friction limit. The KKT conditions of this convex QP are Coulomb's law over the step: a
+point inside its limit sticks (its row holds, ``(A lambda - r)_i = 0``: it moves with the
+needle); one at +limit lags behind its needle station (``(A lambda - r)_i <= 0``: the
+needle drags it forward); one at -limit is ahead of it. A is positive definite, so the
+solution is unique, and it depends continuously on the data (no stick/slip chatter from
+the order in which points are switched).
+
+:func:`box_qp` is an active-set method warm-started from the last step's stick/slip state:
+each iteration solves the free rows (dense Cholesky, O(m^3)), fixes free rows that left
+their box to the bound they crossed, and frees bound rows whose gradient pushes back into
+the box. Warm-started it usually settles in one or two iterations. After ``max_iter`` it
+hands over to :func:`box_qp_reference`, scipy's bounded-variable least squares
+(``lsq_linear``, method ``bvls``) on the Cholesky factor, which the tests use as the
+reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve, cholesky, solve_triangular
+from scipy.optimize import lsq_linear
+
+from needlesteer.se3 import FloatArray
+
+__all__ = ["box_qp", "box_qp_reference"]
+
+
+def _bound_state(x: FloatArray, lo: FloatArray, hi: FloatArray) -> np.ndarray:
+    """-1 where x sits on its lower bound, +1 on its upper, 0 inside (int8)."""
+    scale = np.maximum(np.abs(x), 1e-300)
+    st = np.zeros(len(x), dtype=np.int8)
+    st[np.isfinite(lo) & (x <= lo + 1e-9 * scale)] = -1
+    st[np.isfinite(hi) & (x >= hi - 1e-9 * scale)] = 1
+    return st
+
+
+def box_qp_reference(
+    A: FloatArray, r: FloatArray, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, np.ndarray]:
+    """The box QP by bounded-variable least squares: ``min ||L x - y||``, ``A = L^T L``.
+
+    Returns the solution (m,) and its bound state (m,): -1 at ``lo``, +1 at ``hi``, 0 free.
+
+    >>> A = np.array([[2.0, 0.5], [0.5, 1.0]])
+    >>> x, st = box_qp_reference(A, np.array([1.0, 3.0]), np.array([-np.inf, -1.0]),
+    ...                          np.array([np.inf, 1.0]))
+    >>> x.round(6).tolist(), st.tolist()
+    ([0.25, 1.0], [0, 1])
+    """
+    if len(r) == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int8)
+    L = cholesky(A, lower=False)
+    y = solve_triangular(L, r, trans="T")
+    res = lsq_linear(L, y, bounds=(lo, hi), method="bvls", tol=1e-14)
+    x = np.asarray(res.x, dtype=np.float64)
+    return x, _bound_state(x, lo, hi)
+
+
+def box_qp(
+    A: FloatArray,
+    r: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    state0: np.ndarray | None = None,
+    max_iter: int = 25,
+) -> tuple[FloatArray, np.ndarray]:
+    """Minimise ``x^T A x / 2 - r^T x`` over ``lo <= x <= hi`` (A SPD), warm-started.
+
+    Parameters
+    ----------
+    A : ndarray, shape (m, m)
+    r : ndarray, shape (m,)
+    lo, hi : ndarray, shape (m,)
+        Bounds; infinite for a free variable.
+    state0 : ndarray of int, shape (m,), optional
+        A guess of the bound state: -1 at ``lo``, +1 at ``hi``, 0 free.
+    max_iter : int
+
+    Returns
+    -------
+    x : ndarray, shape (m,)
+    state : ndarray of int8, shape (m,)
+
+    Examples
+    --------
+    >>> A = np.array([[2.0, 0.5], [0.5, 1.0]])
+    >>> x, st = box_qp(A, np.array([1.0, 3.0]), np.array([-np.inf, -1.0]),
+    ...                np.array([np.inf, 1.0]))
+    >>> x.round(6).tolist(), st.tolist()
+    ([0.25, 1.0], [0, 1])
+    """
+    m = len(r)
+    if m == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int8)
+    st = np.zeros(m, dtype=np.int8) if state0 is None else np.asarray(state0, np.int8).copy()
+    st[(st == -1) & ~np.isfinite(lo)] = 0
+    st[(st == 1) & ~np.isfinite(hi)] = 0
+    tol = 1e-12 * max(float(np.abs(r).max()), 1e-300)
+    seen: set[bytes] = set()
+    for _ in range(max_iter):
+        x = np.where(st == -1, lo, np.where(st == 1, hi, 0.0))
+        free = st == 0
+        if free.any():
+            bound = ~free
+            rhs = r[free] - A[np.ix_(free, bound)] @ x[bound]
+            factor = cho_factor(A[np.ix_(free, free)], check_finite=False)
+            x[free] = cho_solve(factor, rhs, check_finite=False)
+        w = A @ x - r  # the gradient: zero on free rows
+        new = st.copy()
+        new[free & (x > hi)] = 1
+        new[free & (x < lo)] = -1
+        new[(st == 1) & (w > tol)] = 0  # the bound holds it back the wrong way: release
+        new[(st == -1) & (w < -tol)] = 0
+        if np.array_equal(new, st):
+            return x, st
+        key = new.tobytes()
+        if key in seen:  # a cycle: hand over to the reference
+            break
+        seen.add(key)
+        st = new
+    return box_qp_reference(A, r, lo, hi)
