@@ -295,8 +295,12 @@ def test_points_stick_again_when_the_base_starts_after_a_pause() -> None:
     for _ in range(6):  # a 3 s pause: the interface relaxes, points go force-controlled
         state = step(model, path, state, state.base_mm, 0.5)
     assert not state.stick.any()
+    # the relaxed interface holds the tissue below the limit: a small restart sticks it to the
+    # needle again (a larger one, 0.4 mm a camera frame, drags it slipping)
+    start = step(model, path, state, state.base_mm + 1e-4, 1e-5)
+    assert start.stick.sum() > len(start.stick) // 2
     state = step(model, path, state, state.base_mm + 5 / 12, 1 / 12)
-    assert state.stick.any()  # points at rest on the shaft are held by static friction again
+    assert not state.stick[:-2].any()
     assert np.all(
         np.abs(state.tangential_n)
         <= model.interaction.friction_static_n_per_mm
@@ -353,9 +357,32 @@ def test_the_final_state_is_continuous_in_the_tip_travel() -> None:
         path = _straight_path()
         state = initial_state(model)
         b_end = end / (1 - model.interaction.axial_loss) + model.puncture_base_mm
-        for b in np.append(np.arange(5 / 12, b_end, 5 / 12), b_end):
+        # the same number of steps for every end: the step grid moves with it, smoothly
+        for b in np.linspace(0.0, b_end, 61)[1:]:
             state = step(model, path, state, float(b), 1 / 12)
         state = step(model, path, state, state.base_mm, 3.0)  # the rest: relaxation
         finals.append(state.markers_mm[:, :2])
     jumps = np.abs(np.diff(np.asarray(finals), axis=0)).max(axis=(1, 2))
     assert jumps.max() <= 4.0 * np.median(jumps) + 1e-6, jumps
+
+
+def test_at_rest_the_tip_holds_the_tissue_ahead_of_it() -> None:
+    """The cutting stops with the base, but the tissue ahead cannot pass through the tip."""
+    from needlesteer.tissue.model import initial_state, step
+
+    model = _model()
+    path = _straight_path()
+    state = initial_state(model)
+    for b in np.arange(5 / 12, 35.0 + 1e-9, 5 / 12):
+        state = step(model, path, state, float(b), 1 / 12)
+    ahead = NAMES.index("ahead")
+    pushed = state.markers_mm[ahead, 1] - MARKERS[ahead, 1]
+    rest = step(model, path, state, state.base_mm, 1e-6)
+    # the tip's hold is a contact force between 0 and the cutting force
+    assert 0.0 < rest.pause_tip_n <= model.interaction.cutting_force_n + 1e-9
+    held = rest.markers_mm[ahead, 1] - MARKERS[ahead, 1]
+    assert 0.6 * pushed < held < pushed  # springs back a little, held by the tip
+    later = rest
+    for _ in range(6):  # and relaxes with the interface during the pause
+        later = step(model, path, later, later.base_mm, 0.5)
+    assert later.markers_mm[ahead, 1] - MARKERS[ahead, 1] < held

@@ -27,12 +27,15 @@ Phases and what each step solves (one quasi-static equilibrium per step):
    the model continuous in its parameters (calibration differentiates it) and in time.
    The tip pushes the tissue ahead with ``cutting_force_n`` on the material point half a
    spacing ahead of it.
-3. Pause and hold (the base at rest): the cutting force goes away; the same QP with the
-   static limit ``friction_static_n_per_mm * spacing``: points stick where they are
-   unless held past the limit, where they slip back to it. Then the interface relaxes (a
-   standard linear solid's single time constant, lumped at the needle-tissue interface):
-   the tangential forces decay by ``relaxation_fraction`` with time constant
-   ``relaxation_time_s``, and the tissue follows.
+3. Pause and hold (the base at rest): the cutting stops, but the tissue ahead of the tip
+   cannot spring back through it: the tip holds the material point half a spacing ahead
+   with a contact force from 0 up to the cutting force (one more box row of the QP). The
+   same QP with the static limit ``friction_static_n_per_mm * spacing``: points stick
+   where they are unless held past the limit, where they slip back to it. Then the
+   interface relaxes (a standard linear solid's single time constant, lumped at the
+   needle-tissue interface): the tangential forces and the tip's hold decay by
+   ``relaxation_fraction`` with time constant ``relaxation_time_s``, and the tissue
+   follows.
 4. Retraction (the base moving back): the stations move back with the needle, so the
    friction reverses through the same QP; points ahead of the tip are released, their
    contact fading over the last spacing.
@@ -331,6 +334,10 @@ class TissueState:
     points_born_mm : ndarray, shape (M,)
         Tip arc length at which each point was made: its contact grows as the tip
         advances one spacing past it (and fades as a retracting tip comes back).
+    tip_contact_xy : ndarray, shape (2,), or None
+        While the base rests: the material point ahead of the tip that the tip holds.
+    pause_tip_n : float
+        The tip's contact force when the pause began, N (it relaxes from there).
     """
 
     base_mm: float
@@ -345,6 +352,8 @@ class TissueState:
     pause_s: float = 0.0
     pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     points_born_mm: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    tip_contact_xy: FloatArray | None = field(default=None, repr=False)
+    pause_tip_n: float = 0.0
     probes: PointProbes | None = field(default=None, repr=False)
     delassus_points: FloatArray | None = field(default=None, repr=False)
     delassus_markers: FloatArray | None = field(default=None, repr=False)
@@ -528,6 +537,8 @@ class _Contact:
     Q: FloatArray
     Bc: FloatArray
     Qc: FloatArray
+    Bcc: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
+    """The cutting point against itself (2, 2)."""
 
 
 def _fast_equilibrium(
@@ -612,15 +623,21 @@ def _friction_step(
     limit_n: FloatArray,
     cut: tuple[FloatArray, FloatArray] | None,
     point_compliance: FloatArray,
-) -> tuple[FloatArray, np.ndarray, _Solved]:
+    tip_contact: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+) -> tuple[FloatArray, np.ndarray, _Solved, float]:
     """Coulomb friction over a step as a box QP (:mod:`needlesteer.tissue.friction`).
 
     Rows: the normal of every point (free), then its tangential row, within plus or minus
-    its friction limit, whose target is the point's needle station. Warm-started from the
-    last stick/slip state. Returns the tangential forces (M,) in N, the stick flags and the
-    solution (the reference solver re-solves the same active set by the full KKT system).
+    its friction limit, whose target is the point's needle station. While the base rests,
+    one more row: the tissue ahead of the tip (``tip_contact``: material point, where it
+    is, tip direction) cannot pass through the tip, so the tip holds it where it is with a
+    force from 0 up to the cutting force. Warm-started from the last stick/slip state.
+    Returns the tangential forces (M,) in N, the stick flags, the solution (the reference
+    solver re-solves the same active set by the full KKT system) and the tip's contact
+    force, N.
     """
-    thick = model.interaction.thickness_mm
+    ip = model.interaction
+    thick = ip.thickness_mm
     M = len(X)
     p, t = path.at(s)
     nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
@@ -632,19 +649,36 @@ def _friction_step(
     g = np.concatenate(
         [np.einsum("ij,ij->i", nrm, gap), np.einsum("ij,ij->i", t, gap) + (station - s)]
     )
-    B = contact.B
-    cols = np.stack([2 * pts, 2 * pts + 1])
-    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]
-    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
-    A.flat[:: len(A) + 1] += np.concatenate([point_compliance, point_compliance])
-    r = g - np.einsum("ij,ij->i", dirs, u0[pts])
+    compliance = np.concatenate([point_compliance, point_compliance])
     bound = limit_n / thick
     lo = np.concatenate([np.full(M, -np.inf), -bound])
     hi = np.concatenate([np.full(M, np.inf), bound])
     warm = np.concatenate([np.zeros(M), np.where(stick, 0.0, np.sign(tangential_n))])
+    B = contact.B
+    if tip_contact is not None:
+        # the cutting point is body M: its rows of the operator are Bc and Bcc
+        B = np.block([[B, contact.Bc], [contact.Bc.T, contact.Bcc]])
+        x_c, p_c, t_c = tip_contact
+        pts = np.append(pts, M)
+        dirs = np.vstack([dirs, t_c])
+        g = np.append(g, t_c @ (p_c - x_c))
+        u0 = np.vstack([u0, np.zeros(2)])
+        compliance = np.append(compliance, model.constraint_compliance)
+        lo, hi = np.append(lo, 0.0), np.append(hi, ip.cutting_force_n / thick)
+        warm = np.append(warm, 1.0)
+    cols = np.stack([2 * pts, 2 * pts + 1])
+    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]
+    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
+    A.flat[:: len(A) + 1] += compliance
+    r = g - np.einsum("ij,ij->i", dirs, u0[pts])
     lam, state = box_qp(A, r, lo, hi, warm.astype(np.int8))
-    stuck = state[M:] == 0
-    lam_t = lam[M:] * thick
+    stuck = state[M : 2 * M] == 0
+    lam_t = lam[M : 2 * M] * thick
+    tip_n = 0.0
+    if tip_contact is not None:
+        tip_n = float(lam[-1]) * thick
+        fc = lam[-1] * tip_contact[2]
+        cut = (tip_contact[0], tip_n * tip_contact[2])
     if model.reference_solver:
         P = points.csr()
         sol = _equilibrium(
@@ -661,9 +695,9 @@ def _friction_step(
             tangential_offset=station - s,
         )
     else:
-        F = nrm * lam[:M, None] + t * lam[M:, None]
-        sol = _response(contact, points, cut_probe, F, fc, lam)
-    return lam_t, stuck, sol
+        F = nrm * lam[:M, None] + t * lam[M : 2 * M, None]
+        sol = _response(contact, points, cut_probe if cut is not None else None, F, fc, lam)
+    return lam_t, stuck, sol, tip_n
 
 
 def step(
@@ -769,7 +803,7 @@ def step(
             stick = np.concatenate([stick, np.ones(len(new_s), dtype=bool)])
             tang = np.concatenate([tang, np.zeros(len(new_s))])
         friction = ip.friction_kinetic_n_per_mm
-        pause_s, pause_forces = 0.0, np.zeros(0)
+        pause_s, pause_forces, pause_tip = 0.0, np.zeros(0), 0.0
     else:
         kept_old = np.arange(len(X))
         stick = np.ones(len(X), dtype=bool)
@@ -777,18 +811,32 @@ def step(
         friction = ip.friction_static_n_per_mm
         pause_s = state.pause_s + dt_s
         pause_forces = state.pause_forces_n
+        pause_tip = state.pause_tip_n
 
-    cut = None
-    if moving and d_tip > 0 and ip.cutting_force_n > 0:
+    cut = None  # the cutting force, a known force while the tip advances
+    tip_contact = None  # at rest: the tissue ahead of the tip, held by contact
+    if (d_tip > 0 or not moving) and s_tip > 0 and ip.cutting_force_n > 0:
         p_tip, t_tip = path.at(np.array([s_tip + 0.5 * h]))
         if model.inside(p_tip)[0]:  # the tip at the far face cuts no more
-            x_cut = p_tip
-            if ip.capture_deformed:
-                x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
-            cut = (x_cut, ip.cutting_force_n * t_tip[0])
+            if not moving and state.tip_contact_xy is not None:
+                x_cut = state.tip_contact_xy[None, :]
+            else:
+                x_cut = p_tip
+                if ip.capture_deformed:
+                    x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
+            if moving:
+                cut = (x_cut, ip.cutting_force_n * t_tip[0])
+            else:
+                tip_contact = (x_cut[0], p_tip[0], t_tip[0])
 
     contact = None
-    cut_probe = model.locate(cut[0]) if cut is not None else None
+    cut_probe = (
+        model.locate(cut[0])
+        if cut is not None
+        else model.locate(tip_contact[0][None, :])
+        if tip_contact is not None
+        else None
+    )
     # the Delassus operator: kept rows of the last one, new rows for the new points
     B_old, Q_old = state.delassus_points, state.delassus_markers
     n_old = 0 if B_old is None else len(kept_old)
@@ -801,30 +849,46 @@ def step(
         Q[:, : 2 * n_old] = Q_old[:, k2]
     # the new rows (new points, the cutting point) against everything, in one product
     n_new = 2 * (len(X) - n_old)
-    Bc, Qc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2))
+    Bc, Qc, Bcc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2)), np.zeros((2, 2))
     if n_new or cut_probe is not None:
         rows = pp.take(np.arange(n_old, len(X)))
         if cut_probe is not None:
             rows = rows.concat(cut_probe)
-        W = model.compliance.cross_points(rows, pp.concat(model.marker_points))
+        columns = pp.concat(*(() if cut_probe is None else (cut_probe,)), model.marker_points)
+        W = model.compliance.cross_points(rows, columns)
         m2 = 2 * len(X)
+        mc = m2 + (0 if cut_probe is None else 2)
         if n_new:
             B[2 * n_old :, :] = W[:n_new, :m2]
             B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
-            Q[:, 2 * n_old :] = W[:n_new, m2:].T
+            Q[:, 2 * n_old :] = W[:n_new, mc:].T
         if cut_probe is not None:
-            Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
-    contact = _Contact(B, Q, Bc, Qc)
+            Bc, Qc, Bcc = W[n_new:, :m2].T, W[n_new:, mc:].T, W[n_new:, m2:mc]
+    contact = _Contact(B, Q, Bc, Qc, Bcc)
 
     # each point stands for one spacing of shaft, its contact grown by w (0..1)
     grown = np.clip((s_tip - born) / h, 1e-6, 1.0)
     c_pts = model.constraint_compliance + model.new_contact_compliance * (1.0 - grown) / grown
     limit = friction * h * grown  # N through the thickness: kinetic moving, static at rest
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
+    tip_n = 0.0
     if not relaxing:
         if len(X) and contact is not None:
-            lam_t, stick, sol = _friction_step(
-                model, contact, path, X, pp, cut_probe, s, station, stick, tang, limit, cut, c_pts
+            lam_t, stick, sol, tip_n = _friction_step(
+                model,
+                contact,
+                path,
+                X,
+                pp,
+                cut_probe,
+                s,
+                station,
+                stick,
+                tang,
+                limit,
+                cut,
+                c_pts,
+                tip_contact,
             )
         else:  # no points yet (the cut alone), or the reference solver without a contact
             sol = _solve(
@@ -847,21 +911,25 @@ def step(
         if not moving and len(pause_forces) != len(X):
             # the pause begins: the forces the interface holds now are where it relaxes from
             pause_forces = tang.copy()
+            pause_tip = tip_n
             relaxing = pause_s > 0
     if relaxing:
         decay = 1.0 - ip.relaxation_fraction * (1.0 - np.exp(-pause_s / ip.relaxation_time_s))
         forces = pause_forces * decay
+        held = None  # the tip's hold on the tissue ahead relaxes with the interface
+        if tip_contact is not None and pause_tip > 0:
+            held = (tip_contact[0][None, :], pause_tip * decay * tip_contact[2])
         sol = _solve(
             model,
             contact,
             path,
             X,
             pp,
-            None,
+            cut_probe if held is not None else None,
             s,
             np.zeros(len(X), bool),
             forces,
-            None,
+            held,
             point_compliance=c_pts,
         )
         tang = forces
@@ -879,6 +947,8 @@ def step(
         pause_s=pause_s,
         pause_forces_n=pause_forces,
         points_born_mm=born,
+        tip_contact_xy=None if tip_contact is None else tip_contact[0],
+        pause_tip_n=pause_tip,
         probes=pp,
         delassus_points=None if contact is None else contact.B,
         delassus_markers=None if contact is None else contact.Q,
