@@ -363,10 +363,88 @@ def test_two_problems_are_reported_together(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     text = _replace("poisson_ratio = 0.45", "poisson_ratio = 0.5")(BASE_TEXT)
-    text = _replace("curvature_per_mm = 4.1e-4", "curvature_per_mm = -4.1e-4")(text)
+    text = _replace("curvature_per_mm = 4.55e-4", "curvature_per_mm = -4.1e-4")(text)
     rc = main(_plan_argv(tmp_path, str(_write(tmp_path, text))))
     captured = capsys.readouterr()
     lines = _error_lines(rc, captured.out, captured.err)
     assert len(lines) == 2, lines
     assert any("tissue.poisson_ratio" in line and "0.5" in line for line in lines), lines
     assert any("needle.curvature_per_mm" in line and "-0.00041" in line for line in lines), lines
+
+
+# bad recordings for 'needlesteer calibrate': (tracks CSV text, header TOML, expected)
+GOOD_HEADER = "[plan]\nbevel_deg = [0.2, 178.86, -0.24]\nbase_travel_mm = [34, 33, 33]\n"
+GOOD_CSV = "t_s,marker,x_mm,y_mm,z_mm\n" + "".join(
+    f"{0.5 * i},O2,55.38,{39.87 + 0.01 * i:.2f},\n" for i in range(4)
+)
+RECORDING_CASES = [
+    pytest.param(
+        "t_s,marker,x_mm,z_mm\n0.0,O2,55.38,5.1\n",
+        GOOD_HEADER,
+        ("missing column y_mm",),
+        id="missing-column",
+    ),
+    pytest.param(
+        GOOD_CSV + "2.0,O9,55.4,40.0,\n",
+        GOOD_HEADER,
+        ("marker 'O9'", "O2"),
+        id="unknown-marker",
+    ),
+    pytest.param(
+        GOOD_CSV + "0.2,O2,55.4,40.0,\n",
+        GOOD_HEADER,
+        ("line 6", "t_s = 0.2 after 1.5", "increase"),
+        id="time-goes-back",
+    ),
+    pytest.param(
+        GOOD_CSV + "2.0,O2,nan,40.0,\n",
+        GOOD_HEADER,
+        ("line 6", "x_mm = 'nan'", "finite"),
+        id="nan",
+    ),
+    pytest.param(
+        GOOD_CSV,
+        "[plan]\nbevel_deg = [0.2, 178.86, -0.24]\nbase_travel_mm = [60, 60, 40]\n",
+        ("base_travel_mm sums to 160", "needle.length_mm = 150"),
+        id="plan-longer-than-the-needle",
+    ),
+    pytest.param(
+        GOOD_CSV,
+        "[plan]\nbevel_deg = [0.2, 178.86]\nbase_travel_mm = [34, 33, 33]\n",
+        ("plan.bevel_deg has 2 angles", "3 segments"),
+        id="angles-and-segments-differ",
+    ),
+    pytest.param(
+        GOOD_CSV,
+        GOOD_HEADER + "[uncertainty]\nsigma_mm = -1\n",
+        ("uncertainty.sigma_mm = -1", "> 0"),
+        id="negative-sigma",
+    ),
+]
+
+
+@pytest.mark.parametrize(("tracks", "header", "expected"), RECORDING_CASES)
+def test_bad_recording_gives_one_clear_line(
+    tracks: str,
+    header: str,
+    expected: tuple[str, ...],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    csv_path = _write(tmp_path, tracks, "run.csv")
+    _write(tmp_path, header, "run.toml")
+    argv = ["calibrate", "--observations", str(csv_path), "--out", str(tmp_path / "out")]
+    rc = main([*argv, "--no-figure"])
+    captured = capsys.readouterr()
+    lines = _error_lines(rc, captured.out, captured.err)
+    _assert_single(lines, expected)
+    assert not (tmp_path / "out" / "calibration.json").exists()
+
+
+def test_calibrate_refuses_an_unknown_parameter(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["calibrate", "--observations", "paper-3rotation", "--fit", "curvature,stiffnes"]
+    rc = main([*argv, "--out", str(tmp_path / "out")])
+    captured = capsys.readouterr()
+    _assert_single(_error_lines(rc, captured.out, captured.err), ("stiffnes", "modulus"))

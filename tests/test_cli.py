@@ -135,7 +135,7 @@ def test_plan_json_scores(plan: dict[str, Any]) -> None:
     params = plan["parameters"]
     assert params["candidates"] == 21
     assert params["tolerance_mm"] == 0.5
-    assert params["curvature_per_mm"] == pytest.approx(4.1e-4)
+    assert params["curvature_per_mm"] == pytest.approx(4.55e-4)
     assert params["d0_mm"] == 2.0
 
 

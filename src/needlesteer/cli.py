@@ -26,6 +26,7 @@ from needlesteer.simulate import timeline
 
 EXIT_OK, EXIT_RESULT, EXIT_INPUT = 0, 1, 2
 DEFAULT_SCENARIO = "paper-phantom"
+DEFAULT_FIT = ("curvature", "friction", "cutting", "axial-loss", "relaxation")
 
 
 class _InputError(Exception):
@@ -214,6 +215,50 @@ def _parser() -> argparse.ArgumentParser:
         help="a folder where the tissue model's compliance "
         "is saved and reused by later runs of the same tissue and mesh",
     )
+
+    cal = sub.add_parser(
+        "calibrate",
+        help="fit needle curvature and tissue-interaction parameters to a recorded insertion",
+        description="Fit scenario parameters to a recording by bounded least squares. "
+        "Writes DIR/calibrated.toml (the scenario with the fitted values, for plan and "
+        "simulate), DIR/calibration.json (values, standard errors, identifiability, "
+        "residuals before and after) and DIR/calibration.png.",
+    )
+    cal.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help="built-in name or TOML path, before --observations (default: the first "
+        f"recording's scenario, or {DEFAULT_SCENARIO}); its values are the starting point",
+    )
+    cal.add_argument(
+        "--observations",
+        required=True,
+        nargs="+",
+        metavar="FILE",
+        help="one or more recordings, fitted together: a TOML header, a tracks CSV with "
+        "its header beside it, or a built-in name (paper-3rotation, paper-4rotation)",
+    )
+    cal.add_argument(
+        "--fit",
+        default=",".join(DEFAULT_FIT),
+        help=f"parameters to fit, comma-separated (default {','.join(DEFAULT_FIT)}; "
+        "also puncture, relaxation-time, modulus)",
+    )
+    cal.add_argument(
+        "--max-evaluations",
+        type=_int_in(10, 100_000, "--max-evaluations"),
+        default=300,
+        help="budget of simulations for the fit (default 300)",
+    )
+    cal.add_argument(
+        "--out",
+        type=Path,
+        default=Path("needlesteer-out"),
+        help="output folder (default needlesteer-out)",
+    )
+    cal.add_argument("--format", choices=["table", "json"], default="table")
+    cal.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
@@ -615,6 +660,127 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+class _FitProgress:
+    """Calibration progress on stderr, once a fit has run for two seconds."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._clock = time.perf_counter
+        self._start = self._clock()
+
+    def __call__(self, done: int, chi2: float) -> None:
+        if sys.stderr.isatty() and self._clock() - self._start > 2.0:
+            print(
+                f"\rcalibrating: simulation {done}, misfit {chi2:.4g}",
+                end="",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from needlesteer.calibrate import (
+        PARAMETERS,
+        calibrate,
+        missing_uncertainty,
+        uncertainty_stated,
+    )
+    from needlesteer.calibration_file import calibration_to_dict, write_calibration
+    from needlesteer.observations import ObservationError, load_observations
+    from needlesteer.scenario import save_scenario
+    from needlesteer.tissue import MeshError
+
+    recordings = []
+    problems: list[str] = []
+    for name in args.observations:
+        try:
+            recordings.append(load_observations(name))
+        except ObservationError as exc:
+            problems += exc.problems
+    if problems:
+        raise _InputError(*problems)
+    scenario = _load(args.scenario or recordings[0].scenario or DEFAULT_SCENARIO)
+    fit = [v.strip() for v in args.fit.split(",") if v.strip()]
+    unknown = [v for v in fit if v not in PARAMETERS]
+    if unknown or not fit:
+        raise _InputError(
+            f"--fit {args.fit!r}: unknown parameter {', '.join(unknown) or '(none)'} "
+            f"(allowed: {', '.join(PARAMETERS)})"
+        )
+    markers = (scenario.target.name, *(o.name for o in scenario.obstacles))
+    for obs in recordings:
+        problems += obs.check_against(markers, scenario.needle.length_mm)
+        problem = missing_uncertainty(obs)
+        problems += [problem] if problem else []
+    if len({uncertainty_stated(obs) for obs in recordings}) > 1:
+        problems.append(
+            "some recordings state their uncertainty ([uncertainty] sigma_mm) and others "
+            "do not: state it in all of them"
+        )
+    n_values = sum(obs.n_values for obs in recordings)
+    if n_values <= len(fit):
+        problems.append(
+            f"{' + '.join(o.name for o in recordings)} has {n_values} measured coordinates: "
+            f"fitting {len(fit)} parameters needs more"
+        )
+    for name in fit:
+        p = PARAMETERS[name]
+        v = p.get(scenario)
+        if not p.lower <= v <= p.upper:
+            problems.append(
+                f"{p.field} = {v:g} is outside the range the fit allows "
+                f"({p.lower:g}..{p.upper:g}): start from a value inside it"
+            )
+    if problems:
+        raise _InputError(*problems)
+    for obs in recordings:
+        _check_path_in_tissue(scenario, obs.rotations_rad, obs.base_lengths_mm)
+    _prepare_out(args.out)
+    progress = _FitProgress()
+    try:
+        cal = calibrate(
+            scenario, recordings, fit, progress=progress, max_evaluations=args.max_evaluations
+        )
+    except MeshError as exc:
+        raise _InputError(str(exc)) from None
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    content = calibration_to_dict(cal, scenario.name)
+    for warning in content["warnings"]:
+        print(f"needlesteer: warning: {warning}", file=sys.stderr)
+    out = args.out
+    save_scenario(cal.calibrated, out / "calibrated.toml")
+    write_calibration(out / "calibration.json", content)
+    written = [str(out / "calibrated.toml"), str(out / "calibration.json")]
+    if not args.no_figure:
+        from needlesteer.plot import calibration_figure
+
+        calibration_figure(cal, out / "calibration.png")
+        written.append(str(out / "calibration.png"))
+    if args.format == "json":
+        print(json.dumps({**content, "files": written}, indent=1, allow_nan=False))
+        return EXIT_OK
+    names = " + ".join(o.name for o in recordings)
+    print(f"scenario      {scenario.name}; observations {names} ({n_values} values)")
+    for name, par in content["parameters"].items():
+        err = "undetermined" if par["std_error"] is None else f"+- {par['std_error']:.3g}"
+        print(f"{name:13s} {par['start']:.6g} -> {par['value']:.6g} {err} {par['unit']}")
+    print(
+        f"misfit        chi2 {cal.chi2:.4g} on {cal.dof} degrees of freedom "
+        f"({'stated' if cal.sigma_known else 'no stated'} uncertainty); "
+        f"{cal.evaluations} simulations"
+    )
+    for obs, b, a in zip(recordings, cal.before, cal.after, strict=True):
+        before, after = b.rms_by_marker(), a.rms_by_marker()
+        for name in before:
+            label = f"{obs.name}: {name}" if len(recordings) > 1 else name
+            print(f"{label:13s} rms residual {before[name]:.3f} -> {after[name]:.3f} mm")
+    print(f"identifiable  {'yes' if cal.identifiable else 'no (see the warnings)'}")
+    print(f"wrote         {', '.join(written)}")
+    return EXIT_OK
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_scenarios():
         print(f"{name:22s} {load_scenario(name).description}")
@@ -633,6 +799,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "evaluate": _cmd_evaluate,
         "reach": _cmd_reach,
         "simulate": _cmd_simulate,
+        "calibrate": _cmd_calibrate,
         "scenarios": _cmd_scenarios,
     }
     try:

@@ -44,6 +44,7 @@ __all__ = [
     "ScenarioError",
     "Tissue",
     "builtin_scenarios",
+    "interaction_range",
     "load_scenario",
     "save_scenario",
     "scenario_from_dict",
@@ -685,6 +686,16 @@ _INTERACTION_FIELDS = {
     "constraint_spacing_mm": ("mm between constraint points", 0.1, 10.0),
     "thickness_mm": ("mm of phantom the 2D model stands for", 0.1, 1e3),
 }
+
+
+def interaction_range(key: str) -> tuple[float, float]:
+    """The allowed range of an interaction parameter (a field of InteractionParameters).
+
+    >>> interaction_range("axial_loss")
+    (0.0, 0.5)
+    """
+    _, lo, hi = _INTERACTION_FIELDS[key]
+    return float(lo), float(hi)
 
 
 def _read_interaction(data: Any, problems: list[str], tissue: Tissue) -> InteractionParameters:
