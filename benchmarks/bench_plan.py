@@ -62,12 +62,31 @@ def main() -> None:
                 capture_output=True,
             )
 
+    from needlesteer.planning.rolling import plan_dynamic
+    from needlesteer.tissue.model import TissueModel
+
+    m3, m4 = TissueModel.from_scenario(s3), TissueModel.from_scenario(s4)
+    plan_dynamic(s3, model=m3)  # the compliance columns of the region, once
+    plan_dynamic(s4, model=m4)
+    dyn_repeats = max(1, args.repeats // 2)
     rows = [
         ("one IK solve (3 segments, paper target)", median_s(one_ik, 50 * args.repeats)),
         ("plan_static(paper-phantom)", median_s(lambda: plan_static(s3), args.repeats)),
         ("plan_static(paper-phantom-4seg)", median_s(lambda: plan_static(s4), args.repeats)),
         (
-            "`needlesteer plan` (process: import, plan, plan.json, plan.png)",
+            "TissueModel.from_scenario(paper-phantom) (assembly, factorisation)",
+            median_s(lambda: TissueModel.from_scenario(s3), dyn_repeats),
+        ),
+        (
+            "plan_dynamic(paper-phantom), model built",
+            median_s(lambda: plan_dynamic(s3, model=m3), dyn_repeats),
+        ),
+        (
+            "plan_dynamic(paper-phantom-4seg), model built",
+            median_s(lambda: plan_dynamic(s4, model=m4), dyn_repeats),
+        ),
+        (
+            "`needlesteer plan` (process: import, model, dynamic plan, plan.json, plan.png)",
             median_s(cli, args.repeats),
         ),
     ]
@@ -80,7 +99,8 @@ def main() -> None:
         f"scipy {scipy.__version__}; needlesteer {__version__}  ",
         f"Date: {time.strftime('%Y-%m-%d')}",
         "",
-        "Wall time, median of the runs (min to max in brackets); the IK row over 50x the runs.",
+        "Wall time, median of the runs (min to max in brackets); the IK row over 50x the runs, "
+        "the tissue-model rows over half of them.",
         "",
         "| what | median | range |",
         "|---|---|---|",

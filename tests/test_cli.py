@@ -87,7 +87,8 @@ def test_plan_json_has_the_documented_keys(plan: dict[str, Any]) -> None:
     assert keys <= plan.keys(), keys - plan.keys()
     assert plan["format_version"] == 1
     assert plan["scenario"] == "paper-phantom"
-    assert plan["planner"] == "static"
+    assert plan["planner"] == "dynamic"  # the default
+    assert "tissue model" in plan["note"] and "consistency" in plan["note"]
     assert plan["status"] == "reached"
     assert isinstance(plan["reason"], str)
     timeline_keys = {"t_s", "tip_mm", "target_mm", "obstacles_mm", "epsilon"}
@@ -115,7 +116,10 @@ def test_plan_json_angles_lengths_and_pose_agree(plan: dict[str, Any]) -> None:
     # the absolute bevel is the running sum of the relative turns, wrapped
     assert np.allclose(_wrap_deg(np.cumsum(rotations) - bevel), 0.0, atol=1e-5)
     assert np.all(lengths > 0), lengths
-    assert np.allclose(depths, np.cumsum(lengths), atol=1e-5)
+    # the dynamic plan commands base travel; the tip's arc is less (puncture, axial loss)
+    arcs = np.asarray(plan["tip_arc_depths_mm"], dtype=float)
+    assert np.allclose(arcs, np.cumsum(lengths), atol=1e-5)
+    assert np.all(depths > arcs) and np.all(depths - arcs < 0.05 * arcs + 2.0)
     pose = np.asarray(plan["start_pose"], dtype=float)
     assert pose.shape == (4, 4)
     assert np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0])

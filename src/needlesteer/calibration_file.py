@@ -122,7 +122,8 @@ def calibration_to_dict(cal: Calibration, scenario: str) -> dict[str, Any]:
         "residuals_after": {
             o.name: _residuals(p) for o, p in zip(cal.recordings, cal.after, strict=True)
         },
-        "simulations": cal.evaluations,
+        "residual_evaluations": cal.evaluations,
+        "simulations": cal.evaluations * len(cal.recordings),
         "jacobians": cal.jacobians,
         "status": cal.status,
         "warnings": calibration_warnings(cal),

@@ -75,6 +75,26 @@ def _add_scenario_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--world",
+        type=Path,
+        help="execute in a world that differs from the scenario: a TOML overlay of some of "
+        "its fields, e.g. [needle] curvature_per_mm = 5e-4",
+    )
+    group.add_argument(
+        "--perturb",
+        type=float,
+        metavar="F",
+        help="execute in a world whose curvature, modulus, friction and axial loss are each "
+        "drawn within +-F (0.3: +-30 %%) of the scenario's",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the --perturb draw (default 0)"
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="needlesteer",
@@ -91,9 +111,10 @@ def _parser() -> argparse.ArgumentParser:
     _add_scenario_argument(plan)
     plan.add_argument(
         "--planner",
-        choices=["static"],
-        default="static",
-        help="static: the tissue held still (default)",
+        choices=["dynamic", "static"],
+        default="dynamic",
+        help="dynamic: aim where the tissue model moves the target and obstacles (default); "
+        "static: the tissue held still (the paper's 'traditional' planner)",
     )
     plan.add_argument(
         "--segments",
@@ -118,6 +139,13 @@ def _parser() -> argparse.ArgumentParser:
         help="what to print (the files are always written)",
     )
     plan.add_argument("--no-figure", action="store_true", help="do not draw plan.png")
+    plan.add_argument(
+        "--execute",
+        action="store_true",
+        help="then insert the plan into the tissue model (or a --world / --perturb world) and "
+        "write simulation.json, markers.csv and the figures next to plan.json",
+    )
+    _add_world_arguments(plan)
 
     ev = sub.add_parser(
         "evaluate",
@@ -209,6 +237,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="after the hold, draw the needle back out at the same speed",
     )
+    _add_world_arguments(sim)
     sim.add_argument(
         "--cache",
         type=Path,
@@ -260,6 +289,30 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--format", choices=["table", "json"], default="table")
     cal.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
 
+    rp = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's experiment: plans, executions, Table 3, figures",
+        description="Run the paper's 3- and 4-segment experiments (section 4) on the "
+        "calibrated phantom: our dynamic plans next to the paper's, executed in our model "
+        "and in perturbed worlds. Writes DIR/reproduction.md, DIR/reproduction.json, the "
+        "figures and the marker tracks of the paper's plans in our model.",
+    )
+    rp.add_argument("what", choices=["paper"], help="what to reproduce")
+    rp.add_argument(
+        "--out",
+        type=Path,
+        default=Path("needlesteer-out"),
+        help="output folder (default needlesteer-out)",
+    )
+    rp.add_argument(
+        "--draws",
+        type=_int_in(0, 10_000, "--draws"),
+        default=50,
+        help="perturbed worlds per experiment (default 50)",
+    )
+    rp.add_argument("--seed", type=int, default=0, help="seed of the worlds (default 0)")
+    rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
 
@@ -288,10 +341,33 @@ def _fmt(values: Any, digits: int = 2) -> str:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario)
+    if (args.world is not None or args.perturb is not None) and not args.execute:
+        raise _InputError("--world and --perturb say where to execute the plan: add --execute")
+    world, world_info = _world(scenario, args)  # a bad world fails before the planning
     _prepare_out(args.out)
-    result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
     problem = PlanningProblem.from_scenario(scenario)
-    predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    predictor: Any
+    base_depths = None
+    model: Any = None
+    if args.planner == "dynamic":
+        from needlesteer.planning.rolling import plan_dynamic
+        from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+        from needlesteer.tissue import MeshError
+        from needlesteer.tissue.model import TissueModel
+
+        try:
+            model = TissueModel.from_scenario(scenario)
+        except MeshError as exc:
+            raise _InputError(str(exc)) from None
+        result = plan_dynamic(
+            scenario, model=model, n_segments=args.segments, candidates=args.candidates
+        )
+        # the timeline: the chosen plan inserted in full in the tissue model, finely
+        predictor = TissuePredictor(scenario, model)
+        base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
+    else:
+        result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
+        predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
     tl = timeline(
         problem.T_world_start,
         result.rotations_rad,
@@ -305,7 +381,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         pause_s=scenario.insertion.pause_after_rotation_s,
         rate_hz=scenario.insertion.camera_rate_hz,
     )
-    content = plan_to_dict(scenario, result, tl)
+    content = plan_to_dict(scenario, result, tl, base_depths)
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path)]
@@ -328,7 +404,13 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         )
         print(f"rotations     [{_fmt(np.degrees(result.rotations_rad))}] deg (relative turns)")
         print(f"bevel         [{_fmt(np.degrees(result.bevel_rad))}] deg (absolute)")
-        print(f"depths        [{_fmt(result.insertion_depths_mm)}] mm (cumulative)")
+        if base_depths is None:
+            print(f"depths        [{_fmt(result.insertion_depths_mm)}] mm (cumulative)")
+        else:
+            print(
+                f"depths        [{_fmt(base_depths)}] mm of base travel (cumulative; tip arc "
+                f"[{_fmt(result.insertion_depths_mm)}] mm)"
+            )
         print(f"tip           [{_fmt(result.tip_final_mm, 3)}] mm")
         print(
             f"target error  {result.target_error_mm:.3f} mm "
@@ -337,6 +419,18 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         clear = "  ".join(f"{k} {v:.2f}" for k, v in result.clearance_mm.items())
         print(f"clearance     {clear} mm (needle axis to marker centre)")
         print(f"wrote         {', '.join(written)}")
+    if args.execute:
+        base = result.insertion_depths_mm if base_depths is None else base_depths
+        lengths = np.diff(np.asarray(base), prepend=0.0).tolist()
+        same = world_info is None and args.planner == "dynamic"
+        _execute(
+            world,
+            np.degrees(result.rotations_rad).tolist(),
+            lengths,
+            args,
+            model=model if same else None,
+            world_info=world_info,
+        )
     return EXIT_OK if result.status == "reached" else EXIT_RESULT
 
 
@@ -586,7 +680,50 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"({list(scenario.tissue.size_mm)} mm)"
         )
     _check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths))
+    world, world_info = _world(scenario, args)
     _prepare_out(args.out)
+    _execute(world, rotations_deg, lengths, args, world_info=world_info)
+    return EXIT_OK
+
+
+def _world(scenario: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any] | None]:
+    """The world a plan is executed in: the scenario, a --world overlay or a --perturb draw."""
+    if getattr(args, "world", None) is not None:
+        from needlesteer.world import world_from_file
+
+        try:
+            world = world_from_file(scenario, args.world)
+        except ScenarioError as exc:
+            raise _InputError(*exc.problems) from None
+        return world, {"kind": "file", "file": str(args.world)}
+    if getattr(args, "perturb", None) is not None:
+        from needlesteer.world import perturbed_world
+
+        if not 0.0 <= args.perturb < 1.0:
+            raise _InputError(
+                f"--perturb {args.perturb:g} is not allowed: a fraction 0 <= f < 1 (0.3: "
+                "each parameter within +-30 %)"
+            )
+        rng = np.random.default_rng(args.seed)
+        world, factors = perturbed_world(scenario, args.perturb, rng)
+        return world, {
+            "kind": "perturbed",
+            "fraction": args.perturb,
+            "seed": args.seed,
+            "factors": {k: round(v, 6) for k, v in factors.items()},
+        }
+    return scenario, None
+
+
+def _execute(
+    scenario: Any,
+    rotations_deg: list[float],
+    lengths: list[float],
+    args: argparse.Namespace,
+    model: Any = None,
+    world_info: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Insert a plan (turns, base travel per segment) into a scenario's tissue; write files."""
     from needlesteer.simulate import simulate_in_tissue
     from needlesteer.simulation_file import (
         simulation_to_dict,
@@ -597,12 +734,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from needlesteer.tissue import MeshError
     from needlesteer.tissue.model import TissueModel
 
-    try:
-        model = TissueModel.from_scenario(scenario)
-    except MeshError as exc:
-        raise _InputError(str(exc)) from None
+    if model is None:
+        try:
+            model = TissueModel.from_scenario(scenario)
+        except MeshError as exc:
+            raise _InputError(str(exc)) from None
     cache_file = None
-    if args.cache is not None:
+    if getattr(args, "cache", None) is not None:
         _prepare_out(args.cache)
         cache_file = args.cache / f"tissue-{model.fingerprint[:16]}.npz"
         if cache_file.exists() and not model.load(cache_file):
@@ -613,11 +751,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         np.asarray(lengths),
         model,
         progress=_progress,
-        retract=args.retract,
+        retract=getattr(args, "retract", False),
     )
     if cache_file is not None:
         model.save(cache_file)
-    content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs)
+    content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs, world_info)
     for warning in content["warnings"]:
         print(f"needlesteer: warning: {warning}", file=sys.stderr)
     out = args.out
@@ -643,21 +781,27 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         written += [str(out / "markers.png"), str(out / "field.png")]
     if args.format == "json":
         print(json.dumps({**content, "files": written}, indent=1, allow_nan=False))
-    else:
-        print(f"scenario      {scenario.name} (tissue model, {model.elastic.n_dofs} dofs)")
+        return content
+    where = "its own model" if world_info is None else f"a {world_info['kind']} world"
+    print(f"executed in   {scenario.name}, {where} (tissue model, {model.elastic.n_dofs} dofs)")
+    if world_info is not None and "factors" in world_info:
+        factors = ", ".join(f"{k} x{v:.3f}" for k, v in world_info["factors"].items())
+        print(f"world         {factors} (seed {world_info['seed']})")
+    print(
+        f"base travel   {content['base_travel_mm']:.2f} mm; tip arc {content['tip_arc_mm']:.2f} mm"
+    )
+    print(f"tip           [{_fmt(run.tip_mm[-1], 3)}] mm")
+    for name, m in content["markers"].items():
+        md = m["max_displacement_mm"]
         print(
-            f"base travel   {content['base_travel_mm']:.2f} mm; tip arc "
-            f"{content['tip_arc_mm']:.2f} mm"
+            f"{name:13s} final [{_fmt(m['final_mm'][:2])}] mm, max |dx| {md['x']:.2f} "
+            f"|dy| {md['y']:.2f} mm"
         )
-        print(f"tip           [{_fmt(run.tip_mm[-1], 3)}] mm")
-        for name, m in content["markers"].items():
-            md = m["max_displacement_mm"]
-            print(
-                f"{name:13s} final [{_fmt(m['final_mm'][:2])}] mm, max |dx| {md['x']:.2f} "
-                f"|dy| {md['y']:.2f} mm"
-            )
-        print(f"wrote         {', '.join(written)}")
-    return EXIT_OK
+    ex = content["executed"]
+    clear = "  ".join(f"{k} {v:.2f}" for k, v in ex["clearance_mm"].items())
+    print(f"when the tip stops: target error {ex['target_error_mm']:.3f} mm; clearance {clear} mm")
+    print(f"wrote         {', '.join(written)}")
+    return content
 
 
 class _FitProgress:
@@ -769,7 +913,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     print(
         f"misfit        chi2 {cal.chi2:.4g} on {cal.dof} degrees of freedom "
         f"({'stated' if cal.sigma_known else 'no stated'} uncertainty); "
-        f"{cal.evaluations} simulations"
+        f"{cal.evaluations * len(recordings)} simulations"
     )
     for obs, b, a in zip(recordings, cal.before, cal.after, strict=True):
         before, after = b.rms_by_marker(), a.rms_by_marker()
@@ -777,6 +921,72 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
             label = f"{obs.name}: {name}" if len(recordings) > 1 else name
             print(f"{label:13s} rms residual {before[name]:.3f} -> {after[name]:.3f} mm")
     print(f"identifiable  {'yes' if cal.identifiable else 'no (see the warnings)'}")
+    print(f"wrote         {', '.join(written)}")
+    return EXIT_OK
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from needlesteer.plan_file import finite_or_none
+    from needlesteer.reproduce import PAPER, reproduce_paper, reproduction_markdown
+    from needlesteer.simulation_file import write_markers_csv
+
+    _prepare_out(args.out)
+
+    def say(text: str) -> None:
+        if sys.stderr.isatty():
+            print(f"\rreproducing: {text:60s}", end="", file=sys.stderr, flush=True)
+
+    rep = reproduce_paper(draws=args.draws, seed=args.seed, progress=say)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    out = args.out
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        if isinstance(v, float):
+            return finite_or_none(v)
+        return v
+
+    (out / "reproduction.json").write_text(
+        json.dumps(clean(rep.summary), indent=1, allow_nan=False) + "\n", encoding="utf-8"
+    )
+    (out / "reproduction.md").write_text(reproduction_markdown(rep), encoding="utf-8")
+    written = [str(out / "reproduction.md"), str(out / "reproduction.json")]
+    for name, n in (("paper-phantom", 3), ("paper-phantom-4seg", 4)):
+        path = out / f"markers-{n}rotation.csv"  # the paper's plan in our model
+        write_markers_csv(path, rep.paper_plans[name]["absolute bevel angles"].run)
+        written.append(str(path))
+    if not args.no_figure:
+        from needlesteer.plot import markers_figure, paths_figure, plan_figure
+
+        for name, n in (("paper-phantom", 3), ("paper-phantom-4seg", 4)):
+            s = rep.scenarios[name]
+            plan_figure(s, rep.plans[name], out / f"fan-{n}.png")
+            markers_figure(
+                rep.paper_plans[name]["absolute bevel angles"].run, out / f"markers-{n}.png"
+            )
+            paths_figure(
+                s,
+                rep.plans[name],
+                rep.own[name].run,
+                [e.run for e in rep.perturbed[name]],
+                out / f"paths-{n}.png",
+            )
+            written += [str(out / f"{k}-{n}.png") for k in ("fan", "markers", "paths")]
+    for name in PAPER:
+        s = rep.summary[name]
+        own = s["executed_own_model"]
+        pert = s["executed_perturbed"]["target_error_mm"]
+        line = (
+            f"{name:20s} ours: bevel [{_fmt(s['plan']['bevel_deg'])}] deg, target error "
+            f"{own['target_error_mm']:.3f} mm in our model"
+        )
+        if pert is not None:
+            line += f", median {pert['median']:.3f} mm in {args.draws} perturbed worlds"
+        print(line + f"; paper {s['paper']['target_error_mm']:.2f} mm")
     print(f"wrote         {', '.join(written)}")
     return EXIT_OK
 
@@ -800,6 +1010,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "reach": _cmd_reach,
         "simulate": _cmd_simulate,
         "calibrate": _cmd_calibrate,
+        "reproduce": _cmd_reproduce,
         "scenarios": _cmd_scenarios,
     }
     try:

@@ -18,6 +18,7 @@ import numpy as np
 from needlesteer import __version__
 from needlesteer.planning.result import PlanResult
 from needlesteer.scenario import Scenario
+from needlesteer.se3 import FloatArray
 from needlesteer.simulate import Timeline
 
 __all__ = [
@@ -46,8 +47,19 @@ def rounded(a: Any) -> Any:
     return [rounded(v) for v in arr]
 
 
-def plan_to_dict(scenario: Scenario, result: PlanResult, tl: Timeline) -> dict[str, Any]:
-    """The plan file's content for a planner result and its timeline."""
+def plan_to_dict(
+    scenario: Scenario,
+    result: PlanResult,
+    tl: Timeline,
+    base_depths_mm: FloatArray | None = None,
+) -> dict[str, Any]:
+    """The plan file's content for a planner result and its timeline.
+
+    ``base_depths_mm`` (n,): the cumulative base travel that puts the tip at the plan's
+    depths in the tissue model (puncture and axial loss); a dynamic plan's
+    ``insertion_depths_mm``, with the tip's arc lengths as ``tip_arc_depths_mm``. Without
+    it (a static plan, no tissue) the two are the same.
+    """
     names = [o.name for o in scenario.obstacles]
     cost_finite = math.isfinite(result.cost)
     eps = np.asarray(tl.epsilon)
@@ -62,14 +74,19 @@ def plan_to_dict(scenario: Scenario, result: PlanResult, tl: Timeline) -> dict[s
             "static plan: target and obstacles held at their pre-operative positions; "
             "numbers are the plan's own, not a measurement"
             if result.planner == "static"
-            else ""
+            else "dynamic plan: target and obstacles where the tissue model moves them; "
+            "numbers are the model's own (executed in its own model a plan only shows "
+            "consistency), not a measurement"
         ),
         "n_segments": result.n_segments,
         "segment_counts_tried": list(result.segment_counts_tried),
         "rotations_deg": rounded(np.degrees(result.rotations_rad)),
         "bevel_deg": rounded(np.degrees(result.bevel_rad)),
         "segment_lengths_mm": rounded(result.lengths_mm),
-        "insertion_depths_mm": rounded(result.insertion_depths_mm),
+        "insertion_depths_mm": rounded(
+            result.insertion_depths_mm if base_depths_mm is None else base_depths_mm
+        ),
+        "tip_arc_depths_mm": rounded(result.insertion_depths_mm),
         "start_pose": rounded(scenario.entry.pose()),
         "tip_final_mm": rounded(result.tip_final_mm),
         "target_final_mm": rounded(result.target_final_mm),

@@ -25,7 +25,13 @@ from needlesteer.simulate import TissueRun
 if TYPE_CHECKING:
     from needlesteer.calibrate import Calibration, Prediction
 
-__all__ = ["calibration_figure", "field_figure", "markers_figure", "plan_figure"]
+__all__ = [
+    "calibration_figure",
+    "field_figure",
+    "markers_figure",
+    "paths_figure",
+    "plan_figure",
+]
 
 
 def _draw(ax: Axes, scenario: Scenario, result: PlanResult, zoom: bool) -> None:
@@ -335,3 +341,69 @@ def _tip_panel(
     ax.set_ylabel("y (mm)", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=6, loc="best")
+
+
+def paths_figure(
+    scenario: Scenario,
+    result: PlanResult,
+    own: TissueRun,
+    worlds: list[TissueRun],
+    path: Path,
+) -> None:
+    """Planned and executed paths with the moved obstacles and target (paper Figure 15).
+
+    The planned body curve, the tip's track executed in the planner's own model and in the
+    perturbed worlds, and every marker at rest (hollow) and where the tissue has moved it
+    when the tip stops in the planner's model (filled). x is stretched, as in the paper.
+    """
+    fig = Figure(figsize=(6.5, 7.5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    T0 = scenario.entry.pose()
+    body = body_curve(
+        T0,
+        result.rotations_rad,
+        result.lengths_mm,
+        scenario.needle.curvature_per_mm,
+        spacing_mm=0.5,
+    ).points_mm
+    for i, run in enumerate(worlds):
+        ax.plot(
+            run.tip_mm[:, 0],
+            run.tip_mm[:, 1],
+            color="#e8a33d",
+            lw=0.5,
+            alpha=0.5,
+            label="executed, perturbed worlds" if i == 0 else None,
+        )
+    ax.plot(body[:, 0], body[:, 1], color="#1f4e9c", lw=2.0, label="planned path")
+    ax.plot(
+        own.tip_mm[:, 0],
+        own.tip_mm[:, 1],
+        "--",
+        color="#27ae60",
+        lw=1.2,
+        label="executed, planner's model",
+    )
+    stop = int(np.argmax(own.base_mm >= own.base_mm.max() - 1e-9))
+    for k, name in enumerate(own.marker_names):
+        x0, y0 = own.markers_mm[0, k, :2]
+        x1, y1 = own.markers_mm[stop, k, :2]
+        colour = "#27ae60" if k == 0 else "#c0392b"
+        ax.plot(x0, y0, "o", mfc="none", mec=colour, ms=6)
+        ax.plot(x1, y1, "*" if k == 0 else "o", color=colour, ms=10 if k == 0 else 5)
+        ax.annotate(f" {name}", (x1, y1), fontsize=7, color=colour)
+    xs = np.concatenate([body[:, 0], own.markers_mm[0, :, 0]])
+    near = np.abs(xs - scenario.entry.start_mm[0]) < 6.0
+    ax.set_xlim(float(xs[near].min()) - 1.0, float(xs[near].max()) + 1.0)
+    ax.set_ylim(-2.0, float(own.markers_mm[0, :, 1].max()) + 5.0)
+    ax.set_xlabel("x (mm, stretched)")
+    ax.set_ylabel("y, insertion depth (mm)")
+    ax.set_title(
+        f"{scenario.name}: planned and executed paths; markers at rest (hollow) and when the "
+        "tip stops (filled)",
+        fontsize=8,
+    )
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path)

@@ -5,7 +5,9 @@
   format is the one the calibration reads.
 - ``simulation.json`` (``format_version`` 1): per marker ``initial_mm``, ``final_mm`` and
   ``max_displacement_mm`` (``x``, ``y``, ``resultant``); ``tip_final_mm``; base travel and
-  tip arc length; the parameters used. No NaN or Infinity; numbers rounded to 1e-6.
+  tip arc length; ``executed``: the target error when the tip stops and the clearance to
+  every obstacle; ``world``: how the world differs from the planner's model (when it
+  does); the parameters used. No NaN or Infinity; numbers rounded to 1e-6.
 - ``field.vtu``: the mesh with the final displacement at its vertices, for ParaView.
 """
 
@@ -25,6 +27,7 @@ from needlesteer.simulate import TissueRun
 
 __all__ = [
     "SIMULATION_FORMAT_VERSION",
+    "executed_outcome",
     "simulation_to_dict",
     "simulation_warnings",
     "write_markers_csv",
@@ -46,10 +49,37 @@ def write_markers_csv(path: Path, run: TissueRun) -> None:
                 w.writerow([f"{t:.6f}", name, *(f"{v:.6f}" for v in run.markers_mm[i, k])])
 
 
+def executed_outcome(run: TissueRun) -> dict[str, Any]:
+    """Target error when the tip stops, and the clearance to every obstacle over the insertion.
+
+    The clearance is the distance from each obstacle's centre, where the tissue has moved it
+    at that sample, to the needle axis inserted so far (the tip's track: the needle follows
+    its tip), minimised over the insertion up to the stop.
+    """
+    from needlesteer.cost import prefix_clearance
+
+    stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
+    tip, target = run.tip_mm[stop], run.markers_mm[stop, 0]
+    d_on = prefix_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, 1:])
+    return {
+        "t_stop_s": finite_or_none(run.t_s[stop]),
+        "tip_at_stop_mm": rounded(tip),
+        "target_at_stop_mm": rounded(target),
+        "target_error_mm": finite_or_none(float(np.linalg.norm(tip - target))),
+        "clearance_mm": {
+            name: finite_or_none(d_on[:, k].min()) for k, name in enumerate(run.marker_names[1:])
+        },
+    }
+
+
 def simulation_to_dict(
-    scenario: Scenario, run: TissueRun, rotations_deg: list[float], n_dofs: int
+    scenario: Scenario,
+    run: TissueRun,
+    rotations_deg: list[float],
+    n_dofs: int,
+    world: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The content of simulation.json."""
+    """The content of simulation.json; ``world`` says how the world differs from a plan's."""
     disp = run.markers_mm[:, :, :2] - run.markers_mm[:1, :, :2]
     markers = {}
     for k, name in enumerate(run.marker_names):
@@ -81,6 +111,8 @@ def simulation_to_dict(
         "duration_s": finite_or_none(run.t_s[-1]),
         "samples": len(run.t_s),
         "markers": markers,
+        "executed": executed_outcome(run),
+        "world": world or {"kind": "the scenario's own model"},
         "warnings": warnings,
         "parameters": {
             "youngs_modulus_kpa": scenario.tissue.youngs_modulus_kpa,

@@ -53,6 +53,7 @@ __all__ = ["Evaluation", "PlanningProblem", "evaluate_plan", "plan_fan", "plan_s
 log = logging.getLogger(__name__)
 
 _MIN_LAST_MM = 1e-3
+_AIM_ITERATIONS = 4  # inverse kinematics re-aimed at the predicted target, at most
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,9 @@ def evaluate_plan(
     )
 
 
-def _nominal_lengths(problem: PlanningProblem, n: int, base: FloatArray) -> FloatArray:
+def _nominal_lengths(
+    problem: PlanningProblem, n: int, base: FloatArray, target_mm: FloatArray
+) -> FloatArray:
     """Non-increasing nominal lengths for n segments (n a multiple of the base count).
 
     Each base segment is split into n / n_0 equal parts. The lengths then just cover the
@@ -161,7 +164,7 @@ def _nominal_lengths(problem: PlanningProblem, n: int, base: FloatArray) -> Floa
     where it is deeper, within the needle's length.
     """
     lengths = np.repeat(base / (n // len(base)), n // len(base))
-    q = (inv(problem.T_world_start) @ np.append(problem.target_mm, 1.0))[:3]
+    q = (inv(problem.T_world_start) @ np.append(target_mm, 1.0))[:3]
     axial, radial = max(float(q[2]), 1e-9), float(np.hypot(q[0], q[1]))
     needed = min(
         problem.needle_length_mm,
@@ -191,6 +194,11 @@ def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatAr
     n = len(nominal)
     prefix_rot: list[float] = []
     prefix_len: list[float] = []
+    # a predictor that caches the executed prefix's tissue state is told where each step
+    # starts (the rolling tissue predictor); the others see whole plans only
+    begin = getattr(predictor, "begin_step", None)
+    if begin is not None:
+        begin(np.zeros(0), np.zeros(0), float(nominal[0]))
     aim = predictor.predict(np.zeros(n), nominal, np.array([nominal.sum()])).final_target_mm
     first_fan: tuple[Candidate, ...] = ()
     chosen: tuple[Candidate, Evaluation] | None = None
@@ -199,22 +207,32 @@ def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatAr
         remaining = nominal[k:]
         room = problem.needle_length_mm - sum(prefix_len) - float(remaining[:-1].sum())
         upper = min(float(remaining[-1]), room)
+        if begin is not None and k > 0:
+            longest = float(remaining[0]) if len(remaining) > 1 else upper
+            begin(np.asarray(prefix_rot), np.asarray(prefix_len), longest)
         scored: list[tuple[Candidate, Evaluation]] = []
         for phi in _fan_angles(problem.candidates):
             guess = np.zeros(n - k)
             guess[0] = phi
-            sol = inverse_kinematics(
-                T_k,
-                aim,
-                remaining,
-                problem.kappa,
-                guess,
-                last_length_bounds_mm=(_MIN_LAST_MM, upper),
-                tol_mm=problem.tolerance_mm,
-            )
-            rot = np.concatenate([prefix_rot, sol.rotations_rad])
-            lens = np.concatenate([prefix_len, sol.lengths_mm])
-            ev = evaluate_plan(problem, predictor, rot, lens)
+            goal = aim
+            for _ in range(_AIM_ITERATIONS):
+                sol = inverse_kinematics(
+                    T_k,
+                    goal,
+                    remaining,
+                    problem.kappa,
+                    guess,
+                    last_length_bounds_mm=(_MIN_LAST_MM, upper),
+                    tol_mm=problem.tolerance_mm,
+                )
+                rot = np.concatenate([prefix_rot, sol.rotations_rad])
+                lens = np.concatenate([prefix_len, sol.lengths_mm])
+                ev = evaluate_plan(problem, predictor, rot, lens)
+                # the candidate's own insertion moves the target: aim where it predicts
+                # the target will be, until the aim settles (at once for a still tissue)
+                if np.linalg.norm(ev.target_mm - goal) <= 0.05 * problem.tolerance_mm:
+                    break
+                goal, guess = ev.target_mm, sol.rotations_rad
             feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
             scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
         if k == 0:
@@ -252,6 +270,7 @@ def plan_fan(
     *,
     planner: str,
     n_segments: int | None = None,
+    length_target_mm: FloatArray | None = None,
 ) -> PlanResult:
     """Plan with the candidate fan and a marker predictor; see the module docstring.
 
@@ -264,6 +283,9 @@ def plan_fan(
         Name written into the result.
     n_segments : int, optional
         Start from this many equal segments instead of the scenario's nominal ones.
+    length_target_mm : array_like, shape (3,), optional
+        Where the nominal lengths are fitted to reach (default: the target). A dynamic
+        planner passes where its model expects the target to end up (pushed deeper).
 
     Returns
     -------
@@ -288,7 +310,8 @@ def plan_fan(
     best: _Attempt | None = None
     rank = {"reached": 0, "collision": 1, "infeasible": 2}
     for n in counts:
-        nominal = _nominal_lengths(problem, n, base)
+        goal = problem.target_mm if length_target_mm is None else length_target_mm
+        nominal = _nominal_lengths(problem, n, base, np.asarray(goal, dtype=np.float64))
         if tried and len(nominal) == tried[-1]:
             continue  # a shallow target: this count gives the same segments as the last
         tried.append(len(nominal))

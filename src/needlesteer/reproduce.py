@@ -1,0 +1,276 @@
+"""The paper's experiment (section 4), reproduced on the calibrated phantom.
+
+For the 3- and 4-segment scenarios: the dynamic plan, executed in the planner's own model
+(consistency) and in ``draws`` perturbed worlds (curvature, modulus, friction and axial
+loss each within +-30 %: the honest comparison with the paper's experiments); the paper's
+own published plans (Phi_3D, Phi_4D) executed in our model under both readings of their
+numbers (absolute bevel angles, SPEC.md's reading, and relative turns); and the 3-rotation
+marker data of SPEC.md next to the model's. The numbers to compare with are the paper's
+Table 3 (:data:`PAPER`).
+
+Cost: two dynamic plans, and one tissue simulation per execution (2 x (draws + 3)), each
+with its own model when the world's modulus differs: about 2 s an execution.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from needlesteer.observations import load_observations
+from needlesteer.planning import PlanResult, plan_static
+from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.planning.tissue_predictor import base_for_tip_arc
+from needlesteer.scenario import Scenario, load_scenario
+from needlesteer.se3 import FloatArray
+from needlesteer.simulate import TissueRun, simulate_in_tissue
+from needlesteer.simulation_file import executed_outcome
+from needlesteer.tissue.model import TissueModel
+from needlesteer.world import perturbed_world
+
+__all__ = ["PAPER", "Execution", "Reproduction", "reproduce_paper"]
+
+PAPER: dict[str, dict[str, Any]] = {
+    "paper-phantom": {
+        "bevel_deg": [0.20, 178.86, -0.24],
+        "base_travel_mm": [34.0, 33.0, 33.0],
+        "target_error_mm": 1.13,
+        "clearance_mm": {"O2": 2.05, "O5": 1.16},
+    },
+    "paper-phantom-4seg": {
+        "bevel_deg": [0.00, 175.70, -0.18, 0.12],
+        "base_travel_mm": [25.0, 25.0, 25.0, 25.0],
+        "target_error_mm": 1.09,
+        "clearance_mm": {"O2": 2.15, "O5": 1.20},
+    },
+}
+"""The paper's Table 3 (experiments) and its published plans, SPEC.md."""
+
+
+@dataclass(frozen=True)
+class Execution:
+    """One plan inserted into one world."""
+
+    label: str
+    run: TissueRun
+    outcome: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """Everything :func:`reproduce_paper` computed, per scenario name."""
+
+    scenarios: dict[str, Scenario]
+    plans: dict[str, PlanResult]
+    static_plans: dict[str, PlanResult]
+    own: dict[str, Execution]
+    perturbed: dict[str, list[Execution]]
+    factors: dict[str, list[dict[str, float]]]
+    paper_plans: dict[str, dict[str, Execution]]
+    summary: dict[str, Any]
+
+
+def _execute(
+    scenario: Scenario, rotations: FloatArray, base: FloatArray, model: TissueModel | None
+) -> tuple[TissueRun, dict[str, Any]]:
+    run = simulate_in_tissue(scenario, rotations, base, model)
+    return run, executed_outcome(run)
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "median": float(np.median(a)),
+        "p10": float(np.percentile(a, 10)),
+        "p90": float(np.percentile(a, 90)),
+        "min": float(a.min()),
+        "max": float(a.max()),
+    }
+
+
+def reproduce_paper(
+    draws: int = 50,
+    seed: int = 0,
+    fraction: float = 0.3,
+    progress: Callable[[str], None] | None = None,
+) -> Reproduction:
+    """Plan, execute and compare the paper's two experiments; see the module docstring."""
+    say = progress or (lambda _: None)
+    rng = np.random.default_rng(seed)
+    scenarios, plans, statics, own, perturbed, factors, paper_plans = {}, {}, {}, {}, {}, {}, {}
+    summary: dict[str, Any] = {"draws": draws, "seed": seed, "fraction": fraction}
+    for name, ref in PAPER.items():
+        s = load_scenario(name)
+        scenarios[name] = s
+        model = TissueModel.from_scenario(s)
+        say(f"{name}: dynamic plan")
+        result = plan_dynamic(s, model=model)
+        plans[name] = result
+        statics[name] = plan_static(s)
+        base = np.diff(base_for_tip_arc(model, result.insertion_depths_mm), prepend=0.0)
+        run, outcome = _execute(s, result.rotations_rad, base, model)
+        own[name] = Execution("own model", run, outcome)
+        runs, draws_factors = [], []
+        for i in range(draws):
+            say(f"{name}: perturbed world {i + 1}/{draws}")
+            world, f = perturbed_world(s, fraction, rng)
+            run_w, out_w = _execute(world, result.rotations_rad, base, None)
+            runs.append(Execution(f"perturbed {i + 1}", run_w, out_w))
+            draws_factors.append(f)
+        perturbed[name], factors[name] = runs, draws_factors
+        # the paper's own plan in our model, both readings of its numbers
+        readings = {}
+        phi = np.radians(ref["bevel_deg"])
+        travel = np.asarray(ref["base_travel_mm"], dtype=np.float64)
+        for label, rot in (
+            ("absolute bevel angles", np.diff(phi, prepend=0.0)),
+            ("relative turns", phi),
+        ):
+            run_p, out_p = _execute(s, rot, travel, model)
+            readings[label] = Execution(label, run_p, out_p)
+        paper_plans[name] = readings
+        errors = [e.outcome["target_error_mm"] for e in runs]
+        summary[name] = {
+            "paper": ref,
+            "plan": {
+                "bevel_deg": np.degrees(result.bevel_rad).round(2).tolist(),
+                "rotations_deg": np.degrees(result.rotations_rad).round(2).tolist(),
+                "base_travel_mm": np.round(base, 3).tolist(),
+                "status": result.status,
+                "planned_target_error_mm": round(result.target_error_mm, 4),
+                "planned_clearance_mm": {k: round(v, 3) for k, v in result.clearance_mm.items()},
+            },
+            "executed_own_model": outcome,
+            "executed_perturbed": {
+                "target_error_mm": _spread(errors) if errors else None,
+                "clearance_mm": {
+                    k: _spread([e.outcome["clearance_mm"][k] for e in runs]) for k in ("O2", "O5")
+                }
+                if runs
+                else None,
+                "within_1_mm": float(np.mean(np.asarray(errors) <= 1.0)) if errors else None,
+            },
+            "static_plan_executed_own_model": _execute(
+                s,
+                statics[name].rotations_rad,
+                np.diff(statics[name].insertion_depths_mm, prepend=0.0),
+                model,
+            )[1],
+            "paper_plan_in_our_model": {k: v.outcome for k, v in readings.items()},
+        }
+    # the 3-rotation marker data against the model running the paper's plan
+    obs = load_observations("paper-3rotation")
+    paper_run = paper_plans["paper-phantom"]["absolute bevel angles"].run
+    markers = {}
+    for mname, entry in obs.summary.items():
+        if mname == "tip":
+            model_final = paper_run.tip_mm[-1, :2]
+            peak = None
+        else:
+            k = paper_run.marker_names.index(mname)
+            xy = paper_run.markers_mm[:, k, :2]
+            model_final = xy[-1]
+            peak = np.abs(xy - xy[0]).max(axis=0)
+        markers[mname] = {
+            "measured_final_mm": None if entry.final_mm is None else entry.final_mm.tolist(),
+            "model_final_mm": np.round(model_final, 3).tolist(),
+            "measured_max_mm": None
+            if entry.max_displacement_mm is None
+            else entry.max_displacement_mm.tolist(),
+            "model_max_mm": None if peak is None else np.round(peak, 3).tolist(),
+        }
+    summary["markers_3rotation"] = markers
+    return Reproduction(scenarios, plans, statics, own, perturbed, factors, paper_plans, summary)
+
+
+def reproduction_markdown(rep: Reproduction) -> str:
+    """``reproduction.md``: the tables, with what each number means."""
+    lines = [
+        "# The paper's experiment, reproduced",
+        "",
+        "The seed paper's section 4 on the calibrated phantom: our dynamic plans, executed in "
+        "the planner's own tissue model (that shows consistency only) and in "
+        f"{rep.summary['draws']} perturbed worlds (curvature, modulus, friction and axial "
+        f"loss each within +-{100 * rep.summary['fraction']:.0f} %, seed "
+        f"{rep.summary['seed']}: the honest comparison with the paper's experiments). "
+        "Clearance: the needle axis to the obstacle's centre, where the tissue moved it.",
+        "",
+    ]
+    for name in PAPER:
+        s = rep.summary[name]
+        paper, plan = s["paper"], s["plan"]
+        own = s["executed_own_model"]
+        pert = s["executed_perturbed"]
+        n = len(paper["bevel_deg"])
+        lines += [
+            f"## {n} segments ({name})",
+            "",
+            "| | ours | paper |",
+            "|---|---|---|",
+            f"| bevel angles (deg, absolute) | {', '.join(f'{v:.2f}' for v in plan['bevel_deg'])}"
+            f" | {', '.join(f'{v:.2f}' for v in paper['bevel_deg'])} |",
+            f"| base travel (mm) | {', '.join(f'{v:.2f}' for v in plan['base_travel_mm'])} | "
+            f"{', '.join(f'{v:.0f}' for v in paper['base_travel_mm'])} |",
+            f"| target error, executed in our model (mm) | {own['target_error_mm']:.3f} | "
+            f"{paper['target_error_mm']:.2f} (experiment) |",
+        ]
+        if pert["target_error_mm"] is not None:
+            te = pert["target_error_mm"]
+            lines.append(
+                f"| target error, perturbed worlds: median (10-90 %) | {te['median']:.3f} "
+                f"({te['p10']:.3f}-{te['p90']:.3f}) | {paper['target_error_mm']:.2f} |"
+            )
+        for k in ("O2", "O5"):
+            row = f"| clearance {k}, our model (mm) | {own['clearance_mm'][k]:.3f} | "
+            lines.append(row + f"{paper['clearance_mm'][k]:.2f} |")
+            if pert["clearance_mm"] is not None:
+                c = pert["clearance_mm"][k]
+                lines.append(
+                    f"| clearance {k}, perturbed worlds: median (10-90 %) | {c['median']:.3f} "
+                    f"({c['p10']:.3f}-{c['p90']:.3f}) | {paper['clearance_mm'][k]:.2f} |"
+                )
+        static = s["static_plan_executed_own_model"]
+        lines += [
+            "| static plan (it knows no tissue: base travel = its arc lengths), executed in "
+            f"our model: target error (mm) | "
+            f"{static['target_error_mm']:.3f} | |",
+            "",
+            "The paper's own plan executed in our model:",
+            "",
+            "| reading of the published angles | target error (mm) | tip when it stops (mm) |",
+            "|---|---|---|",
+        ]
+        for label, out in s["paper_plan_in_our_model"].items():
+            lines.append(
+                f"| {label} | {out['target_error_mm']:.3f} | "
+                f"{', '.join(f'{v:.2f}' for v in out['tip_at_stop_mm'][:2])} |"
+            )
+        lines.append("")
+    lines += [
+        "## Markers of the 3-rotation experiment (the paper's plan in our model)",
+        "",
+        "| marker | final, measured | final, model | max dx, dy measured | max dx, dy model |",
+        "|---|---|---|---|---|",
+    ]
+    for m, e in rep.summary["markers_3rotation"].items():
+
+        def show(v: Any) -> str:
+            return "-" if v is None else ", ".join(f"{x:.2f}" for x in v)
+
+        lines.append(
+            f"| {m} | {show(e['measured_final_mm'])} | {show(e['model_final_mm'])} | "
+            f"{show(e['measured_max_mm'])} | {show(e['model_max_mm'])} |"
+        )
+    lines += [
+        "",
+        "Figures: `fan-3.png`, `fan-4.png` (the candidate fan and the chosen path, Figure 9), "
+        "`markers-3.png`, `markers-4.png` (marker displacements over time for the paper's "
+        "plans in our model, Figures 13 and 14; the tracks are `markers-3rotation.csv` and "
+        "`markers-4rotation.csv`), `paths-3.png`, `paths-4.png` (planned and executed paths "
+        "with the moved obstacles and target, Figure 15).",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,138 @@
+"""The dynamic planner: the fan planner aiming where the tissue model moves the markers."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from needlesteer.planning import plan_static
+from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
+from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+from needlesteer.scenario import (
+    InteractionParameters,
+    Marker,
+    MeshSettings,
+    Scenario,
+    load_scenario,
+)
+from needlesteer.simulate import simulate_in_tissue
+from needlesteer.tissue.model import TissueModel
+
+
+def _coarse(name: str = "paper-phantom") -> Scenario:
+    s = load_scenario(name)
+    return replace(
+        s,
+        mesh=MeshSettings(
+            element_size_mm=4.0, corridor_half_width_mm=4.0, corridor_element_size_mm=1.0
+        ),
+    )
+
+
+def _executed_error(s: Scenario, model: TissueModel, result: object) -> tuple[float, float]:
+    """Tip-to-target distance when the tip stops, executed in the model; the target's drag."""
+    rot, arcs = result.rotations_rad, result.lengths_mm  # type: ignore[attr-defined]
+    base = np.diff(base_for_tip_arc(model, np.cumsum(arcs)), prepend=0.0)
+    run = simulate_in_tissue(s, rot, base, model)
+    stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
+    error = float(np.linalg.norm(run.tip_mm[stop] - run.markers_mm[stop, 0]))
+    drag = float(np.linalg.norm(run.markers_mm[stop, 0] - run.markers_mm[0, 0]))
+    return error, drag
+
+
+@pytest.fixture(scope="module")
+def coarse() -> tuple[Scenario, TissueModel]:
+    s = _coarse()
+    return s, TissueModel.from_scenario(s)
+
+
+def test_the_dynamic_plan_reaches_the_target_the_needle_drags_deeper(
+    coarse: tuple[Scenario, TissueModel],
+) -> None:
+    s, model = coarse
+    dynamic = plan_dynamic(s, model=model)
+    static = plan_static(s)
+    assert dynamic.status == static.status == "reached"
+    dyn_error, drag = _executed_error(s, model, dynamic)
+    static_error, _ = _executed_error(s, model, static)
+    assert drag > 1.0  # the target ahead of the tip is pushed deeper by the insertion
+    assert dyn_error <= s.tolerance_mm
+    # the static plan stops where the target was (and short of it: base travel is not tip
+    # travel): it misses by about the drag
+    assert static_error > 0.8 * drag
+    assert dynamic.target_final_mm[1] > static.target_final_mm[1] + 0.8 * drag
+
+
+def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> None:
+    still = InteractionParameters(
+        friction_static_n_per_mm=0.0,
+        friction_kinetic_n_per_mm=0.0,
+        cutting_force_n=0.0,
+        puncture_force_n=0.0,
+        axial_loss=0.0,
+    )
+    s = replace(_coarse(), interaction=still)
+    dynamic = plan_dynamic(s)
+    static = plan_static(s)
+    # the markers stay within 1e-4 mm of rest (the constraints' tiny compliance): the same
+    # plan, to the inverse kinematics' tolerance
+    np.testing.assert_allclose(dynamic.rotations_rad, static.rotations_rad, atol=1e-3)
+    np.testing.assert_allclose(dynamic.lengths_mm, static.lengths_mm, atol=1e-3)
+    np.testing.assert_allclose(dynamic.tip_final_mm, static.tip_final_mm, atol=1e-2)
+    np.testing.assert_allclose(dynamic.target_final_mm, static.target_final_mm, atol=1e-4)
+    assert dynamic.status == static.status
+    assert dynamic.planner == "dynamic" and static.planner == "static"
+
+
+@pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
+def test_the_fast_prediction_stays_within_0_05_mm_of_a_fine_simulation(name: str) -> None:
+    """Three angles at 1 mm steps against each candidate simulated at 0.2 mm steps."""
+    s = load_scenario(name)
+    model = TissueModel.from_scenario(s)
+    fast = RollingTissuePredictor(s, model)
+    fine = TissuePredictor(s, model, step_mm=0.2)
+    nominal = np.asarray(s.insertion.segment_lengths_mm)
+    prefix_rot, prefix_len = np.radians([10.0]), nominal[:1]
+    fast.begin_step(prefix_rot, prefix_len, float(nominal[1]))
+    worst = 0.0
+    for turn in np.radians([-150.0, -60.0, 0.0, 45.0, 120.0, 180.0]):
+        rot = np.append(prefix_rot, turn)
+        lens = nominal[:2]
+        depths = np.array([lens.sum()])
+        a = fast.predict(rot, lens, depths)
+        b = fine.predict(rot, lens, depths)
+        worst = max(
+            worst,
+            float(np.abs(a.target_mm - b.target_mm).max()),
+            float(np.abs(a.obstacles_mm - b.obstacles_mm).max()),
+        )
+    moved = float(np.abs(b.obstacles_mm[-1] - s.obstacle_positions_mm).max())
+    assert moved > 0.5  # the markers really move, so the agreement means something
+    assert worst < 0.05, worst
+
+
+@pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
+def test_the_paper_scenarios_are_reached(name: str) -> None:
+    s = load_scenario(name)
+    model = TissueModel.from_scenario(s)
+    result = plan_dynamic(s, model=model)
+    assert result.status == "reached"
+    assert result.target_error_mm <= s.tolerance_mm
+    assert result.n_segments == len(s.insertion.segment_lengths_mm)
+    error, drag = _executed_error(s, model, result)
+    assert error <= s.tolerance_mm and drag > 1.0
+    assert min(result.clearance_mm["O2"], result.clearance_mm["O5"]) > 1.0
+
+
+def test_an_unreachable_target_is_infeasible_with_a_reason(
+    coarse: tuple[Scenario, TissueModel],
+) -> None:
+    s, _ = coarse
+    far = replace(s, target=Marker("G", (10.0, 40.0, 5.0), 0.0))
+    result = plan_dynamic(far)  # its own model: the target is a marker of the tissue
+    assert result.status == "infeasible"
+    assert "out of reach" in result.reason or "bends at most" in result.reason
+    assert "more segments cannot help" in result.reason
+    assert len(result.segment_counts_tried) == 1  # planned once: no count can reach it

@@ -1,0 +1,39 @@
+"""`needlesteer reproduce paper`: the paper's section 4 on the calibrated phantom."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from needlesteer.cli import main
+
+
+def test_reproduce_paper_writes_the_comparison(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "rep"
+    assert main(["reproduce", "paper", "--draws", "2", "--seed", "1", "--out", str(out)]) == 0
+    rep = json.loads((out / "reproduction.json").read_text())
+    for name, n in (("paper-phantom", 3), ("paper-phantom-4seg", 4)):
+        s = rep[name]
+        assert s["plan"]["status"] == "reached" and len(s["plan"]["bevel_deg"]) == n
+        assert s["executed_own_model"]["target_error_mm"] <= 0.5
+        pert = s["executed_perturbed"]
+        assert pert["target_error_mm"]["min"] <= pert["target_error_mm"]["max"]
+        assert set(pert["clearance_mm"]) == {"O2", "O5"}
+        # the dynamic plan beats the static one, executed in the same model
+        static = s["static_plan_executed_own_model"]["target_error_mm"]
+        assert s["executed_own_model"]["target_error_mm"] < static
+        # the paper's plan, both readings, in our model
+        assert set(s["paper_plan_in_our_model"]) == {"absolute bevel angles", "relative turns"}
+        for fig in ("fan", "markers", "paths"):
+            assert (out / f"{fig}-{n}.png").stat().st_size > 10_000
+        assert (out / f"markers-{n}rotation.csv").stat().st_size > 1_000
+    markers = rep["markers_3rotation"]
+    assert markers["O2"]["measured_final_mm"] == [55.34, 40.91]
+    assert abs(markers["O2"]["model_final_mm"][1] - 40.91) < 0.2
+    text = (out / "reproduction.md").read_text()
+    assert "| target error, executed in our model (mm) |" in text and "1.13" in text
+    assert "paper-phantom-4seg" in capsys.readouterr().out
