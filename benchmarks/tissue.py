@@ -66,6 +66,16 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
         t_prev = float(ti)
         if mid_state is None and state.base_mm >= 60.0:
             mid_state, mid_i = state, i
+    # the same insertion again: the compliance of every element it touches is cached now (the
+    # regime of a planner predicting again and again in one region)
+    warm = []
+    state_w = initial_state(model)
+    t_prev = float(t[0])
+    for ti, bi in zip(t, base, strict=True):
+        t1 = time.perf_counter()
+        state_w = step(model, path, state_w, float(bi), float(ti) - t_prev)
+        warm.append(time.perf_counter() - t1)
+        t_prev = float(ti)
     # the same steps as full sparse re-solves, from mid-insertion
     model.reference_solver = True
     ref = []
@@ -87,6 +97,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
         "steps": len(times),
         "step_median_ms": 1e3 * statistics.median(times),
         "step_worst_ms": 1e3 * max(times),
+        "warm_step_median_ms": 1e3 * statistics.median(warm),
         "reference_step_median_ms": 1e3 * statistics.median(ref) if ref else float("nan"),
         "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
         "peak_rss_mb": peak_mb,
@@ -137,22 +148,25 @@ def main() -> None:
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
         "",
-        "P2 triangles on a uniform grid. Step: one real-time step (condensed, active set "
-        "included) over the whole insertion (12 Hz motion, pauses, hold). Reference: the same "
+        "P2 triangles on a uniform grid. Step: one real-time step (condensed, friction QP "
+        "included) over the whole insertion (12 Hz motion, pauses, hold), the first time "
+        "through (points captured off the prefetched elements still add compliance columns), "
+        "and cached: the same insertion again, every column it needs computed. Reference: the same "
         "steps from mid-insertion as full sparse KKT re-solves (scipy SuperLU), ratio against "
         "the real-time steps at the same states.",
         "",
-        "| nodes | dofs | build | prefetch (columns) | step median / worst | reference step | "
-        "ratio | peak RSS |",
-        "|---|---|---|---|---|---|---|---|",
+        "| nodes | dofs | build | prefetch (columns) | step median / worst | step median, "
+        "cached | reference step | ratio | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
         ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
         lines.append(
             f"| {r['nodes']} | {r['dofs']} | {r['build_s']:.2f} s | {r['prefetch_s']:.1f} s "
-            f"({r['compliance_columns']}) | {r['step_median_ms']:.1f} / {r['step_worst_ms']:.1f}"
-            f" ms | {ref} | {f'{ratio:.0f}x' if ratio == ratio else '-'} | "
+            f"({r['compliance_columns']}) | {r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f}"
+            f" ms | {r['warm_step_median_ms']:.2f} ms | {ref} | "
+            f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | "
             f"{r['peak_rss_mb']:.0f} MB |"
         )
     update_section("tissue", "\n".join(lines))

@@ -75,6 +75,15 @@ def _add_scenario_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_out_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("needlesteer-out"),
+        help="output folder (default needlesteer-out)",
+    )
+
+
 def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument(
@@ -126,12 +135,7 @@ def _parser() -> argparse.ArgumentParser:
         type=_int_in(2, 3600, "M, the candidate fan size"),
         help="M initial angles over the full turn (default: the scenario's, 21)",
     )
-    plan.add_argument(
-        "--out",
-        type=Path,
-        default=Path("needlesteer-out"),
-        help="output folder (default needlesteer-out)",
-    )
+    _add_out_argument(plan)
     plan.add_argument(
         "--format",
         choices=["table", "json"],
@@ -224,12 +228,7 @@ def _parser() -> argparse.ArgumentParser:
     travel.add_argument(
         "--lengths-mm", type=_number_list, help="base travel of each segment, e.g. 34,33,33"
     )
-    sim.add_argument(
-        "--out",
-        type=Path,
-        default=Path("needlesteer-out"),
-        help="output folder (default needlesteer-out)",
-    )
+    _add_out_argument(sim)
     sim.add_argument("--format", choices=["table", "json"], default="table")
     sim.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     sim.add_argument(
@@ -280,12 +279,7 @@ def _parser() -> argparse.ArgumentParser:
         default=300,
         help="budget of simulations for the fit (default 300)",
     )
-    cal.add_argument(
-        "--out",
-        type=Path,
-        default=Path("needlesteer-out"),
-        help="output folder (default needlesteer-out)",
-    )
+    _add_out_argument(cal)
     cal.add_argument("--format", choices=["table", "json"], default="table")
     cal.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
 
@@ -298,12 +292,7 @@ def _parser() -> argparse.ArgumentParser:
         "figures and the marker tracks of the paper's plans in our model.",
     )
     rp.add_argument("what", choices=["paper"], help="what to reproduce")
-    rp.add_argument(
-        "--out",
-        type=Path,
-        default=Path("needlesteer-out"),
-        help="output folder (default needlesteer-out)",
-    )
+    _add_out_argument(rp)
     rp.add_argument(
         "--draws",
         type=_int_in(0, 10_000, "--draws"),

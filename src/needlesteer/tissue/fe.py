@@ -174,6 +174,7 @@ class ElasticModel:
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
         self._tree: cKDTree | None = None
+        self._dofs_by_point = np.zeros((0, 2, 0), dtype=np.int64)
         self._inv_a = self._origin = np.zeros(0)
         self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
@@ -236,25 +237,28 @@ class ElasticModel:
             return PointProbes.empty(self.n_dofs, nb)
         cells, l1, l2 = self._find(pts)
         l0 = 1.0 - l1 - l2
+        w = np.empty((len(pts), nb))
         if self.order == 2:
-            w = [
-                l0 * (2 * l0 - 1),
-                l1 * (2 * l1 - 1),
-                l2 * (2 * l2 - 1),
-                4 * l0 * l1,
-                4 * l1 * l2,
-                4 * l0 * l2,
-            ]
+            w[:, 0] = l0 * (2 * l0 - 1)
+            w[:, 1] = l1 * (2 * l1 - 1)
+            w[:, 2] = l2 * (2 * l2 - 1)
+            w[:, 3] = 4 * l0 * l1
+            w[:, 4] = 4 * l1 * l2
+            w[:, 5] = 4 * l0 * l2
         else:
-            w = [l0, l1, l2]
+            w[:, 0], w[:, 1], w[:, 2] = l0, l1, l2
         # the vector element interleaves the components: dof 2i + c is function i, part c
-        dofs = self.basis.element_dofs[:, cells].reshape(nb, 2, -1).transpose(2, 1, 0)
-        return PointProbes(np.ascontiguousarray(dofs), np.stack(w, axis=1), self.n_dofs)
+        dofs = self._dofs_by_point[cells]
+        return PointProbes(dofs, w, self.n_dofs)
 
     def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray, FloatArray]:
         """Elements holding the points (P,) and the points' reference coordinates."""
         if self._tree is None:
             p, t = self.mesh.p, self.mesh.t
+            nb = self.basis.element_dofs.shape[0] // 2
+            self._dofs_by_point = np.ascontiguousarray(
+                self.basis.element_dofs.reshape(nb, 2, -1).transpose(2, 1, 0)
+            )  # (E, 2, nb)
             self._tree = cKDTree(p[:, t].mean(axis=1).T)
             # affine maps x = A xi + b, inverted once: xi = invA (x - b)
             e1, e2 = p[:, t[1]] - p[:, t[0]], p[:, t[2]] - p[:, t[0]]
@@ -270,6 +274,7 @@ class ElasticModel:
         tol = -1e-12
         lost = np.flatnonzero(worst[rows, best] < tol)
         cells = cand[rows, best]
+        found = xi[:, rows, best]  # (2, P)
         for i in lost:  # not among the nearest: every element
             every = np.arange(self.mesh.t.shape[1])[None, :]
             xe = self._reference(pts[i : i + 1], every)
@@ -277,8 +282,8 @@ class ElasticModel:
             if we.max() < -1e-9:
                 raise ValueError(f"point ({pts[i, 0]:g}, {pts[i, 1]:g}) mm is outside the mesh")
             cells[i] = int(np.argmax(we))
-        xi = self._reference(pts, cells[:, None])[:, :, 0]
-        return cells, xi[0], xi[1]
+            found[:, i] = xe[:, 0, cells[i]]
+        return cells, found[0], found[1]
 
     def _reference(self, pts: FloatArray, cells: np.ndarray) -> FloatArray:
         """Reference coordinates (2, P, k) of points (P, 2) in elements ``cells`` (P, k)."""
