@@ -110,6 +110,11 @@ def _assert_single(lines: list[str], expected: tuple[str, ...]) -> None:
 # (edit of paper-phantom.toml, substrings the single error line must hold: field and value)
 FILE_CASES = [
     pytest.param(
+        _set("interaction", "friction_kinetic_n_per_mm", -1.0),
+        ("interaction.friction_kinetic_n_per_mm", "-1", ">= 0"),
+        id="negative-friction",  # one line: the refused value is not cross-checked again
+    ),
+    pytest.param(
         _delete("needle", "curvature_per_mm"),
         ("needle.curvature_per_mm", "missing"),
         id="missing-curvature",

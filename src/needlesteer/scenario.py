@@ -702,8 +702,11 @@ def _read_interaction(data: Any, problems: list[str], tissue: Tissue) -> Interac
     sec = _Section(data, "interaction", problems, [*_INTERACTION_FIELDS, "capture_deformed"])
     defaults = InteractionParameters(thickness_mm=tissue.size_mm[2])
     values: dict[str, Any] = {}
+    invalid = set()
     for key, (what, lo, hi) in _INTERACTION_FIELDS.items():
         v = sec.number(key, what, ge=lo, le=hi, default=getattr(defaults, key))
+        if v != v:
+            invalid.add(key)
         values[key] = v if v == v else getattr(defaults, key)
     capture = sec.data.get("capture_deformed", True)
     if not isinstance(capture, bool):
@@ -711,7 +714,9 @@ def _read_interaction(data: Any, problems: list[str], tissue: Tissue) -> Interac
         capture = True
     sec.finish()
     out = InteractionParameters(**values, capture_deformed=capture)
-    if out.friction_kinetic_n_per_mm > out.friction_static_n_per_mm > 0.0:
+    frictions = {"friction_static_n_per_mm", "friction_kinetic_n_per_mm"}
+    # a friction already refused is not compared again (its stand-in is the class default)
+    if not invalid & frictions and out.friction_kinetic_n_per_mm > out.friction_static_n_per_mm > 0:
         problems.append(
             f"interaction.friction_kinetic_n_per_mm = {out.friction_kinetic_n_per_mm:g} is "
             f"not allowed: must be <= friction_static_n_per_mm = "
