@@ -355,10 +355,7 @@ class _Forward:
         self._modulus = float("nan")
 
     def scenario_at(self, base: Scenario, values: FloatArray) -> Scenario:
-        s = base
-        for p, v in zip(self.params, values, strict=True):
-            s = p.put(s, float(v))
-        return s
+        return _with_values(base, self.params, values)
 
     def model_for(self, s: Scenario) -> TissueModel:
         from needlesteer.tissue.model import TissueModel
@@ -383,6 +380,13 @@ class _Forward:
 
     def __call__(self, z: FloatArray) -> FloatArray:
         return _weighted(self.predict(z * self.scale))
+
+
+def _with_values(s: Scenario, params: Sequence[FitParameter], values: FloatArray) -> Scenario:
+    """The scenario with the parameters set to the values."""
+    for p, v in zip(params, values, strict=True):
+        s = p.put(s, float(v))
+    return s
 
 
 def _weighted(predictions: Sequence[Prediction]) -> FloatArray:
@@ -543,9 +547,7 @@ def calibrate(
         for p, v in zip(params, values, strict=True)
         if min(v - p.lower, p.upper - v) <= 1e-6 * (p.upper - p.lower)
     ]
-    fitted = scenario
-    for p, v in zip(params, values, strict=True):
-        fitted = p.put(fitted, float(v))
+    fitted = _with_values(scenario, params, values)
     text = ", ".join(f"{p.name} {v:.4g}" for p, v in zip(params, values, strict=True))
     fitted = replace(
         fitted,

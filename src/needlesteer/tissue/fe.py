@@ -367,27 +367,6 @@ class Compliance:
         self._pos[:] = -1
         self._pos[self._dofs] = np.arange(len(self._dofs))
 
-    def local(self, A: sp.spmatrix) -> sp.csr_matrix:
-        """A sparse (r, N) matrix with its columns moved to the block's order: (r, S).
-
-        The dofs it touches are added to the block first.
-        """
-        A = sp.csr_matrix(A)
-        self.ensure(A.indices)
-        return sp.csr_matrix(
-            (A.data, self._pos[A.indices], A.indptr), shape=(A.shape[0], len(self._dofs))
-        )
-
-    def cross(self, Pa: sp.spmatrix, Pb: sp.spmatrix) -> FloatArray:
-        """Dense ``Pa K^-1 Pb^T`` (ra, rb) for sparse rows over the dofs (ra, N), (rb, N).
-
-        Sparse times dense in the block's order: O(nnz(Pa) S + ra nnz(Pb)), no gather.
-        """
-        Pa, Pb = sp.csr_matrix(Pa), sp.csr_matrix(Pb)
-        self.ensure(np.concatenate([Pa.indices, Pb.indices]))
-        a, b = self.local(Pa), self.local(Pb)
-        return np.asarray((b @ (a @ self._C).T).T)
-
     def _rows(self, a: PointProbes) -> FloatArray:
         """``P_a K^-1`` restricted to the block's dofs, (2 Pa, S), rows x0, y0, x1, ..."""
         self.ensure(a.dofs.ravel())

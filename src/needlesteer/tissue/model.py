@@ -788,10 +788,10 @@ def step(
             (np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)
         ).astype(np.float64)
         if len(new_s):
-            inside = model.inside(path.at(new_s)[0])
-            new_s = new_s[inside]  # past the far face the needle is out of the tissue
-        if len(new_s):
             p_new, _ = path.at(new_s)
+            inside = model.inside(p_new)
+            new_s, p_new = new_s[inside], p_new[inside]  # past the far face: out of the tissue
+        if len(new_s):
             X_new = p_new.copy()
             for _ in range(2 if ip.capture_deformed else 0):  # X = p - u(X), under the tip
                 X_new = model.clamp(p_new - model.displacement_at(X_new, load_dofs, load))
@@ -829,7 +829,6 @@ def step(
             else:
                 tip_contact = (x_cut[0], p_tip[0], t_tip[0])
 
-    contact = None
     cut_probe = (
         model.locate(cut[0])
         if cut is not None
@@ -873,7 +872,7 @@ def step(
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
     tip_n = 0.0
     if not relaxing:
-        if len(X) and contact is not None:
+        if len(X):
             lam_t, stick, sol, tip_n = _friction_step(
                 model,
                 contact,
@@ -890,7 +889,7 @@ def step(
                 c_pts,
                 tip_contact,
             )
-        else:  # no points yet (the cut alone), or the reference solver without a contact
+        else:  # no points yet: the cut alone
             sol = _solve(
                 model,
                 contact,
@@ -950,8 +949,8 @@ def step(
         tip_contact_xy=None if tip_contact is None else tip_contact[0],
         pause_tip_n=pause_tip,
         probes=pp,
-        delassus_points=None if contact is None else contact.B,
-        delassus_markers=None if contact is None else contact.Q,
+        delassus_points=contact.B,
+        delassus_markers=contact.Q,
     )
 
 
