@@ -74,9 +74,12 @@ def test_moving_and_fixed_obstacles_agree_with_direct_reference() -> None:
     line = np.cumsum(rng.normal(size=(300, 3)), axis=0)
     fixed = rng.normal(scale=5.0, size=(4, 3))
     moving = fixed + rng.normal(scale=0.5, size=(300, 4, 3))
-    np.testing.assert_allclose(
-        prefix_clearance(line, moving, block=64), _direct_prefix_clearance(line, moving), atol=1e-12
-    )
+    for block in (1, 7, 16, 64, 500):
+        np.testing.assert_allclose(
+            prefix_clearance(line, moving, block=block),
+            _direct_prefix_clearance(line, moving),
+            atol=1e-9,
+        )
     np.testing.assert_allclose(
         prefix_clearance(line, fixed),
         _direct_prefix_clearance(line, np.broadcast_to(fixed, (300, 4, 3))),
@@ -89,3 +92,22 @@ def test_moving_and_fixed_obstacles_agree_with_direct_reference() -> None:
         atol=1e-12,
     )
     assert prefix_clearance(line, np.zeros((0, 3))).shape == (300, 0)
+
+
+def test_the_pruned_moving_clearance_is_exact_far_from_the_origin_and_near_the_axis() -> None:
+    """Obstacles grazing the needle, far from the origin, moving little or much: the pruning
+    (a block's ball bound) and the expanded squares must not change the minimum."""
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        n = int(rng.integers(2, 300))
+        line = np.cumsum(rng.normal(scale=0.5, size=(n, 3)), axis=0) + rng.normal(
+            scale=100.0, size=3
+        )
+        line[3:6] = line[3]  # repeated samples: zero-length segments
+        on = line[rng.integers(0, n, size=int(rng.integers(1, 6)))]
+        fixed = on + rng.normal(scale=[1e-3, 2.0][trial % 2], size=on.shape)
+        scale = [1e-4, 0.3, 3.0][trial % 3]
+        moving = fixed + np.cumsum(rng.normal(scale=scale / n, size=(n, *fixed.shape)), axis=0)
+        np.testing.assert_allclose(
+            prefix_clearance(line, moving), _direct_prefix_clearance(line, moving), atol=1e-9
+        )

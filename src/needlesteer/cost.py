@@ -15,8 +15,15 @@ speed and pauses do not change which plan wins.
 Distances to a polyline are exact (point to segment, clamped projection). For obstacles that
 do not move, the clearance of every prefix of the needle is a running minimum over its
 segments: O(N K) for N samples and K obstacles. For obstacles that move with the insertion
-(one position per sample), :func:`prefix_clearance` compares every sample's obstacle position
-with every segment inserted so far: O(N^2 K), done in blocks to bound memory.
+(one position per sample), sample j must be compared with every segment inserted so far, which
+is O(N^2 K) done directly. :func:`prefix_clearance` prunes it, still exactly: the samples are
+taken in blocks of B; in a block, obstacle k stays in a ball of centre c and radius r (the
+tissue moves it little over a few mm of insertion), so a segment at distance D from c is
+between D - r and D + r from every position in the block. Of the segments inserted before the
+block, only those with D <= min D + 2 r can hold the minimum, and those few (near the closest
+approach) are compared exactly with each sample, together with the block's own segments.
+Cost O(N^2 K / B + N K (B + C)) for C candidate segments per block, against N^2 K:
+about 10x less on a 100 mm insertion sampled every 0.5 mm.
 """
 
 from __future__ import annotations
@@ -93,7 +100,7 @@ def point_polyline_distance(points: ArrayLike, polyline: ArrayLike) -> FloatArra
     return point_segment_distances(points, line[:-1], line[1:]).min(axis=1)
 
 
-def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 256) -> FloatArray:
+def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 16) -> FloatArray:
     """``d_on`` (N, K): distance from obstacle k to the needle inserted up to sample j.
 
     Parameters
@@ -103,7 +110,7 @@ def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 256
     obstacles : array_like, shape (K, 3) or (N, K, 3)
         Obstacle centres, fixed, or one position per sample (moving with the tissue).
     block : int
-        Samples per block in the moving case (memory is block * N * K floats).
+        Samples per block in the moving case (see the module docstring).
 
     Returns
     -------
@@ -130,17 +137,50 @@ def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 256
     k = obs.shape[1]
     out = np.empty((n, k))
     out[0] = np.linalg.norm(obs[0] - line[0], axis=1)
-    if n == 1:
+    if n == 1 or k == 0:
         return out
     a, b = line[:-1], line[1:]
-    for start in range(1, n, block):
-        stop = min(n, start + block)
-        pts = obs[start:stop].reshape(-1, 3)
-        d = point_segment_distances(pts, a, b).reshape(stop - start, k, n - 1)
-        # sample j sees segments 0 .. j - 1 only
-        mask = np.arange(n - 1)[None, :] >= np.arange(start, stop)[:, None]
-        d[np.broadcast_to(mask[:, None, :], d.shape)] = np.inf
-        out[start:stop] = d.min(axis=2)
+    # blocks of samples 1.., the last one padded with copies of the last sample
+    nb = -(-(n - 1) // block)
+    pad = np.concatenate([obs[1:], np.repeat(obs[-1:], nb * block - (n - 1), axis=0)])
+    here = pad.reshape(nb, block, k, 3)
+    starts = 1 + block * np.arange(nb)
+    centres = here.mean(axis=1)  # (blocks, K, 3)
+    radii = np.linalg.norm(here - centres[:, None], axis=3).max(axis=1)  # (blocks, K)
+    far = point_segment_distances(centres.reshape(-1, 3), a, b).reshape(nb, k, n - 1)
+    # segments 0 .. start - 1 are inserted before every sample of the block
+    before = np.arange(n - 1)[None, :] < starts[:, None]
+    far = np.where(before[:, None, :], far, np.inf)
+    bound = far.min(axis=2) + 2.0 * radii + 1e-9
+    near = (far <= bound[:, :, None]).any(axis=1)  # (blocks, N - 1)
+    # each block's candidates and its own segments, padded (with a repeat) to one width
+    width = int(near.sum(axis=1).max()) + block
+    order = np.argsort(~near, axis=1, kind="stable")[:, : width - block]
+    count = near.sum(axis=1)
+    cand = np.where(np.arange(width - block)[None, :] < count[:, None], order, order[:, :1])
+    own = np.minimum(starts[:, None] + np.arange(block)[None, :], n - 2)
+    seg = np.concatenate([cand, own], axis=1)  # (blocks, W)
+    # point to segment in products (matmuls, no (blocks, B, K, W, 3) array), about the
+    # block's centre so that the expanded squares lose no precision
+    origin = centres.mean(axis=1, keepdims=True)  # (blocks, 1, 3)
+    p = (here.reshape(nb, block * k, 3) - origin).transpose(0, 2, 1)  # (blocks, 3, BK)
+    sa = a[seg] - origin  # (blocks, W, 3)
+    ab = b[seg] - a[seg]
+    pa = np.matmul(sa, p)  # (blocks, W, BK)
+    pab = np.matmul(ab, p)
+    aab = np.einsum("bwi,bwi->bw", sa, ab)[:, :, None]
+    abab = np.einsum("bwi,bwi->bw", ab, ab)[:, :, None]
+    aa = np.einsum("bwi,bwi->bw", sa, sa)[:, :, None]
+    pp = (p * p).sum(axis=1)[:, None, :]
+    along = pab - aab  # (p - a) . ab
+    t = np.clip(along / np.where(abab > 0.0, abab, 1.0), 0.0, 1.0)
+    d2 = pp - 2.0 * pa + aa - t * (2.0 * along - t * abab)
+    d = np.sqrt(np.maximum(d2, 0.0)).reshape(nb, len(seg[0]), block, k).transpose(0, 2, 3, 1)
+    # sample j sees segments 0 .. j - 1 only
+    sample = starts[:, None] + np.arange(block)[None, :]  # (blocks, B)
+    late = seg[:, None, :] >= sample[:, :, None]  # (blocks, B, W)
+    d = np.where(late[:, :, None, :], np.inf, d)
+    out[1:] = d.min(axis=3).reshape(nb * block, k)[: n - 1]
     return out
 
 

@@ -227,12 +227,13 @@ def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatAr
                 )
                 rot = np.concatenate([prefix_rot, sol.rotations_rad])
                 lens = np.concatenate([prefix_len, sol.lengths_mm])
-                ev = evaluate_plan(problem, predictor, rot, lens)
                 # the candidate's own insertion moves the target: aim where it predicts
                 # the target will be, until the aim settles (at once for a still tissue)
-                if np.linalg.norm(ev.target_mm - goal) <= 0.05 * problem.tolerance_mm:
+                moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+                if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
                     break
-                goal, guess = ev.target_mm, sol.rotations_rad
+                goal, guess = moved, sol.rotations_rad
+            ev = evaluate_plan(problem, predictor, rot, lens)
             feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
             scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
         if k == 0:

@@ -42,6 +42,7 @@ from needlesteer.tissue.path import NeedlePath
 __all__ = ["RollingTissuePredictor", "plan_dynamic"]
 
 _BASIS_ANGLES = np.radians([0.0, 120.0, 240.0])
+_SIZING_STEP_MM = 5.0
 
 
 class RollingTissuePredictor:
@@ -219,9 +220,11 @@ def plan_dynamic(
     problem = PlanningProblem.from_scenario(scenario, candidates)
     predictor = RollingTissuePredictor(scenario, model, step_mm=step_mm)
     # where a straight insertion to the target's depth leaves the target: the segments are
-    # fitted to reach it (the last one may only be shortened)
+    # fitted to reach it (the last one may only be shortened). Coarse steps do: the fit
+    # has a margin of 1 % of the depth, and a step of 5 mm moves the target 0.1-0.3 mm.
     depth = float(np.linalg.norm(problem.target_mm - scenario.entry.pose()[:3, 3]))
-    straight = predictor.full.predict(np.zeros(1), np.array([depth]), np.array([depth]))
+    sizing = TissuePredictor(scenario, predictor.model, step_mm=_SIZING_STEP_MM)
+    straight = sizing.predict(np.zeros(1), np.array([depth]), np.array([depth]))
     return plan_fan(
         problem,
         predictor,
