@@ -173,3 +173,16 @@ def test_shallow_targets_stop_inside_an_early_segment(depth: float) -> None:
     assert r.insertion_depths_mm[-1] == pytest.approx(depth, abs=1.0)
     assert r.n_segments == int(np.ceil(depth / 33.33 - 1e-9))
     assert np.all(np.diff(r.lengths_mm) <= 1e-9)
+
+
+def test_a_target_just_past_a_segment_end_stretches_the_segments_before() -> None:
+    """Cut at the target's depth plus the margin, 2 x 33.33 mm and a 0.1 mm sliver remain;
+    a sliver that may only shrink cannot stop the tip short enough, at any segment count.
+    The segments before it are stretched instead (found by benchmarks/planners.py)."""
+    s = load_scenario("paper-phantom")
+    s = replace(s, target=replace(s.target, position_mm=(52.5, 65.6, 5.0)), obstacles=())
+    r = plan_static(s)
+    assert r.status == "reached", r.reason
+    assert r.n_segments == 2 and r.segment_counts_tried == (2,)
+    assert np.all(np.diff(r.lengths_mm) <= 1e-9)
+    assert r.insertion_depths_mm[-1] == pytest.approx(65.6, abs=0.5)

@@ -386,3 +386,34 @@ def test_at_rest_the_tip_holds_the_tissue_ahead_of_it() -> None:
     for _ in range(6):  # and relaxes with the interface during the pause
         later = step(model, path, later, later.base_mm, 0.5)
     assert later.markers_mm[ahead, 1] - MARKERS[ahead, 1] < held
+
+
+def test_a_model_shared_with_another_of_the_same_tissue_steps_the_same() -> None:
+    """New markers in the same tissue reuse the factorisation and the compliance cache;
+    the steps are those of a model built from nothing. Another modulus is not shared."""
+    first = _model()
+    _insert(first, 40.0)  # fills the cache along the way
+    markers = np.array([[21.5, 30.0, 0.0], [20.0, 58.0, 0.0]])
+
+    def build(E: float = 30.0, share: TissueModel | None = None) -> TissueModel:
+        return TissueModel(
+            (40.0, 60.0),
+            E,
+            0.45,
+            "strain",
+            ("a", "b"),
+            markers,
+            ENTRY,
+            np.array([0.0, 1.0]),
+            InteractionParameters(),
+            MESH,
+            share=share,
+        )
+
+    shared, alone = build(share=first), build()
+    assert shared.elastic is first.elastic and shared.compliance is first.compliance
+    assert alone.compliance is not first.compliance
+    a, b = _insert(shared, 55.0), _insert(alone, 55.0)
+    assert np.abs(a.markers_mm[-1, 0] - markers[0]).max() > 0.2  # the markers moved
+    np.testing.assert_allclose(a.markers_mm, b.markers_mm, atol=1e-9)
+    assert build(E=40.0, share=first).elastic is not first.elastic

@@ -23,7 +23,7 @@ import numpy as np
 
 from needlesteer.scenario import Scenario, ScenarioError, scenario_from_dict, scenario_to_dict
 
-__all__ = ["PERTURBED", "perturbed_world", "world_from_file"]
+__all__ = ["PERTURBED", "perturbed_world", "scaled_world", "world_from_file"]
 
 PERTURBED = ("curvature", "modulus", "friction", "axial_loss")
 """What :func:`perturbed_world` draws."""
@@ -47,8 +47,13 @@ def perturbed_world(
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"perturbation {fraction:g} is not allowed: must be 0 <= f < 1")
     factors = {name: float(rng.uniform(1.0 - fraction, 1.0 + fraction)) for name in PERTURBED}
+    return scaled_world(scenario, factors), factors
+
+
+def scaled_world(scenario: Scenario, factors: dict[str, float]) -> Scenario:
+    """The scenario with the parameters of :data:`PERTURBED` scaled by the given factors."""
     ip = scenario.interaction
-    world = replace(
+    return replace(
         scenario,
         needle=replace(
             scenario.needle,
@@ -65,7 +70,6 @@ def perturbed_world(
             axial_loss=min(0.5, ip.axial_loss * factors["axial_loss"]),
         ),
     )
-    return world, factors
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

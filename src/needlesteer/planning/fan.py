@@ -7,8 +7,9 @@ Algorithm, for a marker predictor P (the identity for the static planner):
    nominal lengths for 2 j n_0 segments split each nominal segment into 2 j equal parts, so
    lengths never grow along the plan (l_{k-1} >= l_k). They are then fitted to the
    target's depth (with a 1 % + tolerance margin): cut after the segment the tip stops in
-   when the target is shallower (a target at 60 mm with 3 x 33.33 mm uses 2 segments), or
-   scaled up together when it is deeper. The last segment may only be shortened (bounds
+   when the target is shallower (a target at 60 mm with 3 x 33.33 mm uses 2 segments; a
+   last part under twice the margin is dropped, the kept ones stretched), or scaled up
+   together when it is deeper. The last segment may only be shortened (bounds
    (0, l_n]), which keeps the order, and the depth within the needle's length.
 2. For one count n, the rolling loop (online rolling prediction, 3.4.1): at step k the
    executed prefix (turns phi_1..phi_{k-1}) fixes the tip frame. From M initial values of
@@ -160,8 +161,9 @@ def _nominal_lengths(
 
     Each base segment is split into n / n_0 equal parts. The lengths then just cover the
     target's depth, with a margin: cut where the target is shallower (the tip stops there,
-    so later segments are not used and the last one is shortened), or scaled up together
-    where it is deeper, within the needle's length.
+    so later segments are not used and the last one is shortened; a last part shorter than
+    twice the margin is dropped and the kept segments stretched to the depth instead), or
+    scaled up together where it is deeper, within the needle's length.
     """
     lengths = np.repeat(base / (n // len(base)), n // len(base))
     q = (inv(problem.T_world_start) @ np.append(target_mm, 1.0))[:3]
@@ -172,7 +174,14 @@ def _nominal_lengths(
     )
     if lengths.sum() < needed:
         return lengths * needed / lengths.sum()
-    return lengths_to_depth(lengths, needed)
+    cut = lengths_to_depth(lengths, needed)
+    if len(cut) > 1 and cut[-1] < 2.0 * (needed - axial - radial * radial / (2.0 * axial)):
+        # a sliver of a last segment cannot take up the margin (it may only be shortened,
+        # and the tip could not stop short enough): end on the segment before instead,
+        # the kept segments stretched together to the depth
+        kept = lengths[: len(cut) - 1]
+        return kept * needed / kept.sum()
+    return cut
 
 
 @dataclass(frozen=True)

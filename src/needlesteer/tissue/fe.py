@@ -312,7 +312,8 @@ class Compliance:
     The set holds the watched dofs (markers) and every dof a constraint or force has
     touched. Adding a dof costs one column solve; because K^-1 is symmetric that column
     is also the new dof's row against every cached dof, so the cached block is always the
-    full square ``K^-1[S, S]``. Memory: |S|^2 floats, independent of the mesh size.
+    full square ``K^-1[S, S]``. Memory: |S|^2 floats (up to 2.25 |S|^2 with the room it
+    grows into), independent of the mesh size.
 
     Parameters
     ----------
@@ -325,7 +326,8 @@ class Compliance:
         self.model = model
         self._pos = np.full(model.n_dofs, -1, dtype=np.int64)  # dof -> place in the block
         self._dofs = np.zeros(0, dtype=np.int64)
-        self._C = np.zeros((0, 0))
+        self._buf = np.zeros((0, 0))  # capacity grows by half; the block is its corner
+        self._C = self._buf
         self.n_solves = 0
         self.ensure(np.asarray(watch_dofs, dtype=np.int64))
 
@@ -343,8 +345,11 @@ class Compliance:
         self.n_solves += len(new)
         n0, k = len(self._dofs), len(new)
         dofs_all = np.concatenate([self._dofs, new])
-        C = np.empty((n0 + k, n0 + k))
-        C[:n0, :n0] = self._C
+        if n0 + k > len(self._buf):  # amortised growth: a step adding a few dofs copies nothing
+            buf = np.empty((max(n0 + k, 3 * len(self._buf) // 2),) * 2)
+            buf[:n0, :n0] = self._C
+            self._buf = buf
+        C = self._buf[: n0 + k, : n0 + k]
         # full columns only a batch at a time (N x batch floats), keeping the rows we need
         batch = max(1, _BATCH_BYTES // (8 * self.model.n_dofs))
         for start in range(0, k, batch):
@@ -363,28 +368,30 @@ class Compliance:
     def restore(self, dofs: np.ndarray, block: FloatArray) -> None:
         """Replace the cache by a saved one (of the same model: the caller checks that)."""
         self._dofs = np.asarray(dofs, dtype=np.int64).copy()
-        self._C = np.asarray(block, dtype=np.float64).copy()
+        self._buf = np.asarray(block, dtype=np.float64).copy()
+        self._C = self._buf
         self._pos[:] = -1
         self._pos[self._dofs] = np.arange(len(self._dofs))
 
-    def _rows(self, a: PointProbes) -> FloatArray:
-        """``P_a K^-1`` restricted to the block's dofs, (2 Pa, S), rows x0, y0, x1, ..."""
+    def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
+        """``P_a K^-1`` at the block's columns ``cols`` (places), (2 Pa, len(cols)), rows
+        x0, y0, x1, ...: only those columns are gathered, so the cost does not grow with
+        the cache (a model shared by many plans caches many dofs)."""
         self.ensure(a.dofs.ravel())
         n, nb = a.weights.shape
-        rows = self._C[self._pos[a.dofs.ravel()]].reshape(n, 2, nb, -1)
+        rows = self._C[np.ix_(self._pos[a.dofs.ravel()], cols)].reshape(n, 2, nb, -1)
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(2 * n, -1)
 
     def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:
         """Dense ``P_a K^-1 P_b^T`` (2 Pa, 2 Pb), rows and columns x0, y0, x1, y1, ...
 
-        Cost: O(Pa nb S + Pa Pb nb): the rows of the block the points touch, weighted.
+        Cost: O(Pa nb Pb nb): the block entries the two sets of points touch, weighted.
         """
         if not len(a) or not len(b):
             return np.zeros((2 * len(a), 2 * len(b)))
         self.ensure(b.dofs.ravel())
-        ra = self._rows(a)
         n, nb = b.weights.shape
-        cols = ra[:, self._pos[b.dofs.ravel()]].reshape(-1, n, 2, nb)
+        cols = self._rows(a, self._pos[b.dofs.ravel()]).reshape(-1, n, 2, nb)
         return np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(2 * len(a), 2 * n)
 
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
@@ -392,7 +399,7 @@ class Compliance:
         if not len(dofs):
             return np.zeros((len(a), 2))
         self.ensure(dofs)
-        return (self._rows(a)[:, self._pos[dofs]] @ load).reshape(-1, 2)
+        return (self._rows(a, self._pos[dofs]) @ load).reshape(-1, 2)
 
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""

@@ -117,6 +117,11 @@ class TissueModel:
         A mesh to use instead of the structured block (read from a file).
     regions : sequence of Region
         Parts of the tissue with another Young's modulus (by element centroid).
+    share : TissueModel, optional
+        A model of the same tissue (same :attr:`fingerprint`: mesh, material, supports):
+        its factored stiffness and compliance cache are shared, not rebuilt, so a new
+        target, new obstacles or another interaction in the same phantom cost only the
+        markers' location. Ignored when the tissue differs.
     """
 
     def __init__(
@@ -134,6 +139,7 @@ class TissueModel:
         corridor_x_mm: float | None = None,
         mesh_override: MeshTri | None = None,
         regions: tuple[Region, ...] = (),
+        share: TissueModel | None = None,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -161,14 +167,25 @@ class TissueModel:
         for r in regions:  # later regions win where they overlap
             factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
         self.modulus_factor = factor
-        self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
+        shared = share is not None and share.fingerprint == self.fingerprint
+        self.elastic: ElasticModel
+        self.compliance: Compliance
+        if share is not None and shared:
+            self.mesh = share.mesh
+            self.elastic = share.elastic
+        else:
+            self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
         self._lo, self._hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
         self.marker_points = self.elastic.locate(self.markers_mm[:, :2])
         self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
-        self.compliance = Compliance(self.elastic, self.marker_dofs)
+        if share is not None and shared:
+            self.compliance = share.compliance
+            self.compliance.ensure(self.marker_dofs)
+        else:
+            self.compliance = Compliance(self.elastic, self.marker_dofs)
         self._entry_probe = self.elastic.probes(self.entry_xy[None, :])
         # True: every step by the full sparse KKT solve instead of the condensed one (slow;
         # the reference the tests and benchmarks compare the real-time step with)
@@ -183,10 +200,11 @@ class TissueModel:
         self._indent_stiffness: float | None = None
 
     @classmethod
-    def from_scenario(cls, s: Scenario) -> TissueModel:
+    def from_scenario(cls, s: Scenario, share: TissueModel | None = None) -> TissueModel:
         """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
-        Markers are the target first, then the obstacles in order.
+        Markers are the target first, then the obstacles in order. ``share``: a model of
+        the same tissue whose factorisation and compliance cache to reuse (see the class).
 
         Raises
         ------
@@ -209,6 +227,7 @@ class TissueModel:
             s.mesh,
             mesh_override=mesh_obj,
             regions=s.regions,
+            share=share,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
