@@ -351,6 +351,26 @@ ARGV_CASES = [
         ("--out", "a-file"),
         id="out-is-a-file",
     ),
+    pytest.param(
+        lambda tmp: ["closed-loop", "--noise-mm", "-1", "--out", str(tmp / "out")],
+        ("--noise-mm", "-1", "0..50"),
+        id="closed-loop-negative-noise",
+    ),
+    pytest.param(
+        lambda tmp: ["closed-loop", "--drop", "1.5", "--out", str(tmp / "out")],
+        ("--drop", "1.5", "0..0.9"),
+        id="closed-loop-drop-above-one",
+    ),
+    pytest.param(
+        lambda tmp: ["closed-loop", "--rate-hz", "nan", "--out", str(tmp / "out")],
+        ("--rate-hz", "nan"),
+        id="closed-loop-rate-nan",
+    ),
+    pytest.param(
+        lambda tmp: ["closed-loop", "--torsion-lag", "2", "--out", str(tmp / "out")],
+        ("--torsion-lag", "2"),
+        id="closed-loop-lag-2",
+    ),
 ]
 
 

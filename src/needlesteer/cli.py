@@ -302,6 +302,54 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=int, default=0, help="seed of the worlds (default 0)")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
 
+    cl = sub.add_parser(
+        "closed-loop",
+        help="steer from noisy observations, re-planning at every rotation point",
+        description="Insert the needle in a simulated world under closed-loop control: the "
+        "camera reports the tip and markers with noise, the controller estimates the needle "
+        "(curvature, bevel offset, torsion lag, losses) and the markers, re-plans each turn "
+        "from its estimates and stops the tip at the estimated target. Prints each command "
+        "as it is decided; writes DIR/trajectory.csv, DIR/estimates.csv, "
+        "DIR/closed_loop.json and DIR/closed_loop.png (and DIR/closed_loop.gif with "
+        "--animate). The same run open-loop, in the same world, is the baseline.",
+    )
+    _add_scenario_argument(cl)
+    _add_world_arguments(cl)
+    cl.add_argument(
+        "--noise-mm", type=float, default=0.2, help="tracker noise, sigma per coordinate (0.2)"
+    )
+    cl.add_argument("--rate-hz", type=float, default=12.0, help="frame rate (default 12)")
+    cl.add_argument(
+        "--drop", type=float, default=0.0, help="fraction of frames dropped (default 0)"
+    )
+    cl.add_argument(
+        "--latency-frames",
+        type=_int_in(0, 100, "--latency-frames"),
+        default=0,
+        help="frames between capture and delivery (default 0)",
+    )
+    cl.add_argument(
+        "--torsion-lag",
+        type=float,
+        default=0.0,
+        help="the world's tip turns (1 - lag) times each base turn (default 0)",
+    )
+    cl.add_argument(
+        "--bevel-error-deg",
+        type=float,
+        default=0.0,
+        help="the world's bevel is off the base's by this angle (default 0)",
+    )
+    cl.add_argument(
+        "--observations",
+        metavar="FILE",
+        help="replay a recording (calibration format with tracks) through the controller "
+        "instead of simulating a world: the commands it would give",
+    )
+    _add_out_argument(cl)
+    cl.add_argument("--animate", action="store_true", help="also write closed_loop.gif")
+    cl.add_argument("--no-figure", action="store_true", help="do not draw closed_loop.png")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
 
@@ -980,6 +1028,187 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _closed_loop_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The closed-loop flags, checked: every refused value named with what is allowed."""
+    problems = []
+    checks = (
+        ("--noise-mm", args.noise_mm, 0.0, 50.0, "a tracker sigma 0..50 mm"),
+        ("--rate-hz", args.rate_hz, 0.5, 1000.0, "a frame rate 0.5..1000 Hz"),
+        ("--drop", args.drop, 0.0, 0.9, "a fraction 0..0.9 of frames dropped"),
+        ("--torsion-lag", args.torsion_lag, 0.0, 0.9, "a fraction 0..0.9"),
+        ("--bevel-error-deg", args.bevel_error_deg, -180.0, 180.0, "an angle -180..180 deg"),
+    )
+    for flag, value, lo, hi, what in checks:
+        if not (math.isfinite(value) and lo <= value <= hi):
+            problems.append(f"{flag} {value:g} is not allowed: {what}")
+    if problems:
+        raise _InputError(*problems)
+    return {
+        "noise_mm": args.noise_mm,
+        "rate_hz": args.rate_hz,
+        "drop_fraction": args.drop,
+        "latency_frames": args.latency_frames,
+        "torsion_lag": args.torsion_lag,
+        "bevel_error_deg": args.bevel_error_deg,
+        "seed": args.seed,
+    }
+
+
+def _print_command(cmd: Any) -> None:
+    if cmd.kind == "stop":
+        print(f"t={cmd.t_s:7.2f} s  stop at base travel {cmd.at_base_mm:.2f} mm", flush=True)
+    else:
+        print(
+            f"t={cmd.t_s:7.2f} s  rotate {math.degrees(cmd.rotate_rad):+8.2f} deg, "
+            f"insert {cmd.insert_mm:.2f} mm"
+            + (f"  (decided in {1e3 * cmd.replan_s:.0f} ms)" if cmd.replan_s else ""),
+            flush=True,
+        )
+
+
+def _cmd_closed_loop(args: argparse.Namespace) -> int:
+    from needlesteer.closed_loop import (
+        ClosedLoop,
+        NeedleErrors,
+        ObservationSettings,
+        run_closed_loop,
+        run_open_loop,
+    )
+    from needlesteer.closed_loop_file import (
+        closed_loop_summary,
+        write_estimates_csv,
+        write_summary,
+        write_trajectory_csv,
+    )
+    from needlesteer.planning.rolling import plan_dynamic
+    from needlesteer.tissue import MeshError
+    from needlesteer.tissue.model import TissueModel
+
+    scenario = _load(args.scenario)
+    settings = _closed_loop_settings(args)
+    if args.observations is not None and (args.world is not None or args.perturb is not None):
+        raise _InputError("--observations replays a recording: it takes no --world/--perturb")
+    world, world_info = _world(scenario, args)
+    recording = _recording(args.observations, scenario) if args.observations else None
+    _prepare_out(args.out)
+    try:
+        model = TissueModel.from_scenario(scenario)
+    except MeshError as exc:
+        raise _InputError(str(exc)) from None
+    plan = plan_dynamic(scenario, model=model)
+    print(f"open-loop plan: {plan.status}, turns [{_fmt(np.degrees(plan.rotations_rad))}] deg")
+    if recording is not None:
+        loop = ClosedLoop(scenario, model, plan, noise_mm=args.noise_mm, rate_hz=args.rate_hz)
+        for cmd in loop.run(recording):
+            _print_command(cmd)
+        replay: dict[str, Any] = {
+            "note": f"replay of {args.observations}: the commands the controller would give",
+            "commands": [
+                {
+                    "kind": c.kind,
+                    "t_s": c.t_s,
+                    "rotate_deg": math.degrees(c.rotate_rad),
+                    "insert_mm": c.insert_mm,
+                    "at_base_mm": c.at_base_mm,
+                }
+                for c in loop.commands
+            ],
+            "frames": len(loop.estimates),
+            "final_estimates": {
+                "tip_mm": loop.estimates[-1]["tip_mm"].round(4).tolist()
+                if loop.estimates
+                else None,
+                "params": loop.estimates[-1]["params"].tolist() if loop.estimates else None,
+            },
+        }
+        write_summary(args.out / "closed_loop.json", replay)
+        print(f"wrote         {args.out / 'closed_loop.json'}")
+        return EXIT_OK
+    errors = NeedleErrors(args.torsion_lag, args.bevel_error_deg)
+    observation = ObservationSettings(args.rate_hz, args.noise_mm, args.drop, args.latency_frames)
+    try:
+        world_model = TissueModel.from_scenario(world, share=model)
+    except MeshError as exc:
+        raise _InputError(str(exc)) from None
+    run = run_closed_loop(
+        scenario,
+        world,
+        model=model,
+        world_model=world_model,
+        plan=plan,
+        errors=errors,
+        observation=observation,
+        seed=args.seed,
+    )
+    for cmd in run.commands:
+        _print_command(cmd)
+    open_loop = run_open_loop(
+        plan, model, world, world_model=world_model, errors=errors, rate_hz=args.rate_hz
+    )
+    out = args.out
+    write_trajectory_csv(out / "trajectory.csv", run)
+    write_estimates_csv(out / "estimates.csv", run)
+    content = closed_loop_summary(run, open_loop, settings, world_info)
+    write_summary(out / "closed_loop.json", content)
+    written = [str(out / n) for n in ("trajectory.csv", "estimates.csv", "closed_loop.json")]
+    if not args.no_figure:
+        from needlesteer.plot import closed_loop_figure
+
+        closed_loop_figure(scenario, run, open_loop, out / "closed_loop.png")
+        written.append(str(out / "closed_loop.png"))
+    if args.animate:
+        from needlesteer.plot import closed_loop_animation
+
+        closed_loop_animation(scenario, run, world_model, out / "closed_loop.gif", open_loop)
+        written.append(str(out / "closed_loop.gif"))
+    print(
+        f"target error  {run.target_error_mm:.3f} mm closed loop, "
+        f"{open_loop.target_error_mm:.3f} mm open loop (same world); "
+        f"{len(run.replans)} re-plans, worst frame {content['frame_time_ms']['worst']:.1f} ms"
+    )
+    print(f"wrote         {', '.join(written)}")
+    return EXIT_OK
+
+
+def _recording(name: str, scenario: Any) -> list[Any]:
+    """Frames of a recorded insertion (tracks with the tip), base travel from its plan."""
+    from needlesteer.closed_loop import Frame
+    from needlesteer.observations import ObservationError, load_observations
+    from needlesteer.simulate import timeline_samples
+
+    try:
+        rec = load_observations(name)
+    except ObservationError as exc:
+        raise _InputError(*exc.problems) from None
+    marker = np.asarray(rec.track_marker)
+    if not np.any(marker == "tip"):
+        raise _InputError(
+            f"--observations {name!r}: a replay needs tracks with the tip (t_s, marker, x, y, "
+            "z rows with marker 'tip'); this recording has none"
+        )
+    names = (scenario.target.name, *(o.name for o in scenario.obstacles))
+    ins = scenario.insertion
+    t_plan, base_plan, moving_plan = timeline_samples(
+        np.asarray(rec.base_lengths_mm),
+        rec.speed_mm_s or ins.speed_mm_s,
+        ins.pause_after_rotation_s
+        if rec.pause_after_rotation_s is None
+        else rec.pause_after_rotation_s,
+        ins.camera_rate_hz,
+        pause_sample_s=0.5,
+    )
+    frames = []
+    # the recording keeps the tissue plane (x, y): z is unknown (NaN) to the estimators
+    for t in np.unique(rec.track_t_s[marker == "tip"]):
+        rows = np.flatnonzero(np.abs(rec.track_t_s - t) < 1e-9)
+        xyz = {marker[r]: np.append(rec.track_xy_mm[r], np.nan) for r in rows}
+        markers = np.array([xyz.get(n, np.full(3, np.nan)) for n in names])
+        base = float(np.interp(t, t_plan, base_plan))
+        j = min(int(np.searchsorted(t_plan, t)), len(t_plan) - 1)
+        frames.append(Frame(float(t), base, xyz["tip"], markers, bool(moving_plan[j])))
+    return frames
+
+
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     for name in builtin_scenarios():
         print(f"{name:22s} {load_scenario(name).description}")
@@ -1000,6 +1229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "simulate": _cmd_simulate,
         "calibrate": _cmd_calibrate,
         "reproduce": _cmd_reproduce,
+        "closed-loop": _cmd_closed_loop,
         "scenarios": _cmd_scenarios,
     }
     try:

@@ -329,8 +329,9 @@ def _damped_least_squares(
     Step ``dx = -J^T (J J^T + lambda I)^-1 r`` (a 3 x 3 solve); the last unknown (the last
     segment's length) is clipped to ``[lo, hi]`` and its column dropped while it sits on a
     bound that the gradient pushes against. lambda shrinks after a step that lowers |r|
-    and grows after one that does not. Stops at |r| < 1e-10 mm, on a step under 1e-12, or
-    when lambda exceeds 1e8 (a local minimum: the target is not reachable from here).
+    and grows after one that does not. Stops at |r| < 1e-10 mm, on a step under 1e-12 or a
+    relative decrease of |r|^2 under 1e-9, or when lambda exceeds 1e8 (a local minimum:
+    the target is not reachable from here).
     """
     x = x0.copy()
     tip, J = tip_jac(x)
@@ -355,9 +356,10 @@ def _damped_least_squares(
         f_new = float(r_new @ r_new)
         if f_new < f:
             step = float(np.abs(x_new - x).max())
+            stalled = f - f_new <= 1e-9 * f  # a local minimum with |r| > 0: no more to gain
             x, J, r, f = x_new, J_new, r_new, f_new
             lam = max(lam / 3.0, 1e-12)
-            if step < 1e-12:
+            if step < 1e-12 or stalled:
                 break
         else:
             lam *= 4.0

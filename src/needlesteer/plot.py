@@ -24,9 +24,13 @@ from needlesteer.simulate import TissueRun
 
 if TYPE_CHECKING:
     from needlesteer.calibrate import Calibration, Prediction
+    from needlesteer.closed_loop import ClosedLoopRun
+    from needlesteer.tissue.model import TissueModel
 
 __all__ = [
     "calibration_figure",
+    "closed_loop_animation",
+    "closed_loop_figure",
     "field_figure",
     "markers_figure",
     "paths_figure",
@@ -407,3 +411,135 @@ def paths_figure(
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)
+
+
+def closed_loop_figure(
+    scenario: Scenario, run: ClosedLoopRun, open_loop: ClosedLoopRun | None, path: Path
+) -> None:
+    """The closed loop: tip and target (truth and estimate) in the plane, errors over time."""
+    fig = Figure(figsize=(10.0, 5.0), dpi=110)
+    FigureCanvasAgg(fig)
+    ax, ax_err = fig.subplots(1, 2)
+    est_tip = np.array([e["tip_mm"] for e in run.estimates])
+    est_tgt = np.array(
+        [e["target_mm"] if e["target_mm"] is not None else [np.nan] * 3 for e in run.estimates]
+    )
+    if open_loop is not None:
+        ax.plot(
+            open_loop.tip_mm[:, 0],
+            open_loop.tip_mm[:, 1],
+            color="0.6",
+            lw=1.0,
+            label="open loop, executed",
+        )
+    ax.plot(run.tip_mm[:, 0], run.tip_mm[:, 1], color="red", lw=1.2, label="closed loop tip")
+    ax.plot(est_tip[:, 0], est_tip[:, 1], color="red", lw=0.6, ls=":", label="tip estimate")
+    ax.plot(
+        run.markers_mm[:, 0, 0],
+        run.markers_mm[:, 0, 1],
+        color="green",
+        lw=1.0,
+        label=f"target {run.marker_names[0]} (moving)",
+    )
+    ax.plot(est_tgt[:, 0], est_tgt[:, 1], color="green", lw=0.6, ls=":", label="target estimate")
+    for k, name in enumerate(run.marker_names[1:], start=1):
+        ax.plot(run.markers_mm[:, k, 0], run.markers_mm[:, k, 1], color="k", lw=0.8)
+        ax.annotate(f" {name}", run.markers_mm[-1, k, :2], fontsize=7)
+    for r in run.replans:
+        ax.plot(*r.tip_estimate_mm[:2], "s", ms=4, mfc="none", mec="blue")
+    x0 = float(scenario.entry.start_mm[0])
+    ax.set_xlim(x0 - 4.0, x0 + 4.0)  # the bends are small: x is magnified
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm, insertion)")
+    ax.set_title("plane view (squares: re-plans)", fontsize=9)
+    ax.legend(fontsize=6, loc="upper left")
+    err = np.linalg.norm(run.tip_mm - run.markers_mm[:, 0], axis=1)
+    ax_err.plot(run.t_s, err, color="red", label="closed loop: tip to target (truth)")
+    if open_loop is not None:
+        ax_err.plot(
+            open_loop.t_s,
+            np.linalg.norm(open_loop.tip_mm - open_loop.markers_mm[:, 0], axis=1),
+            color="0.6",
+            label="open loop",
+        )
+    t_est = np.array([e["t_s"] for e in run.estimates])
+    idx = np.searchsorted(run.t_s, t_est).clip(0, len(run.t_s) - 1)
+    ax_err.plot(
+        t_est,
+        np.linalg.norm(est_tip - run.tip_mm[idx], axis=1),
+        color="blue",
+        lw=0.7,
+        label="tip estimate error",
+    )
+    ax_err.set_yscale("log")
+    ax_err.set_xlabel("t (s)")
+    ax_err.set_ylabel("mm")
+    ax_err.set_title(
+        f"target error at stop: closed {run.target_error_mm:.2f} mm"
+        + ("" if open_loop is None else f", open {open_loop.target_error_mm:.2f} mm"),
+        fontsize=9,
+    )
+    ax_err.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def closed_loop_animation(
+    scenario: Scenario,
+    run: ClosedLoopRun,
+    model: TissueModel,
+    path: Path,
+    open_loop: ClosedLoopRun | None = None,
+) -> int:
+    """An animated GIF: the deforming mesh, the needle, the markers, planned vs executed.
+
+    One picture per tissue snapshot of the run (about one a second); returns the count.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.tri import Triangulation
+
+    fig = Figure(figsize=(5.0, 6.5), dpi=80)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    pts = model.mesh.p.T
+    tris = model.mesh.t.T
+    x0 = float(scenario.entry.start_mm[0])
+    ymax = float(max(run.tip_mm[:, 1].max(), run.markers_mm[:, 0, 1].max())) + 15.0
+
+    def draw(i: int) -> None:
+        ax.clear()
+        index, dofs, load = run.snapshots[i]
+        u = model.vertex_displacements(model.field(dofs, load))
+        tri = Triangulation(pts[:, 0] + u[:, 0], pts[:, 1] + u[:, 1], tris)
+        ax.tripcolor(
+            tri, np.linalg.norm(u, axis=1), shading="gouraud", cmap="viridis", vmin=0.0, vmax=2.0
+        )
+        ax.triplot(tri, color="white", lw=0.15, alpha=0.5)
+        if open_loop is not None:
+            ax.plot(
+                open_loop.tip_mm[:, 0],
+                open_loop.tip_mm[:, 1],
+                color="0.8",
+                lw=0.8,
+                ls="--",
+                label="open loop",
+            )
+        ax.plot(
+            run.tip_mm[: index + 1, 0],
+            run.tip_mm[: index + 1, 1],
+            color="red",
+            lw=1.5,
+            label="needle",
+        )
+        m = run.markers_mm[index]
+        ax.plot(m[1:, 0], m[1:, 1], "o", mfc="none", mec="white", ms=6)
+        ax.plot(m[0, 0], m[0, 1], "*", color="yellow", ms=9, label="target")
+        ax.set_xlim(x0 - 12.0, x0 + 12.0)
+        ax.set_ylim(-2.0, ymax)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {run.t_s[index]:.1f} s, base {run.base_mm[index]:.1f} mm", fontsize=9)
+        ax.legend(fontsize=6, loc="lower left")
+
+    anim = FuncAnimation(fig, draw, frames=len(run.snapshots))
+    anim.save(str(path), writer=PillowWriter(fps=4))
+    return len(run.snapshots)

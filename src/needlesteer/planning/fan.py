@@ -49,7 +49,14 @@ from needlesteer.reachability import Reachability, lengths_to_depth, reachabilit
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray, inv
 
-__all__ = ["Evaluation", "PlanningProblem", "evaluate_plan", "plan_fan", "plan_static"]
+__all__ = [
+    "Evaluation",
+    "PlanningProblem",
+    "evaluate_plan",
+    "fan_step",
+    "plan_fan",
+    "plan_static",
+]
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +205,58 @@ def _fan_angles(m: int) -> FloatArray:
     return np.linspace(-np.pi, np.pi, m)
 
 
+def fan_step(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    T_k: FloatArray,
+    prefix_rot: list[float] | FloatArray,
+    prefix_len: list[float] | FloatArray,
+    remaining: FloatArray,
+    upper: float,
+    aim: FloatArray,
+) -> list[tuple[Candidate, Evaluation]]:
+    """One step of the rolling loop: the M candidates from the tip frame ``T_k``, scored.
+
+    ``prefix_rot``, ``prefix_len``: the executed turns and arcs before ``T_k`` (the whole
+    plan a candidate makes is prefix + its remainder); ``remaining``: the nominal arcs left,
+    the last bounded by ``upper``; ``aim``: where the target is expected (each candidate
+    re-aims where its own insertion moves it). The closed loop calls it from an estimated
+    tip frame, with an empty prefix.
+    """
+    n_rem = len(remaining)
+    scored: list[tuple[Candidate, Evaluation]] = []
+    seen: dict[bytes, Evaluation] = {}  # starts that converge to one plan are scored once
+    for phi in _fan_angles(problem.candidates):
+        guess = np.zeros(n_rem)
+        guess[0] = phi
+        goal = aim
+        for _ in range(_AIM_ITERATIONS):
+            sol = inverse_kinematics(
+                T_k,
+                goal,
+                remaining,
+                problem.kappa,
+                guess,
+                last_length_bounds_mm=(_MIN_LAST_MM, upper),
+                tol_mm=problem.tolerance_mm,
+            )
+            rot = np.concatenate([prefix_rot, sol.rotations_rad])
+            lens = np.concatenate([prefix_len, sol.lengths_mm])
+            # the candidate's own insertion moves the target: aim where it predicts
+            # the target will be, until the aim settles (at once for a still tissue)
+            moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+            if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
+                break
+            goal, guess = moved, sol.rotations_rad
+        key = np.round(np.concatenate([np.angle(np.exp(1j * rot)), lens]), 9).tobytes()
+        if key not in seen:
+            seen[key] = evaluate_plan(problem, predictor, rot, lens)
+        ev = seen[key]
+        feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
+        scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
+    return scored
+
+
 def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatArray) -> _Attempt:
     """The rolling loop for one segment count."""
     n = len(nominal)
@@ -219,32 +278,7 @@ def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatAr
         if begin is not None and k > 0:
             longest = float(remaining[0]) if len(remaining) > 1 else upper
             begin(np.asarray(prefix_rot), np.asarray(prefix_len), longest)
-        scored: list[tuple[Candidate, Evaluation]] = []
-        for phi in _fan_angles(problem.candidates):
-            guess = np.zeros(n - k)
-            guess[0] = phi
-            goal = aim
-            for _ in range(_AIM_ITERATIONS):
-                sol = inverse_kinematics(
-                    T_k,
-                    goal,
-                    remaining,
-                    problem.kappa,
-                    guess,
-                    last_length_bounds_mm=(_MIN_LAST_MM, upper),
-                    tol_mm=problem.tolerance_mm,
-                )
-                rot = np.concatenate([prefix_rot, sol.rotations_rad])
-                lens = np.concatenate([prefix_len, sol.lengths_mm])
-                # the candidate's own insertion moves the target: aim where it predicts
-                # the target will be, until the aim settles (at once for a still tissue)
-                moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
-                if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
-                    break
-                goal, guess = moved, sol.rotations_rad
-            ev = evaluate_plan(problem, predictor, rot, lens)
-            feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
-            scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
+        scored = fan_step(problem, predictor, T_k, prefix_rot, prefix_len, remaining, upper, aim)
         if k == 0:
             first_fan = tuple(c for c, _ in scored)
         feasible = [item for item in scored if item[0].feasible]

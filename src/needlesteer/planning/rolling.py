@@ -28,6 +28,8 @@ three-angle, coarse-step prediction against a direct fine simulation of each can
 
 from __future__ import annotations
 
+from collections.abc import Generator, Iterator
+
 import numpy as np
 
 from needlesteer.planning.fan import PlanningProblem, plan_fan
@@ -81,49 +83,77 @@ class RollingTissuePredictor:
         """The planner starts step k with this executed prefix (k turns and arc lengths).
 
         A prefix one segment longer than the last one is executed from the cached state
-        (the segment, then the rest after the next rotation); any other prefix is executed
-        from the entry. ``next_length_mm`` is the longest next segment the candidates may
-        have: the prediction is simulated that far once, for all of them.
+        (the segment, then the rest after the next rotation); the same prefix again costs
+        nothing; any other prefix is executed from the entry. ``next_length_mm`` is the
+        longest next segment the candidates may have: the prediction is simulated that far
+        once, for all of them.
         """
+        for _ in self.begin_step_steps(prefix_rotations_rad, prefix_lengths_mm, next_length_mm):
+            pass
+
+    def begin_step_steps(
+        self,
+        prefix_rotations_rad: FloatArray,
+        prefix_lengths_mm: FloatArray,
+        next_length_mm: float = 0.0,
+    ) -> Iterator[None]:
+        """:meth:`begin_step`, one model step per ``next()``: a real-time caller spreads
+        the work over its frames (the closed loop does it while the needle moves)."""
         rot = np.asarray(prefix_rotations_rad, dtype=np.float64)
         lens = np.asarray(prefix_lengths_mm, dtype=np.float64)
+        if np.array_equal(rot, self._rot) and np.array_equal(lens, self._len):
+            if next_length_mm > self._horizon:
+                self._horizon = next_length_mm
+            return
         extends = (
             len(rot) >= 1
             and len(rot) == len(self._rot) + 1
             and np.array_equal(rot[:-1], self._rot)
             and np.array_equal(lens[:-1], self._len)
         )
-        if not extends:
-            self._rot, self._len = np.zeros(0), np.zeros(0)
-            self._state = initial_state(self.model)
-            self._arcs = [0.0]
-            self._marks = [self.model.markers_mm.copy()]
-            start = 0
-        else:
+        if extends:
+            state, arcs_all, marks_all = self._state, list(self._arcs), list(self._marks)
             start = len(rot) - 1
+        else:
+            state = initial_state(self.model)
+            arcs_all, marks_all = [0.0], [self.model.markers_mm.copy()]
+            start = 0
         for k in range(start, len(rot)):
             path = self._path(rot[: k + 1], lens[: k + 1])
             d0 = float(lens[:k].sum())
-            self._state, arcs, marks = self._insert(self._state, path, d0, d0 + float(lens[k]))
+            state, arcs, marks = yield from self._insert_steps(state, path, d0, d0 + float(lens[k]))
             if self._pause > 0:  # the rest after the next rotation: the interface relaxes
-                self._state = step(self.model, path, self._state, self._state.base_mm, self._pause)
+                state = step(self.model, path, state, state.base_mm, self._pause)
                 self.n_steps += 1
-                arcs.append(self._state.tip_arc_mm)
-                marks.append(self._state.markers_mm)
-            self._arcs += arcs
-            self._marks += marks
+                yield
+                arcs.append(state.tip_arc_mm)
+                marks.append(state.markers_mm)
+            arcs_all += arcs
+            marks_all += marks
+        # the new prefix takes effect only once it is complete
+        self._state, self._arcs, self._marks = state, arcs_all, marks_all
         self._rot, self._len = rot.copy(), lens.copy()
         self._basis = None
         self._horizon = next_length_mm
+
+    @property
+    def prefix_markers_mm(self) -> FloatArray:
+        """The markers where the executed prefix (and its rest) leaves them, (K, 3)."""
+        return np.asarray(self._marks[-1], dtype=np.float64).copy()
+
+    @property
+    def basis_length_mm(self) -> float:
+        """How far the next segment's prediction is simulated (0 before it is)."""
+        return 0.0 if self._basis is None else float(self._basis[0])
 
     def _path(self, rotations: FloatArray, lengths: FloatArray) -> NeedlePath:
         return NeedlePath.from_plan(
             self.scenario.entry.pose(), rotations, lengths, self.scenario.needle.curvature_per_mm
         )
 
-    def _insert(
+    def _insert_steps(
         self, state: TissueState, path: NeedlePath, d0: float, d1: float
-    ) -> tuple[TissueState, list[float], list[FloatArray]]:
+    ) -> Generator[None, None, tuple[TissueState, list[float], list[FloatArray]]]:
         """Advance the tip from arc d0 to d1 in base steps of ``step_mm``."""
         b0, b1 = (float(b) for b in base_for_tip_arc(self.model, np.array([d0, d1])))
         if d0 == 0.0:
@@ -138,27 +168,35 @@ class RollingTissuePredictor:
             self.n_steps += 1
             arcs.append(state.tip_arc_mm)
             marks.append(state.markers_mm)
+            yield
         return state, arcs, marks
 
-    def _basis_for(self, length: float) -> tuple[FloatArray, FloatArray]:
-        """Arcs (S,) and coefficients (S, 3, K, 3) of the next segment's prediction."""
-        if self._basis is not None and self._basis[0] >= length - 1e-9:
-            return self._basis[1], self._basis[2]
-        length = max(length, self._horizon)
+    def prepare_steps(self, length_mm: float) -> Iterator[None]:
+        """Simulate the next segment's three basis angles up to ``length_mm``, one model step
+        per ``next()`` (what the first :meth:`predict` of the step would do at once)."""
+        if self._basis is not None and self._basis[0] >= length_mm - 1e-9:
+            return
+        length = max(length_mm, self._horizon)
         d0 = float(self._len.sum())
         tracks = []
         arcs: FloatArray = np.zeros(0)
         for theta in _BASIS_ANGLES:
             turn = theta - float(self._rot.sum())
             path = self._path(np.append(self._rot, turn), np.append(self._len, length))
-            _, a, m = self._insert(self._state, path, d0, d0 + length)
+            _, a, m = yield from self._insert_steps(self._state, path, d0, d0 + length)
             arcs = np.asarray(a)
             tracks.append(np.asarray(m))
         X = np.stack([np.ones(3), np.cos(_BASIS_ANGLES), np.sin(_BASIS_ANGLES)], axis=1)
         Y = np.stack(tracks, axis=1)  # (S, 3 angles, K, 3)
         coef = np.einsum("ij,sjkc->sikc", np.linalg.inv(X), Y)
         self._basis = (length, arcs, coef)
-        return arcs, coef
+
+    def _basis_for(self, length: float) -> tuple[FloatArray, FloatArray]:
+        """Arcs (S,) and coefficients (S, 3, K, 3) of the next segment's prediction."""
+        for _ in self.prepare_steps(length):
+            pass
+        assert self._basis is not None
+        return self._basis[1], self._basis[2]
 
     def predict(
         self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray

@@ -1,0 +1,152 @@
+"""Closed loop vs open loop on seeded scenario-and-world draws; writes RESULTS.md.
+
+Run: ``python benchmarks/closed_loop.py [--draws 200] [--noise-mm 0.2] [--rate-hz 12]``.
+
+Each draw is a random scenario in the paper phantom (:func:`needlesteer.draws.random_scenario`)
+and a world whose curvature, modulus, friction and axial loss are each within +-30 % of the
+planner's (a pool of ``--pool`` worlds drawn once, their tissue models shared by the draws;
+``--needle-errors`` adds a torsion lag in [0, 0.1] and a bevel error in [-3, 3] deg). The
+dynamic planner plans it; the plan is executed open loop in the world, and the closed loop
+steers the same insertion from the camera's noisy frames. Errors are the world's truth when
+the tip stops. Success: target error <= 1 mm and no collision.
+
+Timing: every frame the controller handles is timed (the needle fit, the marker filter, the
+tissue model's precomputation for the next decision, and at a rotation point the fan); the
+re-plan rows time the decisions alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+import scipy
+from results_file import update_section
+
+from needlesteer import __version__
+from needlesteer.closed_loop import (
+    NeedleErrors,
+    ObservationSettings,
+    run_closed_loop,
+    run_open_loop,
+)
+from needlesteer.draws import random_scenario
+from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.scenario import load_scenario
+from needlesteer.tissue.model import TissueModel
+from needlesteer.world import PERTURBED, scaled_world
+
+
+def _stats(errors: np.ndarray, ok: np.ndarray, hits: int) -> str:
+    return (
+        f"{np.median(errors):.2f} mm | {np.percentile(errors, 90):.2f} mm | {ok.mean():.0%} "
+        f"| {hits}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--draws", type=int, default=200)
+    parser.add_argument("--noise-mm", type=float, default=0.2)
+    parser.add_argument("--rate-hz", type=float, default=12.0)
+    parser.add_argument("--pool", type=int, default=12)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--needle-errors", action="store_true")
+    args = parser.parse_args()
+    base = load_scenario("paper-phantom")
+    rng = np.random.default_rng(args.seed)
+    pool = [{k: float(rng.uniform(0.7, 1.3)) for k in PERTURBED} for _ in range(args.pool)]
+    planner_model = TissueModel.from_scenario(base)
+    pool_models = [TissueModel.from_scenario(scaled_world(base, w)) for w in pool]
+    obs = ObservationSettings(rate_hz=args.rate_hz, noise_mm=args.noise_mm)
+    radius = base.needle.radius_mm
+    closed_err, open_err, closed_ok, open_ok = [], [], [], []
+    closed_hit = open_hit = 0
+    frame_s: list[float] = []
+    replan_s: list[float] = []
+    t_all = time.perf_counter()
+    for i in range(args.draws):
+        s = random_scenario(base, rng, name=f"draw-{i}")
+        w = int(rng.integers(args.pool))
+        errors = (
+            NeedleErrors(float(rng.uniform(0.0, 0.1)), float(rng.uniform(-3.0, 3.0)))
+            if args.needle_errors
+            else NeedleErrors()
+        )
+        model = TissueModel.from_scenario(s, share=planner_model)
+        world = scaled_world(s, pool[w])
+        wmodel = TissueModel.from_scenario(world, share=pool_models[w])
+        plan = plan_dynamic(s, model=model)
+        cl = run_closed_loop(
+            s,
+            world,
+            model=model,
+            world_model=wmodel,
+            plan=plan,
+            errors=errors,
+            observation=obs,
+            seed=args.seed * 100_000 + i,
+        )
+        ol = run_open_loop(
+            plan, model, world, world_model=wmodel, errors=errors, rate_hz=args.rate_hz
+        )
+        for run, err, ok in ((cl, closed_err, closed_ok), (ol, open_err, open_ok)):
+            hit = min(run.clearance_mm.values(), default=np.inf) <= radius
+            err.append(run.target_error_mm)
+            ok.append(run.target_error_mm <= 1.0 and not hit)
+            if run is cl:
+                closed_hit += int(hit)
+            else:
+                open_hit += int(hit)
+        frame_s += list(cl.frame_seconds)
+        replan_s += [r.seconds for r in cl.replans]
+        print(
+            f"{i + 1}/{args.draws} ({time.perf_counter() - t_all:.0f} s): closed "
+            f"{cl.target_error_mm:.2f} mm, open {ol.target_error_mm:.2f} mm",
+            file=sys.stderr,
+        )
+    ce, oe = np.array(closed_err), np.array(open_err)
+    fs, rs = np.array(frame_s) * 1e3, np.array(replan_s) * 1e3
+    lines = [
+        "## Closed loop vs open loop",
+        "",
+        f"Command: `python benchmarks/closed_loop.py --draws {args.draws} --noise-mm "
+        f"{args.noise_mm:g} --rate-hz {args.rate_hz:g} --pool {args.pool} --seed {args.seed}"
+        + (" --needle-errors" if args.needle_errors else "")
+        + "`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"scipy {scipy.__version__}; needlesteer {__version__}  ",
+        f"Date: {time.strftime('%Y-%m-%d')}; whole run {time.perf_counter() - t_all:.0f} s",
+        "",
+        f"{args.draws} draws: a random scenario in the paper phantom and a world within "
+        f"+-30 % of the planner's parameters (pool of {args.pool})"
+        + (", with a torsion lag and a bevel error" if args.needle_errors else "")
+        + f"; camera at {args.rate_hz:g} Hz with {args.noise_mm:g} mm noise. Errors are the "
+        "world's truth when the tip stops; success: <= 1 mm and no collision.",
+        "",
+        "| loop | target error median | p90 | success | collisions |",
+        "|---|---|---|---|---|",
+        f"| open (the dynamic plan, no feedback) | {_stats(oe, np.array(open_ok), open_hit)} |",
+        f"| closed | {_stats(ce, np.array(closed_ok), closed_hit)} |",
+        "",
+        f"Median ratio open / closed: {np.median(oe) / np.median(ce):.1f}x.",
+        "",
+        "| controller time | median | p99 | worst |",
+        "|---|---|---|---|",
+        f"| per frame ({len(fs)} frames) | {np.median(fs):.2f} ms | "
+        f"{np.percentile(fs, 99):.1f} ms | {fs.max():.1f} ms |",
+        f"| per re-plan ({len(rs)} decisions, inside their frames) | {np.median(rs):.1f} ms | "
+        f"{np.percentile(rs, 99):.1f} ms | {rs.max():.1f} ms |",
+    ]
+    text = "\n".join(lines) + "\n"
+    update_section("closed-loop" + ("-needle-errors" if args.needle_errors else ""), text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
