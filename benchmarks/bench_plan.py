@@ -69,6 +69,33 @@ def main() -> None:
     plan_dynamic(s3, model=m3)  # the compliance columns of the region, once
     plan_dynamic(s4, model=m4)
     dyn_repeats = max(1, args.repeats // 2)
+    # one rolling step of paper-phantom-4seg from a given state (after segment 1 of the
+    # plan): the tissue work (the prefix and the three basis simulations), then the fan
+    from needlesteer.kinematics import forward_kinematics
+    from needlesteer.planning.fan import PlanningProblem, fan_step
+    from needlesteer.planning.rolling import RollingTissuePredictor
+
+    plan4 = plan_dynamic(s4, model=m4)
+    problem4 = PlanningProblem.from_scenario(s4)
+    rot1, len1 = plan4.rotations_rad[:1], plan4.lengths_mm[:1]
+    rest = plan4.lengths_mm[1:]
+    T1 = forward_kinematics(problem4.T_world_start, rot1, len1, problem4.kappa)[-1]
+
+    def tissue_work() -> RollingTissuePredictor:
+        pred = RollingTissuePredictor(s4, m4)
+        pred.begin_step(np.zeros(0), np.zeros(0), float(len1[0]))
+        pred.begin_step(rot1, len1, float(rest[0]))
+        for _ in pred.prepare_steps(float(rest[0])):
+            pass
+        return pred
+
+    ready = tissue_work()
+
+    def fan_only() -> object:
+        return fan_step(
+            problem4, ready, T1, rot1, len1, rest, float(rest[-1]), plan4.target_final_mm
+        )
+
     rows = [
         ("one IK solve (3 segments, paper target)", median_s(one_ik, 50 * args.repeats)),
         ("plan_static(paper-phantom)", median_s(lambda: plan_static(s3), args.repeats)),
@@ -84,6 +111,16 @@ def main() -> None:
         (
             "plan_dynamic(paper-phantom-4seg), model built",
             median_s(lambda: plan_dynamic(s4, model=m4), dyn_repeats),
+        ),
+        (
+            "one rolling step of paper-phantom-4seg (step 2), its tissue work: the prefix "
+            "and three basis simulations",
+            median_s(tissue_work, dyn_repeats),
+        ),
+        (
+            "one rolling step of paper-phantom-4seg (step 2), the fan of 21 once the tissue "
+            "work is done (what the closed loop does in a frame)",
+            median_s(fan_only, args.repeats),
         ),
         (
             "`needlesteer plan` (process: import, model, dynamic plan, plan.json, plan.png)",

@@ -330,7 +330,7 @@ def _damped_least_squares(
     segment's length) is clipped to ``[lo, hi]`` and its column dropped while it sits on a
     bound that the gradient pushes against. lambda shrinks after a step that lowers |r|
     and grows after one that does not. Stops at |r| < 1e-10 mm, on a step under 1e-12 or a
-    relative decrease of |r|^2 under 1e-9, or when lambda exceeds 1e8 (a local minimum:
+    relative decrease of |r|^2 under 1e-6, or when lambda exceeds 1e8 (a local minimum:
     the target is not reachable from here).
     """
     x = x0.copy()
@@ -356,7 +356,7 @@ def _damped_least_squares(
         f_new = float(r_new @ r_new)
         if f_new < f:
             step = float(np.abs(x_new - x).max())
-            stalled = f - f_new <= 1e-9 * f  # a local minimum with |r| > 0: no more to gain
+            stalled = f - f_new <= 1e-6 * f  # a local minimum with |r| > 0: no more to gain
             x, J, r, f = x_new, J_new, r_new, f_new
             lam = max(lam / 3.0, 1e-12)
             if step < 1e-12 or stalled:
@@ -366,6 +366,27 @@ def _damped_least_squares(
             if lam > 1e8:
                 break
     return x, nfev
+
+
+def _one_arc_guess(
+    T0: FloatArray, target: FloatArray, kappa: float, x0: FloatArray, lo: float, hi: float
+) -> FloatArray:
+    """The closest point of one arc, nearly in closed form: the start the solver polishes.
+
+    In the start frame the arc's tip lies at lateral offset ``(1 - cos kl) / k`` in the
+    bend direction and depth ``sin(kl) / k``; the turn points the bend at the target's
+    lateral direction, and the length meets its depth. (From an arbitrary turn the
+    damped least squares crawls along the turn at a point it cannot reach exactly.)
+    """
+    q = (np.linalg.inv(T0) @ np.append(target, 1.0))[:3]
+    bend = segment_transform(0.0, 1.0, kappa)[:2, 3]  # the bend direction at turn 0
+    if float(np.hypot(q[0], q[1])) < 1e-9:
+        return x0
+    turn = math.atan2(q[1], q[0]) - math.atan2(bend[1], bend[0])
+    turn = float(x0[0] + wrap_angle(turn - x0[0]))  # the same turn, nearest the guess
+    depth = float(np.clip(kappa * q[2], -1.0, 1.0))
+    length = float(np.clip(math.asin(depth) / kappa, lo, hi))
+    return np.array([turn, length])
 
 
 def _tip_and_jacobian(
@@ -448,6 +469,8 @@ def inverse_kinematics(
         # derivatives are normal to the plane of the path. Nudge it off the plane.
         rot0[1:] += _PLANAR_NUDGE_RAD
     x0 = np.concatenate([rot0, [np.clip(lengths[-1], lo + 1e-6 * span, hi - 1e-6 * span)]])
+    if n == 1 and kappa > 0.0:
+        x0 = _one_arc_guess(T0, target, kappa, x0, lo + 1e-6 * span, hi - 1e-6 * span)
 
     def unpack(x: FloatArray) -> tuple[FloatArray, FloatArray]:
         ls = lengths.copy()

@@ -225,11 +225,14 @@ def fan_step(
     """
     n_rem = len(remaining)
     scored: list[tuple[Candidate, Evaluation]] = []
-    seen: dict[bytes, Evaluation] = {}  # starts that converge to one plan are scored once
+    # starts that converge to one plan are aimed and scored once (on the last segments most
+    # of the fan converges to one or two plans)
+    seen: dict[bytes, tuple[FloatArray, FloatArray, Evaluation]] = {}
     for phi in _fan_angles(problem.candidates):
         guess = np.zeros(n_rem)
         guess[0] = phi
         goal = aim
+        first: bytes | None = None
         for _ in range(_AIM_ITERATIONS):
             sol = inverse_kinematics(
                 T_k,
@@ -242,19 +245,30 @@ def fan_step(
             )
             rot = np.concatenate([prefix_rot, sol.rotations_rad])
             lens = np.concatenate([prefix_len, sol.lengths_mm])
+            if first is None:
+                first = _plan_key(rot, lens)
+                if first in seen:
+                    break
             # the candidate's own insertion moves the target: aim where it predicts
             # the target will be, until the aim settles (at once for a still tissue)
             moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
             if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
                 break
             goal, guess = moved, sol.rotations_rad
-        key = np.round(np.concatenate([np.angle(np.exp(1j * rot)), lens]), 9).tobytes()
-        if key not in seen:
-            seen[key] = evaluate_plan(problem, predictor, rot, lens)
-        ev = seen[key]
+        assert first is not None
+        if first not in seen:
+            seen[first] = (rot, lens, evaluate_plan(problem, predictor, rot, lens))
+        rot, lens, ev = seen[first]
         feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
         scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
     return scored
+
+
+def _plan_key(rot: FloatArray, lens: FloatArray) -> bytes:
+    """Two plans with this key are the same: turns modulo a full turn to 1e-6 rad, arcs to
+    1e-6 mm (what inverse kinematics from different starts agrees to)."""
+    key = np.round(np.concatenate([np.angle(np.exp(1j * rot)), lens]), 6)
+    return (key + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
 
 
 def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatArray) -> _Attempt:
