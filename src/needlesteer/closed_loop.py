@@ -563,7 +563,6 @@ class ClosedLoop:
         for _ in self._work:  # what the frames have not done yet
             pass
         self._work = None
-        self.needle.fit()
         self._model_len.append(self._pending_arc)
         self._pre_rest, self._post_rest = model_now, self.rolling.prefix_markers_mm
         self._rest_start_t = t_s
@@ -639,9 +638,9 @@ class ClosedLoop:
         last = self._k == self.n_segments - 1
         if not last and self._work is None:
             self._work = self._precompute()
-        if self._work is not None:
+        if self._work is not None:  # at most precompute_steps, and stop once past 5 ms
             for _ in range(self.precompute_steps):
-                if next(self._work, _DONE) is _DONE:
+                if next(self._work, _DONE) is _DONE or time.perf_counter() - t0 > 5e-3:
                     break
         estimate = self.markers.estimate(model) if model is not None else None
         tip = self.needle.pose(frame.base_mm)

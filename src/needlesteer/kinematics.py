@@ -398,7 +398,10 @@ def _tip_and_jacobian(
     axes = frames[:-1, :3, 2]  # z of the frame each turn happens about, (n, 3)
     origins = frames[:-1, :3, 3]
     J = np.empty((3, len(rotations) + 1))
-    J[:, :-1] = np.cross(axes, tip - origins).T
+    lever = tip - origins
+    J[0, :-1] = axes[:, 1] * lever[:, 2] - axes[:, 2] * lever[:, 1]  # axes x lever, written
+    J[1, :-1] = axes[:, 2] * lever[:, 0] - axes[:, 0] * lever[:, 2]  # out: np.cross costs
+    J[2, :-1] = axes[:, 0] * lever[:, 1] - axes[:, 1] * lever[:, 0]  # more on (n, 3) arrays
     J[:, -1] = frames[-1][:3, 2]
     return tip, J
 
