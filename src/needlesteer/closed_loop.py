@@ -510,7 +510,18 @@ class ClosedLoop:
 
     # -- decisions --------------------------------------------------------------------------
     def start(self) -> Command:
-        """The first command: the open-loop plan's first turn and segment."""
+        """The first command: the open-loop plan's first turn and segment.
+
+        Before it, the compliance of the elements along the planned path is computed in one
+        batch, so that no frame meets a step that first computes many columns.
+        """
+        arcs = self._arcs.copy()
+        arcs[-1] += 5.0
+        self.model.prefetch(
+            NeedlePath.from_plan(
+                self.s.entry.pose(), self._turns, arcs, self.s.needle.curvature_per_mm
+            )
+        )
         self.rolling.begin_step(np.zeros(0), np.zeros(0), self._horizon(0))
         turn = float(self._turns[0])
         return self._command(0.0, 0.0, turn, turn, 0.0)
