@@ -198,22 +198,22 @@ def test_the_controller_is_driven_by_a_user_supplied_frame_stream(paper: Setup) 
     def frames():  # a robot loop: execute each command, report what the tracker sees
         t, dt = 0.0, 1 / 12
         cmd = commands[-1]
-        while True:
+        while cmd.kind == "segment":
             world.turn(cmd.rotate_rad)
             end = world.base_mm + cmd.insert_mm
-            for _ in range(120):  # the pause
+            for _ in range(round(cmd.pause_s * 12)):  # what is left of the pause
                 t += dt
                 world.advance(world.base_mm, dt)
                 yield Frame(t, world.base_mm, world.tip_mm(), world.markers_mm(), False)
-            while world.base_mm < end - 1e-9:
+            while world.base_mm < end - 1e-9 and commands[-1] is cmd:
                 t += dt
                 world.advance(min(end, world.base_mm + 5.0 * dt), dt)
                 yield Frame(t, world.base_mm, world.tip_mm(), world.markers_mm(), True)
-                if commands[-1] is not cmd:
-                    break
+            while commands[-1] is cmd:  # at the segment's end: rest until the next command
+                t += dt
+                world.advance(world.base_mm, dt)
+                yield Frame(t, world.base_mm, world.tip_mm(), world.markers_mm(), False)
             cmd = commands[-1]
-            if cmd.kind == "stop":
-                return
 
     stream = loop.run(frames())
     commands.append(next(stream))

@@ -27,31 +27,40 @@ and decides each command (rotate by phi, insert by l) when it is due:
    ``alpha`` times the model's further motion for each candidate. The tissue model's
    work for that step (the executed prefix and the three basis simulations of
    :class:`~needlesteer.planning.rolling.RollingTissuePredictor`) is done while the
-   needle inserts the segment before, a few model steps per frame, so a decision costs
-   one frame: the fan alone. The commanded turn is the planned tip turn divided by
-   ``1 - lag``. In the last segment, every frame checks whether the estimated tip has
-   reached the estimated target along its heading (less the travel of the latency); the
-   insertion stops there, so the depth is closed-loop too.
+   needle inserts the segment before, a few model steps per frame. The fan itself runs
+   while the base rests at the segment's end, ``decision_steps`` candidates per frame
+   (the protocol's 10 s pause is spent there: the rotation is made when the decision is
+   done, and the command says how much of the pause is left). The commanded turn is the
+   planned tip turn divided by ``1 - lag``. In the last segment, every frame checks
+   whether the estimated tip has reached the estimated target along its heading (less the
+   travel of the latency); the insertion stops there, so the depth is closed-loop too.
+
+BLAS runs on one thread inside the loop (``threadpoolctl``): on this 2-core machine a
+multi-threaded OpenBLAS Cholesky of the friction problem (a few hundred rows) sometimes
+took 25 ms instead of under 1, and the worst frame 150 ms instead of 25.
 
 Cost per frame: the needle fit every ``fit_every`` frames (a few ms: five parameters,
 three residuals per frame seen), the marker filter (microseconds), up to
-``precompute_steps`` tissue-model steps (about 1 ms each), and at a rotation point the
-fan (M inverse-kinematics solves and cost evaluations, tens of ms).
+``precompute_steps`` tissue-model steps (about 1 ms each), and while a decision is
+pending ``decision_steps`` candidates of its fan (M inverse-kinematics solves and cost
+evaluations, tens of ms in all, over a few frames). The shares are counts, not times, so
+that the same input gives the same run on any machine.
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
+from threadpoolctl import threadpool_limits
 
 from needlesteer.kinematics import pose_at_depth, positions_at_depths
-from needlesteer.planning.fan import PlanningProblem, fan_step
+from needlesteer.planning.fan import PlanningProblem, fan_step_steps
 from needlesteer.planning.predictor import MarkerTrack
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
@@ -125,9 +134,13 @@ class Frame:
 
 @dataclass(frozen=True)
 class Command:
-    """Rotate the base by ``rotate_rad`` (relative), then insert ``insert_mm`` of base travel.
+    """Rotate the base by ``rotate_rad`` (relative), rest ``pause_s``, then insert ``insert_mm``
+    of base travel.
 
     ``kind``: "segment" (a new segment), or "stop" (stop the insertion at ``at_base_mm``).
+    ``pause_s`` is what is left of the protocol's pause after the rotation: the base has
+    rested at the segment's end while the decision was made. ``replan_s``: the computing
+    time the decision took, spread over its frames.
     """
 
     kind: str
@@ -136,6 +149,7 @@ class Command:
     insert_mm: float = 0.0
     at_base_mm: float = 0.0
     replan_s: float = 0.0
+    pause_s: float = 0.0
 
 
 class World:
@@ -416,6 +430,7 @@ class Replan:
     planned_arcs_mm: FloatArray
     predicted_error_mm: float
     seconds: float
+    started_t_s: float = 0.0
 
 
 class ClosedLoop:
@@ -441,6 +456,9 @@ class ClosedLoop:
         Frames between refits of the needle.
     precompute_steps : int
         Tissue-model steps of the next decision's work per frame.
+    decision_steps : int
+        Pieces of a pending decision a frame computes (a tissue-model step or one
+        candidate of the fan, a few ms each); it resumes in the next frames.
     """
 
     def __init__(
@@ -454,6 +472,7 @@ class ClosedLoop:
         latency_frames: int = 0,
         fit_every: int = 6,
         precompute_steps: int = 4,
+        decision_steps: int = 6,
     ):
         self.s = scenario
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
@@ -482,6 +501,10 @@ class ClosedLoop:
         self._work: Iterator[None] | None = None
         self._frames = 0
         self._stopped = False
+        self._now_t = 0.0
+        self._deciding: Generator[None, None, Command] | None = None
+        self._decision_s = 0.0
+        self.decision_steps = decision_steps
         self.replans: list[Replan] = []
         self.estimates: list[dict[str, Any]] = []
         self.commands: list[Command] = []
@@ -490,6 +513,8 @@ class ClosedLoop:
     def _model_markers(self, t_s: float, base_mm: float, moving: bool) -> FloatArray | None:
         if self._track is None:
             return None
+        if not moving and self._deciding is not None and self._post_rest is None:
+            return None  # resting, and the model's rest is still being computed
         if not moving and self._pre_rest is not None and self._post_rest is not None:
             tau = max(self.s.interaction.relaxation_time_s, 1e-6)
             w = 1.0 - np.exp(-max(0.0, t_s - self._rest_start_t) / tau)
@@ -531,7 +556,13 @@ class ClosedLoop:
         return float(self._arcs[k]) + (5.0 if k == self.n_segments - 1 else 0.0)
 
     def _command(
-        self, t_s: float, base_mm: float, tip_turn: float, model_turn: float, seconds: float
+        self,
+        t_s: float,
+        base_mm: float,
+        tip_turn: float,
+        model_turn: float,
+        seconds: float,
+        rested_s: float = 0.0,
     ) -> Command:
         k = self._k
         commanded = tip_turn / (1.0 - float(self.needle.x[2]))
@@ -551,7 +582,8 @@ class ClosedLoop:
         depths = np.linspace(0.0, end, int(end / 0.25) + 2)
         track = self.rolling.predict(np.asarray(self._model_rot), model_len, depths)
         self._track = (depths, np.concatenate([track.target_mm[:, None], track.obstacles_mm], 1))
-        cmd = Command("segment", t_s, commanded, insert, base_mm, seconds)
+        pause = max(0.0, self.s.insertion.pause_after_rotation_s - rested_s)
+        cmd = Command("segment", t_s, commanded, insert, base_mm, seconds, pause)
         self.commands.append(cmd)
         return cmd
 
@@ -566,19 +598,23 @@ class ClosedLoop:
         )
         yield from self.rolling.prepare_steps(self._horizon(k + 1))
 
-    def _decide(self, t_s: float, base_mm: float, model_now: FloatArray) -> Command:
-        """A rotation point: one rolling step from the estimated state."""
-        t0 = time.perf_counter()
+    def _decide_steps(self, t_s: float, base_mm: float) -> Generator[None, None, Command]:
+        """A rotation point: one rolling step from the estimated state, spread over frames.
+
+        The base rests at the segment's end while it runs (the protocol's pause after the
+        rotation is spent there, the rotation made when the decision is done). Yields
+        between tissue-model steps and between candidates.
+        """
         if self._work is None:
             self._work = self._precompute()
-        for _ in self._work:  # what the frames have not done yet
-            pass
+        yield from self._work  # what the frames have not done yet
         self._work = None
         self._model_len.append(self._pending_arc)
-        self._pre_rest, self._post_rest = model_now, self.rolling.prefix_markers_mm
-        self._rest_start_t = t_s
+        self._post_rest = self.rolling.prefix_markers_mm
         self._k += 1
         k = self._k
+        model_now = self._model_markers(self._now_t, base_mm, False)
+        assert model_now is not None
         now = self.markers.estimate(model_now)
         T = self.needle.pose(base_mm)
         turns_est, _ = self.needle.segments()
@@ -605,7 +641,7 @@ class ClosedLoop:
         )
         zero = np.zeros(len(remaining))
         aim = predictor.predict(zero, remaining, np.array([remaining.sum()])).final_target_mm
-        scored = fan_step(problem, predictor, T, [], [], remaining, upper, aim)
+        scored = yield from fan_step_steps(problem, predictor, T, [], [], remaining, upper, aim)
         feasible = [it for it in scored if it[0].feasible]
         if feasible:
             cand, ev = min(feasible, key=lambda it: it[0].cost)
@@ -614,11 +650,11 @@ class ClosedLoop:
         self._turns[k:] = cand.rotations_rad
         self._arcs[k:] = cand.lengths_mm
         tip_turn = float(cand.rotations_rad[0])
-        seconds = time.perf_counter() - t0
-        cmd = self._command(t_s, base_mm, tip_turn, tip_turn + turn_offset, seconds)
+        rested = self._now_t - self._rest_start_t
+        cmd = self._command(self._now_t, base_mm, tip_turn, tip_turn + turn_offset, 0.0, rested)
         self.replans.append(
             Replan(
-                t_s,
+                self._now_t,
                 base_mm,
                 k,
                 T[:3, 3].copy(),
@@ -627,7 +663,8 @@ class ClosedLoop:
                 cand.rotations_rad.copy(),
                 cand.lengths_mm.copy(),
                 float(ev.residual_mm),
-                seconds,
+                0.0,
+                t_s,
             )
         )
         return cmd
@@ -638,6 +675,7 @@ class ClosedLoop:
             return None
         t0 = time.perf_counter()
         self._frames += 1
+        self._now_t = frame.t_s
         if frame.tip_mm is not None and np.any(np.isfinite(frame.tip_mm)):
             self.needle.add(frame.base_mm, frame.tip_mm)
         model = self._model_markers(frame.t_s, frame.base_mm, frame.moving)
@@ -647,11 +685,13 @@ class ClosedLoop:
             self.needle.fit()
         # the next decision's tissue work, a few model steps a frame
         last = self._k == self.n_segments - 1
-        if not last and self._work is None:
+        if not last and self._work is None and self._deciding is None:
             self._work = self._precompute()
-        if self._work is not None:  # at most precompute_steps, and stop once past 5 ms
+        if self._work is not None and self._deciding is None:
+            # a fixed number of steps a frame (a time budget would make the decisions'
+            # frames, and so the results, depend on the machine)
             for _ in range(self.precompute_steps):
-                if next(self._work, _DONE) is _DONE or time.perf_counter() - t0 > 5e-3:
+                if next(self._work, _DONE) is _DONE:
                     break
         estimate = self.markers.estimate(model) if model is not None else None
         tip = self.needle.pose(frame.base_mm)
@@ -667,8 +707,30 @@ class ClosedLoop:
             }
         )
         at_end = frame.base_mm >= self._segment_end_base - 1e-9
-        if not last and at_end and model is not None:
-            return self._decide(frame.t_s, frame.base_mm, model)
+        if not last and at_end and self._deciding is None:
+            # the segment is done: the base rests, the model relaxes from here
+            self._pre_rest, self._post_rest = model, None
+            self._rest_start_t = frame.t_s
+            self._deciding = self._decide_steps(frame.t_s, frame.base_mm)
+            self._decision_s = 0.0
+        if self._deciding is not None:
+            t1 = time.perf_counter()
+            # a fixed share of the work a frame (not a time budget: the same input must
+            # give the same decisions at the same frames on any machine)
+            for _ in range(self.decision_steps):
+                try:
+                    next(self._deciding)
+                except StopIteration as done:
+                    self._deciding = None
+                    self._decision_s += time.perf_counter() - t1
+                    cmd = replace(done.value, replan_s=self._decision_s)
+                    self.commands[-1] = cmd
+                    self.replans[-1] = replace(self.replans[-1], seconds=self._decision_s)
+                    self.estimates[-1]["seconds"] = time.perf_counter() - t0
+                    return cmd
+            self._decision_s += time.perf_counter() - t1
+            self.estimates[-1]["seconds"] = time.perf_counter() - t0
+            return None
         if last and frame.moving and estimate is not None:
             # stop where the estimated tip meets the estimated target along its heading:
             # once that is nearer than the travel until the next frame can act (one frame
@@ -685,10 +747,18 @@ class ClosedLoop:
         return None
 
     def run(self, frames: Iterable[Frame]) -> Iterator[Command]:
-        """Commands as they are decided, for a stream of frames (a tracker's feed)."""
-        yield self.start()
+        """Commands as they are decided, for a stream of frames (a tracker's feed).
+
+        BLAS is held to one thread while the controller computes (see the module
+        docstring); a caller of :meth:`observe` directly may do the same with
+        ``threadpoolctl.threadpool_limits(1, "blas")``.
+        """
+        with threadpool_limits(1, "blas"):
+            first = self.start()
+        yield first
         for frame in frames:
-            cmd = self.observe(frame)
+            with threadpool_limits(1, "blas"):
+                cmd = self.observe(frame)
             if cmd is not None:
                 yield cmd
             if self._stopped:
@@ -758,12 +828,13 @@ def _drive(
         return decide(t, moving)
 
     cmd: Command | None = first
+    waited = 0.0
     while cmd is not None and cmd.kind == "segment":
         done.append(cmd)
         world.turn(cmd.rotate_rad)
         target = min(world.base_mm + cmd.insert_mm, max_base_mm)
         nxt: Command | None = None
-        rest, acc = 0.0, 0.0
+        rest, acc = waited, 0.0  # the rest while the command was decided counts
         while rest < pause - 1e-9 and nxt is None:  # the pause after the rotation
             t += dt
             rest += dt
@@ -777,7 +848,7 @@ def _drive(
             world.advance(min(target, world.base_mm + speed * dt), dt)
             nxt = frame(True)
         waited = 0.0
-        while nxt is None and waited < _WAIT_S - 1e-9:  # at the end, the command is late
+        while nxt is None and waited < _WAIT_S - 1e-9:  # at the end, the command is pending
             t += dt
             waited += dt
             world.advance(world.base_mm, dt)
@@ -827,9 +898,10 @@ def run_closed_loop(
         return cmd
 
     snaps: list[tuple[int, np.ndarray, FloatArray]] = []
-    ts, bs, tips, marks, _ = _drive(
-        world, loop.start(), decide, observation.rate_hz, scenario.needle.length_mm, snaps
-    )
+    with threadpool_limits(1, "blas"):
+        ts, bs, tips, marks, _ = _drive(
+            world, loop.start(), decide, observation.rate_hz, scenario.needle.length_mm, snaps
+        )
     tips_a, marks_a = np.asarray(tips), np.asarray(marks)
     err, clear = _outcome(tips_a, marks_a, world.model.marker_names)
     return ClosedLoopRun(

@@ -37,6 +37,7 @@ obstacles; O(S^2 K) for moving ones). The static plan of the paper phantom is
 from __future__ import annotations
 
 import logging
+from collections.abc import Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,6 +55,7 @@ __all__ = [
     "PlanningProblem",
     "evaluate_plan",
     "fan_step",
+    "fan_step_steps",
     "plan_fan",
     "plan_static",
 ]
@@ -223,6 +225,26 @@ def fan_step(
     re-aims where its own insertion moves it). The closed loop calls it from an estimated
     tip frame, with an empty prefix.
     """
+    steps = fan_step_steps(problem, predictor, T_k, prefix_rot, prefix_len, remaining, upper, aim)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return list(done.value)
+
+
+def fan_step_steps(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    T_k: FloatArray,
+    prefix_rot: list[float] | FloatArray,
+    prefix_len: list[float] | FloatArray,
+    remaining: FloatArray,
+    upper: float,
+    aim: FloatArray,
+) -> Generator[None, None, list[tuple[Candidate, Evaluation]]]:
+    """:func:`fan_step`, one candidate per ``next()`` (a real-time caller spreads the fan
+    over its frames); the scored list is the generator's return value."""
     n_rem = len(remaining)
     scored: list[tuple[Candidate, Evaluation]] = []
     # starts that converge to one plan are aimed and scored once (on the last segments most
@@ -261,6 +283,7 @@ def fan_step(
         rot, lens, ev = seen[first]
         feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
         scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
+        yield
     return scored
 
 
