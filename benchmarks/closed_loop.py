@@ -11,8 +11,8 @@ steers the same insertion from the camera's noisy frames. Errors are the world's
 the tip stops. Success: target error <= 1 mm and no collision.
 
 Timing: every frame the controller handles is timed (the needle fit, the marker filter, the
-tissue model's precomputation for the next decision, and at a rotation point the fan); the
-re-plan rows time the decisions alone.
+tissue model's precomputation for the next decision, and its share of a pending fan); the
+re-plan row sums each decision's computing time over the frames it is spread over.
 """
 
 from __future__ import annotations
@@ -140,7 +140,8 @@ def main() -> None:
         "|---|---|---|---|",
         f"| per frame ({len(fs)} frames) | {np.median(fs):.2f} ms | "
         f"{np.percentile(fs, 99):.1f} ms | {fs.max():.1f} ms |",
-        f"| per re-plan ({len(rs)} decisions, inside their frames) | {np.median(rs):.1f} ms | "
+        f"| per re-plan ({len(rs)} decisions: computing time, summed over the frames it "
+        f"is spread over) | {np.median(rs):.1f} ms | "
         f"{np.percentile(rs, 99):.1f} ms | {rs.max():.1f} ms |",
     ]
     text = "\n".join(lines) + "\n"
