@@ -119,7 +119,7 @@ def main() -> None:
         ),
         (
             "one rolling step of paper-phantom-4seg (step 2), the fan of 21 once the tissue "
-            "work is done (what the closed loop does in a frame)",
+            "work is done (the closed loop spreads it over the frames of a rest)",
             median_s(fan_only, args.repeats),
         ),
         (
