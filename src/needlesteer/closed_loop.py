@@ -549,7 +549,7 @@ class ClosedLoop:
         )
         self.rolling.begin_step(np.zeros(0), np.zeros(0), self._horizon(0))
         turn = float(self._turns[0])
-        return self._command(0.0, 0.0, turn, turn, 0.0)
+        return self._command(0.0, 0.0, turn, turn)
 
     def _horizon(self, k: int) -> float:
         """How far segment k's prediction reaches: the last one may run 5 mm long."""
@@ -561,7 +561,6 @@ class ClosedLoop:
         base_mm: float,
         tip_turn: float,
         model_turn: float,
-        seconds: float,
         rested_s: float = 0.0,
     ) -> Command:
         k = self._k
@@ -583,7 +582,7 @@ class ClosedLoop:
         track = self.rolling.predict(np.asarray(self._model_rot), model_len, depths)
         self._track = (depths, np.concatenate([track.target_mm[:, None], track.obstacles_mm], 1))
         pause = max(0.0, self.s.insertion.pause_after_rotation_s - rested_s)
-        cmd = Command("segment", t_s, commanded, insert, base_mm, seconds, pause)
+        cmd = Command("segment", t_s, commanded, insert, base_mm, pause_s=pause)
         self.commands.append(cmd)
         return cmd
 
@@ -651,7 +650,7 @@ class ClosedLoop:
         self._arcs[k:] = cand.lengths_mm
         tip_turn = float(cand.rotations_rad[0])
         rested = self._now_t - self._rest_start_t
-        cmd = self._command(self._now_t, base_mm, tip_turn, tip_turn + turn_offset, 0.0, rested)
+        cmd = self._command(self._now_t, base_mm, tip_turn, tip_turn + turn_offset, rested)
         self.replans.append(
             Replan(
                 self._now_t,
