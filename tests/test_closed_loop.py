@@ -11,6 +11,7 @@ import pytest
 
 from needlesteer.closed_loop import (
     ClosedLoop,
+    ClosedLoopRun,
     Frame,
     MarkerFilter,
     NeedleErrors,
@@ -161,29 +162,24 @@ def test_dropped_frames_latency_and_needle_errors_are_handled(paper: Setup) -> N
     wmodel = TissueModel.from_scenario(world, share=model)
     obs = ObservationSettings(noise_mm=0.2, drop_fraction=0.3, latency_frames=2)
     errors = NeedleErrors(torsion_lag=0.1, bevel_error_deg=4.0)
-    run = run_closed_loop(
-        s,
-        world,
-        model=model,
-        world_model=wmodel,
-        plan=plan,
-        errors=errors,
-        observation=obs,
-        seed=5,
-    )
+
+    def once() -> ClosedLoopRun:
+        return run_closed_loop(
+            s,
+            world,
+            model=model,
+            world_model=wmodel,
+            plan=plan,
+            errors=errors,
+            observation=obs,
+            seed=5,
+        )
+
+    run = once()
     n_frames = len(run.t_s)
     assert len(run.estimates) < 0.8 * n_frames  # frames were dropped
     assert run.target_error_mm < 1.0
-    again = run_closed_loop(
-        s,
-        world,
-        model=model,
-        world_model=wmodel,
-        plan=plan,
-        errors=errors,
-        observation=obs,
-        seed=5,
-    )
+    again = once()
     assert again.target_error_mm == run.target_error_mm  # deterministic for a seed
     assert [c.rotate_rad for c in again.commands] == [c.rotate_rad for c in run.commands]
 

@@ -1139,9 +1139,8 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         errors=errors,
         observation=observation,
         seed=args.seed,
+        on_command=_print_command,
     )
-    for cmd in run.commands:
-        _print_command(cmd)
     open_loop = run_open_loop(
         plan, model, world, world_model=world_model, errors=errors, rate_hz=args.rate_hz
     )

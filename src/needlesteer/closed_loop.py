@@ -783,14 +783,37 @@ class ClosedLoopRun:
     """(frame index, load dofs, load) of the world's tissue about once a second."""
 
 
-def _outcome(
-    tips: FloatArray, markers: FloatArray, names: tuple[str, ...]
-) -> tuple[float, dict[str, float]]:
+def _result(
+    world: World,
+    frames: tuple[list[float], list[float], list[FloatArray], list[FloatArray]],
+    commands: list[Command],
+    replans: list[Replan],
+    estimates: list[dict[str, Any]],
+    seconds: list[float],
+    snapshots: list[tuple[int, np.ndarray, FloatArray]],
+) -> ClosedLoopRun:
+    """A run from what :func:`_drive` recorded: the target error when the tip stops (the
+    last frame) and each obstacle's clearance over the insertion, against the truth."""
     from needlesteer.cost import prefix_clearance
 
-    err = float(np.linalg.norm(tips[-1] - markers[-1, 0]))
-    d_on = prefix_clearance(tips, markers[:, 1:])
-    return err, {n: float(d_on[:, k].min()) for k, n in enumerate(names[1:])}
+    ts, bs, tips, marks = frames
+    tip, mk = np.asarray(tips), np.asarray(marks)
+    names = world.model.marker_names
+    d_on = prefix_clearance(tip, mk[:, 1:])
+    return ClosedLoopRun(
+        np.asarray(ts),
+        np.asarray(bs),
+        tip,
+        mk,
+        names,
+        tuple(commands),
+        tuple(replans),
+        tuple(estimates),
+        np.asarray(seconds),
+        float(np.linalg.norm(tip[-1] - mk[-1, 0])),
+        {n: float(d_on[:, k].min()) for k, n in enumerate(names[1:])},
+        tuple(snapshots),
+    )
 
 
 def _drive(
@@ -872,8 +895,13 @@ def run_closed_loop(
     errors: NeedleErrors = NeedleErrors(),
     observation: ObservationSettings = ObservationSettings(),
     seed: int = 0,
+    on_command: Callable[[Command], None] | None = None,
 ) -> ClosedLoopRun:
-    """Steer in a simulated world from its camera's frames; see the module docstring."""
+    """Steer in a simulated world from its camera's frames; see the module docstring.
+
+    ``on_command`` is called with each command as it is decided (a robot's driver).
+    """
+    emit = on_command if on_command is not None else (lambda _: None)
     rng = np.random.default_rng(seed)
     world = World(world_scenario, world_model, errors)
     camera = Camera(observation, rng)
@@ -894,28 +922,25 @@ def run_closed_loop(
         t0 = time.perf_counter()
         cmd = loop.observe(frame)
         seconds.append(time.perf_counter() - t0)
+        if cmd is not None:
+            emit(cmd)
         return cmd
 
     snaps: list[tuple[int, np.ndarray, FloatArray]] = []
     with threadpool_limits(1, "blas"):
+        first = loop.start()
+        emit(first)
         ts, bs, tips, marks, _ = _drive(
-            world, loop.start(), decide, observation.rate_hz, scenario.needle.length_mm, snaps
+            world, first, decide, observation.rate_hz, scenario.needle.length_mm, snaps
         )
-    tips_a, marks_a = np.asarray(tips), np.asarray(marks)
-    err, clear = _outcome(tips_a, marks_a, world.model.marker_names)
-    return ClosedLoopRun(
-        np.asarray(ts),
-        np.asarray(bs),
-        tips_a,
-        marks_a,
-        world.model.marker_names,
-        tuple(loop.commands),
-        tuple(loop.replans),
-        tuple(loop.estimates),
-        np.asarray(seconds),
-        err,
-        clear,
-        tuple(snaps),
+    return _result(
+        world,
+        (ts, bs, tips, marks),
+        loop.commands,
+        loop.replans,
+        loop.estimates,
+        seconds,
+        snaps,
     )
 
 
@@ -946,18 +971,4 @@ def run_open_loop(
         return None
 
     ts, bs, tips, marks, done = _drive(world, cmds[0], decide, rate_hz, float(ends[-1]))
-    tips_a, marks_a = np.asarray(tips), np.asarray(marks)
-    err, clear = _outcome(tips_a, marks_a, world.model.marker_names)
-    return ClosedLoopRun(
-        np.asarray(ts),
-        np.asarray(bs),
-        tips_a,
-        marks_a,
-        world.model.marker_names,
-        tuple(done),
-        (),
-        (),
-        np.zeros(0),
-        err,
-        clear,
-    )
+    return _result(world, (ts, bs, tips, marks), done, [], [], [], [])

@@ -21,7 +21,12 @@ from needlesteer import __version__
 from needlesteer.closed_loop import ClosedLoopRun, NeedleFit
 from needlesteer.plan_file import finite_or_none, rounded
 
-__all__ = ["closed_loop_summary", "write_estimates_csv", "write_trajectory_csv"]
+__all__ = [
+    "closed_loop_summary",
+    "write_estimates_csv",
+    "write_summary",
+    "write_trajectory_csv",
+]
 
 
 def write_trajectory_csv(path: Path, run: ClosedLoopRun) -> None:

@@ -327,7 +327,6 @@ class Compliance:
         self._pos = np.full(model.n_dofs, -1, dtype=np.int64)  # dof -> place in the block
         self._dofs = np.zeros(0, dtype=np.int64)
         self._buf = np.zeros((0, 0))  # capacity grows by half; the block is its corner
-        self._C = self._buf
         self.n_solves = 0
         self.ensure(np.asarray(watch_dofs, dtype=np.int64))
 
@@ -335,6 +334,12 @@ class Compliance:
     def size(self) -> int:
         """Number of dofs in the cached block."""
         return len(self._dofs)
+
+    @property
+    def _block(self) -> FloatArray:
+        """The cached block ``K^-1[S, S]``: the used corner of the buffer (a view)."""
+        n = len(self._dofs)
+        return self._buf[:n, :n]
 
     def ensure(self, dofs: np.ndarray) -> None:
         """Add the dofs that are not cached yet (one batched column solve)."""
@@ -347,7 +352,7 @@ class Compliance:
         dofs_all = np.concatenate([self._dofs, new])
         if n0 + k > len(self._buf):  # amortised growth: a step adding a few dofs copies nothing
             buf = np.empty((max(n0 + k, 3 * len(self._buf) // 2),) * 2)
-            buf[:n0, :n0] = self._C
+            buf[:n0, :n0] = self._block
             self._buf = buf
         C = self._buf[: n0 + k, : n0 + k]
         # full columns only a batch at a time (N x batch floats), keeping the rows we need
@@ -358,18 +363,17 @@ class Compliance:
                 dofs_all
             ]
         C[n0:, :n0] = C[:n0, n0:].T
-        self._C, self._dofs = C, dofs_all
+        self._dofs = dofs_all
         self._pos[new] = n0 + np.arange(k)
 
     def export(self) -> tuple[np.ndarray, FloatArray]:
         """The cached dofs (S,) and block (S, S), to save."""
-        return self._dofs.copy(), self._C.copy()
+        return self._dofs.copy(), self._block.copy()
 
     def restore(self, dofs: np.ndarray, block: FloatArray) -> None:
         """Replace the cache by a saved one (of the same model: the caller checks that)."""
         self._dofs = np.asarray(dofs, dtype=np.int64).copy()
         self._buf = np.asarray(block, dtype=np.float64).copy()
-        self._C = self._buf
         self._pos[:] = -1
         self._pos[self._dofs] = np.arange(len(self._dofs))
 
@@ -379,7 +383,7 @@ class Compliance:
         the cache (a model shared by many plans caches many dofs)."""
         self.ensure(a.dofs.ravel())
         n, nb = a.weights.shape
-        rows = self._C[np.ix_(self._pos[a.dofs.ravel()], cols)].reshape(n, 2, nb, -1)
+        rows = self._block[np.ix_(self._pos[a.dofs.ravel()], cols)].reshape(n, 2, nb, -1)
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(2 * n, -1)
 
     def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:
@@ -406,7 +410,7 @@ class Compliance:
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         self.ensure(np.concatenate([rows, cols]))
-        return self._C[np.ix_(self._pos[rows], self._pos[cols])]
+        return self._block[np.ix_(self._pos[rows], self._pos[cols])]
 
 
 @dataclass(frozen=True)

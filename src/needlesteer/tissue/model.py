@@ -167,12 +167,13 @@ class TissueModel:
         for r in regions:  # later regions win where they overlap
             factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
         self.modulus_factor = factor
-        shared = share is not None and share.fingerprint == self.fingerprint
+        # a model of the same tissue lends its factorisation and compliance cache
+        source = share if share is not None and share.fingerprint == self.fingerprint else None
         self.elastic: ElasticModel
         self.compliance: Compliance
-        if share is not None and shared:
-            self.mesh = share.mesh
-            self.elastic = share.elastic
+        if source is not None:
+            self.mesh = source.mesh
+            self.elastic = source.elastic
         else:
             self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
         self.marker_names = tuple(marker_names)
@@ -181,8 +182,8 @@ class TissueModel:
         self.marker_points = self.elastic.locate(self.markers_mm[:, :2])
         self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
-        if share is not None and shared:
-            self.compliance = share.compliance
+        if source is not None:
+            self.compliance = source.compliance
             self.compliance.ensure(self.marker_dofs)
         else:
             self.compliance = Compliance(self.elastic, self.marker_dofs)
