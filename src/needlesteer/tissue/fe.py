@@ -344,9 +344,10 @@ class Compliance:
     def ensure(self, dofs: np.ndarray) -> None:
         """Add the dofs that are not cached yet (one batched column solve)."""
         dofs = np.asarray(dofs, dtype=np.int64)
-        new = np.unique(dofs[self._pos[dofs] < 0])
-        if not len(new):
+        missing = self._pos[dofs] < 0
+        if not missing.any():
             return
+        new = np.unique(dofs[missing])
         self.n_solves += len(new)
         n0, k = len(self._dofs), len(new)
         dofs_all = np.concatenate([self._dofs, new])
@@ -383,7 +384,9 @@ class Compliance:
         the cache (a model shared by many plans caches many dofs)."""
         self.ensure(a.dofs.ravel())
         n, nb = a.weights.shape
-        rows = self._block[np.ix_(self._pos[a.dofs.ravel()], cols)].reshape(n, 2, nb, -1)
+        # rows, then columns: two takes cost a third of one np.ix_ gather
+        rows = np.take(np.take(self._buf, self._pos[a.dofs.ravel()], axis=0), cols, axis=1)
+        rows = rows.reshape(n, 2, nb, -1)
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(2 * n, -1)
 
     def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:

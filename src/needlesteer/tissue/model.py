@@ -248,7 +248,7 @@ class TissueModel:
         """Points moved inside the block (by at most a rounding distance), (M, 2)."""
         lo, hi = self._lo, self._hi
         eps = 1e-9 * float((hi - lo).max())
-        return np.clip(xy_mm, lo + eps, hi - eps)
+        return np.minimum(np.maximum(xy_mm, lo + eps), hi - eps)
 
     def displacement_at(
         self, xy_mm: FloatArray, load_dofs: np.ndarray, load: FloatArray
@@ -807,16 +807,12 @@ def step(
         new_s: FloatArray = (
             (np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)
         ).astype(np.float64)
+        p_new = np.zeros((0, 2))
         if len(new_s):
             p_new, _ = path.at(new_s)
             inside = model.inside(p_new)
             new_s, p_new = new_s[inside], p_new[inside]  # past the far face: out of the tissue
         if len(new_s):
-            X_new = p_new.copy()
-            for _ in range(2 if ip.capture_deformed else 0):  # X = p - u(X), under the tip
-                X_new = model.clamp(p_new - model.displacement_at(X_new, load_dofs, load))
-            X = np.vstack([X, X_new])
-            pp = pp.concat(model.locate(X_new))
             s = np.concatenate([s, new_s])
             born = np.concatenate([born, new_s])
             station = np.concatenate([station, new_s])
@@ -825,6 +821,7 @@ def step(
         friction = ip.friction_kinetic_n_per_mm
         pause_s, pause_forces, pause_tip = 0.0, np.zeros(0), 0.0
     else:
+        p_new = np.zeros((0, 2))
         kept_old = np.arange(len(X))
         stick = np.ones(len(X), dtype=bool)
         station = s.copy()
@@ -833,29 +830,35 @@ def step(
         pause_forces = state.pause_forces_n
         pause_tip = state.pause_tip_n
 
-    cut = None  # the cutting force, a known force while the tip advances
-    tip_contact = None  # at rest: the tissue ahead of the tip, held by contact
+    # the material points the step touches for the first time, where they are now (p):
+    # the new points under the tip (their rest position X = p - u(X), two fixed-point
+    # iterations) and the cutting point ahead of it (one); at rest, the point the tip holds
+    at_mm, iterations = [p_new], [np.full(len(p_new), 2 if ip.capture_deformed else 0)]
+    cut_point = False
     if (d_tip > 0 or not moving) and s_tip > 0 and ip.cutting_force_n > 0:
         p_tip, t_tip = path.at(np.array([s_tip + 0.5 * h]))
-        if model.inside(p_tip)[0]:  # the tip at the far face cuts no more
-            if not moving and state.tip_contact_xy is not None:
-                x_cut = state.tip_contact_xy[None, :]
-            else:
-                x_cut = p_tip
-                if ip.capture_deformed:
-                    x_cut = model.clamp(p_tip - model.displacement_at(p_tip, load_dofs, load))
-            if moving:
-                cut = (x_cut, ip.cutting_force_n * t_tip[0])
-            else:
-                tip_contact = (x_cut[0], p_tip[0], t_tip[0])
-
-    cut_probe = (
-        model.locate(cut[0])
-        if cut is not None
-        else model.locate(tip_contact[0][None, :])
-        if tip_contact is not None
-        else None
+        cut_point = bool(model.inside(p_tip)[0])  # the tip at the far face cuts no more
+        if cut_point:
+            holding = state.tip_contact_xy if not moving else None
+            at_mm.append(p_tip if holding is None else holding[None, :])
+            iterations.append(np.array([1 if holding is None and ip.capture_deformed else 0]))
+    X_touched, touched = _captured(
+        model, np.vstack(at_mm), np.concatenate(iterations), load_dofs, load
     )
+    n_new_points = len(p_new)
+    if n_new_points:
+        X = np.vstack([X, X_touched[:n_new_points]])
+        pp = pp.concat(touched.take(np.arange(n_new_points)))
+    cut = None  # the cutting force, a known force while the tip advances
+    tip_contact = None  # at rest: the tissue ahead of the tip, held by contact
+    cut_probe = None
+    if cut_point:
+        x_cut = X_touched[n_new_points:]
+        cut_probe = touched.take(np.arange(n_new_points, n_new_points + 1))
+        if moving:
+            cut = (x_cut, ip.cutting_force_n * t_tip[0])
+        else:
+            tip_contact = (x_cut[0], p_tip[0], t_tip[0])
     # the Delassus operator: kept rows of the last one, new rows for the new points
     B_old, Q_old = state.delassus_points, state.delassus_markers
     n_old = 0 if B_old is None else len(kept_old)
@@ -863,9 +866,13 @@ def step(
     B = np.zeros((2 * len(X), 2 * len(X)))
     Q = np.zeros((K2, 2 * len(X)))
     if n_old and B_old is not None and Q_old is not None:
-        k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
-        B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
-        Q[:, : 2 * n_old] = Q_old[:, k2]
+        if 2 * n_old == len(B_old):  # every point kept (kept_old is 0, 1, ...): no gather
+            B[: 2 * n_old, : 2 * n_old] = B_old
+            Q[:, : 2 * n_old] = Q_old
+        else:
+            k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
+            B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
+            Q[:, : 2 * n_old] = Q_old[:, k2]
     # the new rows (new points, the cutting point) against everything, in one product
     n_new = 2 * (len(X) - n_old)
     Bc, Qc, Bcc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2)), np.zeros((2, 2))
@@ -886,7 +893,7 @@ def step(
     contact = _Contact(B, Q, Bc, Qc, Bcc)
 
     # each point stands for one spacing of shaft, its contact grown by w (0..1)
-    grown = np.clip((s_tip - born) / h, 1e-6, 1.0)
+    grown = np.minimum(np.maximum((s_tip - born) / h, 1e-6), 1.0)
     c_pts = model.constraint_compliance + model.new_contact_compliance * (1.0 - grown) / grown
     limit = friction * h * grown  # N through the thickness: kinetic moving, static at rest
     relaxing = not moving and len(pause_forces) == len(X) and pause_s > 0
@@ -972,6 +979,26 @@ def step(
         delassus_points=contact.B,
         delassus_markers=contact.Q,
     )
+
+
+def _captured(
+    model: TissueModel,
+    p: FloatArray,
+    iterations: np.ndarray,
+    load_dofs: np.ndarray,
+    load: FloatArray,
+) -> tuple[FloatArray, PointProbes]:
+    """Material points X (P, 2) now displaced to ``p`` (P, 2) under the load, and their probes.
+
+    X = p - u(X), by ``iterations`` (P,) fixed-point iterations per point (0: X = p), all
+    points of an iteration located and interpolated together.
+    """
+    X = p.copy()
+    for k in range(int(iterations.max(initial=0))):
+        active = np.flatnonzero(iterations > k)
+        u = model.displacement_at(X[active], load_dofs, load)
+        X[active] = model.clamp(p[active] - u)
+    return X, model.locate(X)
 
 
 def _moved(model: TissueModel, u_markers: FloatArray) -> FloatArray:

@@ -9,6 +9,7 @@ arc length and interpolated linearly (chord error under 1e-6 mm for radii over 1
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -62,13 +63,27 @@ class NeedlePath:
         tangent = d / np.where(norm > 1e-12, norm, 1.0)
         return cls(s_mm=s, xy_mm=pts, tangent=tangent)
 
+    @cached_property
+    def _table(self) -> tuple[FloatArray, FloatArray]:
+        """Positions and tangents side by side (n, 4), and their slopes per mm (n - 1, 4)."""
+        v = np.hstack([self.xy_mm, self.tangent])
+        return v, np.diff(v, axis=0) / np.diff(self.s_mm)[:, None]
+
     def at(self, s_mm: FloatArray | float) -> tuple[FloatArray, FloatArray]:
-        """XY positions and unit tangents at arc lengths ``s_mm`` (clamped to the samples)."""
+        """XY positions and unit tangents at arc lengths ``s_mm`` (clamped to the samples).
+
+        Linear interpolation (what ``np.interp`` does), with one search for all four
+        columns: the real-time step calls this a few times per step.
+        """
         s = np.asarray(s_mm, dtype=np.float64)
-        xy = np.stack([np.interp(s, self.s_mm, self.xy_mm[:, i]) for i in range(2)], axis=-1)
-        t = np.stack([np.interp(s, self.s_mm, self.tangent[:, i]) for i in range(2)], axis=-1)
-        t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
-        return xy, t
+        # (np.minimum/np.maximum: np.clip's overhead is most of the cost at a few points)
+        sv = np.minimum(np.maximum(s.reshape(-1), self.s_mm[0]), self.s_mm[-1])
+        i = np.minimum(np.searchsorted(self.s_mm, sv, side="right") - 1, len(self.s_mm) - 2)
+        v, slope = self._table
+        out = v[i] + slope[i] * (sv - self.s_mm[i])[:, None]
+        norm = np.sqrt(out[:, 2] ** 2 + out[:, 3] ** 2)
+        t = out[:, 2:] / np.maximum(norm, 1e-12)[:, None]
+        return out[:, :2].reshape(*s.shape, 2), t.reshape(*s.shape, 2)
 
     def project(self, xy_mm: FloatArray, s_guess: FloatArray) -> FloatArray:
         """Arc lengths of the path points nearest to points (M, 2), near ``s_guess`` (M,).
@@ -76,8 +91,9 @@ class NeedlePath:
         One Newton step from the guess, kept within the sampled path.
         """
         lo, hi = float(self.s_mm[0]), float(self.s_mm[-1])
-        s0 = np.clip(np.asarray(s_guess, dtype=np.float64), lo, hi)
+        s0 = np.minimum(np.maximum(np.asarray(s_guess, dtype=np.float64), lo), hi)
         p, t = self.at(s0)
         return np.asarray(
-            np.clip(s0 + np.einsum("ij,ij->i", xy_mm - p, t), lo, hi), dtype=np.float64
+            np.minimum(np.maximum(s0 + np.einsum("ij,ij->i", xy_mm - p, t), lo), hi),
+            dtype=np.float64,
         )
