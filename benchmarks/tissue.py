@@ -3,9 +3,9 @@
 For each mesh, in a fresh process (so that peak memory is its own): build time (mesh,
 assembly, Cholesky factorisation), prefetch of the compliance columns the paper's
 3-rotation path touches, the median and worst real-time step over the whole insertion
-(12 Hz at 5 mm/s, pauses and hold included), peak resident memory, and a few steps of
-the same insertion solved instead as a full sparse KKT re-solve (the reference), with the
-ratio. Appends a table to ``benchmarks/RESULTS.md``.
+(12 Hz at 5 mm/s, pauses and hold included; on one BLAS thread), peak resident memory,
+and a few steps of the same insertion solved instead as a full sparse KKT re-solve (the
+reference), with the ratio. Appends a table to ``benchmarks/RESULTS.md``.
 
 Run: ``python benchmarks/tissue.py [--sizes 5000,20000,100000,400000] [--reference-steps 3]``
 """
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 from results_file import update_section
+from threadpoolctl import threadpool_limits
 
 HERE = Path(__file__).resolve().parent
 
@@ -59,23 +60,27 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     times = []
     mid_state = None
     t_prev = float(t[0])
-    for i, (ti, bi) in enumerate(zip(t, base, strict=True)):
-        t1 = time.perf_counter()
-        state = step(model, path, state, float(bi), float(ti) - t_prev)
-        times.append(time.perf_counter() - t1)
-        t_prev = float(ti)
-        if mid_state is None and state.base_mm >= 60.0:
-            mid_state, mid_i = state, i
-    # the same insertion again: the compliance of every element it touches is cached now (the
-    # regime of a planner predicting again and again in one region)
-    warm = []
-    state_w = initial_state(model)
-    t_prev = float(t[0])
-    for ti, bi in zip(t, base, strict=True):
-        t1 = time.perf_counter()
-        state_w = step(model, path, state_w, float(bi), float(ti) - t_prev)
-        warm.append(time.perf_counter() - t1)
-        t_prev = float(ti)
+    # the real-time steps on one BLAS thread, as a real-time loop runs them (the closed loop
+    # does): their dense algebra is small, and a second BLAS thread waiting for a busy core
+    # turned single steps into 250 ms stalls on this 2-core machine
+    with threadpool_limits(1, "blas"):
+        for i, (ti, bi) in enumerate(zip(t, base, strict=True)):
+            t1 = time.perf_counter()
+            state = step(model, path, state, float(bi), float(ti) - t_prev)
+            times.append(time.perf_counter() - t1)
+            t_prev = float(ti)
+            if mid_state is None and state.base_mm >= 60.0:
+                mid_state, mid_i = state, i
+        # the same insertion again: the compliance of every element it touches is cached now
+        # (the regime of a planner predicting again and again in one region)
+        warm = []
+        state_w = initial_state(model)
+        t_prev = float(t[0])
+        for ti, bi in zip(t, base, strict=True):
+            t1 = time.perf_counter()
+            state_w = step(model, path, state_w, float(bi), float(ti) - t_prev)
+            warm.append(time.perf_counter() - t1)
+            t_prev = float(ti)
     # the same steps as full sparse re-solves, from mid-insertion
     model.reference_solver = True
     ref = []
@@ -151,7 +156,8 @@ def main() -> None:
         "P2 triangles on a uniform grid. Step: one real-time step (condensed, friction QP "
         "included) over the whole insertion (12 Hz motion, pauses, hold), the first time "
         "through (points captured off the prefetched elements still add compliance columns), "
-        "and cached: the same insertion again, every column it needs computed. Reference: the same "
+        "and cached: the same insertion again, every column it needs computed; both on one "
+        "BLAS thread (threadpoolctl), as a real-time loop runs them. Reference: the same "
         "steps from mid-insertion as full sparse KKT re-solves (scipy SuperLU), ratio against "
         "the real-time steps at the same states.",
         "",

@@ -21,9 +21,10 @@ taken in blocks of B; in a block, obstacle k stays in a ball of centre c and rad
 tissue moves it little over a few mm of insertion), so a segment at distance D from c is
 between D - r and D + r from every position in the block. Of the segments inserted before the
 block, only those with D <= min D + 2 r can hold the minimum, and those few (near the closest
-approach) are compared exactly with each sample, together with the block's own segments.
-Cost O(N^2 K / B + N K (B + C)) for C candidate segments per block, against N^2 K:
-about 10x less on a 100 mm insertion sampled every 0.5 mm.
+approach, one or two on the paper's paths) are compared exactly with each sample of that
+obstacle, together with the block's own segments. All distances are matrix products of the
+expanded squares. Cost O(N^2 K / B + N K (B + C)) for C candidate segments per block and
+obstacle, against N^2 K: about 10x less on a 100 mm insertion sampled every 0.5 mm.
 """
 
 from __future__ import annotations
@@ -147,41 +148,49 @@ def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 16)
     starts = 1 + block * np.arange(nb)
     centres = here.mean(axis=1)  # (blocks, K, 3)
     radii = np.linalg.norm(here - centres[:, None], axis=3).max(axis=1)  # (blocks, K)
-    far = point_segment_distances(centres.reshape(-1, 3), a, b).reshape(nb, k, n - 1)
+    flat = centres.reshape(-1, 3)
+    centre = flat.mean(axis=0)
+    far = _distances_by_products((flat - centre).T, a - centre, b - a).T.reshape(nb, k, n - 1)
     # segments 0 .. start - 1 are inserted before every sample of the block
     before = np.arange(n - 1)[None, :] < starts[:, None]
     far = np.where(before[:, None, :], far, np.inf)
-    bound = far.min(axis=2) + 2.0 * radii + 1e-9
-    near = (far <= bound[:, :, None]).any(axis=1)  # (blocks, N - 1)
-    # each block's candidates and its own segments, padded (with a repeat) to one width
-    width = int(near.sum(axis=1).max()) + block
-    order = np.argsort(~near, axis=1, kind="stable")[:, : width - block]
-    count = near.sum(axis=1)
-    cand = np.where(np.arange(width - block)[None, :] < count[:, None], order, order[:, :1])
-    own = np.minimum(starts[:, None] + np.arange(block)[None, :], n - 2)
-    seg = np.concatenate([cand, own], axis=1)  # (blocks, W)
-    # point to segment in products (matmuls, no (blocks, B, K, W, 3) array), about the
-    # block's centre so that the expanded squares lose no precision
-    origin = centres.mean(axis=1, keepdims=True)  # (blocks, 1, 3)
-    p = (here.reshape(nb, block * k, 3) - origin).transpose(0, 2, 1)  # (blocks, 3, BK)
-    sa = a[seg] - origin  # (blocks, W, 3)
-    ab = b[seg] - a[seg]
-    pa = np.matmul(sa, p)  # (blocks, W, BK)
-    pab = np.matmul(ab, p)
-    aab = np.einsum("bwi,bwi->bw", sa, ab)[:, :, None]
-    abab = np.einsum("bwi,bwi->bw", ab, ab)[:, :, None]
-    aa = np.einsum("bwi,bwi->bw", sa, sa)[:, :, None]
-    pp = (p * p).sum(axis=1)[:, None, :]
-    along = pab - aab  # (p - a) . ab
-    t = np.clip(along / np.where(abab > 0.0, abab, 1.0), 0.0, 1.0)
-    d2 = pp - 2.0 * pa + aa - t * (2.0 * along - t * abab)
-    d = np.sqrt(np.maximum(d2, 0.0)).reshape(nb, len(seg[0]), block, k).transpose(0, 2, 3, 1)
+    # (1e-6 mm: more than the rounding of the expanded squares, so pruning loses nothing)
+    bound = far.min(axis=2) + 2.0 * radii + 1e-6
+    near = far <= bound[:, :, None]  # (blocks, K, N - 1)
+    # each (block, obstacle)'s candidates and the block's own segments, padded (with a
+    # repeat) to one width
+    count = near.sum(axis=2)
+    width = int(count.max())
+    order = np.argsort(~near, axis=2, kind="stable")[:, :, :width]
+    cand = np.where(np.arange(width) < count[:, :, None], order, order[:, :, :1])
+    own = np.minimum(starts[:, None] + np.arange(block)[None, :], n - 2)  # (blocks, B)
+    seg = np.concatenate([cand, np.broadcast_to(own[:, None, :], (nb, k, block))], axis=2)
+    # every sample of a block against its obstacle's segments, about the obstacle's centre
+    origin = centres[:, :, None, :]  # (blocks, K, 1, 3)
+    p = (here.transpose(0, 2, 1, 3) - origin).transpose(0, 1, 3, 2)  # (blocks, K, 3, B)
+    d = _distances_by_products(p, a[seg] - origin, b[seg] - a[seg])  # (blocks, K, W, B)
     # sample j sees segments 0 .. j - 1 only
     sample = starts[:, None] + np.arange(block)[None, :]  # (blocks, B)
-    late = seg[:, None, :] >= sample[:, :, None]  # (blocks, B, W)
-    d = np.where(late[:, :, None, :], np.inf, d)
-    out[1:] = d.min(axis=3).reshape(nb * block, k)[: n - 1]
+    late = seg[:, :, :, None] >= sample[:, None, None, :]
+    d = np.where(late, np.inf, d)
+    out[1:] = d.min(axis=2).transpose(0, 2, 1).reshape(nb * block, k)[: n - 1]
     return out
+
+
+def _distances_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> FloatArray:
+    """Distances (..., W, P) from points ``p`` (..., 3, P) to segments ``a + t ab`` (..., W, 3).
+
+    In matrix products (no (W, P, 3) array): ``|p - a - t ab|^2`` expanded, with p and a
+    taken about a nearby origin so that the expanded squares lose no precision.
+    """
+    pa = np.matmul(a, p)
+    along = np.matmul(ab, p) - np.einsum("...wi,...wi->...w", a, ab)[..., None]  # (p-a).ab
+    abab = np.einsum("...wi,...wi->...w", ab, ab)[..., None]
+    aa = np.einsum("...wi,...wi->...w", a, a)[..., None]
+    pp = (p * p).sum(axis=-2)[..., None, :]
+    t = np.minimum(np.maximum(along / np.where(abab > 0.0, abab, 1.0), 0.0), 1.0)
+    d2 = pp - 2.0 * pa + aa - t * (2.0 * along - t * abab)
+    return np.asarray(np.sqrt(np.maximum(d2, 0.0)), dtype=np.float64)
 
 
 def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:
