@@ -241,6 +241,11 @@ FILE_CASES = [
         id="wrong-unit-key-in-obstacle",
     ),
     pytest.param(
+        _table(lambda data: data["planner"].update(aim="sideways")),
+        ("planner.aim", "sideways", "exact, cost"),
+        id="unknown-aim",
+    ),
+    pytest.param(
         _set("planner", "candidates", 99999999999),
         ("planner.candidates", "99999999999", "<= 3600"),
         id="huge-candidate-count",

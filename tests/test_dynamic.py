@@ -126,6 +126,31 @@ def test_the_paper_scenarios_are_reached(name: str) -> None:
     assert min(result.clearance_mm["O2"], result.clearance_mm["O5"]) > 1.0
 
 
+def test_aiming_at_the_cost_passes_the_obstacle_wider_within_the_tolerance() -> None:
+    """aim = "cost": the plan may end off the target where eq. 17 is lower for it."""
+    s = load_scenario("paper-phantom-4seg")
+    model = TissueModel.from_scenario(s)
+    exact = plan_dynamic(s, model=model)
+    s_cost = replace(s, planner=replace(s.planner, aim="cost"))
+    cost = plan_dynamic(s_cost, model=model)
+    assert exact.status == cost.status == "reached"
+    # O5 lies within d0 = 2 mm of the exact-aim path: the refined plan is cheaper under the
+    # planner's own objective, passes O5 wider, and ends within the end constraint
+    assert exact.clearance_mm["O5"] < s.cost.d0_mm
+    assert cost.cost < exact.cost
+    assert cost.clearance_mm["O5"] > exact.clearance_mm["O5"] + 0.05
+    assert exact.target_error_mm < cost.target_error_mm <= s.tolerance_mm
+    error, _ = _executed_error(s_cost, model, cost)
+    assert error <= s.tolerance_mm
+    # with nothing within d0 the exact aim stays
+    far = replace(s_cost, obstacles=s.obstacles[:1])
+    far_model = TissueModel.from_scenario(far, share=model)
+    np.testing.assert_array_equal(
+        plan_dynamic(far, model=far_model).rotations_rad,
+        plan_dynamic(replace(far, planner=s.planner), model=far_model).rotations_rad,
+    )
+
+
 def test_an_unreachable_target_is_infeasible_with_a_reason(
     coarse: tuple[Scenario, TissueModel],
 ) -> None:

@@ -11,6 +11,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -134,6 +135,14 @@ def _parser() -> argparse.ArgumentParser:
         "--candidates",
         type=_int_in(2, 3600, "M, the candidate fan size"),
         help="M initial angles over the full turn (default: the scenario's, 21)",
+    )
+    plan.add_argument(
+        "--aim",
+        choices=["exact", "cost"],
+        help="exact: every candidate's tip on the predicted target (the paper's); cost: the "
+        "chosen plan may end up to half the tolerance off it where that lowers the general "
+        "insertion error (wider of the obstacles within d0) (default: the scenario's "
+        "planner.aim, exact)",
     )
     _add_out_argument(plan)
     plan.add_argument(
@@ -378,6 +387,8 @@ def _fmt(values: Any, digits: int = 2) -> str:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     scenario = _load(args.scenario)
+    if args.aim is not None:
+        scenario = replace(scenario, planner=replace(scenario.planner, aim=args.aim))
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise _InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = _world(scenario, args)  # a bad world fails before the planning

@@ -53,6 +53,7 @@ __all__ = [
 
 FORMAT_VERSION = 1
 MAX_SEGMENTS = 50  # paper 3.4.2: past 50 segments the target is unreachable
+AIMS = ("exact", "cost")  # planner.aim: see PlannerSettings
 
 
 class ScenarioError(ValueError):
@@ -231,10 +232,18 @@ class MeshSettings:
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """Candidate fan size M (paper eq. 20) and the cap on the segment count (paper 3.4.2)."""
+    """Candidate fan size M (paper eq. 20), the cap on the segment count (paper 3.4.2) and
+    the aim.
+
+    ``aim``: ``"exact"`` (the paper's: inverse kinematics puts every candidate's tip on the
+    predicted target) or ``"cost"`` (the chosen candidate may end up to half the tolerance
+    off it where that lowers the general insertion error, eq. 17: it passes the obstacles
+    within d0 wider; see :func:`needlesteer.planning.fan._refine`).
+    """
 
     candidates: int = 21
     max_segments: int = MAX_SEGMENTS
+    aim: str = "exact"
 
 
 @dataclass(frozen=True)
@@ -617,7 +626,13 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     )
     sec.finish()
 
-    sec = _Section(data.get("planner", {}), "planner", problems, ["candidates", "max_segments"])
+    sec = _Section(
+        data.get("planner", {}), "planner", problems, ["candidates", "max_segments", "aim"]
+    )
+    aim = sec.data.get("aim", "exact")
+    if aim not in AIMS:
+        sec.problem("planner.aim", aim, f"must be one of {', '.join(AIMS)}")
+        aim = "exact"
     planner = PlannerSettings(
         candidates=int(
             _nan_to(
@@ -645,6 +660,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
                 MAX_SEGMENTS,
             )
         ),
+        aim=aim,
     )
     sec.finish()
     interaction = _read_interaction(data.get("interaction", {}), problems, tissue)
@@ -1043,7 +1059,11 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "d0_mm": s.cost.d0_mm,
             "sample_spacing_mm": s.cost.sample_spacing_mm,
         },
-        "planner": {"candidates": s.planner.candidates, "max_segments": s.planner.max_segments},
+        "planner": {
+            "candidates": s.planner.candidates,
+            "max_segments": s.planner.max_segments,
+            "aim": s.planner.aim,
+        },
         "interaction": {
             **{k: getattr(s.interaction, k) for k in _INTERACTION_FIELDS},
             "capture_deformed": s.interaction.capture_deformed,

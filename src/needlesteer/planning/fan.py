@@ -22,7 +22,9 @@ Algorithm, for a marker predictor P (the identity for the static planner):
    of insertion depth (eq. 17), against the markers P predicts for that path. The
    cheapest candidate that meets the end constraint (final tip within the tolerance of the
    predicted final target, no collision) gives phi_k; the needle advances one segment;
-   the predicted target of the chosen path becomes the next aim; repeat.
+   the predicted target of the chosen path becomes the next aim; repeat. With
+   ``aim = "cost"`` the chosen candidate is first refined (:func:`_refine`): re-aimed off
+   the target, within half the tolerance, where that lowers its eq. 17 cost.
 3. If at some step no candidate meets the end constraint, the next count is tried. When
    every count fails, the result is the closest plan found, with status ``infeasible``
    (or ``collision``) and the reason: the reachability analysis of
@@ -30,8 +32,8 @@ Algorithm, for a marker predictor P (the identity for the static planner):
 
 Cost: a count of n segments runs n steps of M inverse-kinematics solves (tens of O(n)
 evaluations each) and M cost evaluations (O(S K) for S depth samples and K fixed
-obstacles; O(S^2 K) for moving ones). The static plan of the paper phantom is
-3 x 21 solves.
+obstacles; O(S^2 K) for moving ones), plus 10 aimed and scored plans per step with
+``aim = "cost"``. The static plan of the paper phantom is 3 x 21 solves.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ log = logging.getLogger(__name__)
 
 _MIN_LAST_MM = 1e-3
 _AIM_ITERATIONS = 4  # inverse kinematics re-aimed at the predicted target, at most
+_AIM_SHARE = 0.5  # a refined plan may end this share of the tolerance off the target
+_RING = 8  # directions the refinement tries at that distance
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,7 @@ class PlanningProblem:
     cost: CostParameters
     candidates: int
     max_segments: int
+    aim: str = "exact"
 
     @classmethod
     def from_scenario(cls, s: Scenario, candidates: int | None = None) -> PlanningProblem:
@@ -99,6 +104,7 @@ class PlanningProblem:
             cost=s.cost,
             candidates=s.planner.candidates if candidates is None else candidates,
             max_segments=s.planner.max_segments,
+            aim=s.planner.aim,
         )
 
 
@@ -287,6 +293,108 @@ def fan_step_steps(
     return scored
 
 
+def _aimed(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    T_k: FloatArray,
+    prefix: tuple[FloatArray, FloatArray],
+    remaining: FloatArray,
+    upper: float,
+    guess: FloatArray,
+    goal: FloatArray,
+    offset: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """The whole plan whose tip ends at ``offset`` from where its insertion moves the
+    target (first expected at ``goal``): inverse kinematics from ``T_k``, re-aimed as the
+    target moves."""
+    rot, lens = prefix
+    for _ in range(_AIM_ITERATIONS):
+        sol = inverse_kinematics(
+            T_k,
+            goal + offset,
+            remaining,
+            problem.kappa,
+            guess,
+            last_length_bounds_mm=(_MIN_LAST_MM, upper),
+            tol_mm=problem.tolerance_mm,
+        )
+        rot = np.concatenate([prefix[0], sol.rotations_rad])
+        lens = np.concatenate([prefix[1], sol.lengths_mm])
+        moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+        if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
+            break
+        goal, guess = moved, sol.rotations_rad
+    return rot, lens
+
+
+def _refine(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    T_k: FloatArray,
+    prefix_rot: list[float],
+    prefix_len: list[float],
+    upper: float,
+    chosen: tuple[Candidate, Evaluation],
+) -> tuple[Candidate, Evaluation]:
+    """The chosen plan, let end off the predicted target where that lowers its cost.
+
+    Inverse kinematics aims every candidate at the predicted target exactly; but where an
+    obstacle lies within d0 the general insertion error (eq. 17) is often lower for a path
+    that passes it wider and ends a little off the target, within the end constraint.
+    With ``aim = "cost"`` the planner minimises eq. 17 under that constraint, coarsely:
+    from the chosen plan it aims at ``_RING`` offsets of ``_AIM_SHARE`` of the tolerance
+    (the rest is left for execution) around the target, perpendicular to the tip's final
+    heading, then halfway out along the cheapest direction and between it and its
+    cheaper neighbour. The cheapest plan wins, the exact aim included, so a refined plan
+    never costs more. Where no obstacle is within d0, or with ``aim = "exact"`` (the
+    paper's), the exact aim stays. Cost: ``_RING + 2`` aimed plans and their evaluations
+    per rolling step.
+    """
+    cand, ev = chosen
+    radius = _AIM_SHARE * problem.tolerance_mm
+    surface = ev.clearance_mm - problem.obstacle_radii_mm
+    if (
+        problem.aim != "cost"
+        or not np.isfinite(ev.cost)
+        or not (surface < problem.cost.d0_mm).any()
+    ):
+        return chosen
+    k = len(prefix_rot)
+    prefix = (np.asarray(prefix_rot, dtype=np.float64), np.asarray(prefix_len, dtype=np.float64))
+    remaining = np.asarray(cand.lengths_mm[k:], dtype=np.float64)
+    T_end = forward_kinematics(
+        problem.T_world_start, cand.rotations_rad, cand.lengths_mm, problem.kappa
+    )[-1]
+    across = T_end[:3, :2].T  # two unit directions normal to the final heading
+    tried = [chosen]
+
+    def trial(offset: FloatArray) -> float:
+        guess = cand.rotations_rad[k:]
+        rot, lens = _aimed(
+            problem, predictor, T_k, prefix, remaining, upper, guess, ev.target_mm, offset
+        )
+        e = evaluate_plan(problem, predictor, rot, lens)
+        if e.residual_mm <= problem.tolerance_mm and np.isfinite(e.cost):
+            tried.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
+            return e.cost
+        return float("inf")
+
+    ring = np.linspace(0.0, 2.0 * np.pi, _RING, endpoint=False)
+    costs = [trial(radius * (np.cos(a) * across[0] + np.sin(a) * across[1])) for a in ring]
+    best = int(np.argmin(costs))
+    if np.isfinite(costs[best]):  # halfway out along the best direction, and between it
+        a = ring[best]  # and its cheaper neighbour
+        trial(0.5 * radius * (np.cos(a) * across[0] + np.sin(a) * across[1]))
+        side = (
+            ring[(best + 1) % _RING]
+            if costs[(best + 1) % _RING] < costs[best - 1]
+            else ring[best - 1]
+        )
+        mid = np.angle(np.exp(1j * a) + np.exp(1j * side))
+        trial(radius * (np.cos(mid) * across[0] + np.sin(mid) * across[1]))
+    return min(tried, key=lambda it: it[0].cost)
+
+
 def _plan_key(rot: FloatArray, lens: FloatArray) -> bytes:
     """Two plans with this key are the same: turns modulo a full turn to 1e-6 rad, arcs to
     1e-6 mm (what inverse kinematics from different starts agrees to)."""
@@ -327,6 +435,7 @@ def _roll(problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatAr
             log.debug("n=%d step %d: no feasible candidate (%s)", n, k + 1, status)
             return _Attempt(status, cand, ev, first_fan, k + 1)
         chosen = min(feasible, key=lambda it: it[0].cost)
+        chosen = _refine(problem, predictor, T_k, prefix_rot, prefix_len, upper, chosen)
         cand = chosen[0]
         prefix_rot.append(float(cand.rotations_rad[k]))
         prefix_len.append(float(cand.lengths_mm[k]))

@@ -20,6 +20,27 @@ from needlesteer.se3 import FloatArray
 __all__ = ["MarkerPredictor", "MarkerTrack", "StaticPredictor"]
 
 
+def interpolate_rows(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
+    """``np.interp`` of every column of ``fp`` (n, ...) at ``x`` (m,): (m, ...).
+
+    ``xp`` (n,) increasing, repeats allowed (the later sample wins); ``x`` is clamped to
+    its range. One search for all columns, where a loop of ``np.interp`` searches again
+    for each (the predictors interpolate 3 K columns per call).
+
+    >>> interpolate_rows(np.array([0.5, 2.0]), np.array([0.0, 1.0]),
+    ...                  np.array([[0.0, 10.0], [1.0, 20.0]])).tolist()
+    [[0.5, 15.0], [1.0, 20.0]]
+    """
+    xs = np.minimum(np.maximum(np.asarray(x, dtype=np.float64), xp[0]), xp[-1])
+    if len(xp) == 1:
+        return np.repeat(fp[:1], len(xs), axis=0)
+    i = np.minimum(np.searchsorted(xp, xs, side="right") - 1, len(xp) - 2)
+    span = xp[i + 1] - xp[i]
+    w = np.where(span > 0.0, (xs - xp[i]) / np.where(span > 0.0, span, 1.0), 1.0)
+    w = w.reshape(-1, *([1] * (fp.ndim - 1)))
+    return np.asarray(fp[i] + (fp[i + 1] - fp[i]) * w, dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class MarkerTrack:
     """Marker positions along an insertion.

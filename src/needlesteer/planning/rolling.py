@@ -33,7 +33,7 @@ from collections.abc import Generator, Iterator
 import numpy as np
 
 from needlesteer.planning.fan import PlanningProblem, plan_fan
-from needlesteer.planning.predictor import MarkerTrack
+from needlesteer.planning.predictor import MarkerTrack, interpolate_rows
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
 from needlesteer.scenario import Scenario
@@ -225,16 +225,10 @@ class RollingTissuePredictor:
         end = d0 + length
         inside = arc <= end + 1e-9
         arc, marks = arc[inside], marks[inside]
-        at_end = np.stack(
-            [np.interp(end, arc, marks[:, j, c]) for j in range(marks.shape[1]) for c in range(3)]
-        ).reshape(marks.shape[1], 3)
+        at_end = interpolate_rows(np.array([end]), arc, marks)
         arc = np.append(arc, end)
-        marks = np.concatenate([marks, at_end[None]])
-        flat = marks.reshape(len(arc), -1)
-        at = np.stack(
-            [np.interp(np.minimum(depths, end), arc, flat[:, j]) for j in range(flat.shape[1])],
-            axis=1,
-        ).reshape(len(depths), -1, 3)
+        marks = np.concatenate([marks, at_end])
+        at = interpolate_rows(np.minimum(depths, end), arc, marks)
         return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
 
 

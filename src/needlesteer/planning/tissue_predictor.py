@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needlesteer.planning.predictor import MarkerTrack
+from needlesteer.planning.predictor import MarkerTrack, interpolate_rows
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel, initial_state, step
@@ -103,7 +103,5 @@ class TissuePredictor:
         # at a rotation the rest's positions win: interpolate on the last sample of each arc
         last = np.append(np.diff(arc) > 1e-12, True)
         arc, mk = arc[last], mk[last]
-        flat = mk.reshape(len(arc), -1)
-        at = np.stack([np.interp(depths, arc, flat[:, j]) for j in range(flat.shape[1])], axis=1)
-        at = at.reshape(len(depths), -1, 3)
+        at = interpolate_rows(depths, arc, mk)
         return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
