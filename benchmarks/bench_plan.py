@@ -15,6 +15,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,7 @@ def main() -> None:
     from needlesteer.planning.rolling import RollingTissuePredictor
 
     plan4 = plan_dynamic(s4, model=m4)
+    s4_cost = replace(s4, planner=replace(s4.planner, aim="cost"))
     problem4 = PlanningProblem.from_scenario(s4)
     rot1, len1 = plan4.rotations_rad[:1], plan4.lengths_mm[:1]
     rest = plan4.lengths_mm[1:]
@@ -111,6 +113,10 @@ def main() -> None:
         (
             "plan_dynamic(paper-phantom-4seg), model built",
             median_s(lambda: plan_dynamic(s4, model=m4), dyn_repeats),
+        ),
+        (
+            "plan_dynamic(paper-phantom-4seg, aim cost), model built",
+            median_s(lambda: plan_dynamic(s4_cost, model=m4), dyn_repeats),
         ),
         (
             "one rolling step of paper-phantom-4seg (step 2), its tissue work: the prefix "

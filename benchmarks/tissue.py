@@ -71,16 +71,20 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
             t_prev = float(ti)
             if mid_state is None and state.base_mm >= 60.0:
                 mid_state, mid_i = state, i
-        # the same insertion again: the compliance of every element it touches is cached now
-        # (the regime of a planner predicting again and again in one region)
-        warm = []
-        state_w = initial_state(model)
-        t_prev = float(t[0])
-        for ti, bi in zip(t, base, strict=True):
-            t1 = time.perf_counter()
-            state_w = step(model, path, state_w, float(bi), float(ti) - t_prev)
-            warm.append(time.perf_counter() - t1)
-            t_prev = float(ti)
+        # the same insertion again, three times: the compliance of every element it touches
+        # is cached now (the regime of a planner predicting again and again in one region);
+        # the median of the three passes' medians
+        warm_medians = []
+        for _ in range(3):
+            warm = []
+            state_w = initial_state(model)
+            t_prev = float(t[0])
+            for ti, bi in zip(t, base, strict=True):
+                t1 = time.perf_counter()
+                state_w = step(model, path, state_w, float(bi), float(ti) - t_prev)
+                warm.append(time.perf_counter() - t1)
+                t_prev = float(ti)
+            warm_medians.append(statistics.median(warm))
     # the same steps as full sparse re-solves, from mid-insertion
     model.reference_solver = True
     ref = []
@@ -102,7 +106,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
         "steps": len(times),
         "step_median_ms": 1e3 * statistics.median(times),
         "step_worst_ms": 1e3 * max(times),
-        "warm_step_median_ms": 1e3 * statistics.median(warm),
+        "warm_step_median_ms": 1e3 * statistics.median(warm_medians),
         "reference_step_median_ms": 1e3 * statistics.median(ref) if ref else float("nan"),
         "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
         "peak_rss_mb": peak_mb,
@@ -156,7 +160,8 @@ def main() -> None:
         "P2 triangles on a uniform grid. Step: one real-time step (condensed, friction QP "
         "included) over the whole insertion (12 Hz motion, pauses, hold), the first time "
         "through (points captured off the prefetched elements still add compliance columns), "
-        "and cached: the same insertion again, every column it needs computed; both on one "
+        "and cached: the same insertion again, every column it needs computed (the median of "
+        "three passes' medians); both on one "
         "BLAS thread (threadpoolctl), as a real-time loop runs them. Reference: the same "
         "steps from mid-insertion as full sparse KKT re-solves (scipy SuperLU), ratio against "
         "the real-time steps at the same states.",

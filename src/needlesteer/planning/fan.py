@@ -336,7 +336,7 @@ def _refine(
     upper: float,
     chosen: tuple[Candidate, Evaluation],
 ) -> tuple[Candidate, Evaluation]:
-    """The chosen plan, let end off the predicted target where that lowers its cost.
+    """The chosen plan, allowed to end off the predicted target where that lowers its cost.
 
     Inverse kinematics aims every candidate at the predicted target exactly; but where an
     obstacle lies within d0 the general insertion error (eq. 17) is often lower for a path
@@ -379,19 +379,18 @@ def _refine(
             return e.cost
         return float("inf")
 
+    def off(angle: float, r: float) -> FloatArray:  # an offset across the final heading
+        return np.asarray(r * (np.cos(angle) * across[0] + np.sin(angle) * across[1]))
+
     ring = np.linspace(0.0, 2.0 * np.pi, _RING, endpoint=False)
-    costs = [trial(radius * (np.cos(a) * across[0] + np.sin(a) * across[1])) for a in ring]
+    costs = [trial(off(a, radius)) for a in ring]
     best = int(np.argmin(costs))
-    if np.isfinite(costs[best]):  # halfway out along the best direction, and between it
-        a = ring[best]  # and its cheaper neighbour
-        trial(0.5 * radius * (np.cos(a) * across[0] + np.sin(a) * across[1]))
-        side = (
-            ring[(best + 1) % _RING]
-            if costs[(best + 1) % _RING] < costs[best - 1]
-            else ring[best - 1]
-        )
-        mid = np.angle(np.exp(1j * a) + np.exp(1j * side))
-        trial(radius * (np.cos(mid) * across[0] + np.sin(mid) * across[1]))
+    if np.isfinite(costs[best]):
+        # halfway out along the cheapest direction, and between it and its cheaper neighbour
+        after, before = (best + 1) % _RING, best - 1
+        side = ring[after] if costs[after] < costs[before] else ring[before]
+        trial(off(ring[best], 0.5 * radius))
+        trial(off(float(np.angle(np.exp(1j * ring[best]) + np.exp(1j * side))), radius))
     return min(tried, key=lambda it: it[0].cost)
 
 

@@ -50,7 +50,11 @@ mesh. The points are kept as dense probes (each point's element dofs and shape-f
 weights, :class:`needlesteer.tissue.fe.PointProbes`), so a step does no sparse-matrix
 bookkeeping: the Delassus rows of the new points come from the cached block by a gather
 and a weighted sum, and the operator of the points already on the shaft is carried over
-from the previous step.
+from the previous step. The material points a step touches for the first time (the new
+points under the tip and the cutting point ahead of it) are captured, X = p - u(X), and
+located in the mesh together. At the paper's sizes (M up to 200) a step is bound by the
+cost of its hundred-odd small numpy calls, not by its arithmetic, and its dense algebra is
+too small for a second BLAS thread to help: a real-time loop runs it on one.
 """
 
 from __future__ import annotations
