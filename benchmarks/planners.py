@@ -4,7 +4,8 @@ Run: ``python benchmarks/planners.py [--scenarios 100] [--worlds 3] [--seed 0]``
 
 Each scenario is drawn by :func:`needlesteer.draws.random_scenario` in the paper phantom
 (a target at 60-130 mm depth inside the entry's reachable set, 2-6 obstacles near the
-straight line and the target's approach). Both planners plan it; each plan is executed by
+straight line and the target's approach). Both planners plan it (the dynamic one twice:
+with the exact aim and with ``planner.aim = "cost"``); each plan is executed by
 the tissue model at the scenario's speed, with its pauses and the hold (the executed
 target error is taken when the tip stops, the clearances against the moved obstacles):
 
@@ -38,6 +39,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +58,7 @@ from needlesteer.tissue.model import TissueModel
 from needlesteer.world import PERTURBED, scaled_world
 
 HERE = Path(__file__).resolve().parent
-PLANNERS = ("static", "dynamic")
+PLANNERS = ("static", "dynamic", "dynamic, aim cost")
 
 
 def _execute(world: Scenario, model: TissueModel, plan: PlanResult, base: np.ndarray) -> dict:
@@ -100,7 +102,7 @@ def main() -> None:
     planner_model = TissueModel.from_scenario(base)
     pool_models = [TissueModel.from_scenario(scaled_world(base, w)) for w in pool]
     rows: list[dict] = []
-    timing: dict[str, list[float]] = {"static": [], "dynamic": [], "model": [], "cold": []}
+    timing: dict[str, list[float]] = {p: [] for p in (*PLANNERS, "model", "cold")}
     status: dict[str, dict[str, int]] = {p: {} for p in PLANNERS}
     collide = base.needle.radius_mm
     t_all = time.perf_counter()
@@ -120,6 +122,11 @@ def main() -> None:
         t = time.perf_counter()
         plans["dynamic"] = plan_dynamic(s, model=model)
         timing["dynamic"].append(time.perf_counter() - t)
+        # the same planner allowed to end off the target where eq. 17 is lower (planner.aim)
+        t = time.perf_counter()
+        s_cost = replace(s, planner=replace(s.planner, aim="cost"))
+        plans["dynamic, aim cost"] = plan_dynamic(s_cost, model=model)
+        timing["dynamic, aim cost"].append(time.perf_counter() - t)
         worlds = [("own model", s, model, {})]
         for w in rng.choice(args.pool, size=args.worlds, replace=False):
             world = scaled_world(s, pool[w])
@@ -180,7 +187,9 @@ def main() -> None:
         f"Date: {time.strftime('%Y-%m-%d')}; whole run {time.perf_counter() - t_all:.0f} s",
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
-        f"planned by both planners and executed in the planner's own model (consistency only: "
+        f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: it '
+        "may end up to half the tolerance off the predicted target where that lowers eq. 17) "
+        f"and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "
         f"each within +-{args.fraction:.0%}; both plans meet the same worlds). Both planners' "
