@@ -39,7 +39,7 @@ obstacles; O(S^2 K) for moving ones), plus 10 aimed and scored plans per step wi
 from __future__ import annotations
 
 import logging
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 
 import numpy as np
@@ -256,33 +256,20 @@ def fan_step_steps(
     # starts that converge to one plan are aimed and scored once (on the last segments most
     # of the fan converges to one or two plans)
     seen: dict[bytes, tuple[FloatArray, FloatArray, Evaluation]] = {}
+    prefix = (np.asarray(prefix_rot, dtype=np.float64), np.asarray(prefix_len, dtype=np.float64))
     for phi in _fan_angles(problem.candidates):
         guess = np.zeros(n_rem)
         guess[0] = phi
-        goal = aim
         first: bytes | None = None
-        for _ in range(_AIM_ITERATIONS):
-            sol = inverse_kinematics(
-                T_k,
-                goal,
-                remaining,
-                problem.kappa,
-                guess,
-                last_length_bounds_mm=(_MIN_LAST_MM, upper),
-                tol_mm=problem.tolerance_mm,
-            )
-            rot = np.concatenate([prefix_rot, sol.rotations_rad])
-            lens = np.concatenate([prefix_len, sol.lengths_mm])
-            if first is None:
-                first = _plan_key(rot, lens)
-                if first in seen:
-                    break
-            # the candidate's own insertion moves the target: aim where it predicts
-            # the target will be, until the aim settles (at once for a still tissue)
-            moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
-            if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
-                break
-            goal, guess = moved, sol.rotations_rad
+
+        def known(rot: FloatArray, lens: FloatArray) -> bool:
+            nonlocal first
+            first = _plan_key(rot, lens)
+            return first in seen
+
+        rot, lens = _aimed(
+            problem, predictor, T_k, prefix, remaining, upper, guess, aim, np.zeros(3), known
+        )
         assert first is not None
         if first not in seen:
             seen[first] = (rot, lens, evaluate_plan(problem, predictor, rot, lens))
@@ -303,12 +290,14 @@ def _aimed(
     guess: FloatArray,
     goal: FloatArray,
     offset: FloatArray,
+    known: Callable[[FloatArray, FloatArray], bool] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """The whole plan whose tip ends at ``offset`` from where its insertion moves the
     target (first expected at ``goal``): inverse kinematics from ``T_k``, re-aimed as the
-    target moves."""
+    target moves, until the aim settles (at once for a still tissue). ``known``, given
+    the first solution, may stop there (the fan: a plan another start already reached)."""
     rot, lens = prefix
-    for _ in range(_AIM_ITERATIONS):
+    for i in range(_AIM_ITERATIONS):
         sol = inverse_kinematics(
             T_k,
             goal + offset,
@@ -320,6 +309,9 @@ def _aimed(
         )
         rot = np.concatenate([prefix[0], sol.rotations_rad])
         lens = np.concatenate([prefix[1], sol.lengths_mm])
+        if i == 0 and known is not None and known(rot, lens):
+            break
+        # the plan's own insertion moves the target: aim where it predicts the target
         moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
         if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
             break

@@ -791,6 +791,7 @@ def step(
     tang = state.tangential_n.copy()
     if moving and state.pause_s > 0:
         stick[:] = True  # the base starts again: points at rest on the shaft stick first
+    p_new = np.zeros((0, 2))  # where the new constraint points are (none at rest)
     if moving:
         # stuck points ride with the needle; released ahead of a retracting tip
         # each point's needle station (the shaft point it touched) moves with the needle
@@ -811,7 +812,6 @@ def step(
         new_s: FloatArray = (
             (np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)
         ).astype(np.float64)
-        p_new = np.zeros((0, 2))
         if len(new_s):
             p_new, _ = path.at(new_s)
             inside = model.inside(p_new)
@@ -825,7 +825,6 @@ def step(
         friction = ip.friction_kinetic_n_per_mm
         pause_s, pause_forces, pause_tip = 0.0, np.zeros(0), 0.0
     else:
-        p_new = np.zeros((0, 2))
         kept_old = np.arange(len(X))
         stick = np.ones(len(X), dtype=bool)
         station = s.copy()
