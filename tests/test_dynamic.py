@@ -88,7 +88,7 @@ def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> N
 
 @pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
 def test_the_fast_prediction_stays_within_0_05_mm_of_a_fine_simulation(name: str) -> None:
-    """Three angles at 1 mm steps against each candidate simulated at 0.2 mm steps."""
+    """Two turns at the predictor's steps against each candidate simulated at 0.2 mm steps."""
     s = load_scenario(name)
     model = TissueModel.from_scenario(s)
     fast = RollingTissuePredictor(s, model)
@@ -111,6 +111,35 @@ def test_the_fast_prediction_stays_within_0_05_mm_of_a_fine_simulation(name: str
     moved = float(np.abs(b.obstacles_mm[-1] - s.obstacle_positions_mm).max())
     assert moved > 0.5  # the markers really move, so the agreement means something
     assert worst < 0.05, worst
+
+
+def test_the_two_turn_fit_is_the_direct_simulation_of_each_turn() -> None:
+    """The in-plane cos fit against each turn simulated directly with the same steps: the
+    turn's own effect on the markers is captured, not only the step size's."""
+    s = load_scenario("paper-phantom")
+    model = TissueModel.from_scenario(s)
+    fast = RollingTissuePredictor(s, model, basis_step_mm=2.0)
+    nominal = np.asarray(s.insertion.segment_lengths_mm)
+    prefix_rot, prefix_len = np.radians([10.0]), nominal[:1]
+    fast.begin_step(prefix_rot, prefix_len, float(nominal[1]))
+    d0, d1 = float(nominal[0]), float(nominal[:2].sum())
+    direct, fitted = [], []
+    for turn in np.radians([-150.0, -60.0, 0.0, 45.0, 120.0, 180.0]):
+        rot = np.append(prefix_rot, turn)
+        path = fast._path(rot, nominal[:2])
+        steps = fast._insert_steps(fast._state, path, d0, d1, 2.0)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                direct.append(done.value[2][-1])
+                break
+        a = fast.predict(rot, nominal[:2], np.array([d1]))
+        fitted.append(np.concatenate([a.target_mm, a.obstacles_mm[0]]))
+    direct_a, fitted_a = np.asarray(direct), np.asarray(fitted)
+    effect = float(np.abs(direct_a - direct_a.mean(axis=0)).max())
+    assert effect > 1e-3  # the turn moves the markers: the fit has something to capture
+    assert float(np.abs(fitted_a - direct_a).max()) < 0.3 * effect
 
 
 @pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])

@@ -25,7 +25,7 @@ and decides each command (rotate by phi, insert by l) when it is due:
    kinematics, eq. 17 cost) from the *estimated* tip frame, with the fitted curvature,
    aiming where the corrected tissue model puts the target: the estimate now plus
    ``alpha`` times the model's further motion for each candidate. The tissue model's
-   work for that step (the executed prefix and the three basis simulations of
+   work for that step (the executed prefix and the two basis simulations of
    :class:`~needlesteer.planning.rolling.RollingTissuePredictor`) is done while the
    needle inserts the segment before, a few model steps per frame. The fan itself runs
    while the base rests at the segment's end, ``decision_steps`` candidates per frame

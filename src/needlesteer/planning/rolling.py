@@ -4,26 +4,30 @@ The rolling planner (:mod:`needlesteer.planning.fan`, paper 3.4.1, Figures 7 and
 at step k, where the markers go while each of M candidates inserts its next segment from
 the tip's current state. All candidates share the executed prefix (segments 1..k-1 and
 their rests), so its tissue state is computed once, when the step begins
-(:meth:`RollingTissuePredictor.begin_step`). They differ in the next segment's absolute
-bevel angle theta (and, on the last segment, its length). In the 2D model the bend of the
-next segment moves the path sideways by about kappa l^2 / 2 (0.25 mm for 33 mm at a radius
-of 2 m) in proportion to the in-plane component of the bevel direction, and the markers
-respond, to first order, linearly in that deviation. So along the next segment
+(:meth:`RollingTissuePredictor.begin_step`). They differ in the next segment's turn phi
+(and, on the last segment, its length). The tissue model is 2D (its XOY plane): it sees
+the next segment's bend only through its in-plane component A cos(phi - phi_p), where
+phi_p is the turn that bends the needle within the plane (A is 1 for a heading in the
+plane). The bend moves the path sideways by about kappa l^2 / 2 (0.25 mm for 33 mm at a
+radius of 2 m), and the markers respond, to first order, linearly in it. So along the
+next segment
 
-    markers(theta, d) = a(d) + b(d) cos(theta) + c(d) sin(theta),
+    markers(phi, d) = a(d) + b(d) cos(phi - phi_p),
 
-fitted exactly from three simulations of the segment at theta = 0, 120 and 240 degrees,
-stepped every ``step_mm`` of base travel, and read at every candidate's depths (linear in
-depth between the steps). Beyond the next segment the markers are held where the segment
-leaves them: the planner re-plans at the next step, and the last segment is predicted in
-full. Before it, they follow the executed prefix. A plan that does not extend the current
-prefix (a final evaluation, another caller) is simulated in full from the entry by
+fitted exactly from two simulations of the segment, at phi_p and phi_p + pi, stepped
+every ``basis_step_mm`` of base travel, and read at every candidate's depths (linear in
+depth between the steps). On the paper phantom the turn moves the markers by under
+0.01 mm over a segment; the step size matters more (the tests bound both). Beyond the
+next segment the markers are held where the segment leaves them: the planner re-plans
+at the next step, and the last segment is predicted in full. Before it, they follow the
+executed prefix. A plan that does not extend the current prefix (a final evaluation,
+another caller) is simulated in full from the entry by
 :class:`~needlesteer.planning.tissue_predictor.TissuePredictor`.
 
-Cost per rolling step: three simulations of one segment plus one to execute the chosen
-segment (and its rest), each ``l / step_mm`` model steps (about 1 ms each on the paper
-phantom): about 130 steps for a 33 mm segment at 1 mm, whatever M is. The tests check the
-three-angle, coarse-step prediction against a direct fine simulation of each candidate.
+Cost per rolling step: two simulations of one segment, each ``l / basis_step_mm`` model
+steps (about 1 ms each on the paper phantom), whatever M is, plus, once the turn is
+chosen, the segment and its rest executed at ``step_mm``. The tests check the two-turn,
+coarse-step prediction against a direct fine simulation of each candidate.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from collections.abc import Generator, Iterator
 
 import numpy as np
 
+from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning.fan import PlanningProblem, plan_fan
 from needlesteer.planning.predictor import MarkerTrack, interpolate_rows
 from needlesteer.planning.result import PlanResult
@@ -43,7 +48,6 @@ from needlesteer.tissue.path import NeedlePath
 
 __all__ = ["RollingTissuePredictor", "plan_dynamic"]
 
-_BASIS_ANGLES = np.radians([0.0, 120.0, 240.0])
 _SIZING_STEP_MM = 5.0
 
 
@@ -56,13 +60,23 @@ class RollingTissuePredictor:
     model : TissueModel, optional
         Built from the scenario when not given (share it: building is the expensive part).
     step_mm : float
-        Base travel per model step of the predictions, mm.
+        Base travel per model step of the executed prefix, mm.
+    basis_step_mm : float, optional
+        Base travel per model step of the next segment's two simulations, mm (default:
+        ``step_mm``).
     """
 
-    def __init__(self, scenario: Scenario, model: TissueModel | None = None, step_mm: float = 1.0):
+    def __init__(
+        self,
+        scenario: Scenario,
+        model: TissueModel | None = None,
+        step_mm: float = 1.0,
+        basis_step_mm: float | None = None,
+    ):
         self.scenario = scenario
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
         self.step_mm = step_mm
+        self.basis_step_mm = step_mm if basis_step_mm is None else basis_step_mm
         self.full = TissuePredictor(scenario, self.model, step_mm=step_mm)
         self.n_steps = 0
         self._pause = scenario.insertion.pause_after_rotation_s
@@ -71,7 +85,8 @@ class RollingTissuePredictor:
         self._state = initial_state(self.model)
         self._arcs: list[float] = [0.0]
         self._marks: list[FloatArray] = [self.model.markers_mm.copy()]
-        self._basis: tuple[float, FloatArray, FloatArray] | None = None  # (length, arcs, coef)
+        # (length, arcs, coefficients, in-plane turn) of the next segment's prediction
+        self._basis: tuple[float, FloatArray, FloatArray, float] | None = None
         self._horizon = 0.0
 
     def begin_step(
@@ -121,7 +136,9 @@ class RollingTissuePredictor:
         for k in range(start, len(rot)):
             path = self._path(rot[: k + 1], lens[: k + 1])
             d0 = float(lens[:k].sum())
-            state, arcs, marks = yield from self._insert_steps(state, path, d0, d0 + float(lens[k]))
+            state, arcs, marks = yield from self._insert_steps(
+                state, path, d0, d0 + float(lens[k]), self.step_mm
+            )
             if self._pause > 0:  # the rest after the next rotation: the interface relaxes
                 state = step(self.model, path, state, state.base_mm, self._pause)
                 self.n_steps += 1
@@ -152,13 +169,13 @@ class RollingTissuePredictor:
         )
 
     def _insert_steps(
-        self, state: TissueState, path: NeedlePath, d0: float, d1: float
+        self, state: TissueState, path: NeedlePath, d0: float, d1: float, step_mm: float
     ) -> Generator[None, None, tuple[TissueState, list[float], list[FloatArray]]]:
-        """Advance the tip from arc d0 to d1 in base steps of ``step_mm``."""
+        """Advance the tip from arc d0 to d1 in base steps of at most ``step_mm``."""
         b0, b1 = (float(b) for b in base_for_tip_arc(self.model, np.array([d0, d1])))
         if d0 == 0.0:
             b0 = 0.0
-        n = max(1, int(np.ceil((b1 - b0) / self.step_mm - 1e-9)))
+        n = max(1, int(np.ceil((b1 - b0) / step_mm - 1e-9)))
         grid = np.linspace(b0, b1, n + 1)[1:]
         if d0 == 0.0:  # the puncture is a knot: no step straddles it
             grid = np.unique(np.append(grid, self.model.puncture_base_mm))
@@ -172,31 +189,48 @@ class RollingTissuePredictor:
         return state, arcs, marks
 
     def prepare_steps(self, length_mm: float) -> Iterator[None]:
-        """Simulate the next segment's three basis angles up to ``length_mm``, one model step
+        """Simulate the next segment's two basis turns up to ``length_mm``, one model step
         per ``next()`` (what the first :meth:`predict` of the step would do at once)."""
         if self._basis is not None and self._basis[0] >= length_mm - 1e-9:
             return
         length = max(length_mm, self._horizon)
         d0 = float(self._len.sum())
+        turn = self._in_plane_turn()
         tracks = []
         arcs: FloatArray = np.zeros(0)
-        for theta in _BASIS_ANGLES:
-            turn = theta - float(self._rot.sum())
-            path = self._path(np.append(self._rot, turn), np.append(self._len, length))
-            _, a, m = yield from self._insert_steps(self._state, path, d0, d0 + length)
+        for phi in (turn, turn + np.pi):
+            path = self._path(np.append(self._rot, phi), np.append(self._len, length))
+            _, a, m = yield from self._insert_steps(
+                self._state, path, d0, d0 + length, self.basis_step_mm
+            )
             arcs = np.asarray(a)
             tracks.append(np.asarray(m))
-        X = np.stack([np.ones(3), np.cos(_BASIS_ANGLES), np.sin(_BASIS_ANGLES)], axis=1)
-        Y = np.stack(tracks, axis=1)  # (S, 3 angles, K, 3)
-        coef = np.einsum("ij,sjkc->sikc", np.linalg.inv(X), Y)
-        self._basis = (length, arcs, coef)
+        mean = 0.5 * (tracks[0] + tracks[1])  # (S, K, 3)
+        half = 0.5 * (tracks[0] - tracks[1])
+        self._basis = (length, arcs, np.stack([mean, half], axis=1), turn)
 
-    def _basis_for(self, length: float) -> tuple[FloatArray, FloatArray]:
-        """Arcs (S,) and coefficients (S, 3, K, 3) of the next segment's prediction."""
+    def _in_plane_turn(self) -> float:
+        """The next segment's turn that bends the needle within the model's plane (to its
+        left of the heading); the turn half a turn from it bends it the other way."""
+        T_k = forward_kinematics(
+            self.scenario.entry.pose(),
+            self._rot,
+            self._len,
+            self.scenario.needle.curvature_per_mm,
+        )[-1]
+        heading = T_k[:3, 2]
+        left = np.array([-heading[1], heading[0], 0.0])
+        # the bend after a turn phi is R_k (-sin phi, cos phi, 0): its component on `left`
+        # is A cos(phi - turn)
+        return float(np.arctan2(-(left @ T_k[:3, 0]), left @ T_k[:3, 1]))
+
+    def _basis_for(self, length: float) -> tuple[FloatArray, FloatArray, float]:
+        """Arcs (S,), coefficients (S, 2, K, 3) and in-plane turn of the next segment's
+        prediction."""
         for _ in self.prepare_steps(length):
             pass
         assert self._basis is not None
-        return self._basis[1], self._basis[2]
+        return self._basis[1], self._basis[2], self._basis[3]
 
     def predict(
         self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
@@ -214,9 +248,8 @@ class RollingTissuePredictor:
             return self.full.predict(rot, lens, depths)  # not a candidate of this step
         d0 = float(self._len.sum())
         length = float(lens[k])
-        arcs, coef = self._basis_for(length)
-        theta = float(rot[: k + 1].sum())
-        ahead = coef[:, 0] + coef[:, 1] * np.cos(theta) + coef[:, 2] * np.sin(theta)  # (S, K, 3)
+        arcs, coef, turn = self._basis_for(length)
+        ahead = coef[:, 0] + coef[:, 1] * np.cos(rot[k] - turn)  # (S, K, 3)
         # the executed prefix, then the next segment; held beyond it
         arc = np.concatenate([np.asarray(self._arcs), arcs])
         marks = np.concatenate([np.asarray(self._marks), ahead])
