@@ -19,12 +19,14 @@ segments: O(N K) for N samples and K obstacles. For obstacles that move with the
 is O(N^2 K) done directly. :func:`prefix_clearance` prunes it, still exactly: the samples are
 taken in blocks of B; in a block, obstacle k stays in a ball of centre c and radius r (the
 tissue moves it little over a few mm of insertion), so a segment at distance D from c is
-between D - r and D + r from every position in the block. Of the segments inserted before the
-block, only those with D <= min D + 2 r can hold the minimum, and those few (near the closest
-approach, one or two on the paper's paths) are compared exactly with each sample of that
-obstacle, together with the block's own segments. All distances are matrix products of the
-expanded squares. Cost O(N^2 K / B + N K (B + C)) for C candidate segments per block and
-obstacle, against N^2 K: about 10x less on a 100 mm insertion sampled every 0.5 mm.
+between D - r and D + r from every position in the block. If M is the smallest D over the
+segments a sample has seen, a segment with D > M + 2 r cannot hold that sample's minimum.
+The segments before the block are pruned with the bound of its first sample, the block's
+own segments sample by sample; the few that remain (near the closest approach, one or two
+on the paper's paths, and the tip's last segments while it approaches) are compared
+exactly. Cost O(N^2 K / B) for the distances to the balls' centres, plus O(N K C) for C
+candidates per sample, against N^2 K. :func:`prefix_clearances` does U needles at once
+(the fan's candidates), in the same numpy calls.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ __all__ = [
     "point_polyline_distance",
     "point_segment_distances",
     "prefix_clearance",
+    "prefix_clearances",
     "rho",
 ]
 
@@ -135,46 +138,102 @@ def prefix_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 16)
             return first
         seg = point_segment_distances(obs, line[:-1], line[1:]).T  # (N - 1, K)
         return np.minimum.accumulate(np.vstack([first, seg]), axis=0)
-    k = obs.shape[1]
-    out = np.empty((n, k))
-    out[0] = np.linalg.norm(obs[0] - line[0], axis=1)
+    return prefix_clearances(line[None], obs[None], block)[0]
+
+
+def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 16) -> FloatArray:
+    """:func:`prefix_clearance` of U needles at once, with moving obstacles: ``d_on``
+    (U, N, K) for ``polylines`` (U, N, 3) and ``obstacles`` (U, N, K, 3).
+
+    The needles share the numpy calls, not the pruning: each block of each needle keeps
+    its own candidate segments (padded to one width). The fan planner scores its
+    candidates this way; a needle shorter than the others is padded with copies of its
+    last sample (a zero-length segment changes no minimum).
+
+    >>> line = np.array([[[0, 0, 0], [0, 0, 1], [0, 0, 2]]], dtype=float)
+    >>> prefix_clearances(line, np.full((1, 3, 1, 3), [1.0, 0.0, 2.0]))[0, :, 0].round(4)
+    array([2.2361, 1.4142, 1.    ])
+    """
+    line = np.asarray(polylines, dtype=np.float64)
+    obs = np.asarray(obstacles, dtype=np.float64)
+    u, n, k = obs.shape[:3]
+    out = np.empty((u, n, k))
+    out[:, 0] = np.linalg.norm(obs[:, 0] - line[:, :1], axis=2)
     if n == 1 or k == 0:
         return out
-    a, b = line[:-1], line[1:]
+    a, b = line[:, :-1], line[:, 1:]
     # blocks of samples 1.., the last one padded with copies of the last sample
     nb = -(-(n - 1) // block)
-    pad = np.concatenate([obs[1:], np.repeat(obs[-1:], nb * block - (n - 1), axis=0)])
-    here = pad.reshape(nb, block, k, 3)
+    pad = np.concatenate([obs[:, 1:], np.repeat(obs[:, -1:], nb * block - (n - 1), axis=1)], 1)
+    here = pad.reshape(u, nb, block, k, 3)
     starts = 1 + block * np.arange(nb)
-    centres = here.mean(axis=1)  # (blocks, K, 3)
-    radii = np.linalg.norm(here - centres[:, None], axis=3).max(axis=1)  # (blocks, K)
-    flat = centres.reshape(-1, 3)
-    centre = flat.mean(axis=0)
-    far = _distances_by_products((flat - centre).T, a - centre, b - a).T.reshape(nb, k, n - 1)
-    # segments 0 .. start - 1 are inserted before every sample of the block
-    before = np.arange(n - 1)[None, :] < starts[:, None]
-    far = np.where(before[:, None, :], far, np.inf)
-    # (1e-6 mm: more than the rounding of the expanded squares, so pruning loses nothing)
-    bound = far.min(axis=2) + 2.0 * radii + 1e-6
-    near = far <= bound[:, :, None]  # (blocks, K, N - 1)
-    # each (block, obstacle)'s candidates and the block's own segments, padded (with a
-    # repeat) to one width
-    count = near.sum(axis=2)
-    width = int(count.max())
-    order = np.argsort(~near, axis=2, kind="stable")[:, :, :width]
-    cand = np.where(np.arange(width) < count[:, :, None], order, order[:, :, :1])
-    own = np.minimum(starts[:, None] + np.arange(block)[None, :], n - 2)  # (blocks, B)
-    seg = np.concatenate([cand, np.broadcast_to(own[:, None, :], (nb, k, block))], axis=2)
-    # every sample of a block against its obstacle's segments, about the obstacle's centre
-    origin = centres[:, :, None, :]  # (blocks, K, 1, 3)
-    p = (here.transpose(0, 2, 1, 3) - origin).transpose(0, 1, 3, 2)  # (blocks, K, 3, B)
-    d = _distances_by_products(p, a[seg] - origin, b[seg] - a[seg])  # (blocks, K, W, B)
-    # sample j sees segments 0 .. j - 1 only
-    sample = starts[:, None] + np.arange(block)[None, :]  # (blocks, B)
-    late = seg[:, :, :, None] >= sample[:, None, None, :]
-    d = np.where(late, np.inf, d)
-    out[1:] = d.min(axis=2).transpose(0, 2, 1).reshape(nb * block, k)[: n - 1]
+    centres = here.mean(axis=2)  # (U, blocks, K, 3)
+    radii = np.linalg.norm(here - centres[:, :, None], axis=4).max(axis=2)  # (U, blocks, K)
+    flat = centres.reshape(u, -1, 3)
+    centre = flat.mean(axis=1)[:, None]  # (U, 1, 3)
+    far = _distances_by_products((flat - centre).transpose(0, 2, 1), a - centre, b - a)
+    far = far.transpose(0, 2, 1).reshape(u, nb, k, n - 1)
+    # Sample j (global index) sees segments 0 .. j - 1; M_i, the running minimum of the
+    # distances from the block's centre to segments 0 .. i, bounds its minimum by
+    # M_{j-1} + r, and a segment farther than M_{j-1} + 2 r cannot hold it. Segments
+    # before the block are pruned with the bound of its first sample (the loosest), the
+    # block's own segments pair by pair. (1e-6 mm: more than the rounding of the expanded
+    # squares, so pruning loses nothing.)
+    running = np.minimum.accumulate(far, axis=3)
+    slack = 2.0 * radii + 1e-6  # (U, blocks, K)
+    first = np.minimum(starts, n - 1) - 1  # the segment before each block's first sample
+    bound0 = running[:, np.arange(nb), :, first].transpose(1, 0, 2) + slack  # (U, blocks, K)
+    i = np.arange(n - 1)
+    before = (far <= bound0[..., None]) & (i < starts[:, None])[None, :, None, :]
+    # (a) the candidates before the block, each against the block's samples
+    uu, bb, kk, ii = np.nonzero(before)
+    group = (uu * nb + bb) * k + kk
+    rel = (here - centres[:, :, None]).transpose(0, 1, 3, 2, 4).reshape(-1, block, 3)
+    d2 = _squared_to_segments(rel[group], a[uu, ii], b[uu, ii], centres.reshape(-1, 3)[group])
+    best = np.minimum.reduceat(d2, np.flatnonzero(np.diff(group, prepend=-1)), axis=0)
+    # (b) the block's own segments: sample s (global j = start + s) with segment start + q,
+    # q < s, where the segment is within the sample's bound
+    q = np.arange(block)
+    own = np.minimum(starts[:, None] + q[None, :], n - 2)  # (blocks, B) segment indices
+    sample_prev = np.minimum(starts[:, None] + q[None, :], n - 1) - 1  # j - 1 for each s
+    bound = running[:, np.arange(nb)[:, None], :, sample_prev].transpose(2, 0, 1, 3)
+    bound = bound.transpose(0, 1, 3, 2) + slack[:, :, :, None]  # (U, blocks, K, B): by sample
+    far_own = far[:, np.arange(nb)[:, None], :, own].transpose(2, 0, 1, 3)  # (U, bl, B, K)
+    far_own = far_own.transpose(0, 1, 3, 2)  # (U, blocks, K, B): by own segment
+    pair = (far_own[:, :, :, None, :] <= bound[..., None]) & (q[None, :] < q[:, None])
+    uu, bb, kk, ss, qq = np.nonzero(pair)  # (U, blocks, K, sample s, own segment q)
+    if len(uu):
+        seg = own[bb, qq]
+        group = (uu * nb + bb) * k + kk
+        d2 = _squared_to_segments(
+            rel[group, ss][:, None], a[uu, seg], b[uu, seg], centres.reshape(-1, 3)[group]
+        )[:, 0]
+        flat_gs = group * block + ss
+        cut = np.flatnonzero(np.diff(flat_gs, prepend=-1))
+        where = flat_gs[cut]
+        best = best.reshape(-1)
+        best[where] = np.minimum(best[where], np.minimum.reduceat(d2, cut))
+    d = np.sqrt(np.maximum(best, 0.0)).reshape(u, nb, k, block)
+    out[:, 1:] = d.transpose(0, 1, 3, 2).reshape(u, nb * block, k)[:, : n - 1]
     return out
+
+
+def _squared_to_segments(
+    p: FloatArray, a: FloatArray, b: FloatArray, origin: FloatArray
+) -> FloatArray:
+    """Squared distances (T, B) from points ``origin + p`` (``p`` (T, B, 3)) to segments
+    ``a``-``b`` (T, 3), expanded about the origins (T, 3) so that no precision is lost."""
+    a0 = a - origin
+    ab = b - a
+    pa = np.matmul(p, a0[:, :, None])[:, :, 0]
+    along = np.matmul(p, ab[:, :, None])[:, :, 0] - (a0 * ab).sum(axis=1)[:, None]
+    abab = (ab * ab).sum(axis=1)[:, None]
+    t = np.minimum(np.maximum(along / np.where(abab > 0.0, abab, 1.0), 0.0), 1.0)
+    pp = np.matmul(p[:, :, None, :], p[:, :, :, None])[:, :, 0, 0]
+    return np.asarray(
+        pp - 2.0 * pa + (a0 * a0).sum(axis=1)[:, None] - t * (2.0 * along - t * abab),
+        dtype=np.float64,
+    )
 
 
 def _distances_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> FloatArray:

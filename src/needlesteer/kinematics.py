@@ -18,10 +18,14 @@ commanded); their running sum is the absolute bevel angle of each segment.
 
 Inverse kinematics (:func:`inverse_kinematics`) solves for the n relative turns and the
 length of the last segment (equivalently, the total insertion depth) so that the tip
-stops on a target point: a bounded nonlinear least-squares problem (scipy's trust-region
-reflective method) with the exact Jacobian. The columns are ``z_{i-1} x (p_tip - p_{i-1})``
-for a turn about the axis of the frame before segment i, and the tip tangent for the last
-length. Cost per evaluation: O(n) 4 x 4 products; a solve takes tens of evaluations.
+stops on a target point: a bounded nonlinear least-squares problem with the exact Jacobian,
+solved by damped least squares (Levenberg-Marquardt with minimum-norm steps; scipy's
+trust-region reflective method is the reference the tests compare it with). The columns
+are ``z_{i-1} x (p_tip - p_{i-1})`` for a turn about the axis of the frame before segment
+i, and the tip tangent for the last length. Cost per evaluation: O(n) 4 x 4 products; a
+solve takes tens of evaluations. :func:`inverse_kinematics_many` solves M problems from
+one start frame together (the fan planner's M candidates): each follows its own
+iteration, and the M share every numpy call, which is what a solve of this size costs.
 
 All lengths are in mm, curvature in 1/mm, angles in radians.
 """
@@ -45,6 +49,7 @@ __all__ = [
     "body_curve",
     "forward_kinematics",
     "inverse_kinematics",
+    "inverse_kinematics_many",
     "pose_at_depth",
     "positions_at_depths",
     "segment_transform",
@@ -319,52 +324,57 @@ _DLS_MAX_ITER = 100
 
 def _damped_least_squares(
     tip_jac: Callable[[FloatArray], tuple[FloatArray, FloatArray]],
-    target: FloatArray,
+    targets: FloatArray,
     x0: FloatArray,
     lo: float,
     hi: float,
-) -> tuple[FloatArray, int]:
-    """Levenberg-Marquardt with minimum-norm steps for 3 equations in n + 1 unknowns.
+) -> tuple[FloatArray, FloatArray]:
+    """Levenberg-Marquardt with minimum-norm steps for 3 equations in n + 1 unknowns, for
+    M problems at once (rows of ``x0`` (M, n + 1) and ``targets`` (M, 3)).
 
     Step ``dx = -J^T (J J^T + lambda I)^-1 r`` (a 3 x 3 solve); the last unknown (the last
     segment's length) is clipped to ``[lo, hi]`` and its column dropped while it sits on a
     bound that the gradient pushes against. lambda shrinks after a step that lowers |r|
-    and grows after one that does not. Stops at |r| < 1e-10 mm, on a step under 1e-12 or a
-    relative decrease of |r|^2 under 1e-6, or when lambda exceeds 1e8 (a local minimum:
-    the target is not reachable from here).
+    and grows after one that does not. A problem stops at |r| < 1e-10 mm, on a step under
+    1e-12 or a relative decrease of |r|^2 under 1e-6, or when lambda exceeds 1e8 (a local
+    minimum: the target is not reachable from here). Each problem follows its own
+    iteration: the batch only shares the numpy calls (``tip_jac`` evaluates the rows still
+    running). Returns the solutions and each one's evaluation count.
     """
     x = x0.copy()
     tip, J = tip_jac(x)
-    r = tip - target
-    f = float(r @ r)
-    lam = 1e-3
-    nfev = 1
+    r = tip - targets
+    f = np.einsum("mi,mi->m", r, r)
+    lam = np.full(len(x), 1e-3)
+    nfev = np.ones(len(x))
+    running = f >= 1e-20
     eye = np.eye(3)
     for _ in range(_DLS_MAX_ITER):
-        if f < 1e-20:
+        if not running.any():
             break
+        g_len = np.einsum("mi,mi->m", J[:, :, -1], r)
+        pinned = ((x[:, -1] <= lo) & (g_len > 0.0)) | ((x[:, -1] >= hi) & (g_len < 0.0))
         Jw = J.copy()
-        g_len = float(J[:, -1] @ r)
-        if (x[-1] <= lo and g_len > 0.0) or (x[-1] >= hi and g_len < 0.0):
-            Jw[:, -1] = 0.0
-        dx = -Jw.T @ np.linalg.solve(Jw @ Jw.T + lam * eye, r)
-        x_new = x + dx
-        x_new[-1] = min(max(x_new[-1], lo), hi)
+        Jw[:, :, -1] *= ~pinned[:, None]
+        JT = Jw.transpose(0, 2, 1)
+        A = np.where(running[:, None, None], Jw @ JT + lam[:, None, None] * eye, eye)
+        x_new = x - (JT @ np.linalg.solve(A, r[:, :, None]))[:, :, 0]
+        x_new[:, -1] = np.minimum(np.maximum(x_new[:, -1], lo), hi)
         tip_new, J_new = tip_jac(x_new)
-        nfev += 1
-        r_new = tip_new - target
-        f_new = float(r_new @ r_new)
-        if f_new < f:
-            step = float(np.abs(x_new - x).max())
-            stalled = f - f_new <= 1e-6 * f  # a local minimum with |r| > 0: no more to gain
-            x, J, r, f = x_new, J_new, r_new, f_new
-            lam = max(lam / 3.0, 1e-12)
-            if step < 1e-12 or stalled:
-                break
-        else:
-            lam *= 4.0
-            if lam > 1e8:
-                break
+        nfev += running
+        r_new = tip_new - targets
+        f_new = np.einsum("mi,mi->m", r_new, r_new)
+        better = running & (f_new < f)
+        worse = running & ~better
+        step = np.abs(x_new - x).max(axis=1)
+        stalled = f - f_new <= 1e-6 * f  # a local minimum with |r| > 0: no more to gain
+        x = np.where(better[:, None], x_new, x)
+        J = np.where(better[:, None, None], J_new, J)
+        r = np.where(better[:, None], r_new, r)
+        f = np.where(better, f_new, f)
+        lam = np.where(better, np.maximum(lam / 3.0, 1e-12), np.where(worse, 4.0 * lam, lam))
+        running &= ~(better & ((step < 1e-12) | stalled)) & ~(worse & (lam > 1e8))
+        running &= f >= 1e-20
     return x, nfev
 
 
@@ -389,20 +399,42 @@ def _one_arc_guess(
     return np.array([turn, length])
 
 
-def _tip_and_jacobian(
+def _segment_transforms(phi: FloatArray, length: FloatArray, kappa: float) -> FloatArray:
+    """:func:`segment_transform` of turns and lengths of one shape (...) at once:
+    (..., 4, 4)."""
+    theta = kappa * length
+    half = 0.5 * theta
+    c, s = np.cos(phi), np.sin(phi)
+    ct, st = np.cos(theta), np.sin(theta)
+    sh = np.sin(half)
+    bent = theta != 0.0
+    y = np.where(bent, sh * sh / np.where(bent, half, 1.0), 0.0) * length  # l sin(h) sinc(h)
+    z = np.where(bent, st / np.where(bent, kappa, 1.0), length)  # l sinc(theta)
+    zero, one = np.zeros_like(theta), np.ones_like(theta)
+    rows = [c, -s * ct, -s * st, -s * y, s, c * ct, c * st, c * y]
+    rows += [zero, -st, ct, z, zero, zero, zero, one]
+    return np.stack(rows, axis=-1).reshape(*theta.shape, 4, 4)
+
+
+def _tips_and_jacobians(
     T_world_start: FloatArray, rotations: FloatArray, lengths: FloatArray, kappa: float
 ) -> tuple[FloatArray, FloatArray]:
-    """Tip position (3,) and its Jacobian (3, n + 1) w.r.t. (rotations, last length)."""
-    frames = forward_kinematics(T_world_start, rotations, lengths, kappa)
-    tip = frames[-1][:3, 3]
-    axes = frames[:-1, :3, 2]  # z of the frame each turn happens about, (n, 3)
-    origins = frames[:-1, :3, 3]
-    J = np.empty((3, len(rotations) + 1))
-    lever = tip - origins
-    J[0, :-1] = axes[:, 1] * lever[:, 2] - axes[:, 2] * lever[:, 1]  # axes x lever, written
-    J[1, :-1] = axes[:, 2] * lever[:, 0] - axes[:, 0] * lever[:, 2]  # out: np.cross costs
-    J[2, :-1] = axes[:, 0] * lever[:, 1] - axes[:, 1] * lever[:, 0]  # more on (n, 3) arrays
-    J[:, -1] = frames[-1][:3, 2]
+    """Tips (M, 3) and Jacobians (M, 3, n + 1) w.r.t. (rotations, last length) of M plans
+    (rows of ``rotations`` and ``lengths``, (M, n))."""
+    m, n = rotations.shape
+    g = _segment_transforms(rotations, lengths, kappa)  # (M, n, 4, 4)
+    frames = np.empty((m, n + 1, 4, 4))
+    frames[:, 0] = T_world_start
+    for i in range(n):
+        frames[:, i + 1] = frames[:, i] @ g[:, i]
+    tip = frames[:, -1, :3, 3]
+    ax = frames[:, :-1, :3, 2]  # z of the frame each turn happens about, (M, n, 3)
+    lv = tip[:, None] - frames[:, :-1, :3, 3]  # the lever to the tip
+    J = np.empty((m, 3, n + 1))
+    J[:, 0, :-1] = ax[..., 1] * lv[..., 2] - ax[..., 2] * lv[..., 1]  # axes x lever, written
+    J[:, 1, :-1] = ax[..., 2] * lv[..., 0] - ax[..., 0] * lv[..., 2]  # out: np.cross costs
+    J[:, 2, :-1] = ax[..., 0] * lv[..., 1] - ax[..., 1] * lv[..., 0]  # more on small arrays
+    J[:, :, -1] = frames[:, -1, :3, 2]
     return tip, J
 
 
@@ -460,13 +492,106 @@ def inverse_kinematics(
     >>> sol.reachable, sol.residual_mm < 1e-6
     (True, True)
     """
+    if solver == "dls":
+        return inverse_kinematics_many(
+            T_world_start,
+            np.asarray(target_mm, dtype=np.float64)[None],
+            lengths_mm,
+            kappa,
+            np.asarray(rotations0_rad, dtype=np.float64)[None],
+            last_length_bounds_mm=last_length_bounds_mm,
+            tol_mm=tol_mm,
+        )[0]
+    if solver != "scipy":
+        raise ValueError(f"solver {solver!r} is not one of 'dls', 'scipy'")
     T0 = np.asarray(T_world_start, dtype=np.float64)
     target = np.asarray(target_mm, dtype=np.float64)
     lengths = np.array(lengths_mm, dtype=np.float64)
     n = len(lengths)
-    lo, hi = last_length_bounds_mm if last_length_bounds_mm else (0.0, 10.0 * lengths[-1])
+    lo, hi = _length_bounds(lengths, last_length_bounds_mm)
+    x0 = _start(T0, target, lengths, kappa, np.asarray(rotations0_rad), lo, hi)
+
+    def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        ls = np.append(lengths[:-1], x[-1])
+        tips, J = _tips_and_jacobians(T0, x[None, :n], ls[None], kappa)
+        return tips[0], J[0]
+
+    res = least_squares(
+        lambda x: tip_jac(x)[0] - target,
+        x0,
+        jac=lambda x: tip_jac(x)[1],
+        bounds=(np.append(np.full(n, -np.inf), lo), np.append(np.full(n, np.inf), hi)),
+        method="trf",
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+        max_nfev=200,
+    )
+    return _solutions(T0, target[None], lengths, kappa, res.x[None], np.array([res.nfev]), tol_mm)[
+        0
+    ]
+
+
+def inverse_kinematics_many(
+    T_world_start: ArrayLike,
+    targets_mm: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    rotations0_rad: ArrayLike,
+    *,
+    last_length_bounds_mm: tuple[float, float] | None = None,
+    tol_mm: float = 0.5,
+) -> list[IKSolution]:
+    """:func:`inverse_kinematics` (``dls``) from M initial guesses at once.
+
+    ``targets_mm`` (M, 3) or (3,), ``rotations0_rad`` (M, n); one solution per row, each
+    what it would be solved alone (the rows share the numpy calls, not the iteration).
+    The fan planner solves its M candidates this way.
+
+    >>> sols = inverse_kinematics_many(np.eye(4), [0.0, 2.0, 50.0], [30.0, 30.0], 1 / 500,
+    ...                                [[0.0, 0.0], [3.0, 0.0]])
+    >>> [bool(s.residual_mm < 1e-6) for s in sols]
+    [True, True]
+    """
+    T0 = np.asarray(T_world_start, dtype=np.float64)
+    lengths = np.array(lengths_mm, dtype=np.float64)
+    n = len(lengths)
+    rot0 = np.atleast_2d(np.asarray(rotations0_rad, dtype=np.float64))
+    targets = np.broadcast_to(np.asarray(targets_mm, dtype=np.float64), (len(rot0), 3))
+    lo, hi = _length_bounds(lengths, last_length_bounds_mm)
+    x0 = np.array(
+        [_start(T0, t, lengths, kappa, r, lo, hi) for t, r in zip(targets, rot0, strict=True)]
+    )
+
+    def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        ls = np.empty((len(x), n))
+        ls[:, :-1] = lengths[:-1]
+        ls[:, -1] = x[:, -1]
+        return _tips_and_jacobians(T0, x[:, :n], ls, kappa)
+
+    x, nfev = _damped_least_squares(tip_jac, targets, x0, lo, hi)
+    return _solutions(T0, targets, lengths, kappa, x, nfev, tol_mm)
+
+
+def _length_bounds(lengths: FloatArray, bounds: tuple[float, float] | None) -> tuple[float, float]:
+    """The last length's range (default 0 to 10 x its nominal)."""
+    return bounds if bounds else (0.0, 10.0 * float(lengths[-1]))
+
+
+def _start(
+    T0: FloatArray,
+    target: FloatArray,
+    lengths: FloatArray,
+    kappa: float,
+    rotations0: FloatArray,
+    lo: float,
+    hi: float,
+) -> FloatArray:
+    """The solver's start (n + 1,): the guess off the plane, the last length inside its
+    bounds, and for one arc the closest point nearly in closed form."""
+    n = len(lengths)
     span = hi - lo
-    rot0 = np.array(rotations0_rad, dtype=np.float64)
+    rot0 = np.array(rotations0, dtype=np.float64)
     if n > 1 and np.all(np.abs(wrap_angle(2.0 * rot0[1:])) < 1e-6):
         # A planar guess (every later turn 0 or pi) is a stationary point: the turns'
         # derivatives are normal to the plane of the path. Nudge it off the plane.
@@ -474,56 +599,34 @@ def inverse_kinematics(
     x0 = np.concatenate([rot0, [np.clip(lengths[-1], lo + 1e-6 * span, hi - 1e-6 * span)]])
     if n == 1 and kappa > 0.0:
         x0 = _one_arc_guess(T0, target, kappa, x0, lo + 1e-6 * span, hi - 1e-6 * span)
+    return x0
 
-    def unpack(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        ls = lengths.copy()
-        ls[-1] = x[-1]
-        return x[:n], ls
 
-    cache: dict[bytes, tuple[FloatArray, FloatArray]] = {}
-
-    def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        key = x.tobytes()
-        if key not in cache:  # the solver asks for the residual and Jacobian at the same x
-            cache.clear()
-            rot, ls = unpack(x)
-            cache[key] = _tip_and_jacobian(T0, rot, ls, kappa)
-        return cache[key]
-
-    def fun(x: FloatArray) -> FloatArray:
-        return tip_jac(x)[0] - target
-
-    def jac(x: FloatArray) -> FloatArray:
-        return tip_jac(x)[1]
-
-    if solver == "scipy":
-        lower = np.concatenate([np.full(n, -np.inf), [lo]])
-        upper = np.concatenate([np.full(n, np.inf), [hi]])
-        res = least_squares(
-            fun,
-            x0,
-            jac=jac,
-            bounds=(lower, upper),
-            method="trf",
-            xtol=1e-10,
-            ftol=1e-10,
-            gtol=1e-10,
-            max_nfev=200,
+def _solutions(
+    T0: FloatArray,
+    targets: FloatArray,
+    lengths: FloatArray,
+    kappa: float,
+    x: FloatArray,
+    nfev: FloatArray,
+    tol_mm: float,
+) -> list[IKSolution]:
+    """The solver's rows (M, n + 1) as solutions, turns wrapped, residuals recomputed."""
+    n = len(lengths)
+    rot = wrap_angle(x[:, :n])
+    ls = np.empty((len(x), n))
+    ls[:, :-1] = lengths[:-1]
+    ls[:, -1] = x[:, -1]
+    tips, _ = _tips_and_jacobians(T0, rot, ls, kappa)
+    residual = np.linalg.norm(tips - targets, axis=1)
+    return [
+        IKSolution(
+            rotations_rad=rot[i],
+            lengths_mm=ls[i],
+            residual_mm=float(residual[i]),
+            reachable=bool(residual[i] <= tol_mm),
+            tip_mm=tips[i],
+            n_evaluations=int(nfev[i]),
         )
-        x, nfev = res.x, int(res.nfev)
-    elif solver == "dls":
-        x, nfev = _damped_least_squares(tip_jac, target, x0, lo, hi)
-    else:
-        raise ValueError(f"solver {solver!r} is not one of 'dls', 'scipy'")
-    rot, ls = unpack(x)
-    rot = wrap_angle(rot)
-    tip = forward_kinematics(T0, rot, ls, kappa)[-1][:3, 3]
-    residual = float(np.linalg.norm(tip - target))
-    return IKSolution(
-        rotations_rad=rot,
-        lengths_mm=ls,
-        residual_mm=residual,
-        reachable=residual <= tol_mm,
-        tip_mm=tip,
-        n_evaluations=nfev,
-    )
+        for i in range(len(x))
+    ]

@@ -31,21 +31,29 @@ Algorithm, for a marker predictor P (the identity for the static planner):
    :mod:`needlesteer.reachability` (dead zone, out of reach) when it applies.
 
 Cost: a count of n segments runs n steps of M inverse-kinematics solves (tens of O(n)
-evaluations each) and M cost evaluations (O(S K) for S depth samples and K fixed
-obstacles; O(S^2 K) for moving ones), plus 10 aimed and scored plans per step with
-``aim = "cost"``. The static plan of the paper phantom is 3 x 21 solves.
+evaluations each, up to 4 rounds as the aim follows the predicted target) and M cost
+evaluations (O(S K) for S depth samples and K fixed obstacles; O(S^2 K) for moving ones,
+pruned), plus 10 aimed and scored plans per step with ``aim = "cost"``. The M candidates
+of a step are solved together and scored together (one batch of numpy calls each, where
+one at a time paid each call's overhead M times). The static plan of the paper phantom
+is 3 x 21 solves.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from needlesteer.cost import CostParameters, epsilon, prefix_clearance
-from needlesteer.kinematics import forward_kinematics, inverse_kinematics, positions_at_depths
+from needlesteer.cost import CostParameters, epsilon, prefix_clearance, prefix_clearances
+from needlesteer.kinematics import (
+    forward_kinematics,
+    inverse_kinematics_many,
+    positions_at_depths,
+)
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.result import Candidate, PlanResult, Status
 from needlesteer.reachability import Reachability, lengths_to_depth, reachability
@@ -56,6 +64,7 @@ __all__ = [
     "Evaluation",
     "PlanningProblem",
     "evaluate_plan",
+    "evaluate_plans",
     "fan_step",
     "fan_step_steps",
     "plan_fan",
@@ -63,6 +72,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 _MIN_LAST_MM = 1e-3
 _AIM_ITERATIONS = 4  # inverse kinematics re-aimed at the predicted target, at most
@@ -138,35 +148,63 @@ def evaluate_plan(
     lengths_mm: FloatArray,
 ) -> Evaluation:
     """Score a whole plan from the entry: eq. 17's sum of eq. 13 over uniform depth samples."""
-    depth = float(lengths_mm.sum())
+    return evaluate_plans(problem, predictor, [rotations_rad], [lengths_mm])[0]
+
+
+def evaluate_plans(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    rotations_rad: Sequence[FloatArray],
+    lengths_mm: Sequence[FloatArray],
+) -> list[Evaluation]:
+    """:func:`evaluate_plan` of several plans, their clearances computed together (the
+    plans of a fan differ only in their depth's last samples: they are padded with their
+    last sample to one count)."""
     spacing = problem.cost.sample_spacing_mm
-    uniform = np.append(np.arange(0.0, depth, spacing), depth)
-    knots = np.cumsum(lengths_mm)[:-1]
-    depths = np.unique(np.concatenate([uniform, knots]))
-    points = positions_at_depths(
-        problem.T_world_start, rotations_rad, lengths_mm, problem.kappa, depths
-    )
-    track = predictor.predict(rotations_rad, lengths_mm, depths)
-    d_on = prefix_clearance(points, track.obstacles_mm)
+    rows = []
+    for rot, lens in zip(rotations_rad, lengths_mm, strict=True):
+        depth = float(lens.sum())
+        uniform = np.append(np.arange(0.0, depth, spacing), depth)
+        depths = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
+        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, depths)
+        track = predictor.predict(rot, lens, depths)
+        rows.append((np.isin(depths, uniform), points, track))
+    n = max(len(points) for _, points, _ in rows)
+    k = len(problem.obstacle_names)
+
+    def padded(x: FloatArray) -> FloatArray:  # (N_u, ...) -> (n, ...), the last row repeated
+        return np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
+
+    points = np.array([padded(p) for _, p, _ in rows])
+    targets = np.array([padded(np.broadcast_to(t.target_mm, (len(p), 3))) for _, p, t in rows])
+    if all(t.obstacles_mm.ndim == 2 for _, _, t in rows):  # still obstacles: a running min
+        d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm)) for _, p, t in rows])
+    else:
+        moving = [padded(np.broadcast_to(t.obstacles_mm, (len(p), k, 3))) for _, p, t in rows]
+        d_on = prefix_clearances(points, np.array(moving))
     eps = epsilon(
         points,
-        track.target_mm,
+        targets,
         d_on,
         problem.cost,
         problem.needle_radius_mm,
         problem.obstacle_radii_mm,
     )
-    in_uniform = np.isin(depths, uniform)
-    cost = float("inf") if np.isinf(eps).any() else float(eps[in_uniform].sum())
-    target = track.final_target_mm
-    clearance = d_on.min(axis=0) if d_on.shape[1] else np.zeros(0)
-    return Evaluation(
-        cost,
-        float(np.linalg.norm(points[-1] - target)),
-        clearance,
-        points[-1],
-        np.asarray(target, dtype=np.float64),
-    )
+    out = []
+    for u, (in_uniform, p, track) in enumerate(rows):
+        e, d = eps[u, : len(p)], d_on[u, : len(p)]
+        cost = float("inf") if np.isinf(e).any() else float(e[in_uniform].sum())
+        target = np.asarray(track.final_target_mm, dtype=np.float64)
+        out.append(
+            Evaluation(
+                cost,
+                float(np.linalg.norm(p[-1] - target)),
+                d.min(axis=0) if k else np.zeros(0),
+                p[-1],
+                target,
+            )
+        )
+    return out
 
 
 def _nominal_lengths(
@@ -231,12 +269,9 @@ def fan_step(
     re-aims where its own insertion moves it). The closed loop calls it from an estimated
     tip frame, with an empty prefix.
     """
-    steps = fan_step_steps(problem, predictor, T_k, prefix_rot, prefix_len, remaining, upper, aim)
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return list(done.value)
+    return _drained(
+        fan_step_steps(problem, predictor, T_k, prefix_rot, prefix_len, remaining, upper, aim)
+    )
 
 
 def fan_step_steps(
@@ -249,34 +284,47 @@ def fan_step_steps(
     upper: float,
     aim: FloatArray,
 ) -> Generator[None, None, list[tuple[Candidate, Evaluation]]]:
-    """:func:`fan_step`, one candidate per ``next()`` (a real-time caller spreads the fan
-    over its frames); the scored list is the generator's return value."""
-    n_rem = len(remaining)
-    scored: list[tuple[Candidate, Evaluation]] = []
-    # starts that converge to one plan are aimed and scored once (on the last segments most
-    # of the fan converges to one or two plans)
-    seen: dict[bytes, tuple[FloatArray, FloatArray, Evaluation]] = {}
+    """:func:`fan_step`, one stage per ``next()`` (a real-time caller spreads the fan over
+    its frames): the M inverse kinematics solves, each round of re-aiming, the scoring;
+    the scored list is the generator's return value.
+
+    The M candidates are solved together (:func:`~needlesteer.kinematics.inverse_kinematics_many`)
+    and scored together (:func:`evaluate_plans`); starts whose first solution is one
+    plan (on the last segments most of the fan converges to one or two) are aimed and
+    scored once.
+    """
     prefix = (np.asarray(prefix_rot, dtype=np.float64), np.asarray(prefix_len, dtype=np.float64))
-    for phi in _fan_angles(problem.candidates):
-        guess = np.zeros(n_rem)
-        guess[0] = phi
-        first: bytes | None = None
+    phis = _fan_angles(problem.candidates)
+    guesses = np.zeros((len(phis), len(remaining)))
+    guesses[:, 0] = phis
+    leader: list[int] = []
 
-        def known(rot: FloatArray, lens: FloatArray) -> bool:
-            nonlocal first
-            first = _plan_key(rot, lens)
-            return first in seen
+    def once(plans: list[tuple[FloatArray, FloatArray]]) -> list[int]:
+        first: dict[bytes, int] = {}
+        for j, (rot, lens) in enumerate(plans):
+            leader.append(first.setdefault(_plan_key(rot, lens), j))
+        return sorted(set(leader))
 
-        rot, lens = _aimed(
-            problem, predictor, T_k, prefix, remaining, upper, guess, aim, np.zeros(3), known
+    offsets = np.zeros((len(phis), 3))
+    plans = yield from _aimed(
+        problem, predictor, T_k, prefix, remaining, upper, guesses, aim, offsets, once
+    )
+    rows = sorted(set(leader))
+    evaluations = dict(
+        zip(
+            rows,
+            evaluate_plans(
+                problem, predictor, [plans[j][0] for j in rows], [plans[j][1] for j in rows]
+            ),
+            strict=True,
         )
-        assert first is not None
-        if first not in seen:
-            seen[first] = (rot, lens, evaluate_plan(problem, predictor, rot, lens))
-        rot, lens, ev = seen[first]
+    )
+    yield
+    scored = []
+    for j in leader:
+        (rot, lens), ev = plans[j], evaluations[j]
         feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
         scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
-        yield
     return scored
 
 
@@ -287,36 +335,63 @@ def _aimed(
     prefix: tuple[FloatArray, FloatArray],
     remaining: FloatArray,
     upper: float,
-    guess: FloatArray,
+    guesses: FloatArray,
     goal: FloatArray,
-    offset: FloatArray,
-    known: Callable[[FloatArray, FloatArray], bool] | None = None,
-) -> tuple[FloatArray, FloatArray]:
-    """The whole plan whose tip ends at ``offset`` from where its insertion moves the
-    target (first expected at ``goal``): inverse kinematics from ``T_k``, re-aimed as the
-    target moves, until the aim settles (at once for a still tissue). ``known``, given
-    the first solution, may stop there (the fan: a plan another start already reached)."""
-    rot, lens = prefix
+    offsets: FloatArray,
+    once: Callable[[list[tuple[FloatArray, FloatArray]]], list[int]] | None = None,
+) -> Generator[None, None, list[tuple[FloatArray, FloatArray]]]:
+    """The whole plans (one per row of ``guesses`` (R, n) and ``offsets`` (R, 3)) whose
+    tip ends at its offset from where its insertion moves the target (first expected at
+    ``goal``): inverse kinematics from ``T_k``, re-aimed as the target moves, until each
+    aim settles (at once for a still tissue); the rows are solved together, one round per
+    ``next()``. ``once``, given the first solutions, names the rows to go on with (the
+    fan: one of the starts that reached the same plan); the others keep them."""
+    goals = np.repeat(np.asarray(goal, dtype=np.float64)[None], len(guesses), axis=0)
+    guess = np.asarray(guesses, dtype=np.float64).copy()
+    plans: list[tuple[FloatArray, FloatArray]] = [(prefix[0], prefix[1])] * len(guesses)
+    rows = list(range(len(guesses)))
     for i in range(_AIM_ITERATIONS):
-        sol = inverse_kinematics(
+        sols = inverse_kinematics_many(
             T_k,
-            goal + offset,
+            goals[rows] + offsets[rows],
             remaining,
             problem.kappa,
-            guess,
+            guess[rows],
             last_length_bounds_mm=(_MIN_LAST_MM, upper),
             tol_mm=problem.tolerance_mm,
         )
-        rot = np.concatenate([prefix[0], sol.rotations_rad])
-        lens = np.concatenate([prefix[1], sol.lengths_mm])
-        if i == 0 and known is not None and known(rot, lens):
+        for j, sol in zip(rows, sols, strict=True):
+            plans[j] = (
+                np.concatenate([prefix[0], sol.rotations_rad]),
+                np.concatenate([prefix[1], sol.lengths_mm]),
+            )
+            guess[j] = sol.rotations_rad
+        if i == 0 and once is not None:
+            rows = once(plans)
+        yield
+        if i == _AIM_ITERATIONS - 1:
             break
-        # the plan's own insertion moves the target: aim where it predicts the target
-        moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
-        if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
+        # each plan's own insertion moves the target: aim where it predicts the target
+        going = []
+        for j in rows:
+            rot, lens = plans[j]
+            moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+            if np.linalg.norm(moved - goals[j]) > 0.05 * problem.tolerance_mm:
+                goals[j] = moved
+                going.append(j)
+        rows = going
+        if not rows:
             break
-        goal, guess = moved, sol.rotations_rad
-    return rot, lens
+    return plans
+
+
+def _drained(steps: Generator[None, None, _T]) -> _T:
+    """Run a generator of stages to its end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
 
 
 def _refine(
@@ -360,29 +435,45 @@ def _refine(
     across = T_end[:3, :2].T  # two unit directions normal to the final heading
     tried = [chosen]
 
-    def trial(offset: FloatArray) -> float:
-        guess = cand.rotations_rad[k:]
-        rot, lens = _aimed(
-            problem, predictor, T_k, prefix, remaining, upper, guess, ev.target_mm, offset
+    def trials(offsets: list[FloatArray]) -> list[float]:  # aimed and scored together
+        guesses = np.repeat(cand.rotations_rad[None, k:], len(offsets), axis=0)
+        plans = _drained(
+            _aimed(
+                problem,
+                predictor,
+                T_k,
+                prefix,
+                remaining,
+                upper,
+                guesses,
+                ev.target_mm,
+                np.array(offsets),
+            )
         )
-        e = evaluate_plan(problem, predictor, rot, lens)
-        if e.residual_mm <= problem.tolerance_mm and np.isfinite(e.cost):
-            tried.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
-            return e.cost
-        return float("inf")
+        costs = []
+        for (rot, lens), e in zip(
+            plans,
+            evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans]),
+            strict=True,
+        ):
+            ok = e.residual_mm <= problem.tolerance_mm and np.isfinite(e.cost)
+            if ok:
+                tried.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
+            costs.append(e.cost if ok else float("inf"))
+        return costs
 
     def off(angle: float, r: float) -> FloatArray:  # an offset across the final heading
         return np.asarray(r * (np.cos(angle) * across[0] + np.sin(angle) * across[1]))
 
     ring = np.linspace(0.0, 2.0 * np.pi, _RING, endpoint=False)
-    costs = [trial(off(a, radius)) for a in ring]
+    costs = trials([off(a, radius) for a in ring])
     best = int(np.argmin(costs))
     if np.isfinite(costs[best]):
         # halfway out along the cheapest direction, and between it and its cheaper neighbour
         after, before = (best + 1) % _RING, best - 1
         side = ring[after] if costs[after] < costs[before] else ring[before]
-        trial(off(ring[best], 0.5 * radius))
-        trial(off(float(np.angle(np.exp(1j * ring[best]) + np.exp(1j * side))), radius))
+        between = float(np.angle(np.exp(1j * ring[best]) + np.exp(1j * side)))
+        trials([off(ring[best], 0.5 * radius), off(between, radius)])
     return min(tried, key=lambda it: it[0].cost)
 
 

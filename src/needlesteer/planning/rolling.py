@@ -87,6 +87,8 @@ class RollingTissuePredictor:
         self._marks: list[FloatArray] = [self.model.markers_mm.copy()]
         # (length, arcs, coefficients, in-plane turn) of the next segment's prediction
         self._basis: tuple[float, FloatArray, FloatArray, float] | None = None
+        self._tables: dict[float, tuple[FloatArray, FloatArray]] = {}  # by segment length
+        self._tables_of: object = None  # the basis they were built from
         self._horizon = 0.0
 
     def begin_step(
@@ -246,23 +248,35 @@ class RollingTissuePredictor:
             or not np.array_equal(lens[:k], self._len)
         ):
             return self.full.predict(rot, lens, depths)  # not a candidate of this step
-        d0 = float(self._len.sum())
         length = float(lens[k])
+        arc, coef, turn = self._table(length)
+        at = interpolate_rows(np.minimum(depths, arc[-1]), arc, coef)  # (N, 2, K, 3)
+        marks = at[:, 0] + at[:, 1] * np.cos(rot[k] - turn)
+        return MarkerTrack(target_mm=marks[:, 0], obstacles_mm=marks[:, 1:])
+
+    def _table(self, length: float) -> tuple[FloatArray, FloatArray, float]:
+        """The prediction of a next segment of ``length`` as one table: arcs (S,) and the
+        coefficients (S, 2, K, 3) of markers = c_0 + c_1 cos(phi - phi_p) over the executed
+        prefix (c_1 = 0 there) and the segment, up to its end; and phi_p. The candidates
+        of a step share it (one per length: the last segment's lengths differ)."""
         arcs, coef, turn = self._basis_for(length)
-        ahead = coef[:, 0] + coef[:, 1] * np.cos(rot[k] - turn)  # (S, K, 3)
-        # the executed prefix, then the next segment; held beyond it
-        arc = np.concatenate([np.asarray(self._arcs), arcs])
-        marks = np.concatenate([np.asarray(self._marks), ahead])
-        last = np.append(np.diff(arc) > 1e-12, True)  # a rest: its last sample wins
-        arc, marks = arc[last], marks[last]
-        end = d0 + length
-        inside = arc <= end + 1e-9
-        arc, marks = arc[inside], marks[inside]
-        at_end = interpolate_rows(np.array([end]), arc, marks)
-        arc = np.append(arc, end)
-        marks = np.concatenate([marks, at_end])
-        at = interpolate_rows(np.minimum(depths, end), arc, marks)
-        return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
+        if self._tables_of is not self._basis:  # a new step, or a longer basis
+            self._tables, self._tables_of = {}, self._basis
+        if length not in self._tables:
+            prefix = np.asarray(self._marks)
+            prefix = np.stack([prefix, np.zeros_like(prefix)], axis=1)
+            # the executed prefix, then the next segment; held beyond it
+            arc = np.concatenate([np.asarray(self._arcs), arcs])
+            table = np.concatenate([prefix, coef])
+            last = np.append(np.diff(arc) > 1e-12, True)  # a rest: its last sample wins
+            arc, table = arc[last], table[last]
+            end = float(self._len.sum()) + length
+            inside = arc <= end + 1e-9
+            arc, table = arc[inside], table[inside]
+            at_end = interpolate_rows(np.array([end]), arc, table)
+            self._tables[length] = (np.append(arc, end), np.concatenate([table, at_end]))
+        arc, table = self._tables[length]
+        return arc, table, turn
 
 
 def plan_dynamic(
