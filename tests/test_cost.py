@@ -116,16 +116,20 @@ def test_the_pruned_moving_clearance_is_exact_far_from_the_origin_and_near_the_a
 
 def test_needles_scored_together_are_each_their_own_clearance() -> None:
     """prefix_clearances: U needles of one length at once, each against its own moving
-    obstacles, as the direct reference gives them one by one."""
+    obstacles, as the direct reference gives them one by one; with and without a prefix
+    that all of them share (a fan's executed segments, computed once)."""
     rng = np.random.default_rng(5)
-    lines = np.cumsum(rng.normal(size=(6, 120, 3)), axis=1)
-    lines[2] = lines[1]  # two needles the same
-    lines[4, 100:] = lines[4, 99]  # a needle padded with its last sample
-    moving = rng.normal(scale=4.0, size=(6, 1, 3, 3)) + rng.normal(
-        scale=0.05, size=(6, 120, 3, 3)
-    ).cumsum(axis=1)
-    together = prefix_clearances(lines, moving)
-    for u in range(6):
-        np.testing.assert_allclose(
-            together[u], _direct_prefix_clearance(lines[u], moving[u]), atol=1e-9
-        )
+    for shared in (0, 1, 2, 40, 119, 120):
+        lines = np.cumsum(rng.normal(size=(6, 120, 3)), axis=1)
+        moving = rng.normal(scale=4.0, size=(6, 1, 3, 3)) + rng.normal(
+            scale=0.05, size=(6, 120, 3, 3)
+        ).cumsum(axis=1)
+        lines[:, :shared] = lines[0, :shared]
+        moving[:, :shared] = moving[0, :shared]
+        lines[2] = lines[1]  # two needles the same
+        lines[4, 100:] = lines[4, 99]  # a needle padded with its last sample
+        together = prefix_clearances(lines, moving)
+        for u in range(6):
+            np.testing.assert_allclose(
+                together[u], _direct_prefix_clearance(lines[u], moving[u]), atol=1e-9
+            )

@@ -161,12 +161,21 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     out[:, 0] = np.linalg.norm(obs[:, 0] - line[:, :1], axis=2)
     if n == 1 or k == 0:
         return out
+    s0 = 1  # the first sample the blocks cover
+    if u > 1:  # samples that every needle shares (a fan's executed prefix): computed once
+        same = (line == line[:1]).all(axis=(0, 2)) & (obs == obs[:1]).all(axis=(0, 2, 3))
+        shared = n if same.all() else int(np.argmin(same))
+        if shared >= 2:
+            out[:, :shared] = prefix_clearances(line[:1, :shared], obs[:1, :shared], block)[0]
+            s0 = shared
+            if s0 == n:
+                return out
     a, b = line[:, :-1], line[:, 1:]
-    # blocks of samples 1.., the last one padded with copies of the last sample
-    nb = -(-(n - 1) // block)
-    pad = np.concatenate([obs[:, 1:], np.repeat(obs[:, -1:], nb * block - (n - 1), axis=1)], 1)
+    # blocks of samples s0.., the last one padded with copies of the last sample
+    nb = -(-(n - s0) // block)
+    pad = np.concatenate([obs[:, s0:], np.repeat(obs[:, -1:], nb * block - (n - s0), axis=1)], 1)
     here = pad.reshape(u, nb, block, k, 3)
-    starts = 1 + block * np.arange(nb)
+    starts = s0 + block * np.arange(nb)
     centres = here.mean(axis=2)  # (U, blocks, K, 3)
     radii = np.linalg.norm(here - centres[:, :, None], axis=4).max(axis=2)  # (U, blocks, K)
     flat = centres.reshape(u, -1, 3)
@@ -214,7 +223,7 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
         best = best.reshape(-1)
         best[where] = np.minimum(best[where], np.minimum.reduceat(d2, cut))
     d = np.sqrt(np.maximum(best, 0.0)).reshape(u, nb, k, block)
-    out[:, 1:] = d.transpose(0, 1, 3, 2).reshape(u, nb * block, k)[:, : n - 1]
+    out[:, s0:] = d.transpose(0, 1, 3, 2).reshape(u, nb * block, k)[:, : n - s0]
     return out
 
 

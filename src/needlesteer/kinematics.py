@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
-from needlesteer.se3 import FloatArray, make_pose, rot_x, rot_z
+from needlesteer.se3 import FloatArray, make_pose, rot_x
 
 __all__ = [
     "IKSolution",
@@ -52,6 +52,7 @@ __all__ = [
     "inverse_kinematics_many",
     "pose_at_depth",
     "positions_at_depths",
+    "positions_at_depths_many",
     "segment_transform",
     "wrap_angle",
 ]
@@ -191,18 +192,48 @@ def positions_at_depths(
     >>> positions_at_depths(np.eye(4), [0.0], [10.0], 0.0, [0.0, 2.5])[:, 2]
     array([0. , 2.5])
     """
+    return positions_at_depths_many(
+        T_world_start,
+        np.asarray(rotations_rad, dtype=np.float64)[None],
+        np.asarray(lengths_mm, dtype=np.float64)[None],
+        kappa,
+        np.asarray(depths_mm, dtype=np.float64)[None],
+    )[0]
+
+
+def positions_at_depths_many(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    depths_mm: ArrayLike,
+) -> FloatArray:
+    """:func:`positions_at_depths` of U plans of n segments at once: ``rotations_rad`` and
+    ``lengths_mm`` (U, n), ``depths_mm`` (U, N); tip positions (U, N, 3).
+
+    >>> positions_at_depths_many(np.eye(4), [[0.0], [0.0]], [[10.0], [20.0]], 0.0,
+    ...                          [[5.0], [20.0]])[:, 0, 2]
+    array([ 5., 20.])
+    """
+    rot = np.asarray(rotations_rad, dtype=np.float64)
     lengths = np.asarray(lengths_mm, dtype=np.float64)
     depths = np.asarray(depths_mm, dtype=np.float64)
-    frames = forward_kinematics(T_world_start, rotations_rad, lengths, kappa)
-    rotations = np.asarray(rotations_rad, dtype=np.float64)
-    local, idx = _segment_index(lengths, depths)
-    arc = _arc_position(kappa, local)  # (N, 3) in the turned segment frame
-    out = np.empty((len(depths), 3))
-    for k in np.unique(idx):
-        sel = idx == k
-        R = frames[k][:3, :3] @ rot_z(float(rotations[k]))
-        out[sel] = frames[k][:3, 3] + arc[sel] @ R.T
-    return out
+    u, n = rot.shape
+    g = _segment_transforms(rot, lengths, kappa)
+    turned = np.empty((u, n, 4, 4))  # the frame of each segment, after its turn
+    frame = np.broadcast_to(np.asarray(T_world_start, dtype=np.float64), (u, 4, 4))
+    turn = _segment_transforms(rot, np.zeros_like(lengths), kappa)  # Rz(phi)
+    for i in range(n):
+        turned[:, i] = frame @ turn[:, i]
+        frame = frame @ g[:, i]
+    ends = np.cumsum(lengths, axis=1)
+    idx = np.minimum((ends[:, None, :] < depths[:, :, None]).sum(axis=2), n - 1)  # (U, N)
+    local = depths - np.take_along_axis(ends - lengths, idx, axis=1)
+    arc = _arc_position(kappa, local)  # (U, N, 3) in the turned segment frames
+    G = turned[np.arange(u)[:, None], idx]  # (U, N, 4, 4)
+    return np.asarray(
+        G[..., :3, 3] + np.einsum("unij,unj->uni", G[..., :3, :3], arc), dtype=np.float64
+    )
 
 
 def pose_at_depth(

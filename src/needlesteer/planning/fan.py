@@ -52,7 +52,7 @@ from needlesteer.cost import CostParameters, epsilon, prefix_clearance, prefix_c
 from needlesteer.kinematics import (
     forward_kinematics,
     inverse_kinematics_many,
-    positions_at_depths,
+    positions_at_depths_many,
 )
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.result import Candidate, PlanResult, Status
@@ -161,14 +161,24 @@ def evaluate_plans(
     plans of a fan differ only in their depth's last samples: they are padded with their
     last sample to one count)."""
     spacing = problem.cost.sample_spacing_mm
-    rows = []
-    for rot, lens in zip(rotations_rad, lengths_mm, strict=True):
+    sampled = []
+    for lens in lengths_mm:
         depth = float(lens.sum())
         uniform = np.append(np.arange(0.0, depth, spacing), depth)
         depths = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
-        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, depths)
+        sampled.append((depths, np.isin(depths, uniform)))
+    width = max(len(d) for d, _ in sampled)
+    at = np.array([np.append(d, np.full(width - len(d), d[-1])) for d, _ in sampled])
+    # plans of fewer segments end in segments of length 0 (no depth falls in them)
+    count = max(len(r) for r in rotations_rad)
+    rots = np.array([np.pad(r, (0, count - len(r))) for r in rotations_rad])
+    arcs = np.array([np.pad(ls, (0, count - len(ls))) for ls in lengths_mm])
+    tips = positions_at_depths_many(problem.T_world_start, rots, arcs, problem.kappa, at)
+    rows = []
+    for u, (rot, lens) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
+        depths, in_uniform = sampled[u]
         track = predictor.predict(rot, lens, depths)
-        rows.append((np.isin(depths, uniform), points, track))
+        rows.append((in_uniform, tips[u, : len(depths)], track))
     n = max(len(points) for _, points, _ in rows)
     k = len(problem.obstacle_names)
 
