@@ -1,4 +1,9 @@
-"""Time the static planner, one inverse-kinematics solve and the whole CLI; write RESULTS.md.
+"""Time the planners, their parts and the whole CLI; write RESULTS.md.
+
+The static and dynamic plans, inverse kinematics alone and for the fan's 21 starts, the
+tissue model's build, and one rolling step of the dynamic planner split into what the
+closed loop does at different times: the model following the executed segment, the two
+basis simulations of the next one, and the re-plan from that state (the fan).
 
 Run: ``python benchmarks/bench_plan.py [--repeats N]``. Medians of N runs (machines are shared
 and noisy: compare ratios measured in one run, not absolute numbers across runs).
@@ -21,9 +26,10 @@ from pathlib import Path
 import numpy as np
 import scipy
 from results_file import update_section
+from threadpoolctl import threadpool_limits
 
 from needlesteer import __version__
-from needlesteer.kinematics import inverse_kinematics
+from needlesteer.kinematics import inverse_kinematics, inverse_kinematics_many
 from needlesteer.planning import plan_static
 from needlesteer.scenario import load_scenario
 
@@ -37,6 +43,13 @@ def median_s(fn: Callable[[], object], repeats: int) -> tuple[float, float, floa
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
+    return statistics.median(times), min(times), max(times)
+
+
+def median_of(fn: Callable[[], float], repeats: int) -> tuple[float, float, float]:
+    """Median, min and max of the durations ``fn`` reports itself (the timed part of a run
+    that must first set up its state), s."""
+    times = [fn() for _ in range(repeats)]
     return statistics.median(times), min(times), max(times)
 
 
@@ -83,23 +96,61 @@ def main() -> None:
     rest = plan4.lengths_mm[1:]
     T1 = forward_kinematics(problem4.T_world_start, rot1, len1, problem4.kappa)[-1]
 
-    def tissue_work() -> RollingTissuePredictor:
+    def prefix_work() -> RollingTissuePredictor:
         pred = RollingTissuePredictor(s4, m4)
         pred.begin_step(np.zeros(0), np.zeros(0), float(len1[0]))
         pred.begin_step(rot1, len1, float(rest[0]))
-        for _ in pred.prepare_steps(float(rest[0])):
-            pass
         return pred
 
-    ready = tissue_work()
+    def basis_work() -> float:  # seconds of the two basis simulations alone
+        pred = prefix_work()
+        t = time.perf_counter()
+        for _ in pred.prepare_steps(float(rest[0])):
+            pass
+        return time.perf_counter() - t
+
+    ready = prefix_work()
+    for _ in ready.prepare_steps(float(rest[0])):
+        pass
 
     def fan_only() -> object:
         return fan_step(
             problem4, ready, T1, rot1, len1, rest, float(rest[-1]), plan4.target_final_mm
         )
 
+    starts = np.zeros((21, 3))
+    starts[:, 0] = np.linspace(-np.pi, np.pi, 21)
+
+    def many_ik() -> object:
+        return inverse_kinematics_many(
+            T0, target, [33.33] * 3, kappa, starts, last_length_bounds_mm=(1e-3, 33.33)
+        )
+
+    with threadpool_limits(1, "blas"):  # as a real-time loop runs them
+        rolling_rows = [
+            (
+                "one rolling step of paper-phantom-4seg (step 2), the model following the "
+                "executed segment 1 and its rest (the closed loop runs it with the needle)",
+                median_s(prefix_work, dyn_repeats),
+            ),
+            (
+                "one rolling step of paper-phantom-4seg (step 2), the two basis simulations "
+                "of the next segment (the closed loop runs them while the needle inserts "
+                "the segment before)",
+                median_of(basis_work, dyn_repeats),
+            ),
+            (
+                "one rolling step of paper-phantom-4seg (step 2) from a given state (the "
+                "model's state and basis): the fan of 21, scored",
+                median_s(fan_only, args.repeats),
+            ),
+        ]
     rows = [
         ("one IK solve (3 segments, paper target)", median_s(one_ik, 50 * args.repeats)),
+        (
+            "21 IK solves together (the fan's starts, inverse_kinematics_many)",
+            median_s(many_ik, 10 * args.repeats),
+        ),
         ("plan_static(paper-phantom)", median_s(lambda: plan_static(s3), args.repeats)),
         ("plan_static(paper-phantom-4seg)", median_s(lambda: plan_static(s4), args.repeats)),
         (
@@ -118,16 +169,7 @@ def main() -> None:
             "plan_dynamic(paper-phantom-4seg, aim cost), model built",
             median_s(lambda: plan_dynamic(s4_cost, model=m4), dyn_repeats),
         ),
-        (
-            "one rolling step of paper-phantom-4seg (step 2), its tissue work: the prefix "
-            "and three basis simulations",
-            median_s(tissue_work, dyn_repeats),
-        ),
-        (
-            "one rolling step of paper-phantom-4seg (step 2), the fan of 21 once the tissue "
-            "work is done (the closed loop spreads it over the frames of a rest)",
-            median_s(fan_only, args.repeats),
-        ),
+        *rolling_rows,
         (
             "`needlesteer plan` (process: import, model, dynamic plan, plan.json, plan.png)",
             median_s(cli, args.repeats),
@@ -142,8 +184,9 @@ def main() -> None:
         f"scipy {scipy.__version__}; needlesteer {__version__}  ",
         f"Date: {time.strftime('%Y-%m-%d')}",
         "",
-        "Wall time, median of the runs (min to max in brackets); the IK row over 50x the runs, "
-        "the tissue-model rows over half of them.",
+        "Wall time, median of the runs (min to max in brackets); the IK rows over 50x and 10x "
+        "the runs, the tissue-model rows over half of them; the rolling-step rows on one "
+        "BLAS thread.",
         "",
         "| what | median | range |",
         "|---|---|---|",

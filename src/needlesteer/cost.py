@@ -180,8 +180,8 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     radii = np.linalg.norm(here - centres[:, :, None], axis=4).max(axis=2)  # (U, blocks, K)
     flat = centres.reshape(u, -1, 3)
     centre = flat.mean(axis=1)[:, None]  # (U, 1, 3)
-    far = _distances_by_products((flat - centre).transpose(0, 2, 1), a - centre, b - a)
-    far = far.transpose(0, 2, 1).reshape(u, nb, k, n - 1)
+    far = _squared_by_products((flat - centre).transpose(0, 2, 1), a - centre, b - a)
+    far = far.transpose(0, 2, 1).reshape(u, nb, k, n - 1)  # squared, as every bound below
     # Sample j (global index) sees segments 0 .. j - 1; M_i, the running minimum of the
     # distances from the block's centre to segments 0 .. i, bounds its minimum by
     # M_{j-1} + r, and a segment farther than M_{j-1} + 2 r cannot hold it. Segments
@@ -191,22 +191,25 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     running = np.minimum.accumulate(far, axis=3)
     slack = 2.0 * radii + 1e-6  # (U, blocks, K)
     first = np.minimum(starts, n - 1) - 1  # the segment before each block's first sample
-    bound0 = running[:, np.arange(nb), :, first].transpose(1, 0, 2) + slack  # (U, blocks, K)
+    m0 = running[:, np.arange(nb), :, first].transpose(1, 0, 2)  # (U, blocks, K)
+    bound0 = (np.sqrt(m0) + slack) ** 2
     i = np.arange(n - 1)
     before = (far <= bound0[..., None]) & (i < starts[:, None])[None, :, None, :]
     # (a) the candidates before the block, each against the block's samples
     uu, bb, kk, ii = np.nonzero(before)
     group = (uu * nb + bb) * k + kk
     rel = (here - centres[:, :, None]).transpose(0, 1, 3, 2, 4).reshape(-1, block, 3)
-    d2 = _squared_to_segments(rel[group], a[uu, ii], b[uu, ii], centres.reshape(-1, 3)[group])
-    best = np.minimum.reduceat(d2, np.flatnonzero(np.diff(group, prepend=-1)), axis=0)
+    origin = centres.reshape(-1, 3)[group]
+    a0 = (a[uu, ii] - origin)[:, None]
+    best = _squared_by_products(rel[group].transpose(0, 2, 1), a0, (b[uu, ii] - a[uu, ii])[:, None])
+    best = np.minimum.reduceat(best[:, 0], np.flatnonzero(np.diff(group, prepend=-1)), axis=0)
     # (b) the block's own segments: sample s (global j = start + s) with segment start + q,
     # q < s, where the segment is within the sample's bound
     q = np.arange(block)
     own = np.minimum(starts[:, None] + q[None, :], n - 2)  # (blocks, B) segment indices
     sample_prev = np.minimum(starts[:, None] + q[None, :], n - 1) - 1  # j - 1 for each s
-    bound = running[:, np.arange(nb)[:, None], :, sample_prev].transpose(2, 0, 1, 3)
-    bound = bound.transpose(0, 1, 3, 2) + slack[:, :, :, None]  # (U, blocks, K, B): by sample
+    m = running[:, np.arange(nb)[:, None], :, sample_prev].transpose(2, 0, 1, 3)
+    bound = (np.sqrt(m.transpose(0, 1, 3, 2)) + slack[:, :, :, None]) ** 2  # (U, bl, K, B)
     far_own = far[:, np.arange(nb)[:, None], :, own].transpose(2, 0, 1, 3)  # (U, bl, B, K)
     far_own = far_own.transpose(0, 1, 3, 2)  # (U, blocks, K, B): by own segment
     pair = (far_own[:, :, :, None, :] <= bound[..., None]) & (q[None, :] < q[:, None])
@@ -214,9 +217,12 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     if len(uu):
         seg = own[bb, qq]
         group = (uu * nb + bb) * k + kk
-        d2 = _squared_to_segments(
-            rel[group, ss][:, None], a[uu, seg], b[uu, seg], centres.reshape(-1, 3)[group]
-        )[:, 0]
+        origin = centres.reshape(-1, 3)[group]
+        d2 = _squared_by_products(
+            rel[group, ss][:, :, None],
+            (a[uu, seg] - origin)[:, None],
+            (b[uu, seg] - a[uu, seg])[:, None],
+        )[:, 0, 0]
         flat_gs = group * block + ss
         cut = np.flatnonzero(np.diff(flat_gs, prepend=-1))
         where = flat_gs[cut]
@@ -227,26 +233,9 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     return out
 
 
-def _squared_to_segments(
-    p: FloatArray, a: FloatArray, b: FloatArray, origin: FloatArray
-) -> FloatArray:
-    """Squared distances (T, B) from points ``origin + p`` (``p`` (T, B, 3)) to segments
-    ``a``-``b`` (T, 3), expanded about the origins (T, 3) so that no precision is lost."""
-    a0 = a - origin
-    ab = b - a
-    pa = np.matmul(p, a0[:, :, None])[:, :, 0]
-    along = np.matmul(p, ab[:, :, None])[:, :, 0] - (a0 * ab).sum(axis=1)[:, None]
-    abab = (ab * ab).sum(axis=1)[:, None]
-    t = np.minimum(np.maximum(along / np.where(abab > 0.0, abab, 1.0), 0.0), 1.0)
-    pp = np.matmul(p[:, :, None, :], p[:, :, :, None])[:, :, 0, 0]
-    return np.asarray(
-        pp - 2.0 * pa + (a0 * a0).sum(axis=1)[:, None] - t * (2.0 * along - t * abab),
-        dtype=np.float64,
-    )
-
-
-def _distances_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> FloatArray:
-    """Distances (..., W, P) from points ``p`` (..., 3, P) to segments ``a + t ab`` (..., W, 3).
+def _squared_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> FloatArray:
+    """Squared distances (..., W, P) from points ``p`` (..., 3, P) to segments ``a + t ab``
+    (..., W, 3).
 
     In matrix products (no (W, P, 3) array): ``|p - a - t ab|^2`` expanded, with p and a
     taken about a nearby origin so that the expanded squares lose no precision.
@@ -258,7 +247,7 @@ def _distances_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> Floa
     pp = (p * p).sum(axis=-2)[..., None, :]
     t = np.minimum(np.maximum(along / np.where(abab > 0.0, abab, 1.0), 0.0), 1.0)
     d2 = pp - 2.0 * pa + aa - t * (2.0 * along - t * abab)
-    return np.asarray(np.sqrt(np.maximum(d2, 0.0)), dtype=np.float64)
+    return np.asarray(np.maximum(d2, 0.0), dtype=np.float64)
 
 
 def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:
