@@ -28,9 +28,11 @@ and decides each command (rotate by phi, insert by l) when it is due:
    work for that step (the executed prefix and the two basis simulations of
    :class:`~needlesteer.planning.rolling.RollingTissuePredictor`) is done while the
    needle inserts the segment before, a few model steps per frame. The fan itself runs
-   while the base rests at the segment's end, ``decision_steps`` candidates per frame
-   (the protocol's 10 s pause is spent there: the rotation is made when the decision is
-   done, and the command says how much of the pause is left). The commanded turn is the
+   while the base rests at the segment's end, ``decision_steps`` of its stages per frame
+   (the M candidates are solved together, a round of re-aiming at a time, and scored
+   together: about 20 ms in all on the paper phantom, so one frame). The protocol's 10 s
+   pause is spent there: the rotation is made when the decision is done, and the command
+   says how much of the pause is left. The commanded turn is the
    planned tip turn divided by ``1 - lag``. In the last segment, every frame checks
    whether the estimated tip has reached the estimated target along its heading (less the
    travel of the latency); the insertion stops there, so the depth is closed-loop too.
@@ -42,8 +44,8 @@ took 25 ms instead of under 1, and the worst frame 150 ms instead of 25.
 Cost per frame: the needle fit every ``fit_every`` frames (a few ms: five parameters,
 three residuals per frame seen), the marker filter (microseconds), up to
 ``precompute_steps`` tissue-model steps (about 1 ms each), and while a decision is
-pending ``decision_steps`` candidates of its fan (M inverse-kinematics solves and cost
-evaluations, tens of ms in all, over a few frames). The shares are counts, not times, so
+pending ``decision_steps`` stages of its fan (the rounds of M inverse-kinematics solves
+and the M cost evaluations, about 20 ms in all). The shares are counts, not times, so
 that the same input gives the same run on any machine.
 """
 
@@ -457,8 +459,9 @@ class ClosedLoop:
     precompute_steps : int
         Tissue-model steps of the next decision's work per frame.
     decision_steps : int
-        Pieces of a pending decision a frame computes (a tissue-model step or one
-        candidate of the fan, a few ms each); it resumes in the next frames.
+        Pieces of a pending decision a frame computes (a tissue-model step, or one stage
+        of the fan: a round of its inverse kinematics or its scoring, a few ms each); it
+        resumes in the next frames.
     """
 
     def __init__(

@@ -171,8 +171,9 @@ def evaluate_plans(
     at = np.array([np.append(d, np.full(width - len(d), d[-1])) for d, _ in sampled])
     # plans of fewer segments end in segments of length 0 (no depth falls in them)
     count = max(len(r) for r in rotations_rad)
-    rots = np.array([np.pad(r, (0, count - len(r))) for r in rotations_rad])
-    arcs = np.array([np.pad(ls, (0, count - len(ls))) for ls in lengths_mm])
+    rots, arcs = np.zeros((len(rotations_rad), count)), np.zeros((len(rotations_rad), count))
+    for u, (r, ls) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
+        rots[u, : len(r)], arcs[u, : len(ls)] = r, ls
     tips = positions_at_depths_many(problem.T_world_start, rots, arcs, problem.kappa, at)
     rows = []
     for u, (rot, lens) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
