@@ -13,8 +13,10 @@ from needlesteer.kinematics import (
     body_curve,
     forward_kinematics,
     inverse_kinematics,
+    inverse_kinematics_many,
     pose_at_depth,
     positions_at_depths,
+    positions_at_depths_many,
     sample_depths,
     segment_transform,
 )
@@ -188,6 +190,48 @@ def test_ik_stops_at_the_target_and_respects_bounds() -> None:
     )
     assert not far.reachable
     assert far.lengths_mm[-1] == pytest.approx(50.0)
+
+
+def test_many_starts_solved_together_are_each_solved_alone() -> None:
+    """inverse_kinematics_many: each row follows its own iteration (its own damping and
+    stop), so the batch gives what each start gives alone, reachable targets or not."""
+    rng = np.random.default_rng(7)
+    lengths = np.array([30.0, 30.0, 30.0])
+    kappa = 1 / 500
+    starts = np.column_stack([np.linspace(-np.pi, np.pi, 9), np.zeros((9, 2))])
+    starts[4:] += rng.normal(scale=1.0, size=(5, 3))  # some planar, some not
+    targets = np.tile([1.0, 3.0, 80.0], (9, 1))
+    targets[2] = [0.0, 40.0, 60.0]  # out of reach: the row stops at a local minimum
+    targets[6] = [0.0, 0.0, 200.0]  # too deep: the last length ends on its bound
+    many = inverse_kinematics_many(
+        np.eye(4), targets, lengths, kappa, starts, last_length_bounds_mm=(1e-3, 40.0)
+    )
+    for start, target, sol in zip(starts, targets, many, strict=True):
+        one = inverse_kinematics(
+            np.eye(4), target, lengths, kappa, start, last_length_bounds_mm=(1e-3, 40.0)
+        )
+        np.testing.assert_allclose(sol.rotations_rad, one.rotations_rad, atol=1e-12)
+        np.testing.assert_allclose(sol.lengths_mm, one.lengths_mm, atol=1e-12)
+        assert sol.n_evaluations == one.n_evaluations and sol.reachable == one.reachable
+    assert many[0].reachable and not many[2].reachable and not many[6].reachable
+    assert len({s.n_evaluations for s in many}) > 1  # the rows really stop at different times
+
+
+def test_positions_of_many_plans_are_each_plans_positions() -> None:
+    rng = np.random.default_rng(8)
+    T0 = forward_kinematics(np.eye(4), [0.3], [5.0], 0.01)[-1]
+    rot = rng.uniform(-np.pi, np.pi, size=(4, 3))
+    lens = rng.uniform(5.0, 30.0, size=(4, 3))
+    lens[3, 2] = 0.0  # a plan of fewer segments ends in one of length 0
+    depths = np.array([np.linspace(0.0, lens[u].sum(), 50) for u in range(4)])
+    many = positions_at_depths_many(T0, rot, lens, 1 / 300, depths)
+    for u in range(4):
+        np.testing.assert_allclose(
+            many[u], positions_at_depths(T0, rot[u], lens[u], 1 / 300, depths[u]), atol=1e-12
+        )
+    np.testing.assert_allclose(
+        many[3], positions_at_depths(T0, rot[3, :2], lens[3, :2], 1 / 300, depths[3]), atol=1e-12
+    )
 
 
 def test_straight_needle_ik() -> None:
