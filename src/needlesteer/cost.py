@@ -146,9 +146,9 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     (U, N, K) for ``polylines`` (U, N, 3) and ``obstacles`` (U, N, K, 3).
 
     The needles share the numpy calls, not the pruning: each block of each needle keeps
-    its own candidate segments (padded to one width). The fan planner scores its
-    candidates this way; a needle shorter than the others is padded with copies of its
-    last sample (a zero-length segment changes no minimum).
+    its own candidate segments (a ragged list). The fan planner scores its candidates
+    this way; a needle shorter than the others is padded with copies of its last sample
+    (a zero-length segment changes no minimum).
 
     >>> line = np.array([[[0, 0, 0], [0, 0, 1], [0, 0, 2]]], dtype=float)
     >>> prefix_clearances(line, np.full((1, 3, 1, 3), [1.0, 0.0, 2.0]))[0, :, 0].round(4)
