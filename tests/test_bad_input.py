@@ -337,6 +337,11 @@ ARGV_CASES = [
         id="format-xml",
     ),
     pytest.param(
+        lambda tmp: ["reproduce", "paper", "--aim", "sideways", "--out", str(tmp / "out")],
+        ("--aim", "sideways", "exact", "cost"),
+        id="reproduce-unknown-aim",
+    ),
+    pytest.param(
         lambda tmp: ["evaluate", "--bevel-deg", "0,180", "--lengths-mm", "34,33,33"],
         ("--bevel-deg", "2", "--lengths-mm", "3"),
         id="evaluate-count-mismatch",

@@ -37,3 +37,21 @@ def test_reproduce_paper_writes_the_comparison(
     text = (out / "reproduction.md").read_text()
     assert "| target error, executed in our model (mm) |" in text and "1.13" in text
     assert "paper-phantom-4seg" in capsys.readouterr().out
+
+
+def test_reproduce_paper_with_the_cost_aim(tmp_path: Path) -> None:
+    """--aim cost reaches both experiments within the tolerance and passes O5 wider than
+    the paper's aim, in the planner's own model."""
+    runs = {}
+    for aim in ("exact", "cost"):
+        out = tmp_path / aim
+        argv = ["reproduce", "paper", "--draws", "0", "--no-figure", "--aim", aim]
+        assert main([*argv, "--out", str(out)]) == 0
+        runs[aim] = json.loads((out / "reproduction.json").read_text())
+        assert runs[aim]["aim"] == aim
+        assert f"Planner aim: {aim}" in (out / "reproduction.md").read_text()
+    for name in ("paper-phantom", "paper-phantom-4seg"):
+        exact, cost = (runs[a][name]["executed_own_model"] for a in ("exact", "cost"))
+        assert runs["cost"][name]["plan"]["status"] == "reached"
+        assert exact["target_error_mm"] < cost["target_error_mm"] <= 0.5
+        assert cost["clearance_mm"]["O5"] > exact["clearance_mm"]["O5"]

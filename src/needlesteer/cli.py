@@ -76,6 +76,16 @@ def _add_scenario_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_aim_argument(parser: argparse.ArgumentParser, default: str) -> None:
+    parser.add_argument(
+        "--aim",
+        choices=["exact", "cost"],
+        help="exact: every candidate's tip on the predicted target (the paper's); cost: the "
+        "chosen plan may end up to half the tolerance off it where that lowers the general "
+        f"insertion error (wider of the obstacles within d0) (default: {default})",
+    )
+
+
 def _add_out_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
@@ -136,14 +146,7 @@ def _parser() -> argparse.ArgumentParser:
         type=_int_in(2, 3600, "M, the candidate fan size"),
         help="M initial angles over the full turn (default: the scenario's, 21)",
     )
-    plan.add_argument(
-        "--aim",
-        choices=["exact", "cost"],
-        help="exact: every candidate's tip on the predicted target (the paper's); cost: the "
-        "chosen plan may end up to half the tolerance off it where that lowers the general "
-        "insertion error (wider of the obstacles within d0) (default: the scenario's "
-        "planner.aim, exact)",
-    )
+    _add_aim_argument(plan, "the scenario's planner.aim, exact")
     _add_out_argument(plan)
     plan.add_argument(
         "--format",
@@ -309,6 +312,7 @@ def _parser() -> argparse.ArgumentParser:
         help="perturbed worlds per experiment (default 50)",
     )
     rp.add_argument("--seed", type=int, default=0, help="seed of the worlds (default 0)")
+    _add_aim_argument(rp, "exact, as the paper")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
 
     cl = sub.add_parser(
@@ -984,7 +988,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         if sys.stderr.isatty():
             print(f"\rreproducing: {text:60s}", end="", file=sys.stderr, flush=True)
 
-    rep = reproduce_paper(draws=args.draws, seed=args.seed, progress=say)
+    rep = reproduce_paper(draws=args.draws, seed=args.seed, aim=args.aim or "exact", progress=say)
     if sys.stderr.isatty():
         print(file=sys.stderr)
     out = args.out

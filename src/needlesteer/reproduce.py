@@ -15,7 +15,7 @@ with its own model when the world's modulus differs: about 2 s an execution.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -95,15 +95,20 @@ def reproduce_paper(
     draws: int = 50,
     seed: int = 0,
     fraction: float = 0.3,
+    aim: str = "exact",
     progress: Callable[[str], None] | None = None,
 ) -> Reproduction:
-    """Plan, execute and compare the paper's two experiments; see the module docstring."""
+    """Plan, execute and compare the paper's two experiments; see the module docstring.
+
+    ``aim``: the planner's aim (``planner.aim``): ``exact``, as the paper, or ``cost``.
+    """
     say = progress or (lambda _: None)
     rng = np.random.default_rng(seed)
     scenarios, plans, statics, own, perturbed, factors, paper_plans = {}, {}, {}, {}, {}, {}, {}
-    summary: dict[str, Any] = {"draws": draws, "seed": seed, "fraction": fraction}
+    summary: dict[str, Any] = {"draws": draws, "seed": seed, "fraction": fraction, "aim": aim}
     for name, ref in PAPER.items():
         s = load_scenario(name)
+        s = replace(s, planner=replace(s.planner, aim=aim))
         scenarios[name] = s
         model = TissueModel.from_scenario(s)
         say(f"{name}: dynamic plan")
@@ -196,7 +201,14 @@ def reproduction_markdown(rep: Reproduction) -> str:
         f"{rep.summary['draws']} perturbed worlds (curvature, modulus, friction and axial "
         f"loss each within +-{100 * rep.summary['fraction']:.0f} %, seed "
         f"{rep.summary['seed']}: the honest comparison with the paper's experiments). "
-        "Clearance: the needle axis to the obstacle's centre, where the tissue moved it.",
+        "Clearance: the needle axis to the obstacle's centre, where the tissue moved it. "
+        f"Planner aim: {rep.summary['aim']}"
+        + (
+            " (every candidate's tip on the predicted target, as the paper's)."
+            if rep.summary["aim"] == "exact"
+            else " (the plan may end up to half the tolerance off the predicted target "
+            "where that lowers the general insertion error)."
+        ),
         "",
     ]
     for name in PAPER:
