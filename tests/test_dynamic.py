@@ -7,7 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from needlesteer.kinematics import forward_kinematics, inverse_kinematics
 from needlesteer.planning import plan_static
+from needlesteer.planning.fan import PlanningProblem, evaluate_plan, fan_step
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
 from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
 from needlesteer.scenario import (
@@ -63,6 +65,64 @@ def test_the_dynamic_plan_reaches_the_target_the_needle_drags_deeper(
     # travel): it misses by about the drag
     assert static_error > 0.8 * drag
     assert dynamic.target_final_mm[1] > static.target_final_mm[1] + 0.8 * drag
+
+
+def _fan_one_by_one(
+    problem: PlanningProblem,
+    predictor: RollingTissuePredictor,
+    T_k: np.ndarray,
+    prefix: tuple[np.ndarray, np.ndarray],
+    remaining: np.ndarray,
+    upper: float,
+    aim: np.ndarray,
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The fan done the plain way: each start solved alone, re-aimed at the target its
+    own insertion moves, and scored alone."""
+    out = []
+    for phi in np.linspace(-np.pi, np.pi, problem.candidates):
+        guess, goal = np.r_[phi, np.zeros(len(remaining) - 1)], aim
+        for _ in range(4):
+            sol = inverse_kinematics(
+                T_k,
+                goal,
+                remaining,
+                problem.kappa,
+                guess,
+                last_length_bounds_mm=(1e-3, upper),
+                tol_mm=problem.tolerance_mm,
+            )
+            rot = np.concatenate([prefix[0], sol.rotations_rad])
+            lens = np.concatenate([prefix[1], sol.lengths_mm])
+            moved = predictor.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+            if np.linalg.norm(moved - goal) <= 0.05 * problem.tolerance_mm:
+                break
+            goal, guess = moved, sol.rotations_rad
+        out.append((rot, lens, evaluate_plan(problem, predictor, rot, lens).cost))
+    return out
+
+
+def test_the_batched_fan_is_the_fan_done_one_candidate_at_a_time(
+    coarse: tuple[Scenario, TissueModel],
+) -> None:
+    """fan_step solves, re-aims and scores its candidates together (and a plan that several
+    starts reach once): the same candidates as the plain loop, at step 2 of a plan."""
+    s, model = coarse
+    problem = PlanningProblem.from_scenario(s)
+    predictor = RollingTissuePredictor(s, model)
+    nominal = np.asarray(s.insertion.segment_lengths_mm)
+    prefix = (np.radians([10.0]), nominal[:1])
+    predictor.begin_step(prefix[0], prefix[1], float(nominal[1]))
+    T_k = forward_kinematics(problem.T_world_start, prefix[0], prefix[1], problem.kappa)[-1]
+    aim = predictor.predict(np.zeros(3), nominal, np.array([nominal.sum()])).final_target_mm
+    args = (T_k, prefix[0], prefix[1], nominal[1:], float(nominal[-1]), aim)
+    batched = fan_step(problem, predictor, *args)
+    plain = _fan_one_by_one(problem, predictor, T_k, prefix, nominal[1:], float(nominal[-1]), aim)
+    assert len(batched) == len(plain) == problem.candidates
+    for (cand, _), (rot, lens, cost) in zip(batched, plain, strict=True):
+        # starts whose first solutions agree to 1e-6 share one plan in the batch
+        np.testing.assert_allclose(np.exp(1j * cand.rotations_rad), np.exp(1j * rot), atol=1e-5)
+        np.testing.assert_allclose(cand.lengths_mm, lens, atol=1e-5)
+        assert cand.cost == pytest.approx(cost, rel=1e-9)
 
 
 def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> None:
