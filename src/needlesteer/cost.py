@@ -196,13 +196,19 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     i = np.arange(n - 1)
     before = (far <= bound0[..., None]) & (i < starts[:, None])[None, :, None, :]
     # (a) the candidates before the block, each against the block's samples
+    rel = (here - centres[:, :, None]).transpose(0, 1, 3, 2, 4).reshape(-1, block, 3)
+    centre = centres.reshape(-1, 3)  # of each (needle, block, obstacle) group
+
+    def squared(p: FloatArray, group: np.ndarray, uu: np.ndarray, seg: np.ndarray) -> FloatArray:
+        """(T, P): points p (T, P, 3), about their group's centre, to needle uu's segment."""
+        a0 = a[uu, seg] - centre[group]
+        ab = b[uu, seg] - a[uu, seg]
+        return _squared_by_products(p.transpose(0, 2, 1), a0[:, None], ab[:, None])[:, 0]
+
     uu, bb, kk, ii = np.nonzero(before)
     group = (uu * nb + bb) * k + kk
-    rel = (here - centres[:, :, None]).transpose(0, 1, 3, 2, 4).reshape(-1, block, 3)
-    origin = centres.reshape(-1, 3)[group]
-    a0 = (a[uu, ii] - origin)[:, None]
-    best = _squared_by_products(rel[group].transpose(0, 2, 1), a0, (b[uu, ii] - a[uu, ii])[:, None])
-    best = np.minimum.reduceat(best[:, 0], np.flatnonzero(np.diff(group, prepend=-1)), axis=0)
+    best = squared(rel[group], group, uu, ii)
+    best = np.minimum.reduceat(best, np.flatnonzero(np.diff(group, prepend=-1)), axis=0)
     # (b) the block's own segments: sample s (global j = start + s) with segment start + q,
     # q < s, where the segment is within the sample's bound
     q = np.arange(block)
@@ -215,14 +221,8 @@ def prefix_clearances(polylines: ArrayLike, obstacles: ArrayLike, block: int = 1
     pair = (far_own[:, :, :, None, :] <= bound[..., None]) & (q[None, :] < q[:, None])
     uu, bb, kk, ss, qq = np.nonzero(pair)  # (U, blocks, K, sample s, own segment q)
     if len(uu):
-        seg = own[bb, qq]
         group = (uu * nb + bb) * k + kk
-        origin = centres.reshape(-1, 3)[group]
-        d2 = _squared_by_products(
-            rel[group, ss][:, :, None],
-            (a[uu, seg] - origin)[:, None],
-            (b[uu, seg] - a[uu, seg])[:, None],
-        )[:, 0, 0]
+        d2 = squared(rel[group, ss][:, None], group, uu, own[bb, qq])[:, 0]
         flat_gs = group * block + ss
         cut = np.flatnonzero(np.diff(flat_gs, prepend=-1))
         where = flat_gs[cut]

@@ -543,8 +543,7 @@ def inverse_kinematics(
     x0 = _start(T0, target, lengths, kappa, np.asarray(rotations0_rad), lo, hi)
 
     def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        ls = np.append(lengths[:-1], x[-1])
-        tips, J = _tips_and_jacobians(T0, x[None, :n], ls[None], kappa)
+        tips, J = _tips_and_jacobians(T0, x[None, :n], _arcs(lengths, x[None]), kappa)
         return tips[0], J[0]
 
     res = least_squares(
@@ -595,13 +594,18 @@ def inverse_kinematics_many(
     )
 
     def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        ls = np.empty((len(x), n))
-        ls[:, :-1] = lengths[:-1]
-        ls[:, -1] = x[:, -1]
-        return _tips_and_jacobians(T0, x[:, :n], ls, kappa)
+        return _tips_and_jacobians(T0, x[:, :n], _arcs(lengths, x), kappa)
 
     x, nfev = _damped_least_squares(tip_jac, targets, x0, lo, hi)
     return _solutions(T0, targets, lengths, kappa, x, nfev, tol_mm)
+
+
+def _arcs(lengths: FloatArray, x: FloatArray) -> FloatArray:
+    """The segment lengths (M, n) of the solver's rows ``x`` (M, n + 1): the nominal ones,
+    the last one the row's last unknown."""
+    ls = np.repeat(lengths[None], len(x), axis=0)
+    ls[:, -1] = x[:, -1]
+    return ls
 
 
 def _length_bounds(lengths: FloatArray, bounds: tuple[float, float] | None) -> tuple[float, float]:
@@ -645,9 +649,7 @@ def _solutions(
     """The solver's rows (M, n + 1) as solutions, turns wrapped, residuals recomputed."""
     n = len(lengths)
     rot = wrap_angle(x[:, :n])
-    ls = np.empty((len(x), n))
-    ls[:, :-1] = lengths[:-1]
-    ls[:, -1] = x[:, -1]
+    ls = _arcs(lengths, x)
     tips, _ = _tips_and_jacobians(T0, rot, ls, kappa)
     residual = np.linalg.norm(tips - targets, axis=1)
     return [

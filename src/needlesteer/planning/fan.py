@@ -167,26 +167,25 @@ def evaluate_plans(
         uniform = np.append(np.arange(0.0, depth, spacing), depth)
         depths = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
         sampled.append((depths, np.isin(depths, uniform)))
-    width = max(len(d) for d, _ in sampled)
-    at = np.array([np.append(d, np.full(width - len(d), d[-1])) for d, _ in sampled])
-    # plans of fewer segments end in segments of length 0 (no depth falls in them)
-    count = max(len(r) for r in rotations_rad)
-    rots, arcs = np.zeros((len(rotations_rad), count)), np.zeros((len(rotations_rad), count))
-    for u, (r, ls) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
-        rots[u, : len(r)], arcs[u, : len(ls)] = r, ls
-    tips = positions_at_depths_many(problem.T_world_start, rots, arcs, problem.kappa, at)
-    rows = []
-    for u, (rot, lens) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
-        depths, in_uniform = sampled[u]
-        track = predictor.predict(rot, lens, depths)
-        rows.append((in_uniform, tips[u, : len(depths)], track))
-    n = max(len(points) for _, points, _ in rows)
+    n = max(len(d) for d, _ in sampled)
     k = len(problem.obstacle_names)
 
     def padded(x: FloatArray) -> FloatArray:  # (N_u, ...) -> (n, ...), the last row repeated
         return np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
 
-    points = np.array([padded(p) for _, p, _ in rows])
+    at = np.array([padded(d) for d, _ in sampled])
+    # plans of fewer segments end in segments of length 0 (no depth falls in them)
+    count = max(len(r) for r in rotations_rad)
+    rots, arcs = np.zeros((len(rotations_rad), count)), np.zeros((len(rotations_rad), count))
+    for u, (r, ls) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
+        rots[u, : len(r)], arcs[u, : len(ls)] = r, ls
+    # padded like the depths: a plan's last point repeated
+    points = positions_at_depths_many(problem.T_world_start, rots, arcs, problem.kappa, at)
+    rows = []
+    for u, (rot, lens) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
+        depths, in_uniform = sampled[u]
+        track = predictor.predict(rot, lens, depths)
+        rows.append((in_uniform, points[u, : len(depths)], track))
     targets = np.array([padded(np.broadcast_to(t.target_mm, (len(p), 3))) for _, p, t in rows])
     if all(t.obstacles_mm.ndim == 2 for _, _, t in rows):  # still obstacles: a running min
         d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm)) for _, p, t in rows])
