@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
@@ -46,6 +46,8 @@ angles = st.floats(-2 * np.pi, 2 * np.pi, allow_nan=False)
 
 
 @given(angles, lengths, curvatures)
+@example(0.0, 1.0, 5e-324)  # a subnormal curvature: its half arc angle rounds to 0
+@example(0.3, 40.0, 1e-310)
 def test_segment_equals_product_of_exponentials(phi: float, length: float, kappa: float) -> None:
     np.testing.assert_allclose(
         segment_transform(phi, length, kappa),

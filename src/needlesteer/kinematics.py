@@ -438,8 +438,10 @@ def _segment_transforms(phi: FloatArray, length: FloatArray, kappa: float) -> Fl
     c, s = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     sh = np.sin(half)
-    bent = theta != 0.0
-    y = np.where(bent, sh * sh / np.where(bent, half, 1.0), 0.0) * length  # l sin(h) sinc(h)
+    # l sin(h) sinc(h) and l sinc(theta), each guarded by its own divisor (a subnormal
+    # theta halves to 0)
+    bent, half_bent = theta != 0.0, half != 0.0
+    y = np.where(half_bent, sh * sh / np.where(half_bent, half, 1.0), 0.0) * length
     z = np.where(bent, st / np.where(bent, kappa, 1.0), length)  # l sinc(theta)
     zero, one = np.zeros_like(theta), np.ones_like(theta)
     rows = [c, -s * ct, -s * st, -s * y, s, c * ct, c * st, c * y]
