@@ -48,6 +48,7 @@ angles = st.floats(-2 * np.pi, 2 * np.pi, allow_nan=False)
 @given(angles, lengths, curvatures)
 @example(0.0, 1.0, 5e-324)  # a subnormal curvature: its half arc angle rounds to 0
 @example(0.3, 40.0, 1e-310)
+@example(0.0, 1.5, 5e-324)  # kappa l rounds to 2 kappa: l must not be read back from it
 def test_segment_equals_product_of_exponentials(phi: float, length: float, kappa: float) -> None:
     np.testing.assert_allclose(
         segment_transform(phi, length, kappa),

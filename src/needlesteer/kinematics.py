@@ -438,11 +438,12 @@ def _segment_transforms(phi: FloatArray, length: FloatArray, kappa: float) -> Fl
     c, s = np.cos(phi), np.sin(phi)
     ct, st = np.cos(theta), np.sin(theta)
     sh = np.sin(half)
-    # l sin(h) sinc(h) and l sinc(theta), each guarded by its own divisor (a subnormal
-    # theta halves to 0)
+    # l sin(h) sinc(h) and l sinc(theta), as segment_transform: each quotient guarded by
+    # its own divisor (a subnormal theta halves to 0) and taken before the product with l
+    # (st / kappa loses l's digits where theta is subnormal)
     bent, half_bent = theta != 0.0, half != 0.0
-    y = np.where(half_bent, sh * sh / np.where(half_bent, half, 1.0), 0.0) * length
-    z = np.where(bent, st / np.where(bent, kappa, 1.0), length)  # l sinc(theta)
+    y = length * sh * np.where(half_bent, sh / np.where(half_bent, half, 1.0), 1.0)
+    z = length * np.where(bent, st / np.where(bent, theta, 1.0), 1.0)
     zero, one = np.zeros_like(theta), np.ones_like(theta)
     rows = [c, -s * ct, -s * st, -s * y, s, c * ct, c * st, c * y]
     rows += [zero, -st, ct, z, zero, zero, zero, one]
