@@ -6,10 +6,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics
 from needlesteer.planning import plan_static
-from needlesteer.planning.fan import PlanningProblem, evaluate_plan, fan_step
+from needlesteer.planning.fan import (
+    Evaluation,
+    PlanningProblem,
+    _descend,
+    evaluate_plan,
+    fan_step,
+)
+from needlesteer.planning.result import Candidate
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
 from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
 from needlesteer.scenario import (
@@ -123,6 +131,70 @@ def test_the_batched_fan_is_the_fan_done_one_candidate_at_a_time(
         np.testing.assert_allclose(np.exp(1j * cand.rotations_rad), np.exp(1j * rot), atol=1e-5)
         np.testing.assert_allclose(cand.lengths_mm, lens, atol=1e-5)
         assert cand.cost == pytest.approx(cost, rel=1e-9)
+
+
+def _cobyla(
+    problem: PlanningProblem,
+    predictor: RollingTissuePredictor,
+    prefix: tuple[np.ndarray, np.ndarray],
+    start: Candidate,
+    upper: float,
+    bound: float,
+) -> float:
+    """The reference for the refinement's descent: the least eq. 17 cost a derivative-free
+    constrained search (COBYLA) finds from ``start``, each plan scored alone."""
+    k = len(prefix[0])
+
+    def scored(x: np.ndarray) -> Evaluation:
+        rot = np.concatenate([prefix[0], x[:-1]])
+        lens = np.concatenate([prefix[1], start.lengths_mm[k:-1], x[-1:]])
+        return evaluate_plan(problem, predictor, rot, lens)
+
+    seen: list[float] = []
+
+    def cost(x: np.ndarray) -> float:
+        e = scored(x)
+        if e.residual_mm <= bound and np.isfinite(e.cost):
+            seen.append(e.cost)
+        return e.cost - start.cost if np.isfinite(e.cost) else 1e6
+
+    minimize(
+        cost,
+        np.append(start.rotations_rad[k:], start.lengths_mm[-1]),
+        method="COBYLA",
+        constraints=[
+            {"type": "ineq", "fun": lambda x: bound - scored(x).residual_mm},
+            {"type": "ineq", "fun": lambda x: x[-1] - 1e-3},
+            {"type": "ineq", "fun": lambda x: upper - x[-1]},
+        ],
+        options={"rhobeg": 0.05, "maxiter": 600, "tol": 1e-5},
+    )
+    return min(seen)
+
+
+def test_the_refinement_descent_finds_the_derivative_free_minimum(
+    coarse: tuple[Scenario, TissueModel],
+) -> None:
+    """aim = "cost": the SLSQP descent with batched forward-difference gradients ends where
+    a derivative-free search of the same constrained problem ends, at step 2 of a plan."""
+    s, model = coarse
+    problem = replace(PlanningProblem.from_scenario(s), aim="cost")
+    predictor = RollingTissuePredictor(s, model)
+    nominal = np.asarray(s.insertion.segment_lengths_mm)
+    prefix = (np.radians([-20.0]), nominal[:1])
+    predictor.begin_step(prefix[0], prefix[1], float(nominal[1]))
+    T_k = forward_kinematics(problem.T_world_start, prefix[0], prefix[1], problem.kappa)[-1]
+    aim = predictor.predict(np.zeros(3), nominal, np.array([nominal.sum()])).final_target_mm
+    upper = float(nominal[-1])
+    scored = fan_step(problem, predictor, T_k, prefix[0], prefix[1], nominal[1:], upper, aim)
+    start = min((c for c, _ in scored if c.feasible), key=lambda c: c.cost)
+    bound = 0.5 * problem.tolerance_mm
+    descent = _descend(problem, predictor, prefix, start, upper, bound)
+    best = min(descent, key=lambda it: it[0].cost)
+    reference = _cobyla(problem, predictor, prefix, start, upper, bound)
+    assert best[0].residual_mm <= bound
+    assert best[0].cost < start.cost - 1.0  # passing O5 wider is worth something
+    assert best[0].cost == pytest.approx(reference, abs=0.05)
 
 
 def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> None:

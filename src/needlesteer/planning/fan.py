@@ -23,8 +23,9 @@ Algorithm, for a marker predictor P (the identity for the static planner):
    cheapest candidate that meets the end constraint (final tip within the tolerance of the
    predicted final target, no collision) gives phi_k; the needle advances one segment;
    the predicted target of the chosen path becomes the next aim; repeat. With
-   ``aim = "cost"`` the chosen candidate is first refined (:func:`_refine`): re-aimed off
-   the target, within half the tolerance, where that lowers its eq. 17 cost.
+   ``aim = "cost"`` the chosen candidate is first refined (:func:`_refine`): it may end off
+   the target, within half the tolerance, where that lowers its eq. 17 cost (a ring of
+   offset aims for the side, then SLSQP over the remaining turns and the last arc).
 3. If at some step no candidate meets the end constraint, the next count is tried. When
    every count fails, the result is the closest plan found, with status ``infeasible``
    (or ``collision``) and the reason: the reachability analysis of
@@ -33,10 +34,10 @@ Algorithm, for a marker predictor P (the identity for the static planner):
 Cost: a count of n segments runs n steps of M inverse-kinematics solves (tens of O(n)
 evaluations each, up to 4 rounds as the aim follows the predicted target) and M cost
 evaluations (O(S K) for S depth samples and K fixed obstacles; O(S^2 K) for moving ones,
-pruned), plus 10 aimed and scored plans per step with ``aim = "cost"``. The M candidates
-of a step are solved together and scored together (one batch of numpy calls each, where
-one at a time paid each call's overhead M times). The static plan of the paper phantom
-is 3 x 21 solves.
+pruned); with ``aim = "cost"``, 8 aimed and scored plans per step and a local descent of
+10-20 batches of n - k + 2 scored plans. The M candidates of a step are solved together
+and scored together (one batch of numpy calls each, where one at a time paid each
+call's overhead M times). The static plan of the paper phantom is 3 x 21 solves.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+from scipy.optimize import minimize
 
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance, prefix_clearances
 from needlesteer.kinematics import (
@@ -77,7 +79,13 @@ _T = TypeVar("_T")
 _MIN_LAST_MM = 1e-3
 _AIM_ITERATIONS = 4  # inverse kinematics re-aimed at the predicted target, at most
 _AIM_SHARE = 0.5  # a refined plan may end this share of the tolerance off the target
-_RING = 8  # directions the refinement tries at that distance
+_RING = 8  # directions the refinement tries at that distance, for the side
+_DESCENT_STEP = 1e-5  # forward-difference step of the refinement's gradients, rad and mm
+_DESCENT_ITERATIONS = 30
+_DESCENT_FTOL = 1e-4  # its stop, in eq. 17's units (the plans it compares differ by 0.01-10)
+_DESCENT_MARGIN_MM = 1e-4  # the descent aims this far inside the end bound: its last
+# iterates, on the bound to SLSQP's precision, are then within it
+_WALL = 1e6  # the descent's cost (above the start's) where a plan collides
 
 
 @dataclass(frozen=True)
@@ -418,17 +426,19 @@ def _refine(
     Inverse kinematics aims every candidate at the predicted target exactly; but where an
     obstacle lies within d0 the general insertion error (eq. 17) is often lower for a path
     that passes it wider and ends a little off the target, within the end constraint.
-    With ``aim = "cost"`` the planner minimises eq. 17 under that constraint, coarsely:
-    from the chosen plan it aims at ``_RING`` offsets of ``_AIM_SHARE`` of the tolerance
-    (the rest is left for execution) around the target, perpendicular to the tip's final
-    heading, then halfway out along the cheapest direction and between it and its
-    cheaper neighbour. The cheapest plan wins, the exact aim included, so a refined plan
-    never costs more. Where no obstacle is within d0, or with ``aim = "exact"`` (the
-    paper's), the exact aim stays. Cost: ``_RING + 2`` aimed plans and their evaluations
-    per rolling step.
+    With ``aim = "cost"`` the planner minimises eq. 17 under that constraint, the end
+    bound being ``_AIM_SHARE`` of the tolerance (the rest is left for execution), or the
+    exact aim's own residual where that is larger. First coarsely, for the side: from the
+    chosen plan it aims at ``_RING`` offsets at the bound around the target, across the
+    tip's final heading. Then from the cheapest of those, a local descent over the
+    remaining turns and the last arc (:func:`_descend`). The cheapest plan wins, the exact
+    aim included, so a refined plan never costs more. Where no obstacle is within d0, or
+    with ``aim = "exact"`` (the paper's), the exact aim stays. Cost per rolling step:
+    ``_RING`` aimed plans and their evaluations, then one batch of n - k + 2 evaluations
+    for each point SLSQP visits (10-20 on the paper scenarios, at most
+    ``_DESCENT_ITERATIONS`` iterations).
     """
     cand, ev = chosen
-    radius = _AIM_SHARE * problem.tolerance_mm
     surface = ev.clearance_mm - problem.obstacle_radii_mm
     if (
         problem.aim != "cost"
@@ -436,55 +446,98 @@ def _refine(
         or not (surface < problem.cost.d0_mm).any()
     ):
         return chosen
+    bound = max(_AIM_SHARE * problem.tolerance_mm, ev.residual_mm)
     k = len(prefix_rot)
     prefix = (np.asarray(prefix_rot, dtype=np.float64), np.asarray(prefix_len, dtype=np.float64))
-    remaining = np.asarray(cand.lengths_mm[k:], dtype=np.float64)
     T_end = forward_kinematics(
         problem.T_world_start, cand.rotations_rad, cand.lengths_mm, problem.kappa
     )[-1]
     across = T_end[:3, :2].T  # two unit directions normal to the final heading
-    tried = [chosen]
-
-    def trials(offsets: list[FloatArray]) -> list[float]:  # aimed and scored together
-        guesses = np.repeat(cand.rotations_rad[None, k:], len(offsets), axis=0)
-        plans = _drained(
-            _aimed(
-                problem,
-                predictor,
-                T_k,
-                prefix,
-                remaining,
-                upper,
-                guesses,
-                ev.target_mm,
-                np.array(offsets),
-            )
-        )
-        costs = []
-        for (rot, lens), e in zip(
-            plans,
-            evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans]),
-            strict=True,
-        ):
-            ok = e.residual_mm <= problem.tolerance_mm and np.isfinite(e.cost)
-            if ok:
-                tried.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
-            costs.append(e.cost if ok else float("inf"))
-        return costs
-
-    def off(angle: float, r: float) -> FloatArray:  # an offset across the final heading
-        return np.asarray(r * (np.cos(angle) * across[0] + np.sin(angle) * across[1]))
-
     ring = np.linspace(0.0, 2.0 * np.pi, _RING, endpoint=False)
-    costs = trials([off(a, radius) for a in ring])
-    best = int(np.argmin(costs))
-    if np.isfinite(costs[best]):
-        # halfway out along the cheapest direction, and between it and its cheaper neighbour
-        after, before = (best + 1) % _RING, best - 1
-        side = ring[after] if costs[after] < costs[before] else ring[before]
-        between = float(np.angle(np.exp(1j * ring[best]) + np.exp(1j * side)))
-        trials([off(ring[best], 0.5 * radius), off(between, radius)])
+    offsets = bound * (np.cos(ring)[:, None] * across[0] + np.sin(ring)[:, None] * across[1])
+    guesses = np.repeat(cand.rotations_rad[None, k:], _RING, axis=0)
+    remaining = np.asarray(cand.lengths_mm[k:], dtype=np.float64)
+    plans = _drained(
+        _aimed(problem, predictor, T_k, prefix, remaining, upper, guesses, ev.target_mm, offsets)
+    )
+    ringed = evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans])
+    tried = [chosen] + [
+        (Candidate(rot, lens, e.cost, e.residual_mm, True), e)
+        for (rot, lens), e in zip(plans, ringed, strict=True)
+        if e.residual_mm <= bound and np.isfinite(e.cost)
+    ]
+    start = min(tried, key=lambda it: it[0].cost)[0]
+    tried += _descend(problem, predictor, prefix, start, upper, bound)
     return min(tried, key=lambda it: it[0].cost)
+
+
+def _descend(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    prefix: tuple[FloatArray, FloatArray],
+    start: Candidate,
+    upper: float,
+    bound: float,
+) -> list[tuple[Candidate, Evaluation]]:
+    """A local minimum of eq. 17 near ``start``, ending within ``bound`` of the target.
+
+    The variables are the turns after the executed ``prefix`` and the last arc (in
+    (0, ``upper``]); the middle arcs stay. SLSQP (:func:`scipy.optimize.minimize`), with the
+    cost's and the residual's gradients by forward differences: a point and its
+    neighbours are scored in one :func:`evaluate_plans` batch, which costs little more than
+    the point alone. Returns every plan it scored within ``bound`` and without collision,
+    so the caller keeps the cheapest whatever the iteration did.
+    """
+    k = len(prefix[0])
+    middle = np.asarray(start.lengths_mm[k:-1], dtype=np.float64)
+    x0 = np.append(start.rotations_rad[k:], start.lengths_mm[-1])
+    scored: list[tuple[Candidate, Evaluation]] = []
+    batches: dict[bytes, tuple[float, FloatArray, float, FloatArray]] = {}
+
+    def plan(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return np.concatenate([prefix[0], x[:-1]]), np.concatenate([prefix[1], middle, x[-1:]])
+
+    def batch(x: FloatArray) -> tuple[float, FloatArray, float, FloatArray]:
+        key = x.tobytes()
+        if key not in batches:
+            steps = np.diag(np.full(len(x), _DESCENT_STEP))
+            steps[-1, -1] *= -1.0 if x[-1] + _DESCENT_STEP > upper else 1.0  # stay in bounds
+            points = [x, *(x + steps)]
+            plans = [plan(p) for p in points]
+            evs = evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans])
+            for (rot, lens), e in zip(plans, evs, strict=True):
+                if e.residual_mm <= bound and np.isfinite(e.cost):
+                    scored.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
+            cost = np.array([e.cost for e in evs]) - start.cost
+            res = np.array([e.residual_mm for e in evs])
+            h = np.diag(steps)
+            if np.isfinite(cost).all():
+                batches[key] = (
+                    float(cost[0]),
+                    (cost[1:] - cost[0]) / h,
+                    res[0],
+                    (res[1:] - res[0]) / h,
+                )
+            else:  # a collision at or next to x: a wall the line search backs off from
+                batches[key] = (_WALL, np.zeros(len(x)), res[0], (res[1:] - res[0]) / h)
+        return batches[key]
+
+    minimize(
+        lambda x: batch(x)[:2],
+        x0,
+        jac=True,
+        method="SLSQP",
+        bounds=[(None, None)] * (len(x0) - 1) + [(_MIN_LAST_MM, upper)],
+        constraints=[
+            {
+                "type": "ineq",
+                "fun": lambda x: bound - _DESCENT_MARGIN_MM - batch(x)[2],
+                "jac": lambda x: -batch(x)[3],
+            }
+        ],
+        options={"maxiter": _DESCENT_ITERATIONS, "ftol": _DESCENT_FTOL},
+    )
+    return scored
 
 
 def _plan_key(rot: FloatArray, lens: FloatArray) -> bytes:
