@@ -16,7 +16,7 @@ from needlesteer.planning import (
     plan_fan,
     plan_static,
 )
-from needlesteer.planning.fan import _fan_angles, _segment_counts
+from needlesteer.planning.fan import _fan_angles, _segment_counts, evaluate_plans
 from needlesteer.scenario import Marker, Scenario, load_scenario
 
 
@@ -153,6 +153,40 @@ def test_cost_sums_uniform_depth_samples() -> None:
     )
     rho = np.where(d5 <= 2.0, 1 / d5 - 0.5, 0.0)
     assert one.cost == pytest.approx(gt + 5.0 * np.sum(rho**2), rel=1e-9)
+
+
+class _Drifting:
+    """A predictor whose obstacles drift 1 mm in +x over each 100 mm of insertion."""
+
+    def __init__(self, s: Scenario):
+        self.static = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
+
+    def predict(
+        self, rotations_rad: np.ndarray, lengths_mm: np.ndarray, depths_mm: np.ndarray
+    ) -> MarkerTrack:
+        track = self.static.predict(rotations_rad, lengths_mm, depths_mm)
+        drift = np.multiply.outer(np.asarray(depths_mm) / 100.0, [1.0, 0.0, 0.0])
+        return MarkerTrack(track.target_mm, track.obstacles_mm + drift[:, None, :])
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_scoring_some_obstacles_only(moving: bool) -> None:
+    """evaluate_plans(..., obstacles): those obstacles' clearances, and the whole cost when
+    the others stay beyond d0 (the refinement's descent scores the near ones only)."""
+    s = load_scenario("paper-phantom")
+    problem = PlanningProblem.from_scenario(s)
+    predictor = (
+        _Drifting(s) if moving else StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
+    )
+    rot, lens = [np.radians([10.0, 170.0, 0.0])], [np.array([33.3, 33.3, 31.0])]
+    [whole] = evaluate_plans(problem, predictor, rot, lens)
+    near = np.flatnonzero(whole.clearance_mm - problem.obstacle_radii_mm < problem.cost.d0_mm)
+    assert 0 < len(near) < len(s.obstacles)
+    [some] = evaluate_plans(problem, predictor, rot, lens, near.tolist())
+    np.testing.assert_array_equal(some.clearance_mm, whole.clearance_mm[near])
+    assert some.cost == whole.cost and some.residual_mm == whole.residual_mm
+    [far] = evaluate_plans(problem, predictor, rot, lens, [0])  # O1 only: O5's term is gone
+    assert far.clearance_mm[0] == whole.clearance_mm[0] and far.cost < whole.cost
 
 
 def _closest(line: np.ndarray, p: np.ndarray) -> np.ndarray:

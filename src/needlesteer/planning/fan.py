@@ -86,6 +86,7 @@ _DESCENT_FTOL = 1e-4  # its stop, in eq. 17's units (the plans it compares diffe
 _DESCENT_MARGIN_MM = 1e-4  # the descent aims this far inside the end bound: its last
 # iterates, on the bound to SLSQP's precision, are then within it
 _WALL = 1e6  # the descent's cost (above the start's) where a plan collides
+_NEAR_MM = 1.0  # the descent scores the obstacles within d0 + this of its start
 
 
 @dataclass(frozen=True)
@@ -164,10 +165,13 @@ def evaluate_plans(
     predictor: MarkerPredictor,
     rotations_rad: Sequence[FloatArray],
     lengths_mm: Sequence[FloatArray],
+    obstacles: Sequence[int] | None = None,
 ) -> list[Evaluation]:
     """:func:`evaluate_plan` of several plans, their clearances computed together (the
     plans of a fan differ only in their depth's last samples: they are padded with their
-    last sample to one count)."""
+    last sample to one count). ``obstacles``: the indices of the obstacles to score (and
+    to give clearances for), all by default."""
+    kept = np.arange(len(problem.obstacle_names)) if obstacles is None else np.asarray(obstacles)
     spacing = problem.cost.sample_spacing_mm
     sampled = []
     for lens in lengths_mm:
@@ -176,7 +180,7 @@ def evaluate_plans(
         depths = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
         sampled.append((depths, np.isin(depths, uniform)))
     n = max(len(d) for d, _ in sampled)
-    k = len(problem.obstacle_names)
+    k = len(kept)
 
     def padded(x: FloatArray) -> FloatArray:  # (N_u, ...) -> (n, ...), the last row repeated
         return np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
@@ -196,9 +200,12 @@ def evaluate_plans(
         rows.append((in_uniform, points[u, : len(depths)], track))
     targets = np.array([padded(np.broadcast_to(t.target_mm, (len(p), 3))) for _, p, t in rows])
     if all(t.obstacles_mm.ndim == 2 for _, _, t in rows):  # still obstacles: a running min
-        d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm)) for _, p, t in rows])
+        d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm[kept])) for _, p, t in rows])
     else:
-        moving = [padded(np.broadcast_to(t.obstacles_mm, (len(p), k, 3))) for _, p, t in rows]
+        moving = [
+            padded(np.broadcast_to(t.obstacles_mm[..., kept, :], (len(p), k, 3)))
+            for _, p, t in rows
+        ]
         d_on = prefix_clearances(points, np.array(moving))
     eps = epsilon(
         points,
@@ -206,7 +213,7 @@ def evaluate_plans(
         d_on,
         problem.cost,
         problem.needle_radius_mm,
-        problem.obstacle_radii_mm,
+        problem.obstacle_radii_mm[kept],
     )
     out = []
     for u, (in_uniform, p, track) in enumerate(rows):
@@ -466,7 +473,7 @@ def _refine(
         for (rot, lens), e in zip(plans, ringed, strict=True)
         if e.residual_mm <= bound and np.isfinite(e.cost)
     ]
-    start = min(tried, key=lambda it: it[0].cost)[0]
+    start = min(tried, key=lambda it: it[0].cost)
     tried += _descend(problem, predictor, prefix, start, upper, bound)
     return min(tried, key=lambda it: it[0].cost)
 
@@ -475,7 +482,7 @@ def _descend(
     problem: PlanningProblem,
     predictor: MarkerPredictor,
     prefix: tuple[FloatArray, FloatArray],
-    start: Candidate,
+    start: tuple[Candidate, Evaluation],
     upper: float,
     bound: float,
 ) -> list[tuple[Candidate, Evaluation]]:
@@ -485,39 +492,41 @@ def _descend(
     (0, ``upper``]); the middle arcs stay. SLSQP (:func:`scipy.optimize.minimize`), with the
     cost's and the residual's gradients by forward differences: a point and its
     neighbours are scored in one :func:`evaluate_plans` batch, which costs little more than
-    the point alone. Returns every plan it scored within ``bound`` and without collision,
-    so the caller keeps the cheapest whatever the iteration did.
+    the point alone. Only the obstacles within d0 + ``_NEAR_MM`` of the start are scored
+    while it descends (the others add nothing to eq. 17 unless the path comes within d0
+    of them); the plan it ends with is then scored against all of them. Returns that plan
+    if it is within ``bound`` and costs what the descent saw, else nothing.
     """
+    cand, ev = start
     k = len(prefix[0])
-    middle = np.asarray(start.lengths_mm[k:-1], dtype=np.float64)
-    x0 = np.append(start.rotations_rad[k:], start.lengths_mm[-1])
-    scored: list[tuple[Candidate, Evaluation]] = []
+    middle = np.asarray(cand.lengths_mm[k:-1], dtype=np.float64)
+    x0 = np.append(cand.rotations_rad[k:], cand.lengths_mm[-1])
+    near = np.flatnonzero(
+        ev.clearance_mm - problem.obstacle_radii_mm < problem.cost.d0_mm + _NEAR_MM
+    )
     batches: dict[bytes, tuple[float, FloatArray, float, FloatArray]] = {}
+    best: tuple[float, FloatArray] = (0.0, x0)
 
     def plan(x: FloatArray) -> tuple[FloatArray, FloatArray]:
         return np.concatenate([prefix[0], x[:-1]]), np.concatenate([prefix[1], middle, x[-1:]])
 
     def batch(x: FloatArray) -> tuple[float, FloatArray, float, FloatArray]:
+        nonlocal best
         key = x.tobytes()
         if key not in batches:
             steps = np.diag(np.full(len(x), _DESCENT_STEP))
             steps[-1, -1] *= -1.0 if x[-1] + _DESCENT_STEP > upper else 1.0  # stay in bounds
-            points = [x, *(x + steps)]
-            plans = [plan(p) for p in points]
-            evs = evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans])
-            for (rot, lens), e in zip(plans, evs, strict=True):
-                if e.residual_mm <= bound and np.isfinite(e.cost):
-                    scored.append((Candidate(rot, lens, e.cost, e.residual_mm, True), e))
-            cost = np.array([e.cost for e in evs]) - start.cost
+            plans = [plan(p) for p in [x, *(x + steps)]]
+            evs = evaluate_plans(
+                problem, predictor, [p[0] for p in plans], [p[1] for p in plans], near.tolist()
+            )
+            cost = np.array([e.cost for e in evs]) - cand.cost
             res = np.array([e.residual_mm for e in evs])
             h = np.diag(steps)
             if np.isfinite(cost).all():
-                batches[key] = (
-                    float(cost[0]),
-                    (cost[1:] - cost[0]) / h,
-                    res[0],
-                    (res[1:] - res[0]) / h,
-                )
+                batches[key] = (cost[0], (cost[1:] - cost[0]) / h, res[0], (res[1:] - res[0]) / h)
+                if res[0] <= bound and cost[0] < best[0]:
+                    best = (cost[0], x.copy())
             else:  # a collision at or next to x: a wall the line search backs off from
                 batches[key] = (_WALL, np.zeros(len(x)), res[0], (res[1:] - res[0]) / h)
         return batches[key]
@@ -537,7 +546,11 @@ def _descend(
         ],
         options={"maxiter": _DESCENT_ITERATIONS, "ftol": _DESCENT_FTOL},
     )
-    return scored
+    rot, lens = plan(best[1])
+    e = evaluate_plans(problem, predictor, [rot], [lens])[0]
+    if not (np.isfinite(e.cost) and abs(e.cost - cand.cost - best[0]) <= 1e-9 * abs(e.cost)):
+        return []  # a far obstacle came within d0 (or was hit): not the cost the descent saw
+    return [(Candidate(rot, lens, e.cost, e.residual_mm, True), e)]
 
 
 def _plan_key(rot: FloatArray, lens: FloatArray) -> bytes:
