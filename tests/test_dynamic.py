@@ -28,6 +28,7 @@ from needlesteer.scenario import (
     load_scenario,
 )
 from needlesteer.simulate import simulate_in_tissue
+from needlesteer.simulation_file import executed_outcome
 from needlesteer.tissue.model import TissueModel
 
 
@@ -187,10 +188,10 @@ def test_the_refinement_descent_finds_the_derivative_free_minimum(
     aim = predictor.predict(np.zeros(3), nominal, np.array([nominal.sum()])).final_target_mm
     upper = float(nominal[-1])
     scored = fan_step(problem, predictor, T_k, prefix[0], prefix[1], nominal[1:], upper, aim)
-    start = min((c for c, _ in scored if c.feasible), key=lambda c: c.cost)
+    chosen = min((it for it in scored if it[0].feasible), key=lambda it: it[0].cost)
     bound = 0.5 * problem.tolerance_mm
-    descent = _descend(problem, predictor, prefix, start, upper, bound)
-    best = min(descent, key=lambda it: it[0].cost)
+    [best] = _descend(problem, predictor, prefix, chosen, upper, bound)
+    start = chosen[0]
     reference = _cobyla(problem, predictor, prefix, start, upper, bound)
     assert best[0].residual_mm <= bound
     assert best[0].cost < start.cost - 1.0  # passing O5 wider is worth something
@@ -310,6 +311,23 @@ def test_aiming_at_the_cost_passes_the_obstacle_wider_within_the_tolerance() -> 
         plan_dynamic(far, model=far_model).rotations_rad,
         plan_dynamic(replace(far, planner=s.planner), model=far_model).rotations_rad,
     )
+
+
+@pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
+def test_with_the_cost_aim_the_paper_scenarios_pass_o2_and_o5_wider_than_table_3(
+    name: str,
+) -> None:
+    """The issue's numbers, executed in the planner's own model (consistency only): target
+    error <= 0.5 mm, clearances to O2 and O5 >= 1.16 mm (Table 3: 1.16 and 1.20 mm to O5)."""
+    s = load_scenario(name)
+    s = replace(s, planner=replace(s.planner, aim="cost"))
+    model = TissueModel.from_scenario(s)
+    result = plan_dynamic(s, model=model)
+    assert result.status == "reached"
+    base = np.diff(base_for_tip_arc(model, np.cumsum(result.lengths_mm)), prepend=0.0)
+    outcome = executed_outcome(simulate_in_tissue(s, result.rotations_rad, base, model))
+    assert outcome["target_error_mm"] <= 0.5
+    assert min(outcome["clearance_mm"]["O2"], outcome["clearance_mm"]["O5"]) >= 1.16
 
 
 def test_an_unreachable_target_is_infeasible_with_a_reason(
