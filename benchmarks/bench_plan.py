@@ -86,7 +86,7 @@ def main() -> None:
     # one rolling step of paper-phantom-4seg from a given state (after segment 1 of the
     # plan): the tissue work (the prefix and the three basis simulations), then the fan
     from needlesteer.kinematics import forward_kinematics
-    from needlesteer.planning.fan import PlanningProblem, fan_step
+    from needlesteer.planning.fan import PlanningProblem, _refine, fan_step
     from needlesteer.planning.rolling import RollingTissuePredictor
 
     plan4 = plan_dynamic(s4, model=m4)
@@ -118,6 +118,15 @@ def main() -> None:
             problem4, ready, T1, rot1, len1, rest, float(rest[-1]), plan4.target_final_mm
         )
 
+    problem4_cost = PlanningProblem.from_scenario(s4_cost)
+
+    def fan_and_refine() -> object:  # aim cost: the fan, then the chosen plan refined
+        scored = fan_step(
+            problem4_cost, ready, T1, rot1, len1, rest, float(rest[-1]), plan4.target_final_mm
+        )
+        chosen = min((it for it in scored if it[0].feasible), key=lambda it: it[0].cost)
+        return _refine(problem4_cost, ready, T1, list(rot1), list(len1), float(rest[-1]), chosen)
+
     starts = np.zeros((21, 3))
     starts[:, 0] = np.linspace(-np.pi, np.pi, 21)
 
@@ -143,6 +152,11 @@ def main() -> None:
                 "one rolling step of paper-phantom-4seg (step 2) from a given state (the "
                 "model's state and basis): the fan of 21, scored",
                 median_s(fan_only, args.repeats),
+            ),
+            (
+                "the same step with aim cost: the fan, then the chosen plan refined (the "
+                "ring of 8 aims and the descent)",
+                median_s(fan_and_refine, args.repeats),
             ),
         ]
     rows = [
