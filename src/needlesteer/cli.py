@@ -81,8 +81,9 @@ def _add_aim_argument(parser: argparse.ArgumentParser, default: str) -> None:
         "--aim",
         choices=["exact", "cost"],
         help="exact: every candidate's tip on the predicted target (the paper's); cost: the "
-        "chosen plan may end up to half the tolerance off it where that lowers the general "
-        f"insertion error (wider of the obstacles within d0) (default: {default})",
+        "chosen plan may end off it, within half the tolerance (or the exact aim's own miss "
+        "if larger), where that lowers the general insertion error (wider of the obstacles "
+        f"within d0) (default: {default})",
     )
 
 

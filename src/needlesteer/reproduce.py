@@ -206,8 +206,9 @@ def reproduction_markdown(rep: Reproduction) -> str:
         + (
             " (every candidate's tip on the predicted target, as the paper's)."
             if rep.summary["aim"] == "exact"
-            else " (the plan may end up to half the tolerance off the predicted target "
-            "where that lowers the general insertion error)."
+            else " (the plan may end off the predicted target, within half the tolerance or "
+            "the exact aim's own miss if larger, where that lowers the general insertion "
+            "error)."
         ),
         "",
     ]

@@ -236,9 +236,10 @@ class PlannerSettings:
     the aim.
 
     ``aim``: ``"exact"`` (the paper's: inverse kinematics puts every candidate's tip on the
-    predicted target) or ``"cost"`` (the chosen candidate may end up to half the tolerance
-    off it where that lowers the general insertion error, eq. 17: it passes the obstacles
-    within d0 wider; see :func:`needlesteer.planning.fan._refine`).
+    predicted target) or ``"cost"`` (the chosen candidate may end off it, within half the
+    tolerance or the exact aim's own miss if larger, where that lowers the general
+    insertion error, eq. 17: it passes the obstacles within d0 wider; see
+    :func:`needlesteer.planning.fan._refine`).
     """
 
     candidates: int = 21
