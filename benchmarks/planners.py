@@ -188,7 +188,8 @@ def main() -> None:
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
         f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: it '
-        "may end up to half the tolerance off the predicted target where that lowers eq. 17) "
+        "may end off the predicted target, within half the tolerance or the exact aim's own "
+        "miss if larger, where that lowers eq. 17) "
         f"and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "

@@ -313,12 +313,15 @@ def test_aiming_at_the_cost_passes_the_obstacle_wider_within_the_tolerance() -> 
     )
 
 
-@pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
+@pytest.mark.parametrize(
+    ("name", "table_3"),
+    [("paper-phantom", (2.05, 1.16)), ("paper-phantom-4seg", (2.15, 1.20))],
+)
 def test_with_the_cost_aim_the_paper_scenarios_pass_o2_and_o5_wider_than_table_3(
-    name: str,
+    name: str, table_3: tuple[float, float]
 ) -> None:
     """The issue's numbers, executed in the planner's own model (consistency only): target
-    error <= 0.5 mm, clearances to O2 and O5 >= 1.16 mm (Table 3: 1.16 and 1.20 mm to O5)."""
+    error <= 0.5 mm, clearances to O2 and O5 >= 1.16 mm, and at least Table 3's."""
     s = load_scenario(name)
     s = replace(s, planner=replace(s.planner, aim="cost"))
     model = TissueModel.from_scenario(s)
@@ -327,7 +330,9 @@ def test_with_the_cost_aim_the_paper_scenarios_pass_o2_and_o5_wider_than_table_3
     base = np.diff(base_for_tip_arc(model, np.cumsum(result.lengths_mm)), prepend=0.0)
     outcome = executed_outcome(simulate_in_tissue(s, result.rotations_rad, base, model))
     assert outcome["target_error_mm"] <= 0.5
-    assert min(outcome["clearance_mm"]["O2"], outcome["clearance_mm"]["O5"]) >= 1.16
+    o2, o5 = outcome["clearance_mm"]["O2"], outcome["clearance_mm"]["O5"]
+    assert min(o2, o5) >= 1.16
+    assert o2 >= table_3[0] and o5 >= table_3[1]
 
 
 def test_an_unreachable_target_is_infeasible_with_a_reason(

@@ -187,6 +187,8 @@ def test_scoring_some_obstacles_only(moving: bool) -> None:
     assert some.cost == whole.cost and some.residual_mm == whole.residual_mm
     [far] = evaluate_plans(problem, predictor, rot, lens, [0])  # O1 only: O5's term is gone
     assert far.clearance_mm[0] == whole.clearance_mm[0] and far.cost < whole.cost
+    [none] = evaluate_plans(problem, predictor, rot, lens, [])  # the target's term alone:
+    assert none.clearance_mm.shape == (0,) and none.cost == far.cost  # O1 is beyond d0
 
 
 def _closest(line: np.ndarray, p: np.ndarray) -> np.ndarray:

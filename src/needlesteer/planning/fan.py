@@ -24,8 +24,9 @@ Algorithm, for a marker predictor P (the identity for the static planner):
    predicted final target, no collision) gives phi_k; the needle advances one segment;
    the predicted target of the chosen path becomes the next aim; repeat. With
    ``aim = "cost"`` the chosen candidate is first refined (:func:`_refine`): it may end off
-   the target, within half the tolerance, where that lowers its eq. 17 cost (a ring of
-   offset aims for the side, then SLSQP over the remaining turns and the last arc).
+   the target, within half the tolerance (or the exact aim's own miss, if larger), where
+   that lowers its eq. 17 cost (a ring of offset aims for the side, then SLSQP over the
+   remaining turns and the last arc).
 3. If at some step no candidate meets the end constraint, the next count is tried. When
    every count fails, the result is the closest plan found, with status ``infeasible``
    (or ``collision``) and the reason: the reachability analysis of
@@ -35,7 +36,7 @@ Cost: a count of n segments runs n steps of M inverse-kinematics solves (tens of
 evaluations each, up to 4 rounds as the aim follows the predicted target) and M cost
 evaluations (O(S K) for S depth samples and K fixed obstacles; O(S^2 K) for moving ones,
 pruned); with ``aim = "cost"``, 8 aimed and scored plans per step and a local descent of
-10-20 batches of n - k + 2 scored plans. The M candidates of a step are solved together
+11-21 batches of n - k + 2 scored plans. The M candidates of a step are solved together
 and scored together (one batch of numpy calls each, where one at a time paid each
 call's overhead M times). The static plan of the paper phantom is 3 x 21 solves.
 """
@@ -43,11 +44,13 @@ call's overhead M times). The static plan of the paper phantom is 3 x 21 solves.
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import minimize
 
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance, prefix_clearances
@@ -165,13 +168,14 @@ def evaluate_plans(
     predictor: MarkerPredictor,
     rotations_rad: Sequence[FloatArray],
     lengths_mm: Sequence[FloatArray],
-    obstacles: Sequence[int] | None = None,
+    obstacles: ArrayLike | None = None,
 ) -> list[Evaluation]:
     """:func:`evaluate_plan` of several plans, their clearances computed together (the
     plans of a fan differ only in their depth's last samples: they are padded with their
     last sample to one count). ``obstacles``: the indices of the obstacles to score (and
     to give clearances for), all by default."""
-    kept = np.arange(len(problem.obstacle_names)) if obstacles is None else np.asarray(obstacles)
+    every = np.arange(len(problem.obstacle_names))
+    kept = every if obstacles is None else np.asarray(obstacles, dtype=np.intp)
     spacing = problem.cost.sample_spacing_mm
     sampled = []
     for lens in lengths_mm:
@@ -336,13 +340,7 @@ def fan_step_steps(
     )
     rows = sorted(set(leader))
     evaluations = dict(
-        zip(
-            rows,
-            evaluate_plans(
-                problem, predictor, [plans[j][0] for j in rows], [plans[j][1] for j in rows]
-            ),
-            strict=True,
-        )
+        zip(rows, _scored(problem, predictor, [plans[j] for j in rows]), strict=True)
     )
     yield
     scored = []
@@ -437,12 +435,15 @@ def _refine(
     bound being ``_AIM_SHARE`` of the tolerance (the rest is left for execution), or the
     exact aim's own residual where that is larger. First coarsely, for the side: from the
     chosen plan it aims at ``_RING`` offsets at the bound around the target, across the
-    tip's final heading. Then from the cheapest of those, a local descent over the
-    remaining turns and the last arc (:func:`_descend`). The cheapest plan wins, the exact
+    tip's final heading. Then from the cheapest of those and the exact plan, a local
+    descent over the remaining turns and the last arc (:func:`_descend`). The earlier
+    steps' exact aims end on the target, so their bound is the share; the last step's may
+    not, and a plan left on the bound by the step before ends a little beyond it (0.29
+    and 0.31 mm on the paper scenarios, for 0.25). The cheapest plan wins, the exact
     aim included, so a refined plan never costs more. Where no obstacle is within d0, or
     with ``aim = "exact"`` (the paper's), the exact aim stays. Cost per rolling step:
     ``_RING`` aimed plans and their evaluations, then one batch of n - k + 2 evaluations
-    for each point SLSQP visits (10-20 on the paper scenarios, at most
+    for each point SLSQP visits (11-21 on the paper scenarios, at most
     ``_DESCENT_ITERATIONS`` iterations).
     """
     cand, ev = chosen
@@ -461,16 +462,17 @@ def _refine(
     )[-1]
     across = T_end[:3, :2].T  # two unit directions normal to the final heading
     ring = np.linspace(0.0, 2.0 * np.pi, _RING, endpoint=False)
-    offsets = bound * (np.cos(ring)[:, None] * across[0] + np.sin(ring)[:, None] * across[1])
+    # aimed just inside the bound, as the descent is: on it, rounding would decide
+    r = bound - _DESCENT_MARGIN_MM
+    offsets = r * (np.cos(ring)[:, None] * across[0] + np.sin(ring)[:, None] * across[1])
     guesses = np.repeat(cand.rotations_rad[None, k:], _RING, axis=0)
     remaining = np.asarray(cand.lengths_mm[k:], dtype=np.float64)
     plans = _drained(
         _aimed(problem, predictor, T_k, prefix, remaining, upper, guesses, ev.target_mm, offsets)
     )
-    ringed = evaluate_plans(problem, predictor, [p[0] for p in plans], [p[1] for p in plans])
     tried = [chosen] + [
         (Candidate(rot, lens, e.cost, e.residual_mm, True), e)
-        for (rot, lens), e in zip(plans, ringed, strict=True)
+        for (rot, lens), e in zip(plans, _scored(problem, predictor, plans), strict=True)
         if e.residual_mm <= bound and np.isfinite(e.cost)
     ]
     start = min(tried, key=lambda it: it[0].cost)
@@ -489,17 +491,24 @@ def _descend(
     """A local minimum of eq. 17 near ``start``, ending within ``bound`` of the target.
 
     The variables are the turns after the executed ``prefix`` and the last arc (in
-    (0, ``upper``]); the middle arcs stay. SLSQP (:func:`scipy.optimize.minimize`), with the
-    cost's and the residual's gradients by forward differences: a point and its
-    neighbours are scored in one :func:`evaluate_plans` batch, which costs little more than
-    the point alone. Only the obstacles within d0 + ``_NEAR_MM`` of the start are scored
-    while it descends (the others add nothing to eq. 17 unless the path comes within d0
-    of them); the plan it ends with is then scored against all of them. Returns that plan
-    if it is within ``bound`` and costs what the descent saw, else nothing.
+    [``_MIN_LAST_MM``, ``upper``]); the middle arcs stay. SLSQP
+    (:func:`scipy.optimize.minimize`), with the cost's and the residual's gradients by
+    forward differences: a point and its neighbours are scored in one batch, which costs
+    little more than the point alone. The last arc's difference is taken on the side that
+    keeps the depth within its bound and between the same two of eq. 17's depth samples
+    (a sample more adds its epsilon: a jump, not a slope). Only the obstacles within
+    d0 + ``_NEAR_MM`` of the start are scored while it descends (the others add nothing to
+    eq. 17 unless the path comes within d0 of them). Returns the cheapest plan it saw
+    within ``bound``, scored against all the obstacles, or nothing if it found none
+    cheaper than the start (or that plan hits a far obstacle).
     """
+    if upper <= _MIN_LAST_MM:
+        return []
     cand, ev = start
     k = len(prefix[0])
     middle = np.asarray(cand.lengths_mm[k:-1], dtype=np.float64)
+    before = float(prefix[1].sum() + middle.sum())  # the depth before the last arc
+    spacing = problem.cost.sample_spacing_mm
     x0 = np.append(cand.rotations_rad[k:], cand.lengths_mm[-1])
     near = np.flatnonzero(
         ev.clearance_mm - problem.obstacle_radii_mm < problem.cost.d0_mm + _NEAR_MM
@@ -514,43 +523,58 @@ def _descend(
         nonlocal best
         key = x.tobytes()
         if key not in batches:
-            steps = np.diag(np.full(len(x), _DESCENT_STEP))
-            steps[-1, -1] *= -1.0 if x[-1] + _DESCENT_STEP > upper else 1.0  # stay in bounds
-            plans = [plan(p) for p in [x, *(x + steps)]]
-            evs = evaluate_plans(
-                problem, predictor, [p[0] for p in plans], [p[1] for p in plans], near.tolist()
-            )
+            h = np.full(len(x), _DESCENT_STEP)
+            depth = before + x[-1]
+            if x[-1] + h[-1] > upper or (depth + h[-1]) // spacing != depth // spacing:
+                h[-1] = -h[-1]
+            evs = _scored(problem, predictor, [plan(p) for p in [x, *(x + np.diag(h))]], near)
             cost = np.array([e.cost for e in evs]) - cand.cost
             res = np.array([e.residual_mm for e in evs])
-            h = np.diag(steps)
+            if np.isfinite(cost[0]) and res[0] <= bound and cost[0] < best[0]:
+                best = (cost[0], x.copy())
             if np.isfinite(cost).all():
                 batches[key] = (cost[0], (cost[1:] - cost[0]) / h, res[0], (res[1:] - res[0]) / h)
-                if res[0] <= bound and cost[0] < best[0]:
-                    best = (cost[0], x.copy())
             else:  # a collision at or next to x: a wall the line search backs off from
                 batches[key] = (_WALL, np.zeros(len(x)), res[0], (res[1:] - res[0]) / h)
         return batches[key]
 
-    minimize(
-        lambda x: batch(x)[:2],
-        x0,
-        jac=True,
-        method="SLSQP",
-        bounds=[(None, None)] * (len(x0) - 1) + [(_MIN_LAST_MM, upper)],
-        constraints=[
-            {
-                "type": "ineq",
-                "fun": lambda x: bound - _DESCENT_MARGIN_MM - batch(x)[2],
-                "jac": lambda x: -batch(x)[3],
-            }
-        ],
-        options={"maxiter": _DESCENT_ITERATIONS, "ftol": _DESCENT_FTOL},
-    )
+    with warnings.catch_warnings():
+        # SLSQP may step an ulp past the last arc's bound; scipy clips it back and says so
+        warnings.filterwarnings("ignore", "Values in x were outside bounds", RuntimeWarning)
+        minimize(
+            lambda x: batch(x)[:2],
+            x0,
+            jac=True,
+            method="SLSQP",
+            bounds=[(None, None)] * (len(x0) - 1) + [(_MIN_LAST_MM, upper)],
+            constraints=[
+                {
+                    "type": "ineq",
+                    "fun": lambda x: bound - _DESCENT_MARGIN_MM - batch(x)[2],
+                    "jac": lambda x: -batch(x)[3],
+                }
+            ],
+            options={"maxiter": _DESCENT_ITERATIONS, "ftol": _DESCENT_FTOL},
+        )
+    if best[1] is x0:
+        return []
     rot, lens = plan(best[1])
-    e = evaluate_plans(problem, predictor, [rot], [lens])[0]
-    if not (np.isfinite(e.cost) and abs(e.cost - cand.cost - best[0]) <= 1e-9 * abs(e.cost)):
-        return []  # a far obstacle came within d0 (or was hit): not the cost the descent saw
+    [e] = _scored(problem, predictor, [(rot, lens)])
+    if not np.isfinite(e.cost):
+        return []  # a far obstacle, not scored while it descended, is hit
     return [(Candidate(rot, lens, e.cost, e.residual_mm, True), e)]
+
+
+def _scored(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    plans: Sequence[tuple[FloatArray, FloatArray]],
+    obstacles: ArrayLike | None = None,
+) -> list[Evaluation]:
+    """:func:`evaluate_plans` of (turns, arcs) pairs."""
+    return evaluate_plans(
+        problem, predictor, [p[0] for p in plans], [p[1] for p in plans], obstacles
+    )
 
 
 def _plan_key(rot: FloatArray, lens: FloatArray) -> bytes:
