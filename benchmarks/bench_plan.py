@@ -84,7 +84,7 @@ def main() -> None:
     plan_dynamic(s4, model=m4)
     dyn_repeats = max(1, args.repeats // 2)
     # one rolling step of paper-phantom-4seg from a given state (after segment 1 of the
-    # plan): the tissue work (the prefix and the three basis simulations), then the fan
+    # plan): the tissue work (the prefix and the two basis simulations), then the fan
     from needlesteer.kinematics import forward_kinematics
     from needlesteer.planning.fan import PlanningProblem, _refine, fan_step
     from needlesteer.planning.rolling import RollingTissuePredictor

@@ -51,7 +51,7 @@ from needlesteer.draws import random_scenario
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.planning.tissue_predictor import base_for_tip_arc
-from needlesteer.scenario import Scenario, load_scenario
+from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.simulation_file import executed_outcome
 from needlesteer.tissue.model import TissueModel
@@ -187,9 +187,8 @@ def main() -> None:
         f"Date: {time.strftime('%Y-%m-%d')}; whole run {time.perf_counter() - t_all:.0f} s",
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
-        f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: it '
-        "may end off the predicted target, within half the tolerance or the exact aim's own "
-        "miss if larger, where that lowers eq. 17) "
+        f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: '
+        f"{AIMS['cost']}) "
         f"and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "

@@ -110,22 +110,33 @@ def test_blocked_target_is_a_collision_result() -> None:
     assert r.cost == float("inf")
 
 
-class _ShiftedTarget:
-    """A predictor that says the target will have moved 1 mm deeper."""
+class _Moved:
+    """A predictor that moves the scenario's markers: the target by ``target_shift_mm``,
+    the obstacles by ``drift_mm`` per mm of insertion (still obstacles when it is 0)."""
 
-    def __init__(self, s: Scenario):
+    def __init__(
+        self,
+        s: Scenario,
+        target_shift_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        drift_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ):
         self.static = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
+        self.shift, self.drift = np.asarray(target_shift_mm), np.asarray(drift_mm)
 
     def predict(
         self, rotations_rad: np.ndarray, lengths_mm: np.ndarray, depths_mm: np.ndarray
     ) -> MarkerTrack:
         track = self.static.predict(rotations_rad, lengths_mm, depths_mm)
-        return MarkerTrack(track.target_mm + np.array([0.0, 1.0, 0.0]), track.obstacles_mm)
+        obstacles = track.obstacles_mm
+        if self.drift.any():
+            obstacles = obstacles + np.multiply.outer(np.asarray(depths_mm), self.drift)[:, None]
+        return MarkerTrack(track.target_mm + self.shift, obstacles)
 
 
 def test_planner_aims_where_the_predictor_says() -> None:
     s = load_scenario("paper-phantom")
-    r = plan_fan(PlanningProblem.from_scenario(s), _ShiftedTarget(s), planner="shifted")
+    shifted = _Moved(s, target_shift_mm=(0.0, 1.0, 0.0))  # the target 1 mm deeper
+    r = plan_fan(PlanningProblem.from_scenario(s), shifted, planner="shifted")
     assert r.status == "reached"
     np.testing.assert_allclose(r.target_final_mm, np.add(s.target.position_mm, [0, 1, 0]))
     assert r.insertion_depths_mm[-1] > plan_static(s).insertion_depths_mm[-1] + 0.9
@@ -155,20 +166,6 @@ def test_cost_sums_uniform_depth_samples() -> None:
     assert one.cost == pytest.approx(gt + 5.0 * np.sum(rho**2), rel=1e-9)
 
 
-class _Drifting:
-    """A predictor whose obstacles drift 1 mm in +x over each 100 mm of insertion."""
-
-    def __init__(self, s: Scenario):
-        self.static = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
-
-    def predict(
-        self, rotations_rad: np.ndarray, lengths_mm: np.ndarray, depths_mm: np.ndarray
-    ) -> MarkerTrack:
-        track = self.static.predict(rotations_rad, lengths_mm, depths_mm)
-        drift = np.multiply.outer(np.asarray(depths_mm) / 100.0, [1.0, 0.0, 0.0])
-        return MarkerTrack(track.target_mm, track.obstacles_mm + drift[:, None, :])
-
-
 @pytest.mark.parametrize("moving", [False, True])
 def test_scoring_some_obstacles_only(moving: bool) -> None:
     """evaluate_plans(..., obstacles): those obstacles' clearances, and the whole cost when
@@ -176,7 +173,9 @@ def test_scoring_some_obstacles_only(moving: bool) -> None:
     s = load_scenario("paper-phantom")
     problem = PlanningProblem.from_scenario(s)
     predictor = (
-        _Drifting(s) if moving else StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
+        _Moved(s, drift_mm=(0.01, 0.0, 0.0))  # 1 mm in +x over each 100 mm
+        if moving
+        else StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
     )
     rot, lens = [np.radians([10.0, 170.0, 0.0])], [np.array([33.3, 33.3, 31.0])]
     [whole] = evaluate_plans(problem, predictor, rot, lens)

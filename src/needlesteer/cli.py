@@ -22,7 +22,13 @@ from needlesteer.kinematics import wrap_angle
 from needlesteer.plan_file import plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
 from needlesteer.reachability import dead_zone_offset_mm, insertion_points, reachability
-from needlesteer.scenario import MAX_SEGMENTS, ScenarioError, builtin_scenarios, load_scenario
+from needlesteer.scenario import (
+    AIMS,
+    MAX_SEGMENTS,
+    ScenarioError,
+    builtin_scenarios,
+    load_scenario,
+)
 from needlesteer.simulate import timeline
 
 EXIT_OK, EXIT_RESULT, EXIT_INPUT = 0, 1, 2
@@ -79,11 +85,8 @@ def _add_scenario_argument(parser: argparse.ArgumentParser) -> None:
 def _add_aim_argument(parser: argparse.ArgumentParser, default: str) -> None:
     parser.add_argument(
         "--aim",
-        choices=["exact", "cost"],
-        help="exact: every candidate's tip on the predicted target (the paper's); cost: the "
-        "chosen plan may end off it, within half the tolerance (or the exact aim's own miss "
-        "if larger), where that lowers the general insertion error (wider of the obstacles "
-        f"within d0) (default: {default})",
+        choices=list(AIMS),
+        help="; ".join(f"{k}: {v}" for k, v in AIMS.items()) + f" (default: {default})",
     )
 
 

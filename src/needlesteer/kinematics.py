@@ -560,9 +560,10 @@ def inverse_kinematics(
         gtol=1e-10,
         max_nfev=200,
     )
-    return _solutions(T0, target[None], lengths, kappa, res.x[None], np.array([res.nfev]), tol_mm)[
-        0
-    ]
+    [solution] = _solutions(
+        T0, target[None], lengths, kappa, res.x[None], np.array([res.nfev]), tol_mm
+    )
+    return solution
 
 
 def inverse_kinematics_many(

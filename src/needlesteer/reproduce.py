@@ -24,7 +24,7 @@ from needlesteer.observations import load_observations
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.planning.tissue_predictor import base_for_tip_arc
-from needlesteer.scenario import Scenario, load_scenario
+from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
 from needlesteer.simulation_file import executed_outcome
@@ -202,14 +202,7 @@ def reproduction_markdown(rep: Reproduction) -> str:
         f"loss each within +-{100 * rep.summary['fraction']:.0f} %, seed "
         f"{rep.summary['seed']}: the honest comparison with the paper's experiments). "
         "Clearance: the needle axis to the obstacle's centre, where the tissue moved it. "
-        f"Planner aim: {rep.summary['aim']}"
-        + (
-            " (every candidate's tip on the predicted target, as the paper's)."
-            if rep.summary["aim"] == "exact"
-            else " (the plan may end off the predicted target, within half the tolerance or "
-            "the exact aim's own miss if larger, where that lowers the general insertion "
-            "error)."
-        ),
+        f"Planner aim: {rep.summary['aim']} ({AIMS[rep.summary['aim']]}).",
         "",
     ]
     for name in PAPER:

@@ -53,7 +53,13 @@ __all__ = [
 
 FORMAT_VERSION = 1
 MAX_SEGMENTS = 50  # paper 3.4.2: past 50 segments the target is unreachable
-AIMS = ("exact", "cost")  # planner.aim: see PlannerSettings
+# planner.aim: its values, and what each does (see PlannerSettings)
+AIMS = {
+    "exact": "every candidate's tip on the predicted target (the paper's)",
+    "cost": "the chosen plan may end off the predicted target, within half the tolerance (or "
+    "the exact aim's own miss if larger), where that lowers the general insertion error "
+    "(eq. 17: wider of the obstacles within d0)",
+}
 
 
 class ScenarioError(ValueError):
@@ -235,10 +241,8 @@ class PlannerSettings:
     """Candidate fan size M (paper eq. 20), the cap on the segment count (paper 3.4.2) and
     the aim.
 
-    ``aim``: ``"exact"`` (the paper's: inverse kinematics puts every candidate's tip on the
-    predicted target) or ``"cost"`` (the chosen candidate may end off it, within half the
-    tolerance or the exact aim's own miss if larger, where that lowers the general
-    insertion error, eq. 17: it passes the obstacles within d0 wider; see
+    ``aim``: one of :data:`AIMS`, ``"exact"`` (the paper's: inverse kinematics puts every
+    candidate's tip on the predicted target) or ``"cost"`` (see
     :func:`needlesteer.planning.fan._refine`).
     """
 

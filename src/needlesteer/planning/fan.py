@@ -174,8 +174,11 @@ def evaluate_plans(
     plans of a fan differ only in their depth's last samples: they are padded with their
     last sample to one count). ``obstacles``: the indices of the obstacles to score (and
     to give clearances for), all by default."""
-    every = np.arange(len(problem.obstacle_names))
-    kept = every if obstacles is None else np.asarray(obstacles, dtype=np.intp)
+    kept = (
+        np.arange(len(problem.obstacle_names))
+        if obstacles is None
+        else np.asarray(obstacles, dtype=np.intp)
+    )
     spacing = problem.cost.sample_spacing_mm
     sampled = []
     for lens in lengths_mm:
