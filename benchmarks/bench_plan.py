@@ -68,13 +68,20 @@ def main() -> None:
             T0, target, [33.33] * 3, kappa, [0.3, 0.0, 0.0], last_length_bounds_mm=(1e-3, 33.33)
         )
 
-    def cli() -> object:
-        with tempfile.TemporaryDirectory() as out:
+    def cli(cache: str | None) -> object:
+        """The whole ``needlesteer plan`` process, with its tissue cache in ``cache`` (a
+        fresh empty folder when None: a cold run)."""
+        with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as empty:
+            env = {**os.environ, "NEEDLESTEER_CACHE_DIR": cache or empty}
             return subprocess.run(
                 [sys.executable, "-m", "needlesteer.cli", "plan", "--out", out],
                 check=True,
                 capture_output=True,
+                env=env,
             )
+
+    warm_cache = tempfile.mkdtemp(prefix="needlesteer-bench-cache-")
+    cli(warm_cache)  # the first run fills the cache the warm runs read
 
     from needlesteer.planning.rolling import plan_dynamic
     from needlesteer.tissue.model import TissueModel
@@ -185,8 +192,14 @@ def main() -> None:
         ),
         *rolling_rows,
         (
-            "`needlesteer plan` (process: import, model, dynamic plan, plan.json, plan.png)",
-            median_s(cli, args.repeats),
+            "`needlesteer plan`, cold: empty tissue cache (process: import, model assembly "
+            "and factorisation, dynamic plan, plan.json, plan.png, the cache written)",
+            median_s(lambda: cli(None), args.repeats),
+        ),
+        (
+            "`needlesteer plan`, warm: the cache of an earlier run (no assembly, no "
+            "factorisation, no column solve)",
+            median_s(lambda: cli(warm_cache), args.repeats),
         ),
     ]
     lines = [

@@ -6,8 +6,41 @@ cases the fixed draw misses, draw new and more examples:
 ``pytest --hypothesis-profile explore tests/test_kinematics.py tests/test_se3.py``.
 """
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
 from hypothesis import settings
 
-settings.register_profile("repeatable", derandomize=True)
-settings.register_profile("explore", derandomize=False, max_examples=500)
+from needlesteer.tissue.cache import CACHE_ENV
+
+# no test depends on the machine's speed: no deadline
+settings.register_profile("repeatable", derandomize=True, deadline=None)
+settings.register_profile("explore", derandomize=False, max_examples=500, deadline=None)
 settings.load_profile("repeatable")  # --hypothesis-profile, when given, is loaded after this
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_blas_thread_per_worker() -> Iterator[None]:
+    """With pytest-xdist's workers on every core, a second BLAS thread per worker only
+    oversubscribes the cores (the tissue model's dense algebra is small)."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _session_tissue_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The CLI's persistent tissue cache in a folder of the session, not the user's: tests
+    never write into the user's cache folder, and the commands of one session share one
+    (a cached column is the same bits as a computed one, so no result depends on it)."""
+    folder = tmp_path_factory.mktemp("tissue-cache")
+    mp = pytest.MonkeyPatch()
+    mp.setenv(CACHE_ENV, str(folder))
+    yield folder
+    mp.undo()

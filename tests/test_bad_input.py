@@ -8,6 +8,7 @@ traceback, and for a single problem exactly one line that names the field and th
 
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Callable
 from importlib import resources
@@ -171,7 +172,7 @@ FILE_CASES = [
     ),
     pytest.param(
         _set("tissue", "youngs_modulus_kpa", 0.0),
-        ("tissue.youngs_modulus_kpa", "= 0", "> 0"),
+        ("tissue.youngs_modulus_kpa", "= 0", ">= 0.01"),
         id="zero-modulus",
     ),
     pytest.param(
@@ -284,6 +285,37 @@ FILE_CASES = [
         ("obstacles[0].name", "non-empty"),
         id="empty-marker-name",
     ),
+    # issue 13: values that once gave a silently wrong answer
+    pytest.param(
+        _set("needle", "diameter_mm", 1e6),
+        ("needle.diameter_mm", "1000000", "<= 10"),
+        id="needle-a-metre-wide",  # was blamed on the obstacles
+    ),
+    pytest.param(
+        _set("needle", "curvature_per_mm", 10.0),
+        ("needle.curvature_per_mm", "10", "<= 0.2"),
+        id="curvature-10-per-mm",  # was a 6.31e3 mm dead zone
+    ),
+    pytest.param(
+        _table(lambda d: d["target"].__setitem__("position_mm", [53.0, 0.0, 5.0])),
+        ("target.position_mm", "[53.0, 0.0, 5.0]", "ahead of the entry"),
+        id="target-on-the-entry",  # was 'reached' by plan, 'not reachable' by reach
+    ),
+    pytest.param(
+        _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_kpa = nan"),
+        ("tissue.youngs_modulus_kpa", "nan", "finite"),
+        id="modulus-nan",
+    ),
+    pytest.param(
+        _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_kpa = 1e300"),
+        ("tissue.youngs_modulus_kpa", "1e+300", "<= 100000"),
+        id="modulus-1e300",
+    ),
+    pytest.param(
+        _set("tissue", "size_mm", [8000.0, 15000.0, 20.0]),
+        ("tissue mesh", "elements", "coarsen"),
+        id="tissue-too-large-to-mesh",  # was a hang building the mesh
+    ),
 ]
 
 
@@ -381,6 +413,154 @@ ARGV_CASES = [
         ("--torsion-lag", "2"),
         id="closed-loop-lag-2",
     ),
+    # issue 13
+    pytest.param(
+        lambda tmp: [
+            "closed-loop",
+            "--latency-frames",
+            "100",
+            "--rate-hz",
+            "1",
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--latency-frames 100", "--rate-hz 1", "100 s", "first segment"),
+        id="closed-loop-latency-longer-than-a-segment",  # was an IndexError
+    ),
+    pytest.param(
+        lambda tmp: ["closed-loop", "--rate-hz", "1000", "--out", str(tmp / "out")],
+        ("--rate-hz 1000", "0.5..60"),
+        id="closed-loop-1000-hz",  # was minutes of silence
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            str(
+                _write(
+                    tmp,
+                    BASE_TEXT.replace("speed_mm_s = 5.0", "speed_mm_s = 0.01").replace(
+                        "camera_rate_hz = 12.0", "camera_rate_hz = 240.0"
+                    ),
+                )
+            ),
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "60",
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("model steps", "speed_mm_s = 0.01", "camera_rate_hz = 240", "100000"),
+        id="simulate-a-million-steps",  # was hours of simulation
+    ),
+    pytest.param(
+        lambda tmp: ["evaluate", "--bevel-deg", "0.2,,178.86", "--lengths-mm", "34,33,33"],
+        ("--bevel-deg", "'0.2,,178.86'", "empty item"),
+        id="empty-list-item",  # was silently dropped
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "10",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--seed 3", "--perturb"),
+        id="seed-without-perturb",  # was silently ignored
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "10",
+            "--cache",
+            str(_write(tmp, "x", "a-file")),
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--cache", "a-file", "not a folder"),
+        id="cache-is-a-file",  # was reported as an --out problem
+    ),
+    pytest.param(
+        lambda tmp: ["plan", "--out", ""],
+        ("--out", "empty"),
+        id="out-empty",
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            "--bevel-deg",
+            ",".join(["0"] * 10_000),
+            "--lengths-mm",
+            ",".join(["0.01"] * 10_000),
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("10000 segments", "at most 50"),
+        id="simulate-10000-segments",  # was minutes of silence
+    ),
+    pytest.param(
+        lambda tmp: [
+            "evaluate",
+            "--bevel-deg",
+            ",".join(["0"] * 60),
+            "--lengths-mm",
+            ",".join(["1"] * 60),
+        ],
+        ("60 segments", "at most 50"),
+        id="evaluate-60-segments",
+    ),
+    pytest.param(
+        lambda tmp: ["reproduce", "paper", "--draws", "5000", "--out", str(tmp / "out")],
+        ("--draws", "5000", "0..1000"),
+        id="reproduce-5000-draws",
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "10",
+            "--allow-unreached",
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--allow-unreached", "--plan"),
+        id="allow-unreached-without-a-plan",
+    ),
+    pytest.param(
+        lambda tmp: [
+            "simulate",
+            "--bevel-deg",
+            "0",
+            "--lengths-mm",
+            "10",
+            "--another-world",
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--another-world", "--plan"),
+        id="another-world-without-a-plan",
+    ),
+    pytest.param(
+        lambda tmp: [
+            "plan",
+            "--world",
+            str(_write(tmp, "x = 1\n", "w.toml")),
+            "--out",
+            str(tmp / "out"),
+        ],
+        ("--world", "--execute"),
+        id="world-without-execute",
+    ),
 ]
 
 
@@ -450,6 +630,12 @@ RECORDING_CASES = [
         id="angles-and-segments-differ",
     ),
     pytest.param(
+        GOOD_CSV + "2.0,O2,1e300,40.0,\n",
+        GOOD_HEADER,
+        ("row 5", "1e+300", "outside the tissue"),
+        id="track-at-1e300",  # was chi2 inf and 'identifiable: yes'
+    ),
+    pytest.param(
         GOOD_CSV,
         GOOD_HEADER + "[uncertainty]\nsigma_mm = -1\n",
         ("uncertainty.sigma_mm = -1", "> 0"),
@@ -483,3 +669,31 @@ def test_calibrate_refuses_an_unknown_parameter(
     rc = main([*argv, "--out", str(tmp_path / "out")])
     captured = capsys.readouterr()
     _assert_single(_error_lines(rc, captured.out, captured.err), ("stiffnes", "modulus"))
+
+
+def test_a_mesh_that_does_not_cover_the_tissue_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A mesh file smaller than the tissue block: once a silently wrong model or a
+    traceback with exit 1 (which means 'not reached' here)."""
+    import meshio
+    import numpy as np
+    from skfem import MeshTri
+
+    m = MeshTri.init_tensor(np.linspace(0, 60, 7), np.linspace(0, 100, 11))
+    points = np.column_stack([m.p.T, np.zeros(m.p.shape[1])])
+    meshio.write(str(tmp_path / "small.vtu"), meshio.Mesh(points, [("triangle", m.t.T)]))
+    text = BASE_TEXT.rstrip() + '\nfile = "small.vtu"\n'  # [mesh] is the file's last table
+    rc = main(_plan_argv(tmp_path, str(_write(tmp_path, text))))
+    captured = capsys.readouterr()
+    lines = _error_lines(rc, captured.out, captured.err)
+    _assert_single(lines, ("small.vtu", "x 0..60, y 0..100", "0..80 x 0..150", "tissue.size_mm"))
+
+
+def test_a_list_may_start_with_a_negative_number(capsys: pytest.CaptureFixture[str]) -> None:
+    """Exactly what the planner prints: once 'expected one argument'."""
+    argv = ["evaluate", "--bevel-deg", "-13.25,146.48,-171.11", "--lengths-mm", "34,33,33"]
+    rc = main([*argv, "--format", "json"])
+    captured = capsys.readouterr()
+    assert rc in (0, 1), captured.err
+    assert json.loads(captured.out)["bevel_deg"][0] == -13.25

@@ -77,6 +77,7 @@ def _start(truth: Scenario, fit: list[str], factor: float) -> Scenario:
 @pytest.mark.parametrize(
     "fit", [["curvature"], ["friction"], ["curvature", "friction"]], ids=lambda f: "+".join(f)
 )
+@pytest.mark.slow
 def test_round_trip_recovers_known_parameters(
     small: Scenario, truth_run: TissueRun, fit: list[str], sigma: float
 ) -> None:
@@ -98,6 +99,7 @@ def test_round_trip_recovers_known_parameters(
     ]
 
 
+@pytest.mark.slow
 def test_standard_errors_are_honest_over_many_draws(small: Scenario, truth_run: TissueRun) -> None:
     fit = ["curvature", "friction"]
     truth = np.array([PARAMETERS[n].get(small) for n in fit])
@@ -113,6 +115,7 @@ def test_standard_errors_are_honest_over_many_draws(small: Scenario, truth_run: 
     assert z_all.max() < 4.0
 
 
+@pytest.mark.slow
 def test_summary_form_round_trip(small: Scenario, truth_run: TissueRun) -> None:
     """The paper's form: final positions, maximal displacements, the final tip."""
     rng = np.random.default_rng(5)
@@ -134,6 +137,7 @@ def test_summary_form_round_trip(small: Scenario, truth_run: TissueRun) -> None:
     assert cal.identifiable
 
 
+@pytest.mark.slow
 def test_parameters_that_only_appear_together_are_reported_unidentifiable(
     small: Scenario, truth_run: TissueRun
 ) -> None:
@@ -178,6 +182,7 @@ def test_the_shipped_paper_recording_loads_as_a_summary() -> None:
     assert obs.sigma_mm is None and obs.n_values == 14
 
 
+@pytest.mark.slow
 def test_the_calibrate_command_writes_a_scenario_that_simulate_accepts(
     small: Scenario, truth_run: TissueRun, tmp_path: Path
 ) -> None:
@@ -227,6 +232,7 @@ def test_the_calibrate_command_writes_a_scenario_that_simulate_accepts(
     assert rc == 0
 
 
+@pytest.mark.slow
 def test_recordings_fitted_together_constrain_more_than_each_alone(
     small: Scenario, truth_run: TissueRun
 ) -> None:

@@ -68,6 +68,8 @@ def test_plan_json_has_the_documented_keys(plan: dict[str, Any]) -> None:
     keys = {
         "format_version",
         "scenario",
+        "scenario_sha256",
+        "scenario_content",
         "planner",
         "status",
         "reason",
@@ -85,7 +87,7 @@ def test_plan_json_has_the_documented_keys(plan: dict[str, Any]) -> None:
         "parameters",
     }
     assert keys <= plan.keys(), keys - plan.keys()
-    assert plan["format_version"] == 1
+    assert plan["format_version"] == 2
     assert plan["scenario"] == "paper-phantom"
     assert plan["planner"] == "dynamic"  # the default
     assert "tissue model" in plan["note"] and "consistency" in plan["note"]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_models import shared_model
 
 from needlesteer.closed_loop import (
     ClosedLoop,
@@ -38,7 +39,7 @@ def _factors(**kw: float) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def paper() -> Setup:
     s = load_scenario("paper-phantom")
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     return s, model, plan_dynamic(s, model=model)
 
 
@@ -47,13 +48,13 @@ def offset() -> Setup:
     """A target 2.4 mm off the entry axis, no obstacles: the plan must bend the needle."""
     base = load_scenario("paper-phantom")
     s = replace(base, target=replace(base.target, position_mm=(50.6, 97.6, 5.0)), obstacles=())
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     return s, model, plan_dynamic(s, model=model)
 
 
 def test_the_needle_fit_recovers_a_curvature_lag_and_bevel_error_from_noisy_tips() -> None:
     s = load_scenario("paper-phantom")
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     fit = NeedleFit.for_scenario(s, model, 0.1)
     truth = NeedleFit.for_scenario(s, model, 0.1)
     truth.x[:3] = [1.25 * truth.x[0], np.radians(4.0), 0.15]
@@ -88,6 +89,7 @@ def test_the_marker_filter_scales_the_model_and_averages_the_noise() -> None:
     assert np.all(np.isfinite(f.estimate(model)))
 
 
+@pytest.mark.slow
 def test_in_a_perfect_world_the_closed_loop_reproduces_the_open_loop_plan(paper: Setup) -> None:
     s, model, plan = paper
     run = run_closed_loop(
@@ -108,6 +110,7 @@ def test_in_a_perfect_world_the_closed_loop_reproduces_the_open_loop_plan(paper:
         assert run.clearance_mm[name] == pytest.approx(open_loop.clearance_mm[name], abs=0.1)
 
 
+@pytest.mark.slow
 def test_with_a_curvature_mismatch_the_closed_loop_reaches_and_the_open_loop_misses(
     offset: Setup,
 ) -> None:
@@ -131,6 +134,7 @@ def test_with_a_curvature_mismatch_the_closed_loop_reaches_and_the_open_loop_mis
     assert run.estimates[-1]["params"][0] == pytest.approx(1.3 * k, rel=0.1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 2.0])
 def test_no_noise_and_large_noise_behave(paper: Setup, noise: float) -> None:
     s, model, plan = paper
@@ -156,6 +160,7 @@ def test_no_noise_and_large_noise_behave(paper: Setup, noise: float) -> None:
         assert run.target_error_mm < 3.0
 
 
+@pytest.mark.slow
 def test_dropped_frames_latency_and_needle_errors_are_handled(paper: Setup) -> None:
     s, model, plan = paper
     world = scaled_world(s, _factors(curvature=1.2, friction=1.3))
@@ -184,6 +189,7 @@ def test_dropped_frames_latency_and_needle_errors_are_handled(paper: Setup) -> N
     assert [c.rotate_rad for c in again.commands] == [c.rotate_rad for c in run.commands]
 
 
+@pytest.mark.slow
 def test_the_controller_is_driven_by_a_user_supplied_frame_stream(paper: Setup) -> None:
     """A tracker's feed: frames from an iterator, commands as they are decided."""
     s, model, plan = paper
@@ -220,6 +226,7 @@ def test_the_controller_is_driven_by_a_user_supplied_frame_stream(paper: Setup) 
     assert np.linalg.norm(world.tip_mm() - world.markers_mm()[0]) < 0.6
 
 
+@pytest.mark.slow
 def test_the_cli_runs_writes_its_files_and_replays_a_recording(tmp_path: Path) -> None:
     from needlesteer.cli import main
 
@@ -233,7 +240,7 @@ def test_the_cli_runs_writes_its_files_and_replays_a_recording(tmp_path: Path) -
     for name in ("trajectory.csv", "estimates.csv", "closed_loop.png"):
         assert (out / name).stat().st_size > 0
     first = (out / "closed_loop.json").read_text()
-    assert main([*argv, "--no-figure"]) == 0
+    assert main([*argv, "--no-figure", "--overwrite"]) == 0
     again = json.loads((out / "closed_loop.json").read_text())
     for key in ("target_error_mm", "commands", "clearance_mm"):
         assert again[key] == json.loads(first)[key]  # same input and seed, same result

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from shared_models import shared_model
 
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics
 from needlesteer.planning import plan_static
@@ -56,7 +57,7 @@ def _executed_error(s: Scenario, model: TissueModel, result: object) -> tuple[fl
 @pytest.fixture(scope="module")
 def coarse() -> tuple[Scenario, TissueModel]:
     s = _coarse()
-    return s, TissueModel.from_scenario(s)
+    return s, shared_model(s)
 
 
 def test_the_dynamic_plan_reaches_the_target_the_needle_drags_deeper(
@@ -198,6 +199,7 @@ def test_the_refinement_descent_finds_the_derivative_free_minimum(
     assert best[0].cost == pytest.approx(reference, abs=0.05)
 
 
+@pytest.mark.slow
 def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> None:
     still = InteractionParameters(
         friction_static_n_per_mm=0.0,
@@ -219,11 +221,12 @@ def test_with_the_tissue_switched_off_the_dynamic_plan_is_the_static_plan() -> N
     assert dynamic.planner == "dynamic" and static.planner == "static"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
 def test_the_fast_prediction_stays_within_0_05_mm_of_a_fine_simulation(name: str) -> None:
     """Two turns at the predictor's steps against each candidate simulated at 0.2 mm steps."""
     s = load_scenario(name)
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     fast = RollingTissuePredictor(s, model)
     fine = TissuePredictor(s, model, step_mm=0.2)
     nominal = np.asarray(s.insertion.segment_lengths_mm)
@@ -250,7 +253,7 @@ def test_the_two_turn_fit_is_the_direct_simulation_of_each_turn() -> None:
     """The in-plane cos fit against each turn simulated directly with the same steps: the
     turn's own effect on the markers is captured, not only the step size's."""
     s = load_scenario("paper-phantom")
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     fast = RollingTissuePredictor(s, model, basis_step_mm=2.0)
     nominal = np.asarray(s.insertion.segment_lengths_mm)
     prefix_rot, prefix_len = np.radians([10.0]), nominal[:1]
@@ -278,7 +281,7 @@ def test_the_two_turn_fit_is_the_direct_simulation_of_each_turn() -> None:
 @pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
 def test_the_paper_scenarios_are_reached(name: str) -> None:
     s = load_scenario(name)
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     result = plan_dynamic(s, model=model)
     assert result.status == "reached"
     assert result.target_error_mm <= s.tolerance_mm
@@ -288,10 +291,11 @@ def test_the_paper_scenarios_are_reached(name: str) -> None:
     assert min(result.clearance_mm["O2"], result.clearance_mm["O5"]) > 1.0
 
 
+@pytest.mark.slow
 def test_aiming_at_the_cost_passes_the_obstacle_wider_within_the_tolerance() -> None:
     """aim = "cost": the plan may end off the target where eq. 17 is lower for it."""
     s = load_scenario("paper-phantom-4seg")
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     exact = plan_dynamic(s, model=model)
     s_cost = replace(s, planner=replace(s.planner, aim="cost"))
     cost = plan_dynamic(s_cost, model=model)
@@ -317,6 +321,7 @@ def test_aiming_at_the_cost_passes_the_obstacle_wider_within_the_tolerance() -> 
     ("name", "table_3"),
     [("paper-phantom", (2.05, 1.16)), ("paper-phantom-4seg", (2.15, 1.20))],
 )
+@pytest.mark.slow
 def test_with_the_cost_aim_the_paper_scenarios_pass_o2_and_o5_wider_than_table_3(
     name: str, table_3: tuple[float, float]
 ) -> None:
@@ -324,7 +329,7 @@ def test_with_the_cost_aim_the_paper_scenarios_pass_o2_and_o5_wider_than_table_3
     error <= 0.5 mm, clearances to O2 and O5 >= 1.16 mm, and at least Table 3's."""
     s = load_scenario(name)
     s = replace(s, planner=replace(s.planner, aim="cost"))
-    model = TissueModel.from_scenario(s)
+    model = shared_model(s)
     result = plan_dynamic(s, model=model)
     assert result.status == "reached"
     base = np.diff(base_for_tip_arc(model, np.cumsum(result.lengths_mm)), prepend=0.0)

@@ -10,6 +10,7 @@ import pytest
 from needlesteer.cli import main
 
 
+@pytest.mark.slow
 def test_reproduce_paper_writes_the_comparison(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -39,6 +40,7 @@ def test_reproduce_paper_writes_the_comparison(
     assert "paper-phantom-4seg" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_reproduce_paper_with_the_cost_aim(tmp_path: Path) -> None:
     """--aim cost reaches both experiments within the tolerance and passes O5 wider than
     the paper's aim, in the planner's own model."""

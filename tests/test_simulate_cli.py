@@ -151,7 +151,7 @@ def test_simulate_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     bad_plan.write_text("{not json", encoding="utf-8")
     _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "not JSON")
     bad_plan.write_text(json.dumps({"rotations_deg": [0.0]}), encoding="utf-8")
-    _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "insertion_depths_mm")
+    _expect_error(["simulate", sc, "--plan", str(bad_plan), *out], capsys, "format_version")
 
 
 def test_plans_and_meshes_the_model_cannot_take(
@@ -263,7 +263,7 @@ def test_simulate_reuses_a_cached_model(tmp_path: Path) -> None:
         str(cache),
     ]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
-    saved = list(cache.glob("tissue-*.npz"))
+    saved = list(cache.glob("compliance-*.npz"))
     assert len(saved) == 1
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     assert (tmp_path / "a" / "markers.csv").read_bytes() == (
@@ -290,8 +290,11 @@ def test_simulate_can_retract(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         ]
     )
     assert rc == 0
-    sim = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    sim = json.loads(captured.out)
     assert sim["tip_arc_mm"] == pytest.approx(0.0)  # the needle is out again
+    # the retraction is no loss: no warning that the tip 'advanced 0 mm' (issue 13)
+    assert "advanced" not in captured.err and not sim["warnings"], captured.err
     o2 = sim["markers"]["O2"]
     moved = o2["max_displacement_mm"]["resultant"]
     back = np.linalg.norm(np.subtract(o2["final_mm"], o2["initial_mm"]))

@@ -190,6 +190,7 @@ def test_base_travel_is_not_tip_travel() -> None:
     assert first > 0 and traj.markers_mm[first - 1, 4, 1] > MARKERS[4, 1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_real_time_steps_equal_the_full_lagrange_solve(seed: int) -> None:
     """Random curved plans and depths, every step solved both ways (condensed vs full KKT)."""
@@ -236,16 +237,16 @@ def test_a_stiff_region_deforms_less() -> None:
 def test_a_saved_model_reloads_without_solving(tmp_path: Path) -> None:
     first = _model()
     a = _insert(first, 20.0)
-    first.save(tmp_path / "m.npz")
+    first.save(tmp_path / "cache")
     second = _model()
     solves_at_build = second.compliance.n_solves
-    assert second.load(tmp_path / "m.npz")
+    assert second.load(tmp_path / "cache")
     b = _insert(second, 20.0)
     assert second.compliance.n_solves == solves_at_build  # every column came from the file
     np.testing.assert_allclose(b.markers_mm, a.markers_mm, atol=1e-12)
     other = _model(E=60.0)
-    assert not other.load(tmp_path / "m.npz")  # another tissue: refused
-    assert not other.load(tmp_path / "absent.npz")
+    assert not other.load(tmp_path / "cache")  # another tissue: none of its own there
+    assert not other.load(tmp_path / "absent")
 
 
 def _insert_and_back(model: TissueModel, depth: float, back_to: float) -> list:
@@ -345,6 +346,7 @@ def test_at_rest_the_interface_holds_the_tissue_one_way_without_chatter() -> Non
     assert np.all(forces[held] > 0), forces
 
 
+@pytest.mark.slow
 def test_the_final_state_is_continuous_in_the_tip_travel() -> None:
     """No jump when the tip reaches the next constraint point: its contact grows in."""
     from needlesteer.tissue.model import initial_state, step

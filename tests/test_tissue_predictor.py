@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from shared_models import shared_model
 
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan
 from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
@@ -27,7 +28,7 @@ def setup() -> tuple[Scenario, TissueModel]:
         ),
         insertion=replace(s.insertion, hold_at_end_s=0.0, pause_after_rotation_s=4.0),
     )
-    return s, TissueModel.from_scenario(s)
+    return s, shared_model(s)
 
 
 def test_base_for_tip_arc_inverts_the_losses(setup: tuple[Scenario, TissueModel]) -> None:

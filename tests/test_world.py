@@ -61,6 +61,7 @@ def test_a_world_file_overlays_and_is_validated(tmp_path: Path) -> None:
         world_from_file(s, bad)
 
 
+@pytest.mark.slow
 def test_plan_execute_in_its_own_model_and_in_a_perturbed_world(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

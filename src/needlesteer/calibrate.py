@@ -46,6 +46,7 @@ from needlesteer.se3 import FloatArray
 
 if TYPE_CHECKING:
     from needlesteer.simulate import TissueRun
+    from needlesteer.tissue.cache import ComplianceCache
     from needlesteer.tissue.model import TissueModel
 
 __all__ = [
@@ -342,7 +343,9 @@ class _Forward:
         params: tuple[FitParameter, ...],
         scale: FloatArray,
         progress: Callable[[int, float], None] | None,
+        cache: ComplianceCache | None = None,
     ):
+        self.cache = cache
         self.bases = [recording_scenario(scenario, obs) for obs in recordings]
         self.recordings = recordings
         self.params = params
@@ -361,7 +364,7 @@ class _Forward:
         from needlesteer.tissue.model import TissueModel
 
         if self._model is None or s.tissue.youngs_modulus_kpa != self._modulus:
-            self._model = TissueModel.from_scenario(s)
+            self._model = TissueModel.from_scenario(s, cache=self.cache)
             self._modulus = s.tissue.youngs_modulus_kpa
         self._model.interaction = s.interaction
         return self._model
@@ -435,6 +438,7 @@ def calibrate(
     progress: Callable[[int, float], None] | None = None,
     max_evaluations: int = 300,
     diff_step: float = 1e-2,
+    cache: ComplianceCache | None = None,
 ) -> Calibration:
     """Fit the named parameters of a scenario to one recording or several at once.
 
@@ -454,6 +458,8 @@ def calibrate(
         Budget of simulations for the least-squares iterations.
     diff_step : float
         Relative finite-difference step.
+    cache : ComplianceCache, optional
+        Where the tissue models' compliance is read from and the last model's written to.
 
     Returns
     -------
@@ -501,7 +507,7 @@ def calibrate(
     scale = np.array([abs(v) if v != 0 else p.nominal for p, v in zip(params, x0, strict=True)])
     lo = np.array([p.lower for p in params]) / scale
     hi = np.array([p.upper for p in params]) / scale
-    f = _Forward(scenario, recordings, params, scale, progress)
+    f = _Forward(scenario, recordings, params, scale, progress, cache)
     before = f.predict(x0)
     z0 = np.clip(x0 / scale, lo, hi)
     res = least_squares(
@@ -524,6 +530,8 @@ def calibrate(
     r = _weighted(after)
     chi2 = float(r @ r)
     J = _jacobian(f, z, lo, hi, diff_step) / scale  # d r / d x
+    if cache is not None and f._model is not None:
+        cache.store(f._model.fingerprint, f._model.compliance)
     norms = np.linalg.norm(J, axis=0)
     safe = np.where(norms > 0, norms, 1.0)
     _, sv, Vt = np.linalg.svd(J / safe, full_matrices=False)

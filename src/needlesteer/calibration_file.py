@@ -11,7 +11,6 @@ simulations; and warnings. No NaN or Infinity: an undetermined standard error is
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.calibrate import COLLINEARITY_LIMIT, Calibration, Prediction
+from needlesteer.output import write_json_atomic
 from needlesteer.plan_file import finite_or_none
 
 __all__ = [
@@ -132,4 +132,4 @@ def calibration_to_dict(cal: Calibration, scenario: str) -> dict[str, Any]:
 
 def write_calibration(path: Path, content: dict[str, Any]) -> None:
     """Write calibration.json; refuses NaN and Infinity."""
-    path.write_text(json.dumps(content, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    write_json_atomic(path, content)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -21,6 +22,8 @@ from needlesteer import __version__
 from needlesteer.kinematics import wrap_angle
 from needlesteer.plan_file import plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
+from needlesteer.planning.fan import plan_clearance
+from needlesteer.progress import Progress
 from needlesteer.reachability import dead_zone_offset_mm, insertion_points, reachability
 from needlesteer.scenario import (
     AIMS,
@@ -32,6 +35,8 @@ from needlesteer.scenario import (
 from needlesteer.simulate import timeline
 
 EXIT_OK, EXIT_RESULT, EXIT_INPUT = 0, 1, 2
+EXIT_INTERRUPTED = 130  # the shell's convention for SIGINT
+MAX_SIMULATION_STEPS = 100_000  # about two minutes of model steps on the paper phantom
 DEFAULT_SCENARIO = "paper-phantom"
 DEFAULT_FIT = ("curvature", "friction", "cutting", "axial-loss", "relaxation")
 
@@ -62,8 +67,14 @@ def _int_in(lo: int, hi: int, what: str) -> Any:
 
 
 def _number_list(text: str) -> list[float]:
+    items = text.replace(" ", "").split(",")
+    if text.strip() and "" in items:
+        at = items.index("") + 1
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has an empty item (item {at}): give one number between every two commas"
+        )
     try:
-        values = [float(v) for v in text.replace(" ", "").split(",") if v]
+        values = [float(v) for v in items if v]
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a comma-separated list of numbers, e.g. 0.2,178.86,-0.24"
@@ -90,12 +101,43 @@ def _add_aim_argument(parser: argparse.ArgumentParser, default: str) -> None:
     )
 
 
+def _folder(flag: str) -> Any:
+    def parse(text: str) -> Path:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(
+                f"an empty {flag} is not allowed: name a folder (e.g. {flag} results)"
+            )
+        return Path(text)
+
+    return parse
+
+
 def _add_out_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
-        type=Path,
+        type=_folder("--out"),
         default=Path("needlesteer-out"),
-        help="output folder (default needlesteer-out)",
+        help="output folder (default needlesteer-out); files this command writes that are "
+        "already there are refused, other files are left alone",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace this command's files in --out if they exist",
+    )
+
+
+def _add_cache_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--cache",
+        type=_folder("--cache"),
+        metavar="DIR",
+        help="folder of the tissue model's saved compliance, reused by later runs of the "
+        "same tissue (default: $NEEDLESTEER_CACHE_DIR or the user cache folder)",
+    )
+    group.add_argument(
+        "--no-cache", action="store_true", help="neither read nor write the tissue cache"
     )
 
 
@@ -114,9 +156,7 @@ def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
         help="execute in a world whose curvature, modulus, friction and axial loss are each "
         "drawn within +-F (0.3: +-30 %%) of the scenario's",
     )
-    parser.add_argument(
-        "--seed", type=int, default=0, help="seed of the --perturb draw (default 0)"
-    )
+    parser.add_argument("--seed", type=int, help="seed of the --perturb draw (default 0)")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -166,6 +206,7 @@ def _parser() -> argparse.ArgumentParser:
         "write simulation.json, markers.csv and the figures next to plan.json",
     )
     _add_world_arguments(plan)
+    _add_cache_arguments(plan)
 
     ev = sub.add_parser(
         "evaluate",
@@ -224,7 +265,12 @@ def _parser() -> argparse.ArgumentParser:
         help=f"built-in name or TOML path (default: the plan's scenario, or {DEFAULT_SCENARIO})",
     )
     src = sim.add_mutually_exclusive_group(required=True)
-    src.add_argument("--plan", type=Path, help="a plan.json written by 'needlesteer plan'")
+    src.add_argument(
+        "--plan",
+        type=Path,
+        help="a plan.json written by 'needlesteer plan': executed in the scenario it was "
+        "planned in (the file carries it)",
+    )
     src.add_argument(
         "--rotations-deg",
         type=_number_list,
@@ -254,11 +300,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_world_arguments(sim)
     sim.add_argument(
-        "--cache",
-        type=Path,
-        help="a folder where the tissue model's compliance "
-        "is saved and reused by later runs of the same tissue and mesh",
+        "--another-world",
+        action="store_true",
+        help="with --plan and a scenario that differs from the plan's: execute it there "
+        "anyway (the output says the world is not the plan's)",
     )
+    sim.add_argument(
+        "--allow-unreached",
+        action="store_true",
+        help="with --plan: execute a plan whose status is not 'reached' (a failed plan)",
+    )
+    _add_cache_arguments(sim)
 
     cal = sub.add_parser(
         "calibrate",
@@ -298,6 +350,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_out_argument(cal)
     cal.add_argument("--format", choices=["table", "json"], default="table")
     cal.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
+    _add_cache_arguments(cal)
 
     rp = sub.add_parser(
         "reproduce",
@@ -311,13 +364,14 @@ def _parser() -> argparse.ArgumentParser:
     _add_out_argument(rp)
     rp.add_argument(
         "--draws",
-        type=_int_in(0, 10_000, "--draws"),
+        type=_int_in(0, 1000, "--draws"),
         default=50,
         help="perturbed worlds per experiment (default 50)",
     )
     rp.add_argument("--seed", type=int, default=0, help="seed of the worlds (default 0)")
     _add_aim_argument(rp, "exact, as the paper")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
+    _add_cache_arguments(rp)
 
     cl = sub.add_parser(
         "closed-loop",
@@ -366,6 +420,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_out_argument(cl)
     cl.add_argument("--animate", action="store_true", help="also write closed_loop.gif")
     cl.add_argument("--no-figure", action="store_true", help="do not draw closed_loop.png")
+    _add_cache_arguments(cl)
 
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
@@ -378,15 +433,84 @@ def _load(name: str) -> Any:
         raise _InputError(*exc.problems) from None
 
 
-def _prepare_out(out: Path) -> None:
+def _make_folder(folder: Path, flag: str) -> None:
+    if folder.exists() and not folder.is_dir():
+        raise _InputError(f"{flag} {str(folder)!r} is a file, not a folder")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _InputError(
-            f"--out {str(out)!r}: cannot create the folder ({exc.strerror})"
+            f"{flag} {str(folder)!r}: cannot create the folder ({exc.strerror})"
         ) from None
-    if not out.is_dir():
-        raise _InputError(f"--out {str(out)!r} is not a folder")
+
+
+def _prepare_out(args: argparse.Namespace, names: Sequence[str]) -> None:
+    """The output folder, made; refused before any work if it holds one of ``names`` and
+    --overwrite was not given."""
+    from needlesteer.output import OutputExistsError, check_replaceable
+
+    out = args.out
+    if out.exists() and not out.is_dir():
+        raise _InputError(f"--out {str(out)!r} is a file, not a folder")
+    try:
+        check_replaceable(out, names, args.overwrite)
+    except OutputExistsError as exc:
+        raise _InputError(f"--out {exc}") from None
+    _make_folder(out, "--out")
+
+
+def _figures(args: argparse.Namespace, *names: str) -> list[str]:
+    return [] if args.no_figure else list(names)
+
+
+_SIMULATION_FILES = ("markers.csv", "simulation.json", "field.vtu")
+_SIMULATION_FIGURES = ("markers.png", "field.png")
+
+
+def _cache(args: argparse.Namespace) -> Any:
+    """The persistent tissue cache the command reads and writes, or None (--no-cache)."""
+    from needlesteer.tissue.cache import ComplianceCache, default_cache_dir
+
+    if getattr(args, "no_cache", False):
+        return None
+    if getattr(args, "_cache", None) is None:
+        folder = args.cache if getattr(args, "cache", None) is not None else None
+        if folder is not None:
+            _make_folder(folder, "--cache")
+        args._cache = ComplianceCache(folder or default_cache_dir())
+    return args._cache
+
+
+def _build_model(scenario: Any, args: argparse.Namespace, share: Any = None) -> Any:
+    """The scenario's tissue model, its compliance read from the cache when there is one."""
+    from needlesteer.tissue import MeshError
+    from needlesteer.tissue.model import TissueModel
+
+    cache = _cache(args)
+    try:
+        model = TissueModel.from_scenario(scenario, share=share, cache=cache)
+    except MeshError as exc:
+        raise _InputError(str(exc)) from None
+    _warn_cache(cache)
+    return model
+
+
+def _keep_cache(args: argparse.Namespace, *models: Any) -> None:
+    """Write the models' compliance back to the cache (when they added columns)."""
+    cache = _cache(args)
+    if cache is None:
+        return
+    for model in models:
+        if model is not None:
+            cache.store(model.fingerprint, model.compliance)
+    _warn_cache(cache)
+
+
+def _warn_cache(cache: Any) -> None:
+    if cache is not None:
+        for line in cache.warnings:
+            print(f"needlesteer: warning: {line}", file=sys.stderr)
+        cache.warnings.clear()
 
 
 def _fmt(values: Any, digits: int = 2) -> str:
@@ -400,30 +524,39 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise _InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = _world(scenario, args)  # a bad world fails before the planning
-    _prepare_out(args.out)
+    names = ["plan.json", *_figures(args, "plan.png")]
+    if args.execute:
+        names += [*_SIMULATION_FILES, *_figures(args, *_SIMULATION_FIGURES)]
+    _prepare_out(args, names)
+    bar = Progress("plan")
     problem = PlanningProblem.from_scenario(scenario)
     predictor: Any
     base_depths = None
     model: Any = None
     if args.planner == "dynamic":
-        from needlesteer.planning.rolling import plan_dynamic
+        from needlesteer.planning.rolling import bound_by_insertion, plan_dynamic
         from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
-        from needlesteer.tissue import MeshError
-        from needlesteer.tissue.model import TissueModel
 
-        try:
-            model = TissueModel.from_scenario(scenario)
-        except MeshError as exc:
-            raise _InputError(str(exc)) from None
+        bar.phase("building the tissue model")
+        model = _build_model(scenario, args)
+        bar.phase("planning in the tissue model")
         result = plan_dynamic(
-            scenario, model=model, n_segments=args.segments, candidates=args.candidates
+            scenario,
+            model=model,
+            n_segments=args.segments,
+            candidates=args.candidates,
+            full_insertion_clearance=False,
         )
-        # the timeline: the chosen plan inserted in full in the tissue model, finely
+        # the timeline: the chosen plan inserted in full in the tissue model, finely; the
+        # same insertion bounds the clearances the plan reports
         predictor = TissuePredictor(scenario, model)
+        result = bound_by_insertion(result, problem, predictor)
         base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
     else:
+        bar.phase("planning")
         result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
         predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    bar.phase("the plan's timeline")
     tl = timeline(
         problem.T_world_start,
         result.rotations_rad,
@@ -444,8 +577,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if not args.no_figure:
         from needlesteer.plot import plan_figure
 
-        plan_figure(scenario, result, args.out / "plan.png")
+        bar.phase("drawing plan.png")
+        plan_figure(scenario, result, args.out / "plan.png", timeline=tl)
         written.append(str(args.out / "plan.png"))
+    bar.close()
     if args.format == "json":
         summary = {k: v for k, v in content.items() if k != "timeline"}
         summary["files"] = written
@@ -487,6 +622,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             model=model if same else None,
             world_info=world_info,
         )
+    _keep_cache(args, model)
     return EXIT_OK if result.status == "reached" else EXIT_RESULT
 
 
@@ -509,6 +645,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise _InputError(
             f"--lengths-mm {args.lengths_mm} is not allowed: every length must be > 0 mm"
         )
+    if len(lengths) > MAX_SEGMENTS:
+        raise _InputError(
+            f"--lengths-mm has {len(lengths)} segments: at most {MAX_SEGMENTS} are allowed"
+        )
     if lengths.sum() > scenario.needle.length_mm:
         raise _InputError(
             f"--lengths-mm adds up to {lengths.sum():g} mm, more than the needle's "
@@ -517,6 +657,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     problem = PlanningProblem.from_scenario(scenario)
     predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
     ev = evaluate_plan(problem, predictor, rotations, lengths)
+    clearance, method = plan_clearance(problem, predictor, rotations, lengths)  # a lower bound
     out = {
         "scenario": scenario.name,
         "rotations_deg": [round(float(v), 6) for v in np.degrees(rotations)],
@@ -525,9 +666,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "tip_final_mm": [round(float(v), 6) for v in ev.tip_mm],
         "target_error_mm": round(ev.residual_mm, 6),
         "clearance_mm": {
-            n: round(float(c), 6)
-            for n, c in zip(problem.obstacle_names, ev.clearance_mm, strict=True)
+            n: round(float(c), 6) for n, c in zip(problem.obstacle_names, clearance, strict=True)
         },
+        "clearance_method": method,
         "cost": round(ev.cost, 6) if math.isfinite(ev.cost) else None,
         "cost_status": "ok" if math.isfinite(ev.cost) else "collision",
     }
@@ -558,6 +699,16 @@ def _intervals(values: np.ndarray, ok: np.ndarray) -> list[tuple[float, float]]:
             runs.append((float(values[start]), float(values[end])))
             start = None
     return runs
+
+
+def _dead_zone(kappa: float, lengths: Any, axial_mm: float) -> float | None:
+    """The dead zone's first-order offset at a depth, or None where first order is wrong
+    (the path turns by more than 0.5 rad)."""
+    if kappa <= 0 or axial_mm <= 0:
+        return 0.0
+    if kappa * axial_mm > 0.5:
+        return None
+    return round(dead_zone_offset_mm(kappa, lengths, axial_mm), 6)
 
 
 def _cmd_reach(args: argparse.Namespace) -> int:
@@ -610,9 +761,7 @@ def _cmd_reach(args: argparse.Namespace) -> int:
         "reason": r.reason,
         "axial_mm": round(r.axial_mm, 6),
         "radial_mm": round(r.radial_mm, 6),
-        "dead_zone_offset_mm": round(dead_zone_offset_mm(kappa, lengths, max(r.axial_mm, 0.0)), 6)
-        if kappa > 0 and r.axial_mm > 0
-        else 0.0,
+        "dead_zone_offset_mm": _dead_zone(kappa, lengths, r.axial_mm),
         "entry_axis": "xyz"[axis],
         "reachable_entry_intervals_mm": [[round(a, 6), round(b, 6)] for a, b in runs],
     }
@@ -623,45 +772,61 @@ def _cmd_reach(args: argparse.Namespace) -> int:
         print(f"point         [{_fmt(point, 2)}] mm, {verdict}")
         print(
             f"from entry    {r.axial_mm:.2f} mm deep, {r.radial_mm:.3f} mm off the axis; "
-            f"dead zone below {out['dead_zone_offset_mm']:.3f} mm"
+            + (
+                f"dead zone below {out['dead_zone_offset_mm']:.3f} mm"
+                if out["dead_zone_offset_mm"] is not None
+                else "dead zone not estimated (its first-order estimate needs a path that "
+                "turns less than 0.5 rad)"
+            )
         )
         spans = ", ".join(f"{a:.2f}..{b:.2f}" for a, b in runs) or "none"
         print(f"entry points  {out['entry_axis']} in {spans} mm (spacing {args.spacing_mm:g} mm)")
     return EXIT_OK if r.reachable else EXIT_RESULT
 
 
-def _read_plan_file(path: Path) -> tuple[str, list[float], list[float]]:
-    """Scenario name, relative turns (deg) and segment base travel (mm) of a plan.json."""
+def _plan_and_world(args: argparse.Namespace) -> tuple[Any, list[float], list[float], Any]:
+    """A --plan file read as a contract, and the scenario it executes in.
+
+    That is the scenario the plan carries, unless the user names another: one that differs
+    where it matters is refused unless --another-world says so.
+    """
+    from needlesteer.plan_file import PlanFileError, read_plan
+    from needlesteer.scenario import scenario_differences, scenario_digest
+
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise _InputError(f"--plan {str(path)!r}: cannot read the file ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise _InputError(f"--plan {str(path)!r} is not JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise _InputError(f"--plan {str(path)!r} is not a plan file (a JSON object)")
-    missing = [k for k in ("rotations_deg", "insertion_depths_mm") if k not in data]
-    if missing:
+        pf = read_plan(args.plan)
+    except PlanFileError as exc:
+        raise _InputError(*(f"--plan {line}" for line in exc.problems)) from None
+    if pf.status != "reached" and not args.allow_unreached:
+        why = f" ({pf.reason})" if pf.reason else ""
         raise _InputError(
-            f"--plan {str(path)!r} has no {', '.join(missing)}: is it a "
-            "plan.json written by 'needlesteer plan'?"
+            f"--plan {args.plan}: status = {pf.status!r}{why}: the plan does not reach its "
+            "target; pass --allow-unreached to execute it anyway"
         )
-    rot, depths = data["rotations_deg"], data["insertion_depths_mm"]
-    ok = (
-        all(
-            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            for v in [*rot, *depths]
-        )
-        and isinstance(rot, list)
-        and isinstance(depths, list)
-    )
-    if not ok or len(rot) != len(depths) or not rot:
-        raise _InputError(
-            f"--plan {str(path)!r}: rotations_deg and insertion_depths_mm must be "
-            "lists of finite numbers of the same length"
-        )
-    lengths = np.diff(np.asarray(depths, dtype=float), prepend=0.0).tolist()
-    return str(data.get("scenario", DEFAULT_SCENARIO)), [float(v) for v in rot], lengths
+    info: dict[str, Any] = {"planned_in": pf.scenario.name, "plan_sha256": pf.scenario_sha256}
+    scenario = pf.scenario
+    if args.scenario is not None:
+        named = _load(args.scenario)
+        differs = scenario_differences(pf.scenario, named)
+        if differs and not args.another_world:
+            more = f"; and {len(differs) - 3} more" if len(differs) > 3 else ""
+            raise _InputError(
+                f"{args.scenario} is not the world --plan {args.plan} was planned in "
+                f"({'; '.join(differs[:3])}{more}): leave the scenario out to execute the "
+                "plan where it was planned, or pass --another-world"
+            )
+        if differs:
+            info |= {"kind": "another scenario", "file": args.scenario, "differs": differs}
+            print(
+                f"needlesteer: warning: executing the plan in {args.scenario}, not in the "
+                f"world it was planned in ({len(differs)} field(s) differ)",
+                file=sys.stderr,
+            )
+        scenario = named
+    elif args.another_world:
+        raise _InputError("--another-world needs the scenario to execute the plan in")
+    info["executed_sha256"] = scenario_digest(scenario)
+    return scenario, list(pf.rotations_deg), list(pf.base_lengths_mm), info
 
 
 def _check_path_in_tissue(scenario: Any, rotations: np.ndarray, lengths: np.ndarray) -> None:
@@ -683,22 +848,21 @@ def _check_path_in_tissue(scenario: Any, rotations: np.ndarray, lengths: np.ndar
         )
 
 
-def _progress(done: int, total: int) -> None:
-    if sys.stderr.isatty() and (done == total or done % 10 == 0):
-        end = "\n" if done == total else ""
-        print(f"\rsimulating: step {done}/{total}", end=end, file=sys.stderr, flush=True)
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    plan_info: dict[str, Any] | None = None
     if args.plan is not None:
-        plan_scenario, rotations_deg, lengths = _read_plan_file(args.plan)
-        scenario = _load(args.scenario or plan_scenario)
         if args.depths_mm is not None or args.lengths_mm is not None:
             raise _InputError(
                 "--plan gives the insertion depths: do not add --depths-mm or --lengths-mm"
             )
+        scenario, rotations_deg, lengths, plan_info = _plan_and_world(args)
         given = "--plan"
     else:
+        for flag, value in (("--another-world", args.another_world),):
+            if value:
+                raise _InputError(f"{flag} is about a --plan file: add --plan or leave it out")
+        if args.allow_unreached:
+            raise _InputError("--allow-unreached is about a --plan file: add --plan")
         scenario = _load(args.scenario or DEFAULT_SCENARIO)
         if args.rotations_deg is not None:
             rotations_deg, given = list(args.rotations_deg), "--rotations-deg"
@@ -719,6 +883,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"{given} has {len(rotations_deg)} angles but the insertion has "
             f"{len(lengths)} segments: give one angle per segment"
         )
+    if len(lengths) > MAX_SEGMENTS:
+        raise _InputError(
+            f"{given} has {len(lengths)} segments: at most {MAX_SEGMENTS} are allowed "
+            "(the planner's limit; each adds a rotation pause to the simulation)"
+        )
     if any(v <= 0 for v in lengths):
         raise _InputError(
             f"the segment base travel {[round(v, 6) for v in lengths]} mm is not "
@@ -737,7 +906,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         )
     _check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths))
     world, world_info = _world(scenario, args)
-    _prepare_out(args.out)
+    if plan_info is not None:  # the world's kind: the plan's own, another scenario, a draw
+        world_info = {"kind": "planned", **plan_info, **(world_info or {})}
+    _prepare_out(args, [*_SIMULATION_FILES, *_figures(args, *_SIMULATION_FIGURES)])
     _execute(world, rotations_deg, lengths, args, world_info=world_info)
     return EXIT_OK
 
@@ -752,6 +923,10 @@ def _world(scenario: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any]
         except ScenarioError as exc:
             raise _InputError(*exc.problems) from None
         return world, {"kind": "file", "file": str(args.world)}
+    if args.command in ("plan", "simulate") and args.perturb is None and args.seed is not None:
+        raise _InputError(
+            f"--seed {args.seed} seeds the --perturb draw: add --perturb F, or leave --seed out"
+        )
     if getattr(args, "perturb", None) is not None:
         from needlesteer.world import perturbed_world
 
@@ -760,12 +935,13 @@ def _world(scenario: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any]
                 f"--perturb {args.perturb:g} is not allowed: a fraction 0 <= f < 1 (0.3: "
                 "each parameter within +-30 %)"
             )
-        rng = np.random.default_rng(args.seed)
+        seed = 0 if args.seed is None else args.seed
+        rng = np.random.default_rng(seed)
         world, factors = perturbed_world(scenario, args.perturb, rng)
         return world, {
             "kind": "perturbed",
             "fraction": args.perturb,
-            "seed": args.seed,
+            "seed": seed,
             "factors": {k: round(v, 6) for k, v in factors.items()},
         }
     return scenario, None
@@ -780,37 +956,37 @@ def _execute(
     world_info: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Insert a plan (turns, base travel per segment) into a scenario's tissue; write files."""
-    from needlesteer.simulate import simulate_in_tissue
+    from needlesteer.simulate import insertion_samples, simulate_in_tissue
     from needlesteer.simulation_file import (
         simulation_to_dict,
         write_markers_csv,
         write_simulation,
         write_vtu,
     )
-    from needlesteer.tissue import MeshError
-    from needlesteer.tissue.model import TissueModel
 
-    if model is None:
-        try:
-            model = TissueModel.from_scenario(scenario)
-        except MeshError as exc:
-            raise _InputError(str(exc)) from None
-    cache_file = None
-    if getattr(args, "cache", None) is not None:
-        _prepare_out(args.cache)
-        cache_file = args.cache / f"tissue-{model.fingerprint[:16]}.npz"
-        if cache_file.exists() and not model.load(cache_file):
-            print(f"needlesteer: note: {cache_file} is not usable; rebuilding it", file=sys.stderr)
-    run = simulate_in_tissue(
-        scenario,
-        np.radians(rotations_deg),
-        np.asarray(lengths),
-        model,
-        progress=_progress,
-        retract=getattr(args, "retract", False),
-    )
-    if cache_file is not None:
-        model.save(cache_file)
+    retract = getattr(args, "retract", False)
+    steps = len(insertion_samples(scenario, np.asarray(lengths), retract)[0])
+    if steps > MAX_SIMULATION_STEPS:
+        ins = scenario.insertion
+        raise _InputError(
+            f"the insertion would take {steps} model steps (insertion.speed_mm_s = "
+            f"{ins.speed_mm_s:g}, camera_rate_hz = {ins.camera_rate_hz:g}, "
+            f"pause_after_rotation_s = {ins.pause_after_rotation_s:g}), more than "
+            f"{MAX_SIMULATION_STEPS}: insert faster, sample slower or pause shorter"
+        )
+    with Progress("simulate") as bar:
+        if model is None:
+            bar.phase("building the tissue model")
+            model = _build_model(scenario, args)
+        run = simulate_in_tissue(
+            scenario,
+            np.radians(rotations_deg),
+            np.asarray(lengths),
+            model,
+            progress=lambda done, total: bar.update(done, total=total),
+            retract=retract,
+        )
+    _keep_cache(args, model)
     content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs, world_info)
     for warning in content["warnings"]:
         print(f"needlesteer: warning: {warning}", file=sys.stderr)
@@ -838,7 +1014,14 @@ def _execute(
     if args.format == "json":
         print(json.dumps({**content, "files": written}, indent=1, allow_nan=False))
         return content
-    where = "its own model" if world_info is None else f"a {world_info['kind']} world"
+    kind = None if world_info is None else world_info["kind"]
+    where = {
+        None: "its own model",
+        "planned": "the world the plan was planned in",
+        "another scenario": "ANOTHER world than the plan was planned in",
+        "file": "a --world overlay",
+        "perturbed": "a perturbed world",
+    }[kind]
     print(f"executed in   {scenario.name}, {where} (tissue model, {model.elastic.n_dofs} dofs)")
     if world_info is not None and "factors" in world_info:
         factors = ", ".join(f"{k} x{v:.3f}" for k, v in world_info["factors"].items())
@@ -858,25 +1041,6 @@ def _execute(
     print(f"when the tip stops: target error {ex['target_error_mm']:.3f} mm; clearance {clear} mm")
     print(f"wrote         {', '.join(written)}")
     return content
-
-
-class _FitProgress:
-    """Calibration progress on stderr, once a fit has run for two seconds."""
-
-    def __init__(self) -> None:
-        import time
-
-        self._clock = time.perf_counter
-        self._start = self._clock()
-
-    def __call__(self, done: int, chi2: float) -> None:
-        if sys.stderr.isatty() and self._clock() - self._start > 2.0:
-            print(
-                f"\rcalibrating: simulation {done}, misfit {chi2:.4g}",
-                end="",
-                file=sys.stderr,
-                flush=True,
-            )
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -910,7 +1074,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         )
     markers = (scenario.target.name, *(o.name for o in scenario.obstacles))
     for obs in recordings:
-        problems += obs.check_against(markers, scenario.needle.length_mm)
+        problems += obs.check_against(markers, scenario.needle.length_mm, scenario.tissue.size_mm)
         problem = missing_uncertainty(obs)
         problems += [problem] if problem else []
     if len({uncertainty_stated(obs) for obs in recordings}) > 1:
@@ -936,16 +1100,19 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         raise _InputError(*problems)
     for obs in recordings:
         _check_path_in_tissue(scenario, obs.rotations_rad, obs.base_lengths_mm)
-    _prepare_out(args.out)
-    progress = _FitProgress()
-    try:
-        cal = calibrate(
-            scenario, recordings, fit, progress=progress, max_evaluations=args.max_evaluations
-        )
-    except MeshError as exc:
-        raise _InputError(str(exc)) from None
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
+    _prepare_out(args, ["calibrated.toml", "calibration.json", *_figures(args, "calibration.png")])
+    with Progress("calibrate", unit="simulation") as bar:
+        try:
+            cal = calibrate(
+                scenario,
+                recordings,
+                fit,
+                progress=lambda done, chi2: bar.update(done, f"misfit {chi2:.4g}"),
+                max_evaluations=args.max_evaluations,
+                cache=_cache(args),
+            )
+        except MeshError as exc:
+            raise _InputError(str(exc)) from None
     content = calibration_to_dict(cal, scenario.name)
     for warning in content["warnings"]:
         print(f"needlesteer: warning: {warning}", file=sys.stderr)
@@ -982,19 +1149,26 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from needlesteer.output import write_json_atomic, write_text_atomic
     from needlesteer.plan_file import finite_or_none
     from needlesteer.reproduce import PAPER, reproduce_paper, reproduction_markdown
     from needlesteer.simulation_file import write_markers_csv
 
-    _prepare_out(args.out)
+    names = ["reproduction.md", "reproduction.json", "markers-3rotation.csv"]
+    names += ["markers-4rotation.csv"]
+    for n in (3, 4):
+        names += _figures(args, *(f"{k}-{n}.png" for k in ("fan", "markers", "paths")))
+    _prepare_out(args, names)
 
-    def say(text: str) -> None:
-        if sys.stderr.isatty():
-            print(f"\rreproducing: {text:60s}", end="", file=sys.stderr, flush=True)
-
-    rep = reproduce_paper(draws=args.draws, seed=args.seed, aim=args.aim or "exact", progress=say)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
+    with Progress("reproduce") as bar:
+        rep = reproduce_paper(
+            draws=args.draws,
+            seed=args.seed,
+            aim=args.aim or "exact",
+            progress=bar.phase,
+            cache=_cache(args),
+        )
+    _warn_cache(_cache(args))
     out = args.out
 
     def clean(v: Any) -> Any:
@@ -1006,10 +1180,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             return finite_or_none(v)
         return v
 
-    (out / "reproduction.json").write_text(
-        json.dumps(clean(rep.summary), indent=1, allow_nan=False) + "\n", encoding="utf-8"
-    )
-    (out / "reproduction.md").write_text(reproduction_markdown(rep), encoding="utf-8")
+    write_json_atomic(out / "reproduction.json", clean(rep.summary))
+    write_text_atomic(out / "reproduction.md", reproduction_markdown(rep))
     written = [str(out / "reproduction.md"), str(out / "reproduction.json")]
     for name, n in (("paper-phantom", 3), ("paper-phantom-4seg", 4)):
         path = out / f"markers-{n}rotation.csv"  # the paper's plan in our model
@@ -1047,12 +1219,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _closed_loop_settings(args: argparse.Namespace) -> dict[str, Any]:
+def _closed_loop_settings(args: argparse.Namespace, scenario: Any) -> dict[str, Any]:
     """The closed-loop flags, checked: every refused value named with what is allowed."""
     problems = []
     checks = (
         ("--noise-mm", args.noise_mm, 0.0, 50.0, "a tracker sigma 0..50 mm"),
-        ("--rate-hz", args.rate_hz, 0.5, 1000.0, "a frame rate 0.5..1000 Hz"),
+        ("--rate-hz", args.rate_hz, 0.5, 60.0, "a tracker frame rate 0.5..60 Hz"),
         ("--drop", args.drop, 0.0, 0.9, "a fraction 0..0.9 of frames dropped"),
         ("--torsion-lag", args.torsion_lag, 0.0, 0.9, "a fraction 0..0.9"),
         ("--bevel-error-deg", args.bevel_error_deg, -180.0, 180.0, "an angle -180..180 deg"),
@@ -1062,6 +1234,17 @@ def _closed_loop_settings(args: argparse.Namespace) -> dict[str, Any]:
             problems.append(f"{flag} {value:g} is not allowed: {what}")
     if problems:
         raise _InputError(*problems)
+    # the controller must see the needle before the first rotation point
+    ins = scenario.insertion
+    first_s = ins.segment_lengths_mm[0] / ins.speed_mm_s
+    latency_s = args.latency_frames / args.rate_hz
+    if latency_s >= first_s:
+        raise _InputError(
+            f"--latency-frames {args.latency_frames} at --rate-hz {args.rate_hz:g} is a "
+            f"{latency_s:.3g} s delay, not less than the {first_s:.3g} s of the first segment: "
+            "the controller would see no frame before it must turn; lower the latency or "
+            "raise the rate"
+        )
     return {
         "noise_mm": args.noise_mm,
         "rate_hz": args.rate_hz,
@@ -1100,21 +1283,27 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         write_trajectory_csv,
     )
     from needlesteer.planning.rolling import plan_dynamic
-    from needlesteer.tissue import MeshError
-    from needlesteer.tissue.model import TissueModel
 
     scenario = _load(args.scenario)
-    settings = _closed_loop_settings(args)
+    if args.seed is None:  # the closed loop's seed also draws the tracker noise
+        args.seed = 0
+    settings = _closed_loop_settings(args, scenario)
     if args.observations is not None and (args.world is not None or args.perturb is not None):
         raise _InputError("--observations replays a recording: it takes no --world/--perturb")
     world, world_info = _world(scenario, args)
     recording = _recording(args.observations, scenario) if args.observations else None
-    _prepare_out(args.out)
-    try:
-        model = TissueModel.from_scenario(scenario)
-    except MeshError as exc:
-        raise _InputError(str(exc)) from None
+    if recording is not None:
+        names = ["closed_loop.json"]
+    else:
+        names = ["trajectory.csv", "estimates.csv", "closed_loop.json"]
+        names += _figures(args, "closed_loop.png") + (["closed_loop.gif"] if args.animate else [])
+    _prepare_out(args, names)
+    bar = Progress("closed-loop")
+    bar.phase("building the tissue model")
+    model = _build_model(scenario, args)
+    bar.phase("the open-loop plan")
     plan = plan_dynamic(scenario, model=model)
+    bar.close()
     print(f"open-loop plan: {plan.status}, turns [{_fmt(np.degrees(plan.rotations_rad))}] deg")
     if recording is not None:
         loop = ClosedLoop(scenario, model, plan, noise_mm=args.noise_mm, rate_hz=args.rate_hz)
@@ -1142,13 +1331,11 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         }
         write_summary(args.out / "closed_loop.json", replay)
         print(f"wrote         {args.out / 'closed_loop.json'}")
+        _keep_cache(args, model)
         return EXIT_OK
     errors = NeedleErrors(args.torsion_lag, args.bevel_error_deg)
     observation = ObservationSettings(args.rate_hz, args.noise_mm, args.drop, args.latency_frames)
-    try:
-        world_model = TissueModel.from_scenario(world, share=model)
-    except MeshError as exc:
-        raise _InputError(str(exc)) from None
+    world_model = _build_model(world, args, share=model)
     run = run_closed_loop(
         scenario,
         world,
@@ -1166,9 +1353,14 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
     out = args.out
     write_trajectory_csv(out / "trajectory.csv", run)
     write_estimates_csv(out / "estimates.csv", run)
-    content = closed_loop_summary(run, open_loop, settings, world_info)
+    content = closed_loop_summary(run, open_loop, settings, world_info, scenario)
     write_summary(out / "closed_loop.json", content)
     written = [str(out / n) for n in ("trajectory.csv", "estimates.csv", "closed_loop.json")]
+    _keep_cache(args, model)
+    if content["status"] == "no frames":
+        print(f"needlesteer: {content['reason']}; no figure drawn", file=sys.stderr)
+        print(f"wrote         {', '.join(written)}")
+        return EXIT_RESULT
     if not args.no_figure:
         from needlesteer.plot import closed_loop_figure
 
@@ -1184,8 +1376,10 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         f"{open_loop.target_error_mm:.3f} mm open loop (same world); "
         f"{len(run.replans)} re-plans, worst frame {content['frame_time_ms']['worst']:.1f} ms"
     )
+    reason = f": {content['reason']}" if content["reason"] else ""
+    print(f"status        {content['status']}{reason}")
     print(f"wrote         {', '.join(written)}")
-    return EXIT_OK
+    return EXIT_OK if content["status"] == "reached" else EXIT_RESULT
 
 
 def _recording(name: str, scenario: Any) -> list[Any]:
@@ -1233,9 +1427,30 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+_NEGATIVE_LIST = re.compile(r"^-(\d|\.\d)[\d.eE+-]*(,[^,]*)+$")
+
+
+def _joined_negative_lists(argv: Sequence[str]) -> list[str]:
+    """``--bevel-deg -13.25,146.48`` as ``--bevel-deg=-13.25,146.48``: argparse takes a
+    value that starts with '-' and is not one plain number for an option.
+
+    >>> _joined_negative_lists(["simulate", "--bevel-deg", "-13.25,146.48", "--no-figure"])
+    ['simulate', '--bevel-deg=-13.25,146.48', '--no-figure']
+    """
+    out: list[str] = []
+    for token in argv:
+        prev = out[-1] if out else ""
+        if _NEGATIVE_LIST.match(token) and prev.startswith("--") and "=" not in prev:
+            out[-1] = f"{prev}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
     parser = _parser()
+    argv = _joined_negative_lists(sys.argv[1:] if argv is None else argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a usage error already printed
@@ -1256,6 +1471,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in exc.lines:
             print(f"needlesteer: error: {line}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:  # every file is written whole or not at all: nothing to undo
+        print("\nneedlesteer: interrupted; no file was left half-written", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

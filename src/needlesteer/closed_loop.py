@@ -797,12 +797,13 @@ def _result(
 ) -> ClosedLoopRun:
     """A run from what :func:`_drive` recorded: the target error when the tip stops (the
     last frame) and each obstacle's clearance over the insertion, against the truth."""
-    from needlesteer.cost import prefix_clearance
+    from needlesteer.cost import interval_clearance
 
     ts, bs, tips, marks = frames
     tip, mk = np.asarray(tips), np.asarray(marks)
     names = world.model.marker_names
-    d_on = prefix_clearance(tip, mk[:, 1:])
+    # exact between the frames, the markers moving linearly from one to the next
+    d_on = interval_clearance(tip, mk[:, 1:])[None, :]
     return ClosedLoopRun(
         np.asarray(ts),
         np.asarray(bs),

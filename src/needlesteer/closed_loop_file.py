@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,9 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.closed_loop import ClosedLoopRun, NeedleFit
+from needlesteer.output import open_atomic, write_json_atomic
 from needlesteer.plan_file import finite_or_none, rounded
+from needlesteer.scenario import Scenario
 
 __all__ = [
     "closed_loop_summary",
@@ -31,7 +32,7 @@ __all__ = [
 
 def write_trajectory_csv(path: Path, run: ClosedLoopRun) -> None:
     """The world's true tip and markers, frame by frame."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with open_atomic(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t_s", "base_mm", "marker", "x_mm", "y_mm", "z_mm"])
         for i, t in enumerate(run.t_s):
@@ -43,7 +44,7 @@ def write_trajectory_csv(path: Path, run: ClosedLoopRun) -> None:
 
 def write_estimates_csv(path: Path, run: ClosedLoopRun) -> None:
     """The controller's estimates, one row per frame it received."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with open_atomic(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
             [
@@ -78,12 +79,21 @@ def closed_loop_summary(
     open_loop: ClosedLoopRun | None,
     settings: dict[str, Any],
     world: dict[str, Any] | None,
+    scenario: Scenario | None = None,
 ) -> dict[str, Any]:
-    """The content of closed_loop.json."""
+    """The content of closed_loop.json.
+
+    With the ``scenario``, ``status`` says the outcome: ``reached`` (the tip stopped within
+    the target's tolerance, no obstacle hit), ``missed``, ``collision`` or ``no frames``
+    (the controller never saw the needle), with a ``reason``.
+    """
     times = run.frame_seconds
     replan_s = [r.seconds for r in run.replans]
+    status, reason = outcome(run, scenario) if scenario is not None else (None, None)
     out: dict[str, Any] = {
         "needlesteer_version": __version__,
+        "status": status,
+        "reason": reason,
         "note": "simulated: the world is a tissue model with the world's parameters; "
         "errors are measured against its truth when the tip stops",
         "settings": settings,
@@ -145,6 +155,26 @@ def closed_loop_summary(
     return out
 
 
+def outcome(run: ClosedLoopRun, scenario: Scenario) -> tuple[str, str]:
+    """A run's status and its reason (see :func:`closed_loop_summary`)."""
+    if not run.estimates:
+        return "no frames", "the controller received no frame: it steered blind"
+    hits = [
+        f"{o.name} ({run.clearance_mm[o.name]:.3g} mm)"
+        for o in scenario.obstacles
+        if o.name in run.clearance_mm
+        and run.clearance_mm[o.name] <= o.radius_mm + scenario.needle.radius_mm
+    ]
+    if hits:
+        return "collision", "the needle touched " + ", ".join(hits)
+    if not run.target_error_mm <= scenario.tolerance_mm:
+        return "missed", (
+            f"the tip stopped {run.target_error_mm:.3g} mm from the target "
+            f"(tolerance {scenario.tolerance_mm:g} mm)"
+        )
+    return "reached", ""
+
+
 def write_summary(path: Path, content: dict[str, Any]) -> None:
     """closed_loop.json (no NaN: missing values are null)."""
-    path.write_text(json.dumps(content, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    write_json_atomic(path, content)

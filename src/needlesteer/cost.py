@@ -27,6 +27,29 @@ on the paper's paths, and the tip's last segments while it approaches) are compa
 exactly. Cost O(N^2 K / B) for the distances to the balls' centres, plus O(N K C) for C
 candidates per sample, against N^2 K. :func:`prefix_clearances` does U needles at once
 (the fan's candidates), in the same numpy calls.
+
+Those are distances at the samples: between two samples a moving obstacle may come closer
+to the needle than at either, so their minimum is no bound on the true one. What a plan
+reports as its clearance is :func:`interval_clearance`, the exact minimum between the
+samples too: from sample j to j + 1 the tip and the obstacle move linearly in one
+parameter tau in [0, 1] (the obstacle from o_j to o_{j+1}, the tip along the chord from
+p_j to p_{j+1}). Over that interval the distance from the obstacle to a chord i < j
+already inserted is the distance between two segments, the obstacle's path
+[o_j, o_{j+1}] and the chord (the minimum of a convex quadratic over the unit square:
+its interior critical point, else the four point-segment distances of its edges); to the
+growing chord, the points p_j + sigma (p_{j+1} - p_j) with 0 <= sigma <= tau, it is the
+distance from the origin to the triangle o_j - p_j, o_{j+1} - p_j, o_{j+1} - p_{j+1} (the
+differences o(tau) - p over that set). A sample may repeat the tip's position (the needle
+rests while the tissue relaxes): its interval is the obstacle's motion alone. Pruning,
+exactly: the growing chords' distances give an upper bound U_k of the answer; the
+intervals are taken in blocks of B, obstacle k staying within a ball of radius r in a
+block, and a chord farther than U_k + r from the ball's centre cannot hold the minimum.
+Cost O(N K) for the growing chords and the balls, O(N^2 K / B) for the chords' distances
+to the balls, and O(N K C B) segment-segment distances for the C chords per block that
+remain (those near the closest approach). The distances are to the chords; a needle of
+curvature kappa departs from its chord of arc length h by at most kappa h^2 / 8 (the
+interpolation error of a curve with ``|x''| = kappa``), which the caller subtracts to
+bound the distance to the arcs (:func:`chord_to_arc_mm`).
 """
 
 from __future__ import annotations
@@ -40,9 +63,11 @@ from needlesteer.se3 import FloatArray
 
 __all__ = [
     "CostParameters",
+    "chord_to_arc_mm",
     "epsilon",
     "epsilon_gt",
     "epsilon_on",
+    "interval_clearance",
     "point_polyline_distance",
     "point_segment_distances",
     "prefix_clearance",
@@ -248,6 +273,157 @@ def _squared_by_products(p: FloatArray, a: FloatArray, ab: FloatArray) -> FloatA
     t = np.minimum(np.maximum(along / np.where(abab > 0.0, abab, 1.0), 0.0), 1.0)
     d2 = pp - 2.0 * pa + aa - t * (2.0 * along - t * abab)
     return np.asarray(np.maximum(d2, 0.0), dtype=np.float64)
+
+
+def chord_to_arc_mm(kappa: float, arc_mm: float) -> float:
+    """How far an arc of curvature ``kappa`` (1/mm) and length ``arc_mm`` (mm) departs from
+    its chord, at most: ``|kappa| h^2 / 8``, mm.
+
+    It bounds both the distance of the arc to its chord and the distance from the point at
+    arc length s to the point at the same fraction s / h of the chord (the interpolation
+    error of a curve with ``|x''| = kappa``, ``kappa s (h - s) / 2``); the exact sagitta,
+    ``(1 - cos(kappa h / 2)) / kappa``, is below it.
+
+    >>> chord_to_arc_mm(0.01, 2.0)
+    0.005
+    """
+    return abs(kappa) * arc_mm * arc_mm / 8.0
+
+
+def interval_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 16) -> FloatArray:
+    """The exact minimum (K,) over the insertion of the distance from each obstacle to the
+    needle inserted so far, between the samples too (see the module docstring).
+
+    Parameters
+    ----------
+    polyline : array_like, shape (N, 3)
+        The tip at each sample, in order of insertion: the needle at sample j is the
+        polyline up to it. Consecutive samples may be equal (the needle rests).
+    obstacles : array_like, shape (N, K, 3) or (K, 3)
+        Obstacle centres at each sample, moving linearly from one to the next; or fixed.
+    block : int
+        Intervals per block of the pruning.
+
+    Returns
+    -------
+    d_on_min : ndarray, shape (K,)
+        Distances to the chords between the samples, mm (not to the arcs they stand for:
+        see :func:`chord_to_arc_mm`).
+
+    Examples
+    --------
+    An obstacle crossing ahead of the tip: 1.5 mm from the needle at the first sample and
+    1.118 mm at the second, it comes within sqrt(0.45) = 0.671 mm between them.
+
+    >>> tip = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    >>> obstacle = [[[1.0, 0.5, 1.0]], [[-1.0, 0.5, 1.0]]]
+    >>> prefix_clearance(tip, obstacle)[:, 0].round(4)
+    array([1.5  , 1.118])
+    >>> interval_clearance(tip, obstacle).round(4)
+    array([0.6708])
+    """
+    p = np.asarray(polyline, dtype=np.float64)
+    o = np.asarray(obstacles, dtype=np.float64)
+    n = len(p)
+    if o.ndim == 2:
+        o = np.broadcast_to(o, (n, *o.shape))
+    k = o.shape[1]
+    if k == 0:
+        return np.zeros(0)
+    if n == 1:
+        return np.asarray(np.linalg.norm(o[0] - p[0], axis=1), dtype=np.float64)
+    # the growing chord of each interval (its first sample included): an upper bound U_k
+    grow = _origin_triangle_distance(
+        o[:-1] - p[:-1, None], o[1:] - p[:-1, None], o[1:] - p[1:, None]
+    )
+    best = np.asarray(grow.min(axis=0), dtype=np.float64)  # (K,)
+    # the chords inserted before an interval, blocks of B intervals pruned by their balls
+    m = n - 1
+    nb = -(-m // block)
+    intervals = np.minimum(np.arange(nb * block), m - 1).reshape(nb, block)  # last padded
+    ends = np.concatenate([o[intervals], o[intervals + 1]], axis=1)  # (blocks, 2 B, K, 3)
+    centre = 0.5 * (ends.min(axis=1) + ends.max(axis=1))  # (blocks, K, 3)
+    radius = np.linalg.norm(ends - centre[:, None], axis=3).max(axis=1)  # (blocks, K)
+    far = point_segment_distances(centre.reshape(-1, 3), p[:-1], p[1:]).reshape(nb, k, m)
+    # (1e-9 mm: more than the rounding of these distances, so pruning loses nothing)
+    near = far - radius[..., None] <= best[None, :, None] + 1e-9
+    near &= np.arange(m)[None, None, :] < intervals[:, -1][:, None, None]
+    bb, kk, ii = np.nonzero(near)
+    after = intervals[bb] > ii[:, None]  # (pairs, B): the block's intervals after the chord
+    pair, q = np.nonzero(after)
+    r, kk, ii = intervals[bb[pair], q], kk[pair], ii[pair]
+    if len(r):
+        d = _segment_segment_distance(o[r, kk], o[r + 1, kk], p[ii], p[ii + 1])
+        np.minimum.at(best, kk, d)
+    return best
+
+
+def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
+
+
+def _origin_segment_distance(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distances (...) from the origin to the segments from ``a`` (..., 3) to ``b``."""
+    ab = b - a
+    den = _dot(ab, ab)
+    t = np.clip(-_dot(a, ab) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+    return np.asarray(np.linalg.norm(a + t[..., None] * ab, axis=-1), dtype=np.float64)
+
+
+# A triangle or a pair of segments this flat (|cross|^2 under this share of the product of
+# the squared lengths: an angle under 1e-8 rad) is taken by its edges alone, which are then
+# within 1e-8 times its size of the exact distance; for the others an interior minimum is
+# taken as the distance to their plane (or between the two lines), never above the exact.
+_FLAT = 1e-16
+_INSIDE = 1e-12  # a projection this close to the boundary counts as inside (the lower value)
+
+
+def _origin_triangle_distance(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """Distances (...) from the origin to the triangles ``a, b, c`` (..., 3), degenerate
+    ones (a segment, a point) included."""
+    edges = np.minimum(
+        np.minimum(_origin_segment_distance(a, b), _origin_segment_distance(b, c)),
+        _origin_segment_distance(c, a),
+    )
+    e0, e1 = b - a, c - a
+    d00, d01, d11 = _dot(e0, e0), _dot(e0, e1), _dot(e1, e1)
+    normal = np.cross(e0, e1)
+    nn = _dot(normal, normal)
+    solid = nn > _FLAT * d00 * d11
+    safe = np.where(solid, nn, 1.0)
+    d20, d21 = -_dot(a, e0), -_dot(a, e1)
+    v = (d11 * d20 - d01 * d21) / safe  # barycentric coordinates of the origin's projection
+    w = (d00 * d21 - d01 * d20) / safe
+    inside = solid & (v >= -_INSIDE) & (w >= -_INSIDE) & (v + w <= 1.0 + _INSIDE)
+    plane = np.abs(_dot(a, normal)) / np.sqrt(safe)
+    return np.asarray(np.where(inside, np.minimum(plane, edges), edges), dtype=np.float64)
+
+
+def _segment_segment_distance(
+    p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray
+) -> FloatArray:
+    """Distances (...) between the segments ``p0 p1`` and ``q0 q1`` (..., 3): the minimum
+    of ``|p0 + s (p1 - p0) - q0 - t (q1 - q0)|`` over the unit square, at its interior
+    critical point or on its four edges."""
+    ends_p = np.minimum(
+        _origin_segment_distance(q0 - p0, q1 - p0), _origin_segment_distance(q0 - p1, q1 - p1)
+    )
+    ends_q = np.minimum(
+        _origin_segment_distance(p0 - q0, p1 - q0), _origin_segment_distance(p0 - q1, p1 - q1)
+    )
+    edges = np.minimum(ends_p, ends_q)
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
+    c, f = _dot(d1, r), _dot(d2, r)
+    normal = np.cross(d1, d2)
+    nn = _dot(normal, normal)  # a e - b^2, without its cancellation
+    skew = nn > _FLAT * a * e
+    safe = np.where(skew, nn, 1.0)
+    s = (b * f - c * e) / safe
+    t = (a * f - b * c) / safe
+    inside = skew & (s >= -_INSIDE) & (s <= 1.0 + _INSIDE) & (t >= -_INSIDE) & (t <= 1.0 + _INSIDE)
+    lines = np.abs(_dot(r, normal)) / np.sqrt(safe)
+    return np.asarray(np.where(inside, np.minimum(lines, edges), edges), dtype=np.float64)
 
 
 def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import least_squares
 
 from needlesteer.se3 import FloatArray, make_pose, rot_x
 
@@ -548,6 +547,8 @@ def inverse_kinematics(
     def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
         tips, J = _tips_and_jacobians(T0, x[None, :n], _arcs(lengths, x[None]), kappa)
         return tips[0], J[0]
+
+    from scipy.optimize import least_squares  # the reference solver only: a slow import
 
     res = least_squares(
         lambda x: tip_jac(x)[0] - target,

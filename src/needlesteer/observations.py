@@ -135,9 +135,42 @@ class Observations:
             n += 2 * (e.final_mm is not None) + 2 * (e.max_displacement_mm is not None)
         return n
 
-    def check_against(self, marker_names: tuple[str, ...], needle_length_mm: float) -> list[str]:
-        """Problems of these observations with a scenario's markers and needle."""
+    def check_against(
+        self,
+        marker_names: tuple[str, ...],
+        needle_length_mm: float,
+        tissue_size_mm: tuple[float, ...] | None = None,
+    ) -> list[str]:
+        """Problems of these observations with a scenario's markers, needle and tissue.
+
+        With ``tissue_size_mm``, every measured position must lie within the tissue block
+        grown by its own size (markers move, but not that far), and every displacement
+        within that size: a value of 1e300 is a broken file, not a measurement.
+        """
         problems = []
+        if tissue_size_mm is not None:
+            size = np.asarray(tissue_size_mm[:2], dtype=np.float64)
+            lo, hi = -size, 2.0 * size
+            bad = np.flatnonzero(np.any((self.track_xy_mm < lo) | (self.track_xy_mm > hi), axis=1))
+            if len(bad):
+                i = int(bad[0])
+                problems.append(
+                    f"{self.name}: tracks row {i + 1} ({self.track_marker[i]} at t = "
+                    f"{self.track_t_s[i]:g} s) = {self.track_xy_mm[i].tolist()} mm is far "
+                    f"outside the tissue (0..{size.tolist()} mm): {len(bad)} row(s) like it"
+                )
+            for name, e in self.summary.items():
+                if e.final_mm is not None and np.any((e.final_mm < lo) | (e.final_mm > hi)):
+                    problems.append(
+                        f"{self.name}: summary {name} final_mm = {e.final_mm.tolist()} is far "
+                        f"outside the tissue (0..{size.tolist()} mm)"
+                    )
+                md = e.max_displacement_mm
+                if md is not None and np.any(md > size):
+                    problems.append(
+                        f"{self.name}: summary {name} max_displacement_mm = {md.tolist()} is "
+                        f"larger than the tissue ({size.tolist()} mm)"
+                    )
         known = ("tip", *marker_names)
         for name in self.markers:
             if name not in known:

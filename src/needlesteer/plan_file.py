@@ -4,32 +4,65 @@ Versioned by ``format_version``. Degrees and mm; no NaN or Infinity anywhere: an
 cost is written as ``null`` next to ``cost_status = "collision"``. Numbers are rounded to
 1e-6 (mm, deg) so that the same input gives the same file on any machine. The fields are
 documented in the README ("The plan file").
+
+A plan carries its world: ``scenario_content`` is the whole scenario it was planned in (the
+parsed table, as :func:`needlesteer.scenario.scenario_to_dict` writes it) and
+``scenario_sha256`` its digest (:func:`needlesteer.scenario.scenario_digest`, the mesh
+file's bytes included). :func:`read_plan` reads a plan file as a contract: the format
+version, the embedded scenario and its digest, and the agreement of the plan's redundant
+numbers (bevel angles and turns, depths and segment lengths) are all checked, and every
+problem is named with its field.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.kinematics import wrap_angle
+from needlesteer.output import write_json_atomic
 from needlesteer.planning.result import PlanResult
-from needlesteer.scenario import Scenario
+from needlesteer.scenario import (
+    Scenario,
+    ScenarioError,
+    scenario_digest,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import Timeline
 
 __all__ = [
     "PLAN_FORMAT_VERSION",
+    "PlanFile",
+    "PlanFileError",
     "finite_or_none",
     "plan_to_dict",
+    "read_plan",
     "rounded",
     "write_plan",
 ]
 
-PLAN_FORMAT_VERSION = 1
+# 2: the plan carries its scenario (scenario_content, scenario_sha256)
+PLAN_FORMAT_VERSION = 2
+# what each clearance method means, written next to the clearances
+CLEARANCE_NOTES = {
+    "interval-bound": "a lower bound of the minimum over the insertion, in time and along the "
+    "needle: exact between the model's states (the obstacles moving linearly from one to "
+    "the next), less the arcs' departure from their chords",
+    "interval-linear-assumed": "the minimum over the insertion with the obstacles taken as "
+    "moving linearly between the depth samples: a lower bound only if they do",
+    "samples": "the minimum at the depth samples: the obstacles may come closer between them",
+}
+# how far the plan's redundant numbers may disagree (each is rounded to 1e-6 in the file)
+_AGREE_DEG = 1e-4
+_AGREE_MM = 1e-4
 _DIGITS = 6
 
 
@@ -67,6 +100,8 @@ def plan_to_dict(
         "format_version": PLAN_FORMAT_VERSION,
         "needlesteer_version": __version__,
         "scenario": scenario.name,
+        "scenario_sha256": scenario_digest(scenario),
+        "scenario_content": scenario_to_dict(scenario),
         "planner": result.planner,
         "status": result.status,
         "reason": result.reason,
@@ -93,6 +128,8 @@ def plan_to_dict(
         "target_error_mm": finite_or_none(result.target_error_mm),
         "clearance_mm": {k: finite_or_none(v) for k, v in result.clearance_mm.items()},
         "min_clearance_mm": finite_or_none(result.min_clearance_mm),
+        "clearance_method": result.clearance_method,
+        "clearance_note": CLEARANCE_NOTES[result.clearance_method],
         "cost": finite_or_none(result.cost),
         "cost_status": "ok" if cost_finite else "collision",
         "timeline": {
@@ -123,4 +160,148 @@ def plan_to_dict(
 
 def write_plan(path: Path, content: dict[str, Any]) -> None:
     """Write the plan file; refuses NaN and Infinity (``allow_nan=False``)."""
-    path.write_text(json.dumps(content, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    write_json_atomic(path, content)
+
+
+class PlanFileError(ValueError):
+    """A plan file that cannot be executed; ``problems`` holds one line per problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+@dataclass(frozen=True)
+class PlanFile:
+    """A plan read from ``plan.json``: what executing it needs, checked.
+
+    ``rotations_deg`` (n,) relative base turns; ``base_lengths_mm`` (n,) base travel of each
+    segment; ``scenario`` the scenario it was planned in, rebuilt from the file.
+    """
+
+    scenario: Scenario
+    scenario_sha256: str
+    planner: str
+    status: str
+    reason: str
+    rotations_deg: tuple[float, ...]
+    base_lengths_mm: tuple[float, ...]
+
+
+def _numbers(data: dict[str, Any], key: str, where: str, problems: list[str]) -> list[float]:
+    value = data.get(key)
+    ok = isinstance(value, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    )
+    if value is None:
+        problems.append(f"{where}: {key} is missing")
+    elif not ok or not value:
+        problems.append(f"{where}: {key} = {value!r} is not a list of finite numbers")
+    return [float(v) for v in value] if ok and value else []
+
+
+def read_plan(path: Path) -> PlanFile:
+    """Read and check a plan file written by :func:`write_plan`.
+
+    Raises
+    ------
+    PlanFileError
+        One line per problem, each naming the field: unreadable or not JSON, a missing or
+        unknown ``format_version``, a missing or edited scenario (its digest differs), or
+        numbers that no longer agree (``bevel_deg`` is not the running sum of
+        ``rotations_deg``; ``tip_arc_depths_mm`` is not the running sum of
+        ``segment_lengths_mm``; ``insertion_depths_mm`` does not increase or is shorter
+        than the tip's arc).
+    """
+    where = str(path)
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PlanFileError([f"{where}: cannot read the file ({exc})"]) from None
+    except json.JSONDecodeError as exc:
+        raise PlanFileError([f"{where} is not JSON: {exc}"]) from None
+    if not isinstance(data, dict):
+        raise PlanFileError([f"{where} is not a plan file (a JSON object)"])
+    version = data.get("format_version")
+    if version != PLAN_FORMAT_VERSION:
+        said = "is missing" if version is None else f"= {version!r} is not known"
+        raise PlanFileError(
+            [
+                f"{where}: format_version {said}: this needlesteer reads plan files of "
+                f"format_version {PLAN_FORMAT_VERSION} (plan again with 'needlesteer plan')"
+            ]
+        )
+    problems: list[str] = []
+    content = data.get("scenario_content")
+    scenario = None
+    if not isinstance(content, dict):
+        problems.append(f"{where}: scenario_content is missing: the plan does not say its world")
+    else:
+        try:
+            scenario = scenario_from_dict(content, f"{where}: scenario_content")
+            digest = scenario_digest(scenario)
+        except ScenarioError as exc:
+            problems += exc.problems
+            scenario = None
+        else:
+            if data.get("scenario_sha256") != digest:
+                problems.append(
+                    f"{where}: scenario_sha256 = {data.get('scenario_sha256')!r} does not match "
+                    f"scenario_content (sha256 {digest[:12]}...): the plan's world was edited"
+                    + (" or its mesh file changed" if scenario.mesh.file else "")
+                )
+    rot = _numbers(data, "rotations_deg", where, problems)
+    bevel = _numbers(data, "bevel_deg", where, problems)
+    seg = _numbers(data, "segment_lengths_mm", where, problems)
+    base = _numbers(data, "insertion_depths_mm", where, problems)
+    arc = _numbers(data, "tip_arc_depths_mm", where, problems)
+    lists = {"rotations_deg": rot, "bevel_deg": bevel, "segment_lengths_mm": seg}
+    lists |= {"insertion_depths_mm": base, "tip_arc_depths_mm": arc}
+    if all(lists.values()) and len({len(v) for v in lists.values()}) > 1:
+        counts = ", ".join(f"{k} {len(v)}" for k, v in lists.items())
+        problems.append(f"{where}: the plan's lists differ in length ({counts})")
+    elif all(lists.values()):
+        running = np.degrees(wrap_angle(np.cumsum(np.radians(rot))))
+        off = np.abs(np.degrees(wrap_angle(np.radians(np.asarray(bevel) - running))))
+        if off.max() > _AGREE_DEG:
+            i = int(np.argmax(off))
+            problems.append(
+                f"{where}: bevel_deg[{i}] = {bevel[i]:g} is not the running sum of "
+                f"rotations_deg ({running[i]:.6f}): the plan was edited"
+            )
+        sums = np.cumsum(seg)
+        if np.abs(sums - arc).max() > _AGREE_MM:
+            i = int(np.argmax(np.abs(sums - arc)))
+            problems.append(
+                f"{where}: tip_arc_depths_mm[{i}] = {arc[i]:g} is not the running sum of "
+                f"segment_lengths_mm ({sums[i]:.6f}): the plan was edited"
+            )
+        steps = np.diff(base, prepend=0.0)
+        if np.any(steps <= 0):
+            i = int(np.flatnonzero(steps <= 0)[0])
+            problems.append(
+                f"{where}: insertion_depths_mm[{i}] = {base[i]:g} does not increase: every "
+                "segment must advance"
+            )
+        elif np.any(np.asarray(base) < np.asarray(arc) - _AGREE_MM):
+            i = int(np.flatnonzero(np.asarray(base) < np.asarray(arc) - _AGREE_MM)[0])
+            problems.append(
+                f"{where}: insertion_depths_mm[{i}] = {base[i]:g} is less than the tip's arc "
+                f"tip_arc_depths_mm[{i}] = {arc[i]:g}: the base cannot travel less than the "
+                "tip"
+            )
+    status = data.get("status")
+    if not isinstance(status, str):
+        problems.append(f"{where}: status = {status!r} is not a plan status")
+    if problems:
+        raise PlanFileError(problems)
+    assert scenario is not None
+    return PlanFile(
+        scenario=scenario,
+        scenario_sha256=str(data["scenario_sha256"]),
+        planner=str(data.get("planner", "")),
+        status=str(status),
+        reason=str(data.get("reason") or ""),
+        rotations_deg=tuple(rot),
+        base_lengths_mm=tuple(np.diff(np.asarray(base), prepend=0.0).tolist()),
+    )

@@ -28,6 +28,7 @@ from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
 from needlesteer.simulation_file import executed_outcome
+from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.model import TissueModel
 from needlesteer.world import perturbed_world
 
@@ -97,10 +98,12 @@ def reproduce_paper(
     fraction: float = 0.3,
     aim: str = "exact",
     progress: Callable[[str], None] | None = None,
+    cache: ComplianceCache | None = None,
 ) -> Reproduction:
     """Plan, execute and compare the paper's two experiments; see the module docstring.
 
     ``aim``: the planner's aim (``planner.aim``): ``exact``, as the paper, or ``cost``.
+    ``cache``: where the two phantoms' compliance is read from and written to.
     """
     say = progress or (lambda _: None)
     rng = np.random.default_rng(seed)
@@ -110,7 +113,7 @@ def reproduce_paper(
         s = load_scenario(name)
         s = replace(s, planner=replace(s.planner, aim=aim))
         scenarios[name] = s
-        model = TissueModel.from_scenario(s)
+        model = TissueModel.from_scenario(s, cache=cache)
         say(f"{name}: dynamic plan")
         result = plan_dynamic(s, model=model)
         plans[name] = result
@@ -118,6 +121,8 @@ def reproduce_paper(
         base = np.diff(base_for_tip_arc(model, result.insertion_depths_mm), prepend=0.0)
         run, outcome = _execute(s, result.rotations_rad, base, model)
         own[name] = Execution("own model", run, outcome)
+        if cache is not None:
+            cache.store(model.fingerprint, model.compliance)
         runs, draws_factors = [], []
         for i in range(draws):
             say(f"{name}: perturbed world {i + 1}/{draws}")

@@ -16,7 +16,9 @@ lists them, and :func:`load_scenario` takes either a built-in name or a path.
 from __future__ import annotations
 
 import difflib
+import hashlib
 import itertools
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -47,12 +49,15 @@ __all__ = [
     "interaction_range",
     "load_scenario",
     "save_scenario",
+    "scenario_differences",
+    "scenario_digest",
     "scenario_from_dict",
     "scenario_to_dict",
 ]
 
 FORMAT_VERSION = 1
 MAX_SEGMENTS = 50  # paper 3.4.2: past 50 segments the target is unreachable
+MAX_ELEMENTS = 2e6  # the structured tissue mesh: larger ones do not fit a workstation's memory
 # planner.aim: its values, and what each does (see PlannerSettings)
 AIMS = {
     "exact": "every candidate's tip on the predicted target (the paper's)",
@@ -499,7 +504,9 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         size = np.full(3, np.nan)
     tissue = Tissue(
         size_mm=_tuple3(size),
-        youngs_modulus_kpa=sec.number("youngs_modulus_kpa", "kPa", gt=0.0),
+        youngs_modulus_kpa=sec.number(
+            "youngs_modulus_kpa", "kPa, soft tissue: 0.01 to 1e5", ge=0.01, le=1e5
+        ),
         poisson_ratio=sec.number("poisson_ratio", "dimensionless, 0 <= nu < 0.5", ge=0.0, lt=0.5),
         plane=sec.string("plane", "the 2D model", default="strain", choices=("strain", "stress")),
     )
@@ -512,11 +519,14 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         ["diameter_mm", "length_mm", "bevel_angle_deg", "curvature_per_mm"],
     )
     needle = Needle(
-        diameter_mm=sec.number("diameter_mm", "mm", gt=0.0),
-        length_mm=sec.number("length_mm", "mm", gt=0.0),
+        diameter_mm=sec.number("diameter_mm", "mm, a needle: at most 10", gt=0.0, le=10.0),
+        length_mm=sec.number("length_mm", "mm, at most 2000", gt=0.0, le=2000.0),
         bevel_angle_deg=sec.number("bevel_angle_deg", "degrees", gt=0.0, lt=90.0, default=30.0),
         curvature_per_mm=sec.number(
-            "curvature_per_mm", "1/mm, the inverse of the needle's bending radius", ge=0.0
+            "curvature_per_mm",
+            "1/mm, the inverse of the needle's bending radius, at most 0.2: a 5 mm radius",
+            ge=0.0,
+            le=0.2,
         ),
     )
     sec.finish()
@@ -852,6 +862,7 @@ def _cross_check(s: Scenario) -> list[str]:
     on_face = np.any(
         np.isclose(start, 0.0, atol=tol_surface) | np.isclose(start, size, atol=tol_surface)
     )
+    entry_ok = False
     if not s.tissue.contains(start, tol_surface) or not on_face:
         out.append(
             f"entry.start_mm = {list(s.entry.start_mm)} is not on the tissue surface "
@@ -874,6 +885,15 @@ def _cross_check(s: Scenario) -> list[str]:
                 "into the tissue from the entry face: it needs a component along the face's "
                 "inward normal"
             )
+        else:
+            entry_ok = True
+    ahead = float((np.asarray(s.target.position_mm) - start) @ direction)
+    if entry_ok and ahead <= s.tolerance_mm:
+        out.append(
+            f"target.position_mm = {list(s.target.position_mm)} is {ahead:.3g} mm ahead of the "
+            f"entry along entry.direction: the target must lie inside the tissue, more than "
+            f"its tolerance ({s.tolerance_mm:g} mm) ahead of the entry"
+        )
     labelled = [("target.position_mm", s.target)] + [
         (f"obstacles[{i}].position_mm ({o.name})", o) for i, o in enumerate(s.obstacles)
     ]
@@ -925,6 +945,18 @@ def _cross_check(s: Scenario) -> list[str]:
             )
     if not s.mesh.file:
         ms = s.mesh
+        # the structured block's element count, bounded before a mesh is built
+        fine = ms.corridor_element_size_mm if ms.corridor_half_width_mm > 0 else ms.element_size_mm
+        width = min(2.0 * ms.corridor_half_width_mm, float(size[0]))
+        columns = width / fine + max(float(size[0]) - width, 0.0) / ms.element_size_mm
+        elements = 2.0 * columns * float(size[1]) / min(fine, ms.element_size_mm)
+        if elements > MAX_ELEMENTS:
+            out.append(
+                f"the tissue mesh would have about {elements:.3g} elements (tissue.size_mm "
+                f"{size[:2].tolist()} mm, mesh.element_size_mm {ms.element_size_mm:g}, "
+                f"corridor {ms.corridor_element_size_mm:g} mm), more than {MAX_ELEMENTS:g}: "
+                "coarsen the mesh or shrink the tissue"
+            )
         corr = ms.corridor_element_size_mm if ms.corridor_half_width_mm > 0 else ms.element_size_mm
         along = (
             max(corr, min(ms.element_size_mm, 2.0 * corr))
@@ -1097,6 +1129,85 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     }
 
 
+def scenario_digest(s: Scenario) -> str:
+    """SHA-256 of everything a scenario says (its table, and its mesh file's bytes if any).
+
+    Two scenarios with the same digest plan and execute the same: a plan file records it
+    to tell the scenario it was planned in from any other.
+
+    Raises
+    ------
+    ScenarioError
+        The scenario's mesh file cannot be read.
+
+    >>> a = load_scenario("paper-phantom")
+    >>> scenario_digest(a) == scenario_digest(load_scenario("paper-phantom"))
+    True
+    >>> scenario_digest(a) == scenario_digest(replace(a, tolerance_mm=0.4))
+    False
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps(scenario_to_dict(s), sort_keys=True, separators=(",", ":")).encode())
+    if s.mesh.file:
+        try:
+            h.update(Path(s.mesh.file).read_bytes())
+        except OSError as exc:
+            raise ScenarioError(
+                [f"mesh.file = {s.mesh.file!r} cannot be read ({exc.strerror})"]
+            ) from None
+    return h.hexdigest()
+
+
+# what does not change where and how a plan executes: its name, its words, the planner's
+# settings and the cost it was chosen by
+_EXECUTION_IGNORES = ("format_version", "name", "description", "planner", "cost")
+
+
+def scenario_differences(planned: Scenario, other: Scenario) -> list[str]:
+    """The fields in which ``other`` is another world than ``planned``, one line each.
+
+    Only what changes an execution counts: the tissue, needle, entry, insertion, target,
+    obstacles, interaction, regions and mesh (not the name, the description, the planner
+    settings or the cost parameters).
+
+    >>> a = load_scenario("paper-phantom")
+    >>> b = replace(a, name="copy", target=replace(a.target, position_mm=(52.5, 80.0, 5.0)))
+    >>> scenario_differences(a, b)
+    ['target.position_mm: [52.5, 80.0, 5.0] instead of [52.66, 97.64, 5.08]']
+    """
+
+    def flat(value: Any, key: str, out: dict[str, Any]) -> dict[str, Any]:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                flat(v, f"{key}.{k}" if key else k, out)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            if key != "obstacles" and key != "regions":
+                out[key] = value
+            else:
+                out[f"{key} (count)"] = len(value)
+                for i, v in enumerate(value):
+                    flat(v, f"{key}[{i}]", out)
+        else:
+            out[key] = value
+        return out
+
+    def table(s: Scenario) -> dict[str, Any]:
+        d = {k: v for k, v in scenario_to_dict(s).items() if k not in _EXECUTION_IGNORES}
+        return flat(d, "", {})
+
+    a, b = table(planned), table(other)
+    lines = []
+    for key in [*a, *(k for k in b if k not in a)]:
+        if a.get(key) != b.get(key):
+            lines.append(f"{key}: {b.get(key, '(none)')} instead of {a.get(key, '(none)')}")
+    if planned.mesh.file and other.mesh.file and not lines:
+        if scenario_digest(planned) != scenario_digest(other):
+            lines.append(f"mesh.file: {other.mesh.file} holds another mesh")
+    return lines
+
+
 def save_scenario(s: Scenario, path: str | Path) -> None:
     """Write a scenario as TOML that :func:`load_scenario` reads back to an equal Scenario."""
-    Path(path).write_text(tomli_w.dumps(scenario_to_dict(s)), encoding="utf-8")
+    from needlesteer.output import write_text_atomic
+
+    write_text_atomic(Path(path), tomli_w.dumps(scenario_to_dict(s)))

@@ -34,7 +34,14 @@ from needlesteer.se3 import FloatArray
 if TYPE_CHECKING:  # the tissue model imports scikit-fem: only when a run needs it
     from needlesteer.tissue.model import TissueModel
 
-__all__ = ["Timeline", "TissueRun", "simulate_in_tissue", "timeline", "timeline_samples"]
+__all__ = [
+    "Timeline",
+    "TissueRun",
+    "insertion_samples",
+    "simulate_in_tissue",
+    "timeline",
+    "timeline_samples",
+]
 
 
 @dataclass(frozen=True)
@@ -190,6 +197,45 @@ class TissueRun:
     load: FloatArray
 
 
+def insertion_samples(
+    scenario: Scenario, base_lengths_mm: FloatArray, retract: bool = False
+) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    """The times (S,), base travel (S,) and moving flags (S,) :func:`simulate_in_tissue`
+    steps the tissue model at: the camera rate while the base moves, every 0.5 s at rest
+    (the pauses, the hold at the end), and the retraction with ``retract``. ``S`` is the
+    number of model steps the simulation costs.
+
+    >>> from needlesteer.scenario import load_scenario
+    >>> t, base, moving = insertion_samples(load_scenario("paper-phantom"), [34.0, 33.0, 33.0])
+    >>> len(t), float(base[-1])
+    (323, 100.0)
+    """
+    ins = scenario.insertion
+    base_lengths = np.asarray(base_lengths_mm, dtype=np.float64)
+    t, base, moving = timeline_samples(
+        base_lengths,
+        ins.speed_mm_s,
+        ins.pause_after_rotation_s,
+        ins.camera_rate_hz,
+        pause_sample_s=0.5,
+    )
+    if ins.hold_at_end_s > 0:
+        hold = np.append(np.arange(0.5, ins.hold_at_end_s, 0.5), ins.hold_at_end_s)
+        t = np.concatenate([t, t[-1] + hold])
+        base = np.concatenate([base, np.full(len(hold), base[-1])])
+        moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
+    if retract:
+        total = float(base[-1])
+        back = np.append(
+            np.arange(1.0, total * ins.camera_rate_hz / ins.speed_mm_s, 1.0) / ins.camera_rate_hz,
+            total / ins.speed_mm_s,
+        )
+        t = np.concatenate([t, t[-1] + back])
+        base = np.concatenate([base, np.maximum(0.0, total - ins.speed_mm_s * back)])
+        moving = np.concatenate([moving, np.ones(len(back), dtype=bool)])
+    return t, base, moving
+
+
 def simulate_in_tissue(
     scenario: Scenario,
     rotations_rad: FloatArray,
@@ -220,29 +266,8 @@ def simulate_in_tissue(
     from needlesteer.tissue.path import NeedlePath
 
     tm = model if model is not None else _TissueModel.from_scenario(scenario)
-    ins = scenario.insertion
     base_lengths = np.asarray(base_lengths_mm, dtype=np.float64)
-    t, base, moving = timeline_samples(
-        base_lengths,
-        ins.speed_mm_s,
-        ins.pause_after_rotation_s,
-        ins.camera_rate_hz,
-        pause_sample_s=0.5,
-    )
-    if ins.hold_at_end_s > 0:
-        hold = np.append(np.arange(0.5, ins.hold_at_end_s, 0.5), ins.hold_at_end_s)
-        t = np.concatenate([t, t[-1] + hold])
-        base = np.concatenate([base, np.full(len(hold), base[-1])])
-        moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
-    if retract:
-        total = float(base[-1])
-        back = np.append(
-            np.arange(1.0, total * ins.camera_rate_hz / ins.speed_mm_s, 1.0) / ins.camera_rate_hz,
-            total / ins.speed_mm_s,
-        )
-        t = np.concatenate([t, t[-1] + back])
-        base = np.concatenate([base, np.maximum(0.0, total - ins.speed_mm_s * back)])
-        moving = np.concatenate([moving, np.ones(len(back), dtype=bool)])
+    t, base, moving = insertion_samples(scenario, base_lengths, retract)
     ends = np.array([tip_arc_for_base(tm, float(b)) for b in np.cumsum(base_lengths)])
     arcs = np.diff(ends, prepend=0.0)
     arcs = np.maximum(arcs, 1e-9)

@@ -14,15 +14,15 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.output import atomic_write, open_atomic, write_json_atomic
 from needlesteer.plan_file import finite_or_none, rounded
-from needlesteer.scenario import Scenario
+from needlesteer.scenario import Scenario, scenario_digest
 from needlesteer.simulate import TissueRun
 
 __all__ = [
@@ -40,7 +40,7 @@ SIMULATION_FORMAT_VERSION = 1
 
 def write_markers_csv(path: Path, run: TissueRun) -> None:
     """One row per sample and marker (the tip included, as ``tip``)."""
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with open_atomic(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["t_s", "marker", "x_mm", "y_mm", "z_mm"])
         for i, t in enumerate(run.t_s):
@@ -52,15 +52,17 @@ def write_markers_csv(path: Path, run: TissueRun) -> None:
 def executed_outcome(run: TissueRun) -> dict[str, Any]:
     """Target error when the tip stops, and the clearance to every obstacle over the insertion.
 
-    The clearance is the distance from each obstacle's centre, where the tissue has moved it
-    at that sample, to the needle axis inserted so far (the tip's track: the needle follows
-    its tip), minimised over the insertion up to the stop.
+    The clearance is the distance from each obstacle's centre, where the tissue moves it, to
+    the needle axis inserted so far (the tip's track: the needle follows its tip), minimised
+    over the insertion up to the stop: exactly between the samples too, the tip and the
+    markers moving linearly from one sample to the next
+    (:func:`needlesteer.cost.interval_clearance`).
     """
-    from needlesteer.cost import prefix_clearance
+    from needlesteer.cost import interval_clearance
 
     stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
     tip, target = run.tip_mm[stop], run.markers_mm[stop, 0]
-    d_on = prefix_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, 1:])
+    d_on = interval_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, 1:])[None, :]
     return {
         "t_stop_s": finite_or_none(run.t_s[stop]),
         "tip_at_stop_mm": rounded(tip),
@@ -99,6 +101,7 @@ def simulation_to_dict(
         "format_version": SIMULATION_FORMAT_VERSION,
         "needlesteer_version": __version__,
         "scenario": scenario.name,
+        "scenario_sha256": scenario_digest(scenario),
         "note": "executed in the needlesteer tissue model (2D, XOY plane); markers keep their z",
         "rotations_deg": [finite_or_none(v) for v in rotations_deg],
         "base_travel_mm": finite_or_none(run.base_mm.max()),
@@ -149,10 +152,11 @@ def simulation_warnings(scenario: Scenario, run: TissueRun) -> list[str]:
                 "strains of this linear model; check the interaction forces"
             )
     base = float(run.base_mm.max())
-    lost = base - float(run.tip_arc_mm[-1])
+    deepest = float(run.tip_arc_mm.max())  # a retracted needle ends at arc 0
+    lost = base - deepest
     if base > 0 and lost > 0.2 * base:
         out.append(
-            f"the tip advanced {run.tip_arc_mm[-1]:.3g} mm for {base:.3g} mm of base "
+            f"the tip advanced {deepest:.3g} mm for {base:.3g} mm of base "
             f"travel: {lost:.3g} mm lost to the puncture and the axial loss; check "
             "puncture_force_n and axial_loss"
         )
@@ -161,7 +165,7 @@ def simulation_warnings(scenario: Scenario, run: TissueRun) -> list[str]:
 
 def write_simulation(path: Path, content: dict[str, Any]) -> None:
     """Write simulation.json; refuses NaN and Infinity."""
-    path.write_text(json.dumps(content, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    write_json_atomic(path, content)
 
 
 def write_vtu(
@@ -172,6 +176,5 @@ def write_vtu(
 
     pts = np.column_stack([points_xy, np.zeros(len(points_xy))])
     disp = np.column_stack([displacement_xy, np.zeros(len(displacement_xy))])
-    meshio.write(
-        str(path), meshio.Mesh(pts, [("triangle", triangles)], point_data={"displacement_mm": disp})
-    )
+    mesh = meshio.Mesh(pts, [("triangle", triangles)], point_data={"displacement_mm": disp})
+    atomic_write(path, lambda tmp: meshio.write(str(tmp), mesh))

@@ -3,22 +3,31 @@
 The concepts are kept apart as in OMPL: :class:`PlanningProblem` (what to reach and avoid),
 :class:`MarkerPredictor` (where the markers will be; the seam for the tissue model),
 :class:`PlanResult` (the plan, its status and reason). :func:`plan_static` is the
-traditional planner (the tissue held still).
+traditional planner (the tissue held still). :func:`plan_clearance` bounds a plan's
+clearances from below, between the depth samples the planner scores at.
 """
 
 from needlesteer.planning.fan import (
     Evaluation,
     PlanningProblem,
     evaluate_plan,
+    plan_clearance,
     plan_fan,
     plan_static,
 )
-from needlesteer.planning.predictor import MarkerPredictor, MarkerTrack, StaticPredictor
-from needlesteer.planning.result import Candidate, PlanResult, Status
+from needlesteer.planning.predictor import (
+    MarkerKnots,
+    MarkerPredictor,
+    MarkerTrack,
+    StaticPredictor,
+)
+from needlesteer.planning.result import Candidate, ClearanceMethod, PlanResult, Status
 
 __all__ = [
     "Candidate",
+    "ClearanceMethod",
     "Evaluation",
+    "MarkerKnots",
     "MarkerPredictor",
     "MarkerTrack",
     "PlanResult",
@@ -26,6 +35,7 @@ __all__ = [
     "StaticPredictor",
     "Status",
     "evaluate_plan",
+    "plan_clearance",
     "plan_fan",
     "plan_static",
 ]

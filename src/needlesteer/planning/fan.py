@@ -51,16 +51,23 @@ from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import minimize
 
-from needlesteer.cost import CostParameters, epsilon, prefix_clearance, prefix_clearances
+from needlesteer.cost import (
+    CostParameters,
+    chord_to_arc_mm,
+    epsilon,
+    interval_clearance,
+    prefix_clearance,
+    prefix_clearances,
+)
 from needlesteer.kinematics import (
     forward_kinematics,
     inverse_kinematics_many,
+    positions_at_depths,
     positions_at_depths_many,
 )
-from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
-from needlesteer.planning.result import Candidate, PlanResult, Status
+from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor, interpolate_rows
+from needlesteer.planning.result import Candidate, ClearanceMethod, PlanResult, Status
 from needlesteer.reachability import Reachability, lengths_to_depth, reachability
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray, inv
@@ -72,6 +79,7 @@ __all__ = [
     "evaluate_plans",
     "fan_step",
     "fan_step_steps",
+    "plan_clearance",
     "plan_fan",
     "plan_static",
 ]
@@ -90,6 +98,7 @@ _DESCENT_MARGIN_MM = 1e-4  # the descent aims this far inside the end bound: its
 # iterates, on the bound to SLSQP's precision, are then within it
 _WALL = 1e6  # the descent's cost (above the start's) where a plan collides
 _NEAR_MM = 1.0  # the descent scores the obstacles within d0 + this of its start
+_ROUNDING_MM = 1e-7  # a reported clearance's bound, less this: more than its rounding
 
 
 @dataclass(frozen=True)
@@ -141,7 +150,9 @@ class Evaluation:
     residual_mm : float
         Final tip to final target.
     clearance_mm : ndarray, shape (K,)
-        Minimum axis-to-centre distance to each obstacle over the insertion.
+        Minimum axis-to-centre distance to each obstacle at the depth samples (what the
+        planner compares plans by; the obstacles may come closer between the samples:
+        :func:`plan_clearance` bounds that).
     tip_mm, target_mm : ndarray, shape (3,)
         Final tip and final (predicted) target.
     """
@@ -237,6 +248,85 @@ def evaluate_plans(
             )
         )
     return out
+
+
+def plan_clearance(
+    problem: PlanningProblem,
+    predictor: MarkerPredictor,
+    rotations_rad: FloatArray,
+    lengths_mm: FloatArray,
+) -> tuple[FloatArray, ClearanceMethod]:
+    """A lower bound (K,) of each obstacle's clearance over a plan's insertion, and how it
+    was found: what a plan reports (the planner scores candidates at the depth samples
+    only, :func:`evaluate_plans`).
+
+    The clearance is the minimum, over every instant of the insertion, of the distance
+    from the obstacle's centre to the needle's axis inserted so far (its exact arcs),
+    the obstacles where ``predictor`` moves them. With a predictor that gives its knots
+    (``knots(rotations_rad, lengths_mm)``, :class:`~needlesteer.planning.MarkerKnots`)
+    the method is ``"interval-bound"``: the obstacles move linearly between the knots, so
+    :func:`~needlesteer.cost.interval_clearance` is exact between them and the needle's
+    samples (every ``sample_spacing_mm`` and the segments' ends), on the chords; less
+    ``kappa h^2 / 8`` for the arcs (:func:`~needlesteer.cost.chord_to_arc_mm`, h the
+    longest interval) and 1e-7 mm for rounding, it is a bound. It is taken twice, the
+    smaller kept: over every state the predictor knows in order (the rests' and the
+    indentation's included) and over what its ``predict`` says (linear between the
+    knots' depths, where a rest's last state stands for the rest). Without knots the
+    markers are taken as linear between the needle's samples (``"interval-linear-assumed"``:
+    a bound only if they are).
+
+    Cost: :func:`~needlesteer.cost.interval_clearance` of the samples and knots (a few
+    hundred on the paper's paths), twice, and one ``knots`` and ``predict`` of the plan.
+
+    Examples
+    --------
+    A straight needle in the paper phantom, the tissue held still: O5 is 0.6 mm across and
+    0.15 mm through the thickness off its line, and the bound is that distance,
+    sqrt(0.6^2 + 0.15^2) = 0.618466 mm, less 1e-7 mm.
+
+    >>> from dataclasses import replace
+    >>> from needlesteer.scenario import load_scenario
+    >>> s = load_scenario("paper-phantom")
+    >>> problem = replace(PlanningProblem.from_scenario(s), kappa=0.0)
+    >>> still = StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
+    >>> clearance, method = plan_clearance(problem, still, np.zeros(1), np.array([90.0]))
+    >>> round(float(clearance[4]), 6), method
+    (0.618466, 'interval-bound')
+    """
+    rot = np.asarray(rotations_rad, dtype=np.float64)
+    lens = np.asarray(lengths_mm, dtype=np.float64)
+    depth = float(lens.sum())
+    uniform = np.append(np.arange(0.0, depth, problem.cost.sample_spacing_mm), depth)
+    body = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
+    k = len(problem.obstacle_names)
+    knots_of = getattr(predictor, "knots", None)
+    tracks: list[tuple[FloatArray, FloatArray]] = []
+    method: ClearanceMethod
+    if knots_of is None:
+        tracks.append((body, predictor.predict(rot, lens, body).obstacles_mm))
+        method = "interval-linear-assumed"
+    else:
+        knots = knots_of(rot, lens)
+        q, o = knots.depth_mm, knots.obstacles_mm
+        kept = q <= depth
+        # every state in order, with the needle's samples between them
+        extra = body[~np.isin(body, q[kept])]
+        at = np.concatenate([q[kept], extra])
+        order = np.argsort(at, kind="stable")  # the knots of one depth keep their order
+        rows = np.concatenate([o[kept], interpolate_rows(extra, q, o)])
+        tracks.append((at[order], rows[order]))
+        # what predict says: linear between the knots' depths
+        at = np.unique(np.concatenate([body, q[kept]]))
+        tracks.append((at, predictor.predict(rot, lens, at).obstacles_mm))
+        method = "interval-bound"
+    out = np.full(k, np.inf)
+    for at, rows in tracks:
+        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, at)
+        h = float(np.diff(at).max()) if len(at) > 1 else 0.0
+        obstacles = np.broadcast_to(rows, (len(at), k, 3)) if rows.ndim == 2 else rows
+        d = interval_clearance(points, obstacles) - chord_to_arc_mm(problem.kappa, h)
+        out = np.minimum(out, d - _ROUNDING_MM)
+    return np.maximum(out, 0.0), method
 
 
 def _nominal_lengths(
@@ -541,6 +631,8 @@ def _descend(
                 batches[key] = (_WALL, np.zeros(len(x)), res[0], (res[1:] - res[0]) / h)
         return batches[key]
 
+    from scipy.optimize import minimize  # aim cost only: scipy.optimize loads slowly
+
     with warnings.catch_warnings():
         # SLSQP may step an ulp past the last arc's bound; scipy clips it back and says so
         warnings.filterwarnings("ignore", "Values in x were outside bounds", RuntimeWarning)
@@ -701,6 +793,12 @@ def plan_fan(
     assert best is not None
     reason = _reason(problem, best, tried, reach)
     ev = best.evaluation
+    # the chosen plan's clearance, between the samples too (a rolling predictor is where
+    # the last attempt left it: for a plan that reached, at its last step, whose
+    # prediction its cost came from; another plan it simulates in full)
+    clearance, method = plan_clearance(
+        problem, predictor, best.best.rotations_rad, best.best.lengths_mm
+    )
     return PlanResult(
         planner=planner,
         status=best.status,
@@ -711,11 +809,12 @@ def plan_fan(
         tip_final_mm=ev.tip_mm,
         target_final_mm=ev.target_mm,
         clearance_mm={
-            name: float(c) for name, c in zip(problem.obstacle_names, ev.clearance_mm, strict=True)
+            name: float(c) for name, c in zip(problem.obstacle_names, clearance, strict=True)
         },
         segment_counts_tried=tuple(tried),
         fan=best.fan,
         replans=best.steps,
+        clearance_method=method,
     )
 
 

@@ -5,6 +5,12 @@ from the entry), where the target and the obstacles are at each sampled insertio
 This is the seam through which the tissue model makes planning dynamic: the candidate's
 own insertion is what moves the markers. :class:`StaticPredictor` is the identity (the
 tissue held still, markers at their pre-operative positions): the "traditional" planner.
+
+A predictor may also say how its markers move between the depths it is asked about, with
+a method ``knots(rotations_rad, lengths_mm) -> MarkerKnots``: every state it knows along
+the insertion, linear in depth from one to the next (at a rest, where the depth stays,
+one state after the other). A plan's clearance is then bounded exactly between them
+(:func:`~needlesteer.planning.fan.plan_clearance`).
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ from numpy.typing import ArrayLike
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["MarkerPredictor", "MarkerTrack", "StaticPredictor"]
+__all__ = ["MarkerKnots", "MarkerPredictor", "MarkerTrack", "StaticPredictor"]
 
 
 def interpolate_rows(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
@@ -62,6 +68,27 @@ class MarkerTrack:
         return self.target_mm if self.target_mm.ndim == 1 else self.target_mm[-1]
 
 
+@dataclass(frozen=True)
+class MarkerKnots:
+    """Every obstacle position a predictor knows along an insertion, in order.
+
+    Between consecutive knots the obstacles move linearly with the depth; where the depth
+    repeats (the surface indented before the puncture, a rest after a rotation) they move
+    from one state to the next while the needle stays. Before the first knot and after
+    the last they stay.
+
+    Attributes
+    ----------
+    depth_mm : ndarray, shape (S,)
+        Tip arc length of each knot, non-decreasing, mm.
+    obstacles_mm : ndarray, shape (S, K, 3)
+        Obstacle centres at each knot.
+    """
+
+    depth_mm: FloatArray
+    obstacles_mm: FloatArray
+
+
 class MarkerPredictor(Protocol):
     """Predicts marker positions for a candidate plan executed from the entry."""
 
@@ -98,3 +125,7 @@ class StaticPredictor:
     ) -> MarkerTrack:
         """The pre-operative positions, whatever the plan."""
         return self._track
+
+    def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
+        """One knot at the entry: the obstacles never move."""
+        return MarkerKnots(np.zeros(1), self._track.obstacles_mm[None].copy())

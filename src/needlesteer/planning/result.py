@@ -10,12 +10,21 @@ import numpy as np
 from needlesteer.kinematics import wrap_angle
 from needlesteer.se3 import FloatArray
 
-__all__ = ["Candidate", "PlanResult", "Status"]
+__all__ = ["Candidate", "ClearanceMethod", "PlanResult", "Status"]
 
 Status = Literal["reached", "infeasible", "collision"]
 """``reached``: the tip ends within the tolerance and touches no obstacle. ``infeasible``: no
 plan met the end constraint; the result is the closest plan found. ``collision``: plans met
 the end constraint but every one of them hits an obstacle; the result is the closest."""
+
+ClearanceMethod = Literal["samples", "interval-bound", "interval-linear-assumed"]
+"""How a plan's clearances were found. ``samples``: the minimum at the depth samples (the
+obstacles may come closer between them). ``interval-bound``: a lower bound of the true
+minimum over the insertion, the needle's exact arcs against the obstacles as the
+predictor moves them (linear between its knots; exact on the chords, less the chords'
+departure from the arcs: :func:`~needlesteer.planning.fan.plan_clearance`).
+``interval-linear-assumed``: the same, from a predictor that gave no knots, its markers
+taken as linear between the needle's depth samples (a bound only if they are)."""
 
 
 @dataclass(frozen=True)
@@ -61,13 +70,17 @@ class PlanResult:
         Sum of epsilon over samples uniform in insertion depth; ``inf`` on a collision.
     tip_final_mm, target_final_mm : ndarray, shape (3,)
     clearance_mm : dict of str to float
-        Minimum distance from the needle axis to each obstacle's centre over the insertion.
+        Minimum distance from the needle axis to each obstacle's centre over the insertion,
+        found as ``clearance_method`` says.
     segment_counts_tried : tuple of int
         The segment counts the planner tried, in order (paper 3.4.2).
     fan : tuple of Candidate
         The candidates of the first planning step (for figures).
     replans : int
         Planning steps taken (one per executed segment).
+    clearance_method : ClearanceMethod
+        How ``clearance_mm`` was found; the planners give ``interval-bound`` (a lower
+        bound), a result built without saying ``samples``.
     """
 
     planner: str
@@ -82,6 +95,7 @@ class PlanResult:
     segment_counts_tried: tuple[int, ...]
     fan: tuple[Candidate, ...] = field(default=(), repr=False)
     replans: int = 0
+    clearance_method: ClearanceMethod = "samples"
 
     @property
     def n_segments(self) -> int:

@@ -24,29 +24,41 @@ executed prefix. A plan that does not extend the current prefix (a final evaluat
 another caller) is simulated in full from the entry by
 :class:`~needlesteer.planning.tissue_predictor.TissuePredictor`.
 
+The knots of a candidate's prediction (:meth:`RollingTissuePredictor.knots`) are all its
+states, those of the executed prefix's rests included (the markers when the base stops,
+when the rest begins and after it), so that the chosen plan's clearance is bounded
+between them (:func:`~needlesteer.planning.fan.plan_clearance`); :func:`plan_dynamic`
+bounds it over the plan inserted in full as well.
+
 Cost per rolling step: two simulations of one segment, each ``l / basis_step_mm`` model
 steps (about 1 ms each on the paper phantom), whatever M is, plus, once the turn is
-chosen, the segment and its rest executed at ``step_mm``. The tests check the two-turn,
-coarse-step prediction against a direct fine simulation of each candidate.
+chosen, the segment and its rest executed at ``step_mm`` (and the rest's start, one step
+for the knots). The tests check the two-turn, coarse-step prediction against a direct
+fine simulation of each candidate.
 """
 
 from __future__ import annotations
 
 from collections.abc import Generator, Iterator
+from dataclasses import replace
 
 import numpy as np
 
 from needlesteer.kinematics import forward_kinematics
-from needlesteer.planning.fan import PlanningProblem, plan_fan
-from needlesteer.planning.predictor import MarkerTrack, interpolate_rows
+from needlesteer.planning.fan import PlanningProblem, plan_clearance, plan_fan
+from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
 from needlesteer.planning.result import PlanResult
-from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+from needlesteer.planning.tissue_predictor import (
+    REST_START_S,
+    TissuePredictor,
+    base_for_tip_arc,
+)
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel, TissueState, initial_state, step
 from needlesteer.tissue.path import NeedlePath
 
-__all__ = ["RollingTissuePredictor", "plan_dynamic"]
+__all__ = ["RollingTissuePredictor", "bound_by_insertion", "plan_dynamic"]
 
 _SIZING_STEP_MM = 5.0
 
@@ -142,11 +154,14 @@ class RollingTissuePredictor:
                 state, path, d0, d0 + float(lens[k]), self.step_mm
             )
             if self._pause > 0:  # the rest after the next rotation: the interface relaxes
+                # first, for the knots, the rest's start (REST_START_S into it), off the
+                # insertion's states
+                held = step(self.model, path, state, state.base_mm, REST_START_S)
                 state = step(self.model, path, state, state.base_mm, self._pause)
-                self.n_steps += 1
+                self.n_steps += 2
                 yield
-                arcs.append(state.tip_arc_mm)
-                marks.append(state.markers_mm)
+                arcs += [held.tip_arc_mm, state.tip_arc_mm]
+                marks += [held.markers_mm, state.markers_mm]
             arcs_all += arcs
             marks_all += marks
         # the new prefix takes effect only once it is complete
@@ -242,17 +257,45 @@ class RollingTissuePredictor:
         lens = np.asarray(lengths_mm, dtype=np.float64)
         depths = np.asarray(depths_mm, dtype=np.float64)
         k = len(self._rot)
-        if (
-            len(rot) <= k
-            or not np.array_equal(rot[:k], self._rot)
-            or not np.array_equal(lens[:k], self._len)
-        ):
+        if not self._is_candidate(rot, lens):
             return self.full.predict(rot, lens, depths)  # not a candidate of this step
         length = float(lens[k])
         arc, coef, turn = self._table(length)
         at = interpolate_rows(np.minimum(depths, arc[-1]), arc, coef)  # (N, 2, K, 3)
         marks = at[:, 0] + at[:, 1] * np.cos(rot[k] - turn)
         return MarkerTrack(target_mm=marks[:, 0], obstacles_mm=marks[:, 1:])
+
+    def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
+        """Every state of the prediction :meth:`predict` reads for this plan: the executed
+        prefix's (the indentation, the model steps, and at each rotation the markers when
+        the base stops, when the rest begins and after it), then the next segment's model
+        steps, and its end (held from the last step before it). A plan that is not a
+        candidate of this step: the full simulation's
+        (:meth:`~needlesteer.planning.tissue_predictor.TissuePredictor.knots`)."""
+        rot = np.asarray(rotations_rad, dtype=np.float64)
+        lens = np.asarray(lengths_mm, dtype=np.float64)
+        if not self._is_candidate(rot, lens):
+            return self.full.knots(rot, lens)
+        k = len(self._rot)
+        arc, table, turn = self._table(float(lens[k]))  # its last row: the segment's end
+        assert self._basis is not None
+        every = np.concatenate([np.asarray(self._arcs), self._basis[1]])
+        prefix = np.asarray(self._marks)
+        rows = np.concatenate([np.stack([prefix, np.zeros_like(prefix)], axis=1), self._basis[2]])
+        inside = every <= arc[-1] + 1e-9
+        every = np.append(every[inside], arc[-1])
+        rows = np.concatenate([rows[inside], table[-1:]])
+        marks = rows[:, 0] + rows[:, 1] * np.cos(rot[k] - turn)
+        return MarkerKnots(every, marks[:, 1:])
+
+    def _is_candidate(self, rot: FloatArray, lens: FloatArray) -> bool:
+        """Whether a plan extends the executed prefix (a candidate of this step)."""
+        k = len(self._rot)
+        return (
+            len(rot) > k
+            and np.array_equal(rot[:k], self._rot)
+            and np.array_equal(lens[:k], self._len)
+        )
 
     def _table(self, length: float) -> tuple[FloatArray, FloatArray, float]:
         """The prediction of a next segment of ``length`` as one table: arcs (S,) and the
@@ -286,15 +329,24 @@ def plan_dynamic(
     n_segments: int | None = None,
     candidates: int | None = None,
     step_mm: float = 1.0,
+    full_insertion_clearance: bool = True,
 ) -> PlanResult:
     """The dynamic planner: the fan planner aiming where the tissue model moves the markers.
+
+    The reported clearances are lower bounds (:func:`~needlesteer.planning.fan.plan_clearance`)
+    over the markers the planner predicted for the chosen plan, and, with
+    ``full_insertion_clearance``, over the plan inserted in full in the model at
+    :class:`~needlesteer.planning.tissue_predictor.TissuePredictor`'s default step (the
+    timeline that ``needlesteer plan`` writes): the smaller of the two. The planner's own
+    prediction (a fit of two turns, coarser steps) differs from that by some hundredths
+    of a mm; the full insertion costs one simulation of the plan.
 
     Examples
     --------
     >>> from needlesteer.scenario import load_scenario
     >>> result = plan_dynamic(load_scenario("paper-phantom"))
-    >>> result.planner, result.status
-    ('dynamic', 'reached')
+    >>> result.planner, result.status, result.clearance_method
+    ('dynamic', 'reached', 'interval-bound')
     """
     problem = PlanningProblem.from_scenario(scenario, candidates)
     predictor = RollingTissuePredictor(scenario, model, step_mm=step_mm)
@@ -304,10 +356,30 @@ def plan_dynamic(
     depth = float(np.linalg.norm(problem.target_mm - scenario.entry.pose()[:3, 3]))
     sizing = TissuePredictor(scenario, predictor.model, step_mm=_SIZING_STEP_MM)
     straight = sizing.predict(np.zeros(1), np.array([depth]), np.array([depth]))
-    return plan_fan(
+    result = plan_fan(
         problem,
         predictor,
         planner="dynamic",
         n_segments=n_segments,
         length_target_mm=straight.final_target_mm,
+    )
+    if not full_insertion_clearance:
+        return result
+    return bound_by_insertion(result, problem, TissuePredictor(scenario, predictor.model))
+
+
+def bound_by_insertion(
+    result: PlanResult, problem: PlanningProblem, full: TissuePredictor
+) -> PlanResult:
+    """``result`` with each clearance the smaller of its own and the lower bound over the
+    plan inserted in full by ``full`` (a :class:`TissuePredictor` of the planner's model:
+    the insertion a plan file's timeline is read from, so that one simulation serves both).
+    """
+    inserted, _ = plan_clearance(problem, full, result.rotations_rad, result.lengths_mm)
+    return replace(
+        result,
+        clearance_mm={
+            name: min(c, float(d))
+            for (name, c), d in zip(result.clearance_mm.items(), inserted, strict=True)
+        },
     )

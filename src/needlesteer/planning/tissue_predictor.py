@@ -7,22 +7,35 @@ interface relaxes there), and reads the markers at the depths the planner asks f
 (linear interpolation between steps). Base travel is found from arc length by inverting
 the puncture and axial-loss relation of :func:`needlesteer.tissue.model.tip_arc_for_base`.
 
+Its knots (:meth:`TissuePredictor.knots`) are every state of that insertion, the ones the
+interpolation drops included (the indentation before the puncture, the markers when the
+base stops at a rotation and when the rest begins): a plan's clearance is bounded over
+all of them.
+
 Cost: one model step per ``step_mm`` (a few ms each on the paper phantom, see
-``benchmarks/RESULTS.md``), after the compliance columns of the path's elements are cached
-(the first candidates through a region pay for them).
+``benchmarks/RESULTS.md``), plus one per rotation (the rest's start, for the knots), after
+the compliance columns of the path's elements are cached (the first candidates through a
+region pay for them). The last plan's states are kept: its knots and its prediction cost
+one insertion.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from needlesteer.planning.predictor import MarkerTrack, interpolate_rows
+from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel, initial_state, step
 from needlesteer.tissue.path import NeedlePath
 
-__all__ = ["TissuePredictor", "base_for_tip_arc"]
+__all__ = ["REST_START_S", "TissuePredictor", "base_for_tip_arc"]
+
+REST_START_S = 1e-9
+"""How long into a rest its first knot is, s: the state once the base has stopped and the
+interface holds by static friction, the relaxation not yet begun (the model's rest states
+from there lie on one line, to rounding; a rest of no time would be the friction solve's
+own state, which its tolerance puts some 1e-6 mm off that line)."""
 
 
 def base_for_tip_arc(model: TissueModel, arc_mm: FloatArray) -> FloatArray:
@@ -60,19 +73,42 @@ class TissuePredictor:
         self.step_mm = step_mm
         self.pauses = pauses
         self.n_steps = 0
+        self._last: tuple[tuple[bytes, bytes], FloatArray, FloatArray] | None = None
 
     def predict(
         self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
     ) -> MarkerTrack:
         """Target (N, 3) and obstacles (N, K, 3) at tip arc lengths ``depths_mm`` (N,)."""
-        m = self.model
+        arc, mk = self._simulated(rotations_rad, lengths_mm)
+        # at a rotation the rest's positions win: interpolate on the last sample of each arc
+        last = np.append(np.diff(arc) > 1e-12, True)
+        at = interpolate_rows(np.asarray(depths_mm, dtype=np.float64), arc[last], mk[last])
+        return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
+
+    def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
+        """Every state of the plan's insertion (the one :meth:`predict` reads): the steps of
+        the indentation at depth 0, then one per model step; at each rotation the state
+        when the base stops, at the rest's start (:data:`REST_START_S` into it, the
+        interface held by static friction) and after the rest (the relaxation moves the
+        markers on a straight line between the last two: the interface forces decay by
+        one factor, and the tissue is linear)."""
+        arc, mk = self._simulated(rotations_rad, lengths_mm)
+        return MarkerKnots(arc.copy(), mk[:, 1:].copy())
+
+    def _simulated(
+        self, rotations_rad: FloatArray, lengths_mm: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Tip arc (S,) and markers (S, 1 + K, 3) of every state of the plan's insertion;
+        the last plan's are kept (:meth:`knots` and :meth:`predict` of one plan simulate
+        it once)."""
+        rot = np.asarray(rotations_rad, dtype=np.float64)
         lengths = np.asarray(lengths_mm, dtype=np.float64)
-        depths = np.asarray(depths_mm, dtype=np.float64)
+        key = (rot.tobytes(), lengths.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1], self._last[2]
+        m = self.model
         path = NeedlePath.from_plan(
-            self.scenario.entry.pose(),
-            np.asarray(rotations_rad),
-            lengths,
-            self.scenario.needle.curvature_per_mm,
+            self.scenario.entry.pose(), rot, lengths, self.scenario.needle.curvature_per_mm
         )
         b_end = float(base_for_tip_arc(m, np.array([lengths.sum()]))[0])
         knots = base_for_tip_arc(m, np.cumsum(lengths)[:-1])
@@ -93,15 +129,18 @@ class TissuePredictor:
         for b in grid[1:]:
             state = step(m, path, state, float(b))
             self.n_steps += 1
-            if pause > 0 and np.any(np.isclose(b, knots)):
-                state = step(m, path, state, float(b), pause)  # the rest after the rotation
-                self.n_steps += 1
             arcs.append(state.tip_arc_mm)
             markers.append(state.markers_mm)
+            if pause > 0 and np.any(np.isclose(b, knots)):
+                # the rest after the rotation; first, for the knots, its start (a rest of
+                # REST_START_S: static friction, the relaxation not yet begun), off the
+                # insertion's states
+                held = step(m, path, state, float(b), REST_START_S)
+                state = step(m, path, state, float(b), pause)
+                self.n_steps += 2
+                arcs += [held.tip_arc_mm, state.tip_arc_mm]
+                markers += [held.markers_mm, state.markers_mm]
         arc = np.asarray(arcs)
-        mk = np.asarray(markers)  # (S, K, 3); tip arc is non-decreasing along the steps
-        # at a rotation the rest's positions win: interpolate on the last sample of each arc
-        last = np.append(np.diff(arc) > 1e-12, True)
-        arc, mk = arc[last], mk[last]
-        at = interpolate_rows(depths, arc, mk)
-        return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
+        mk = np.asarray(markers)  # (S, 1 + K, 3); tip arc is non-decreasing along the steps
+        self._last = (key, arc, mk)
+        return arc, mk

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -166,8 +167,7 @@ class ElasticModel:
         self.basis = Basis(mesh, element, intorder=2 * order)
         nqp = self.basis.X.shape[1]
         factor = np.ones(mesh.t.shape[1]) if modulus_factor is None else modulus_factor
-        field = np.repeat(np.asarray(factor, dtype=np.float64)[:, None], nqp, axis=1)
-        self.K = asm(_elasticity, self.basis, lam=lam_mpa * field, mu=mu_mpa * field).tocsr()
+        self._lame = (lam_mpa, mu_mpa, np.asarray(factor, dtype=np.float64), nqp)
         fixed: list[np.ndarray] = [
             self.basis.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
         ]
@@ -178,14 +178,31 @@ class ElasticModel:
         self._inv_a = self._origin = np.zeros(0)
         self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
+
+    @cached_property
+    def K(self) -> sp.csr_matrix:  # noqa: N802 (the stiffness is K in every text)
+        """The stiffness matrix (N, N), N/mm per unit thickness: assembled when first used."""
+        lam, mu, factor, nqp = self._lame
+        field = np.repeat(factor[:, None], nqp, axis=1)
+        return asm(_elasticity, self.basis, lam=lam * field, mu=mu * field).tocsr()
+
+    @cached_property
+    def _chol(self) -> CholeskySolverD:
+        """The sparse Cholesky factor of K over the free dofs: computed at the first solve,
+        so a model whose every compliance column is cached never factorises."""
         K_ff = self.K[self.free][:, self.free].tocoo()
-        self._chol = CholeskySolverD(
+        return CholeskySolverD(
             len(self.free),
             K_ff.row.astype(np.int32),
             K_ff.col.astype(np.int32),
             K_ff.data.astype(np.float64),
             MatrixType.COO,
         )
+
+    @property
+    def factorised(self) -> bool:
+        """True once the stiffness has been factorised (the first solve)."""
+        return "_chol" in self.__dict__
 
     def _solve_free(self, rhs: FloatArray) -> FloatArray:
         """K_ff^-1 rhs for rhs of shape (n_free,) or (n_free, k)."""

@@ -30,7 +30,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 from scipy.linalg.lapack import get_lapack_funcs
-from scipy.optimize import lsq_linear
 
 from needlesteer.se3 import FloatArray
 
@@ -61,6 +60,8 @@ def box_qp_reference(
     >>> x.round(6).tolist(), st.tolist()
     ([0.25, 1.0], [0, 1])
     """
+    from scipy.optimize import lsq_linear  # the reference only: scipy.optimize loads slowly
+
     if len(r) == 0:
         return np.zeros(0), np.zeros(0, dtype=np.int8)
     L = cholesky(A, lower=False)

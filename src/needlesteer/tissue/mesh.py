@@ -148,3 +148,32 @@ def read_mesh(path: str | Path) -> MeshTri:
             f"mesh file {str(path)!r}: triangle {bad} is degenerate (area {area[bad]:.3g} mm^2)"
         )
     return MeshTri(p, t)
+
+
+def check_covers(mesh: MeshTri, size_mm: tuple[float, float], source: str) -> None:
+    """A mesh read from a file must be the tissue block ``[0, sx] x [0, sy]``: its bounding
+    box the block's (to 0.1 % of its size) and its area the block's (no holes, no overlap).
+
+    Raises
+    ------
+    MeshError
+        Naming the mesh's extent and the block's.
+    """
+    size = np.asarray(size_mm, dtype=np.float64)
+    lo, hi = mesh.p.min(axis=1), mesh.p.max(axis=1)
+    tol = 1e-3 * float(size.max())
+    p, t = mesh.p, mesh.t
+    area = (
+        0.5
+        * np.abs(
+            (p[0, t[1]] - p[0, t[0]]) * (p[1, t[2]] - p[1, t[0]])
+            - (p[0, t[2]] - p[0, t[0]]) * (p[1, t[1]] - p[1, t[0]])
+        ).sum()
+    )
+    box = np.all(np.abs(lo) <= tol) and np.all(np.abs(hi - size) <= tol)
+    if not box or abs(area - size.prod()) > 1e-3 * size.prod():
+        raise MeshError(
+            f"mesh file {source!r} covers x {lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g} mm "
+            f"({area:.6g} mm^2), not the tissue block 0..{size[0]:g} x 0..{size[1]:g} mm "
+            "of tissue.size_mm: mesh the whole block, in mm"
+        )

@@ -71,6 +71,7 @@ from skfem import MeshTri
 
 from needlesteer.scenario import InteractionParameters, MeshSettings, Region, Scenario
 from needlesteer.se3 import FloatArray
+from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.fe import (
     Compliance,
     ConstraintSet,
@@ -81,7 +82,7 @@ from needlesteer.tissue.fe import (
 )
 from needlesteer.tissue.friction import box_qp
 from needlesteer.tissue.material import lame_parameters_mpa
-from needlesteer.tissue.mesh import block_mesh, read_mesh
+from needlesteer.tissue.mesh import block_mesh, check_covers, read_mesh
 from needlesteer.tissue.path import NeedlePath
 
 __all__ = [
@@ -126,6 +127,10 @@ class TissueModel:
         its factored stiffness and compliance cache are shared, not rebuilt, so a new
         target, new obstacles or another interaction in the same phantom cost only the
         markers' location. Ignored when the tissue differs.
+    cache : ComplianceCache, optional
+        Where a compliance block of this tissue computed by an earlier run is read from
+        (before any column is solved: a run that needs no new column never factorises the
+        stiffness). The caller writes it back with ``cache.store``.
     """
 
     def __init__(
@@ -144,6 +149,7 @@ class TissueModel:
         mesh_override: MeshTri | None = None,
         regions: tuple[Region, ...] = (),
         share: TissueModel | None = None,
+        cache: ComplianceCache | None = None,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -188,9 +194,11 @@ class TissueModel:
         self.marker_dofs = np.unique(self.marker_probes.indices)
         if source is not None:
             self.compliance = source.compliance
-            self.compliance.ensure(self.marker_dofs)
         else:
-            self.compliance = Compliance(self.elastic, self.marker_dofs)
+            self.compliance = Compliance(self.elastic, np.zeros(0, dtype=np.int64))
+            if cache is not None:
+                cache.restore(self.fingerprint, self.compliance)
+        self.compliance.ensure(self.marker_dofs)
         self._entry_probe = self.elastic.probes(self.entry_xy[None, :])
         # True: every step by the full sparse KKT solve instead of the condensed one (slow;
         # the reference the tests and benchmarks compare the real-time step with)
@@ -205,11 +213,17 @@ class TissueModel:
         self._indent_stiffness: float | None = None
 
     @classmethod
-    def from_scenario(cls, s: Scenario, share: TissueModel | None = None) -> TissueModel:
+    def from_scenario(
+        cls,
+        s: Scenario,
+        share: TissueModel | None = None,
+        cache: ComplianceCache | None = None,
+    ) -> TissueModel:
         """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
         Markers are the target first, then the obstacles in order. ``share``: a model of
-        the same tissue whose factorisation and compliance cache to reuse (see the class).
+        the same tissue whose factorisation and compliance cache to reuse, ``cache`` a
+        persistent cache to read its compliance from (see the class).
 
         Raises
         ------
@@ -219,6 +233,8 @@ class TissueModel:
         names = (s.target.name, *(o.name for o in s.obstacles))
         pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm])
         mesh_obj = read_mesh(s.mesh.file) if s.mesh.file else None
+        if mesh_obj is not None:
+            check_covers(mesh_obj, (s.tissue.size_mm[0], s.tissue.size_mm[1]), s.mesh.file)
         return cls(
             (s.tissue.size_mm[0], s.tissue.size_mm[1]),
             s.tissue.youngs_modulus_kpa,
@@ -233,6 +249,7 @@ class TissueModel:
             mesh_override=mesh_obj,
             regions=s.regions,
             share=share,
+            cache=cache,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
@@ -278,21 +295,14 @@ class TissueModel:
         )
         return h.hexdigest()
 
-    def save(self, path: Path) -> None:
-        """Save the compliance cache (the expensive part of the model) to an ``.npz`` file."""
-        dofs, block = self.compliance.export()
-        np.savez(path, fingerprint=np.array(self.fingerprint), dofs=dofs, block=block)
+    def save(self, folder: Path) -> None:
+        """Save the compliance block (the expensive part of the model) in a cache folder."""
+        ComplianceCache(Path(folder)).store(self.fingerprint, self.compliance)
 
-    def load(self, path: Path) -> bool:
-        """Restore a saved compliance cache; False (nothing changed) if it is another model's."""
-        try:
-            with np.load(path) as data:
-                if str(data["fingerprint"]) != self.fingerprint:
-                    return False
-                self.compliance.restore(data["dofs"], data["block"])
-        except (OSError, KeyError, ValueError):
-            return False
-        return True
+    def load(self, folder: Path) -> bool:
+        """Restore a saved compliance block from a cache folder; False (nothing changed) if
+        the folder holds none of this model's that can be used."""
+        return ComplianceCache(Path(folder)).restore(self.fingerprint, self.compliance)
 
     def field(self, load_dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """The full displacement (N,) under a load: one sparse solve, only when asked for."""

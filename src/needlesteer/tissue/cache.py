@@ -1,0 +1,135 @@
+"""The persistent compliance cache: a tissue model's expensive, reusable work, kept on disk.
+
+What a tissue model computes once and reuses is the block ``K^-1[S, S]`` of its compliance
+over the dofs ``S`` that markers and constraints have touched (:class:`Compliance`); each
+column costs a sparse Cholesky solve, and the first one the factorisation itself. A
+:class:`ComplianceCache` keeps that block in one ``.npz`` file per model, so that a later
+run of the same tissue starts with every column it used before and, when it needs no new
+one, never assembles or factorises the stiffness at all.
+
+Keys. An entry is keyed by everything the block depends on: the model's fingerprint (mesh,
+material, element order, supports; :attr:`TissueModel.fingerprint`), the package version
+and the cache format. The key names the file and is stored inside it, so an entry of
+another model or another version is never read as this one's.
+
+Safety. Entries are written atomically (:mod:`needlesteer.output`). An entry that cannot be
+used (truncated, not an ``.npz``, another key inside, arrays of the wrong shape or with
+non-finite values) is ignored with a one-line warning and rebuilt by the run; it never
+stops the run. Cost: reading is one ``np.load`` of |S|^2 floats; writing happens only when
+the run added columns, and an entry is not written past :data:`MAX_CACHED_DOFS` dofs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from needlesteer import __version__
+from needlesteer.output import atomic_write
+
+if TYPE_CHECKING:
+    from needlesteer.tissue.fe import Compliance
+
+__all__ = ["CACHE_ENV", "MAX_CACHED_DOFS", "ComplianceCache", "default_cache_dir"]
+
+log = logging.getLogger(__name__)
+
+CACHE_FORMAT = 1
+CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
+MAX_CACHED_DOFS = 6000  # an entry of 6000 dofs is 288 MB: larger ones are not written
+
+
+def default_cache_dir() -> Path:
+    """``$NEEDLESTEER_CACHE_DIR``, or the platform's user cache folder for needlesteer
+    (``~/.cache/needlesteer`` on Linux, through platformdirs)."""
+    env = os.environ.get(CACHE_ENV, "").strip()
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("needlesteer", appauthor=False))
+
+
+@dataclass
+class ComplianceCache:
+    """Compliance blocks kept in ``folder``, one file per model.
+
+    ``warnings`` collects one line per entry that could not be used or written; the
+    caller (the CLI) shows them.
+    """
+
+    folder: Path
+    warnings: list[str] = field(default_factory=list)
+    _loaded: dict[str, int] = field(default_factory=dict)
+
+    @staticmethod
+    def key(fingerprint: str) -> str:
+        """The entry's key: the model's fingerprint, the package version, the format."""
+        text = f"needlesteer-compliance:{CACHE_FORMAT}:{__version__}:{fingerprint}"
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def path(self, fingerprint: str) -> Path:
+        """The file of a model's entry."""
+        return self.folder / f"compliance-{self.key(fingerprint)[:32]}.npz"
+
+    def restore(self, fingerprint: str, compliance: Compliance) -> bool:
+        """Fill ``compliance`` from the model's entry; False if there is none usable."""
+        path = self.path(fingerprint)
+        if not path.is_file():
+            return False
+        key = self.key(fingerprint)
+        n_dofs = compliance.model.n_dofs
+        try:
+            # the file opened here, so that it is closed whatever np.load makes of it
+            with path.open("rb") as fh, np.load(fh, allow_pickle=False) as data:
+                stored = str(data["key"])
+                dofs = np.asarray(data["dofs"])
+                block = np.asarray(data["block"])
+            problem = _check(stored, key, dofs, block, n_dofs)
+        except Exception as exc:  # a cache must never stop a run: any failure is a rebuild
+            problem = f"it cannot be read ({type(exc).__name__}: {exc})"
+        if problem:
+            self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
+            return False
+        compliance.restore(dofs.astype(np.int64), block.astype(np.float64))
+        self._loaded[fingerprint] = len(dofs)
+        return True
+
+    def store(self, fingerprint: str, compliance: Compliance) -> None:
+        """Write the model's entry if the run added columns to what was read."""
+        if compliance.size <= self._loaded.get(fingerprint, 0):
+            return
+        if compliance.size > MAX_CACHED_DOFS:
+            log.info(
+                "compliance of %d dofs not cached (limit %d)", compliance.size, MAX_CACHED_DOFS
+            )
+            return
+        dofs, block = compliance.export()
+        path = self.path(fingerprint)
+        key = np.array(self.key(fingerprint))
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            atomic_write(path, lambda tmp: np.savez(tmp, key=key, dofs=dofs, block=block))
+        except OSError as exc:
+            self.warnings.append(f"tissue cache {path} could not be written ({exc.strerror})")
+            return
+        self._loaded[fingerprint] = compliance.size
+
+
+def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: int) -> str:
+    """What makes an entry unusable, or "" if nothing does."""
+    if stored != key:
+        return "it belongs to another model or version"
+    if dofs.ndim != 1 or not np.issubdtype(dofs.dtype, np.integer):
+        return "its dofs are not a list of integers"
+    if len(dofs) and (dofs.min() < 0 or dofs.max() >= n_dofs or len(np.unique(dofs)) < len(dofs)):
+        return "its dofs do not fit the model"
+    if block.shape != (len(dofs), len(dofs)) or not np.all(np.isfinite(block)):
+        return "its block has the wrong shape or non-finite values"
+    return ""

@@ -1,0 +1,410 @@
+"""Outputs a robot can trust: a plan runs only where it was planned, a plan file is read as a
+contract, no user file is lost, and a cache cannot poison a later run."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from test_simulate_cli import FAST, _scenario
+
+import needlesteer.output
+from needlesteer.cli import main
+from needlesteer.output import atomic_write
+from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.scenario import load_scenario
+from needlesteer.tissue.cache import ComplianceCache
+from needlesteer.tissue.model import TissueModel
+
+MOVED_TARGET = "position_mm = [52.5, 80.0, 5.0]"
+
+
+def _edited(tmp_path: Path, name: str = "my.toml") -> Path:
+    """A user's copy of the (fast) paper phantom with the target moved up to y = 80 mm."""
+    text = FAST.replace("pause_after_rotation_s = 10.0", "pause_after_rotation_s = 2.0")
+    lines = text.splitlines()
+    at = lines.index("[target]")
+    pos = next(i for i in range(at, len(lines)) if lines[i].startswith("position_mm"))
+    lines[pos] = MOVED_TARGET
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    rc = main(argv)
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return rc, captured.out, captured.err
+
+
+def _one_error(rc: int, err: str, *words: str) -> str:
+    lines = err.splitlines()
+    assert rc == 2, err
+    assert len(lines) == 1 and lines[0].startswith("needlesteer: error:"), err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def planned(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Path:
+    """The plan of a user's edited scenario (static planner: fast), in ``tmp/r``."""
+    rc, _, err = _run(
+        ["plan", str(_edited(tmp_path)), "--planner", "static", "--out", str(tmp_path / "r")],
+        capsys,
+    )
+    assert rc == 0, err
+    return tmp_path / "r" / "plan.json"
+
+
+def _simulation(folder: Path) -> dict[str, Any]:
+    return json.loads((folder / "simulation.json").read_text(encoding="utf-8"))
+
+
+# 1. A plan carries its world
+
+
+def test_a_plan_executes_in_the_world_it_was_planned_in(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The issue's case: an edited copy of the phantom, planned (dynamic), then executed from
+    the plan file alone; it once ran in the built-in phantom, 16.7 mm off."""
+    rc, _, err = _run(["plan", str(_edited(tmp_path)), "--out", str(tmp_path / "r")], capsys)
+    assert rc == 0, err
+    planned = tmp_path / "r" / "plan.json"
+    plan = json.loads(planned.read_text(encoding="utf-8"))
+    assert plan["scenario_content"]["target"]["position_mm"] == [52.5, 80.0, 5.0]
+    assert len(plan["scenario_sha256"]) == 64
+    (tmp_path / "my.toml").unlink()  # the plan needs no scenario file: it carries its world
+    out = tmp_path / "s"
+    rc, stdout, err = _run(["simulate", "--plan", str(planned), "--out", str(out)], capsys)
+    assert rc == 0, err
+    sim = _simulation(out)
+    assert sim["markers"]["G"]["initial_mm"][:2] == [52.5, 80.0]
+    assert sim["executed"]["target_error_mm"] <= plan["scenario_content"]["target"]["tolerance_mm"]
+    assert sim["world"]["kind"] == "planned"
+    assert sim["world"]["plan_sha256"] == plan["scenario_sha256"] == sim["scenario_sha256"]
+    assert "the world the plan was planned in" in stdout
+
+
+def test_another_scenario_is_refused_unless_said(
+    planned: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = _scenario(tmp_path)  # the phantom with the target where it was
+    argv = ["simulate", str(other), "--plan", str(planned), "--out", str(tmp_path / "s")]
+    rc, _, err = _run(argv, capsys)
+    _one_error(rc, err, "target.position_mm", "--another-world", "not the world")
+    assert not (tmp_path / "s" / "simulation.json").exists()
+    rc, stdout, err = _run([*argv, "--another-world"], capsys)
+    assert rc == 0, err
+    assert "not in the world it was planned in" in err
+    assert "ANOTHER world" in stdout
+    world = _simulation(tmp_path / "s")["world"]
+    assert world["kind"] == "another scenario"
+    assert any(d.startswith("target.position_mm") for d in world["differs"])
+
+
+def test_the_same_world_by_another_name_is_accepted(
+    planned: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    copy = _edited(tmp_path, "renamed.toml")  # same content, another name: same world
+    rc, _, err = _run(
+        ["simulate", str(copy), "--plan", str(planned), "--out", str(tmp_path / "s")], capsys
+    )
+    assert rc == 0, err
+
+
+def test_a_saved_scenario_plans_and_executes_from_another_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """As calibrate's ``calibrated.toml``: a scenario written by needlesteer, planned, then
+    executed from the plan alone (the run that once failed with 'scenario not found')."""
+    from needlesteer.scenario import save_scenario
+
+    cal = tmp_path / "cal"
+    cal.mkdir()
+    s = load_scenario(_edited(tmp_path))
+    save_scenario(s, cal / "calibrated.toml")
+    rc, _, err = _run(
+        ["plan", str(cal / "calibrated.toml"), "--planner", "static", "--out", str(cal)], capsys
+    )
+    assert rc == 0, err
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = _run(["simulate", "--plan", str(cal / "plan.json"), "--out", "s"], capsys)
+    assert rc == 0, err
+
+
+# 2. A plan file is read as a contract
+
+
+def _edit_plan(planned: Path, change: Any) -> Path:
+    data = json.loads(planned.read_text(encoding="utf-8"))
+    change(data)
+    path = planned.with_name("edited.json")
+    path.write_text(json.dumps(data), encoding="utf-8")
+    return path
+
+
+def _set(key: str, value: Any) -> Any:
+    def change(data: dict[str, Any]) -> None:
+        data[key] = value
+
+    return change
+
+
+def _drop(key: str) -> Any:
+    return lambda data: data.pop(key)
+
+
+def _scale(key: str, index: int, factor: float) -> Any:
+    def change(data: dict[str, Any]) -> None:
+        data[key][index] *= factor
+
+    return change
+
+
+def _move_target(data: dict[str, Any]) -> None:
+    data["scenario_content"]["target"]["position_mm"][1] = 90.0
+
+
+CONTRACT_CASES = [
+    pytest.param(_drop("format_version"), ("format_version is missing",), id="no-version"),
+    pytest.param(_set("format_version", 99), ("format_version = 99",), id="unknown-version"),
+    pytest.param(_drop("scenario_content"), ("scenario_content",), id="no-scenario"),
+    pytest.param(_move_target, ("scenario_sha256", "edited"), id="edited-scenario"),
+    pytest.param(_scale("bevel_deg", 1, 0.5), ("bevel_deg[1]", "rotations_deg"), id="bevel"),
+    pytest.param(_scale("rotations_deg", 2, 3.0), ("bevel_deg[2]",), id="rotations"),
+    pytest.param(
+        _scale("segment_lengths_mm", 0, 1.1), ("tip_arc_depths_mm[0]",), id="segment-lengths"
+    ),
+    pytest.param(
+        _scale("insertion_depths_mm", 1, 0.1), ("insertion_depths_mm[1]",), id="base-depths"
+    ),
+    pytest.param(_set("rotations_deg", [0.0, "x", 1.0]), ("rotations_deg",), id="not-numbers"),
+    pytest.param(_set("status", None), ("status",), id="no-status"),
+]
+
+
+@pytest.mark.parametrize(("change", "words"), CONTRACT_CASES)
+def test_a_plan_file_is_read_as_a_contract(
+    change: Any,
+    words: tuple[str, ...],
+    planned: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    edited = _edit_plan(planned, change)
+    rc, _, err = _run(["simulate", "--plan", str(edited), "--out", str(tmp_path / "s")], capsys)
+    _one_error(rc, err, "--plan", *words)
+
+
+def test_a_failed_plan_runs_only_on_purpose(
+    planned: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def fail(data: dict[str, Any]) -> None:
+        data["status"], data["reason"] = "collision", "every path collides"
+
+    edited = _edit_plan(planned, fail)
+    argv = ["simulate", "--plan", str(edited), "--out", str(tmp_path / "s")]
+    rc, _, err = _run(argv, capsys)
+    _one_error(rc, err, "status = 'collision'", "--allow-unreached")
+    rc, _, err = _run([*argv, "--allow-unreached"], capsys)
+    assert rc == 0, err
+
+
+# 3. No file is lost
+
+
+def test_no_file_is_silently_replaced(
+    planned: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = planned.parent
+    notes = out / "notes.txt"
+    notes.write_text("my notes", encoding="utf-8")
+    before = planned.read_bytes()
+    argv = ["plan", str(tmp_path / "my.toml"), "--planner", "static", "--out", str(out)]
+    rc, _, err = _run(argv, capsys)
+    _one_error(rc, err, "plan.json", "plan.png", "--overwrite")
+    assert planned.read_bytes() == before
+    rc, _, err = _run([*argv, "--overwrite"], capsys)
+    assert rc == 0, err
+    assert notes.read_text(encoding="utf-8") == "my notes"  # not this command's file
+    # the same input gives the same file
+    assert planned.read_bytes() == before
+
+
+@pytest.mark.parametrize("command", ["plan", "simulate", "calibrate", "reproduce", "closed-loop"])
+def test_an_empty_out_is_refused(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = {
+        "plan": ["plan"],
+        "simulate": ["simulate", "--bevel-deg", "0", "--lengths-mm", "10"],
+        "calibrate": ["calibrate", "--observations", "paper-3rotation"],
+        "reproduce": ["reproduce", "paper"],
+        "closed-loop": ["closed-loop"],
+    }[command]
+    rc, _, err = _run([*argv, "--out", ""], capsys)
+    _one_error(rc, err, "--out")
+
+
+def test_every_output_file_is_renamed_into_place(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    renamed: list[str] = []
+    real = os.replace
+
+    def spy(src: Any, dst: Any) -> None:
+        renamed.append(Path(dst).name)
+        real(src, dst)
+
+    monkeypatch.setattr(needlesteer.output.os, "replace", spy)
+    out = tmp_path / "o"
+    rc, _, err = _run(
+        ["plan", str(_edited(tmp_path)), "--planner", "static", "--execute", "--out", str(out)],
+        capsys,
+    )
+    assert rc == 0, err
+    written = sorted(p.name for p in out.iterdir())
+    plan_files = ["plan.json", "plan.png"]
+    simulation_files = ["markers.csv", "simulation.json", "field.vtu", "markers.png", "field.png"]
+    assert written == sorted(plan_files + simulation_files)
+    assert set(written) <= set(renamed)
+
+
+def test_an_interrupted_write_leaves_the_old_file(tmp_path: Path) -> None:
+    path = tmp_path / "plan.json"
+    path.write_text("old", encoding="utf-8")
+
+    def half(tmp: Path) -> None:
+        tmp.write_text("ha", encoding="utf-8")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(path, half)
+    assert path.read_text(encoding="utf-8") == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["plan.json"]
+
+
+# 4. Caches that cannot poison later runs
+
+
+def _fast_scenario(tmp_path: Path) -> Any:
+    return load_scenario(_scenario(tmp_path))
+
+
+def test_a_warm_cache_needs_no_factorisation_and_gives_the_same_plan(tmp_path: Path) -> None:
+    s = _fast_scenario(tmp_path)
+    cold_cache = ComplianceCache(tmp_path / "c")
+    cold = TissueModel.from_scenario(s, cache=cold_cache)
+    plan_cold = plan_dynamic(s, model=cold)
+    assert cold.elastic.factorised
+    cold_cache.store(cold.fingerprint, cold.compliance)
+    warm = TissueModel.from_scenario(s, cache=ComplianceCache(tmp_path / "c"))
+    plan_warm = plan_dynamic(s, model=warm)
+    assert not warm.elastic.factorised  # every column it used came from the file
+    assert warm.compliance.n_solves == 0
+    np.testing.assert_array_equal(plan_warm.rotations_rad, plan_cold.rotations_rad)
+    np.testing.assert_array_equal(plan_warm.lengths_mm, plan_cold.lengths_mm)
+
+
+def _simulate_argv(tmp_path: Path, cache: Path, out: str) -> list[str]:
+    return [
+        "simulate",
+        str(_scenario(tmp_path)),
+        "--bevel-deg",
+        "0",
+        "--lengths-mm",
+        "12",
+        "--no-figure",
+        "--cache",
+        str(cache),
+        "--out",
+        str(tmp_path / out),
+    ]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "another-model", "bad-shape"])
+def test_a_damaged_cache_is_rebuilt_with_one_warning(
+    damage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cache = tmp_path / "cache"
+    rc, _, err = _run(_simulate_argv(tmp_path, cache, "a"), capsys)
+    assert rc == 0, err
+    (entry,) = cache.glob("compliance-*.npz")
+    good = entry.read_bytes()
+    if damage == "truncated":
+        entry.write_bytes(good[: len(good) // 2])
+    elif damage == "garbage":
+        entry.write_bytes(b"not a cache")
+    else:
+        with np.load(entry) as data:
+            key, dofs, block = str(data["key"]), data["dofs"], data["block"]
+        if damage == "another-model":
+            key = "0" * 64
+        else:
+            block = block[:-1]
+        np.savez(entry, key=np.array(key), dofs=dofs, block=block)
+    rc, _, err = _run(_simulate_argv(tmp_path, cache, "b"), capsys)
+    assert rc == 0, err
+    warnings = [line for line in err.splitlines() if "cache" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("needlesteer: warning:"), err
+    assert "rebuilding" in warnings[0]
+    assert (tmp_path / "a" / "markers.csv").read_bytes() == (
+        tmp_path / "b" / "markers.csv"
+    ).read_bytes()
+    rc, _, err = _run(_simulate_argv(tmp_path, cache, "c"), capsys)  # rebuilt: used again
+    assert rc == 0 and "cache" not in err, err
+
+
+def test_cache_pointing_at_a_file_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    a_file = tmp_path / "cache-file"
+    a_file.write_text("x", encoding="utf-8")
+    rc, _, err = _run(_simulate_argv(tmp_path, a_file, "a"), capsys)
+    line = _one_error(rc, err, "--cache", "cache-file", "not a folder")
+    assert "--out" not in line
+
+
+def test_the_default_cache_is_used_and_can_be_turned_off(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder = tmp_path / "user-cache"
+    monkeypatch.setenv("NEEDLESTEER_CACHE_DIR", str(folder))
+    argv = _simulate_argv(tmp_path, folder, "a")
+    argv = argv[: argv.index("--cache")] + argv[argv.index("--cache") + 2 :]
+    rc, _, err = _run([*argv, "--no-cache"], capsys)
+    assert rc == 0, err
+    assert not folder.exists()
+    argv[-1] = str(tmp_path / "b")
+    rc, _, err = _run(argv, capsys)
+    assert rc == 0, err
+    assert len(list(folder.glob("compliance-*.npz"))) == 1
+
+
+# 6. Clearances that never flatter
+
+
+def test_a_plans_clearance_is_no_more_than_its_own_timeline_shows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The issue's independent check: the minimum over the plan file's own timeline (the tip
+    track against the obstacles where they are at each sample) bounds the reported value
+    from above; it was once exceeded (1.309 vs 1.288 mm)."""
+    from needlesteer.cost import prefix_clearance
+
+    rc, _, err = _run(["plan", str(_edited(tmp_path)), "--out", str(tmp_path / "r")], capsys)
+    assert rc == 0, err
+    plan = json.loads((tmp_path / "r" / "plan.json").read_text(encoding="utf-8"))
+    assert plan["clearance_method"] == "interval-bound"
+    assert "lower bound" in plan["clearance_note"]
+    tl = plan["timeline"]
+    names = list(tl["obstacles_mm"])
+    obstacles = np.stack([np.asarray(tl["obstacles_mm"][n]) for n in names], axis=1)
+    seen = prefix_clearance(np.asarray(tl["tip_mm"]), obstacles).min(axis=0)
+    for name, shown in zip(names, seen, strict=True):
+        assert plan["clearance_mm"][name] <= shown + 1e-6, (name, plan["clearance_mm"][name])
