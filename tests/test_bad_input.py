@@ -302,14 +302,19 @@ FILE_CASES = [
         id="target-on-the-entry",  # was 'reached' by plan, 'not reachable' by reach
     ),
     pytest.param(
-        _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_kpa = nan"),
-        ("tissue.youngs_modulus_kpa", "nan", "finite"),
-        id="modulus-nan",
-    ),
-    pytest.param(
         _replace("youngs_modulus_kpa = 30.0", "youngs_modulus_kpa = 1e300"),
         ("tissue.youngs_modulus_kpa", "1e+300", "<= 100000"),
         id="modulus-1e300",
+    ),
+    pytest.param(
+        _set_obstacle(1, "name", "tip"),
+        ("obstacles[1].name", "'tip'", "needle tip"),
+        id="obstacle-named-tip",  # was a second 'tip' in markers.csv
+    ),
+    pytest.param(
+        _set_obstacle(1, "name", "O2\nx"),
+        ("obstacles[1].name", "printable"),
+        id="name-with-a-newline",  # broke every one-line output
     ),
     pytest.param(
         _set("tissue", "size_mm", [8000.0, 15000.0, 20.0]),

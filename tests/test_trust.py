@@ -275,6 +275,29 @@ def test_every_output_file_is_renamed_into_place(
     assert set(written) <= set(renamed)
 
 
+def test_a_folder_where_a_file_goes_is_refused_even_with_overwrite(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    (out / "plan.json").mkdir(parents=True)
+    argv = ["plan", "--planner", "static", "--no-figure", "--out", str(out), "--overwrite"]
+    rc, _, err = _run(argv, capsys)
+    _one_error(rc, err, "folder named plan.json")
+
+
+def test_a_file_that_cannot_be_written_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def full(src: Any, dst: Any) -> None:
+        raise OSError(28, "No space left on device", str(dst))
+
+    monkeypatch.setattr(needlesteer.output.os, "replace", full)
+    out = tmp_path / "o"
+    rc, _, err = _run(["plan", "--planner", "static", "--no-figure", "--out", str(out)], capsys)
+    _one_error(rc, err, "cannot write", "plan.json", "No space left")
+    assert list(out.iterdir()) == []  # nor a temporary file left behind
+
+
 def test_an_interrupted_write_leaves_the_old_file(tmp_path: Path) -> None:
     path = tmp_path / "plan.json"
     path.write_text("old", encoding="utf-8")

@@ -1471,6 +1471,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in exc.lines:
             print(f"needlesteer: error: {line}", file=sys.stderr)
         return EXIT_INPUT
+    except OSError as exc:  # a file that cannot be written: a full disk, no permission
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"needlesteer: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
     except KeyboardInterrupt:  # every file is written whole or not at all: nothing to undo
         print("\nneedlesteer: interrupted; no file was left half-written", file=sys.stderr)
         return EXIT_INTERRUPTED

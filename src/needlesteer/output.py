@@ -35,13 +35,20 @@ __all__ = [
 class OutputExistsError(FileExistsError):
     """Files a command would replace exist, and replacing them was not allowed."""
 
-    def __init__(self, folder: Path, existing: list[str]):
+    def __init__(self, folder: Path, existing: list[str], folders: bool = False):
         self.folder = folder
         self.existing = existing
-        super().__init__(
-            f"{folder} already holds {', '.join(existing)}: pass --overwrite to replace "
-            f"{'it' if len(existing) == 1 else 'them'}, or choose another --out"
-        )
+        if folders:
+            text = (
+                f"{folder} holds a folder named {', '.join(existing)}, where this command "
+                "writes a file: move it, or choose another --out"
+            )
+        else:
+            text = (
+                f"{folder} already holds {', '.join(existing)}: pass --overwrite to replace "
+                f"{'it' if len(existing) == 1 else 'them'}, or choose another --out"
+            )
+        super().__init__(text)
 
 
 def check_replaceable(folder: Path, names: Iterable[str], overwrite: bool) -> None:
@@ -63,6 +70,9 @@ def check_replaceable(folder: Path, names: Iterable[str], overwrite: bool) -> No
     ...
     needlesteer.output.OutputExistsError: ... already holds plan.json: pass --overwrite ...
     """
+    folders = [n for n in names if (folder / n).is_dir()]
+    if folders:  # not even --overwrite replaces a folder by a file
+        raise OutputExistsError(folder, folders, folders=True)
     if overwrite:
         return
     existing = [n for n in names if (folder / n).exists() or (folder / n).is_symlink()]

@@ -438,6 +438,10 @@ def _read_marker(
     name = sec.string("name", "the marker's name", default=default_name)
     if sec.data.get("name", default_name) == "" or (name and not name.strip()):
         sec.problem(sec.name("name"), name, "must be a non-empty name")
+    elif name and not name.isprintable():
+        sec.problem(sec.name("name"), name, "must be printable (no newline, tab or control)")
+    elif name == "tip":
+        sec.problem(sec.name("name"), name, "'tip' is the needle tip's name in every output")
     pos = sec.vector("position_mm", "x, y, z in mm, world frame")
     radius = 0.0
     tolerance = 0.0
