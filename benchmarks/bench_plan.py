@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -202,6 +203,7 @@ def main() -> None:
             median_s(lambda: cli(warm_cache), args.repeats),
         ),
     ]
+    shutil.rmtree(warm_cache, ignore_errors=True)
     lines = [
         "## Planner and CLI",
         "",

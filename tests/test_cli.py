@@ -214,6 +214,7 @@ def test_plan_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--candidates" in out
 
 
+@pytest.mark.slow
 def test_four_segment_scenario_reaches_the_target(tmp_path: Path) -> None:
     assert main(["plan", "paper-phantom-4seg", "--out", str(tmp_path), "--no-figure"]) == 0
     plan = _load_strict((tmp_path / "plan.json").read_text(encoding="utf-8"))

@@ -278,6 +278,7 @@ def test_the_two_turn_fit_is_the_direct_simulation_of_each_turn() -> None:
     assert float(np.abs(fitted_a - direct_a).max()) < 0.3 * effect
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-phantom", "paper-phantom-4seg"])
 def test_the_paper_scenarios_are_reached(name: str) -> None:
     s = load_scenario(name)

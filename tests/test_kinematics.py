@@ -265,6 +265,7 @@ def _best(T0: np.ndarray, target: np.ndarray, lens: np.ndarray, kappa: float, so
     return min(s.residual_mm for s in sols)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [2, 3, 5])
 def test_fast_solver_agrees_with_scipy(n: int) -> None:
     """The damped least-squares iteration against scipy's trust-region solver."""

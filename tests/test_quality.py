@@ -33,3 +33,31 @@ def test_mypy_strict_is_clean() -> None:
         pytest.fail("mypy is not installed: pip install '.[test]'")
     result = _run("mypy", "src/needlesteer")
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_no_test_depends_on_the_machines_speed() -> None:
+    """Hypothesis's per-example deadline failed a test on a loaded machine (236 ms > 200 ms):
+    no test may judge the machine, so no deadline, in either profile."""
+    from hypothesis import settings
+
+    assert settings().deadline is None
+    for name in ("repeatable", "explore"):
+        assert settings.get_profile(name).deadline is None
+    timed = [
+        f"{p.name}:{i}"
+        for p in sorted((ROOT / "tests").glob("test_*.py"))
+        if p.name != "test_quality.py"  # this test names what it looks for
+        for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if "perf_counter" in line or "time.time(" in line or "time.monotonic(" in line
+    ]
+    assert not timed, timed
+
+
+def test_the_long_tests_are_marked_slow() -> None:
+    """``pytest -m 'not slow'`` is the quick loop: the long tests carry the marker."""
+    marked = sum(
+        p.read_text(encoding="utf-8").count("@pytest.mark.slow")
+        for p in (ROOT / "tests").glob("test_*.py")
+        if p.name != "test_quality.py"
+    )
+    assert marked >= 20, marked

@@ -10,12 +10,24 @@ import pytest
 from needlesteer.cli import main
 
 
+@pytest.fixture(scope="module")
+def exact(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """The reproduction with the paper's aim (the default) and two perturbed worlds: its
+    folder and what it printed. Both tests read it: it runs once."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("rep")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        rc = main(["reproduce", "paper", "--draws", "2", "--seed", "1", "--out", str(out)])
+    assert rc == 0
+    return out, printed.getvalue()
+
+
 @pytest.mark.slow
-def test_reproduce_paper_writes_the_comparison(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    out = tmp_path / "rep"
-    assert main(["reproduce", "paper", "--draws", "2", "--seed", "1", "--out", str(out)]) == 0
+def test_reproduce_paper_writes_the_comparison(exact: tuple[Path, str]) -> None:
+    out, printed = exact
     rep = json.loads((out / "reproduction.json").read_text())
     for name, n in (("paper-phantom", 3), ("paper-phantom-4seg", 4)):
         s = rep[name]
@@ -37,18 +49,17 @@ def test_reproduce_paper_writes_the_comparison(
     assert abs(markers["O2"]["model_final_mm"][1] - 40.91) < 0.2
     text = (out / "reproduction.md").read_text()
     assert "| target error, executed in our model (mm) |" in text and "1.13" in text
-    assert "paper-phantom-4seg" in capsys.readouterr().out
+    assert "paper-phantom-4seg" in printed
 
 
 @pytest.mark.slow
-def test_reproduce_paper_with_the_cost_aim(tmp_path: Path) -> None:
+def test_reproduce_paper_with_the_cost_aim(exact: tuple[Path, str], tmp_path: Path) -> None:
     """--aim cost reaches both experiments within the tolerance and passes O5 wider than
-    the paper's aim, in the planner's own model."""
+    the paper's aim, in the planner's own model (the same in any number of worlds)."""
     runs = {}
-    for aim in ("exact", "cost"):
-        out = tmp_path / aim
-        argv = ["reproduce", "paper", "--draws", "0", "--no-figure", "--aim", aim]
-        assert main([*argv, "--out", str(out)]) == 0
+    argv = ["reproduce", "paper", "--draws", "0", "--no-figure", "--aim", "cost"]
+    assert main([*argv, "--out", str(tmp_path / "cost")]) == 0
+    for aim, out in (("exact", exact[0]), ("cost", tmp_path / "cost")):
         runs[aim] = json.loads((out / "reproduction.json").read_text())
         assert runs[aim]["aim"] == aim
         assert f"Planner aim: {aim}" in (out / "reproduction.md").read_text()

@@ -69,6 +69,7 @@ def _simulation(folder: Path) -> dict[str, Any]:
 # 1. A plan carries its world
 
 
+@pytest.mark.slow
 def test_a_plan_executes_in_the_world_it_was_planned_in(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -412,6 +413,7 @@ def test_the_default_cache_is_used_and_can_be_turned_off(
 # 6. Clearances that never flatter
 
 
+@pytest.mark.slow
 def test_a_plans_clearance_is_no_more_than_its_own_timeline_shows(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
