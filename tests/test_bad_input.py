@@ -86,6 +86,20 @@ def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
     return path
 
 
+def _simulate_argv(tmp_path: Path, *flags: str) -> list[str]:
+    """A short straight insertion of the default scenario, with ``flags``."""
+    return [
+        "simulate",
+        "--bevel-deg",
+        "0",
+        "--lengths-mm",
+        "10",
+        *flags,
+        "--out",
+        str(tmp_path / "out"),
+    ]
+
+
 def _plan_argv(tmp_path: Path, scenario: str) -> list[str]:
     return ["plan", scenario, "--out", str(tmp_path / "out"), "--no-figure"]
 
@@ -464,32 +478,12 @@ ARGV_CASES = [
         id="empty-list-item",  # was silently dropped
     ),
     pytest.param(
-        lambda tmp: [
-            "simulate",
-            "--bevel-deg",
-            "0",
-            "--lengths-mm",
-            "10",
-            "--seed",
-            "3",
-            "--out",
-            str(tmp / "out"),
-        ],
+        lambda tmp: _simulate_argv(tmp, "--seed", "3"),
         ("--seed 3", "--perturb"),
         id="seed-without-perturb",  # was silently ignored
     ),
     pytest.param(
-        lambda tmp: [
-            "simulate",
-            "--bevel-deg",
-            "0",
-            "--lengths-mm",
-            "10",
-            "--cache",
-            str(_write(tmp, "x", "a-file")),
-            "--out",
-            str(tmp / "out"),
-        ],
+        lambda tmp: _simulate_argv(tmp, "--cache", str(_write(tmp, "x", "a-file"))),
         ("--cache", "a-file", "not a folder"),
         id="cache-is-a-file",  # was reported as an --out problem
     ),
@@ -528,30 +522,12 @@ ARGV_CASES = [
         id="reproduce-5000-draws",
     ),
     pytest.param(
-        lambda tmp: [
-            "simulate",
-            "--bevel-deg",
-            "0",
-            "--lengths-mm",
-            "10",
-            "--allow-unreached",
-            "--out",
-            str(tmp / "out"),
-        ],
+        lambda tmp: _simulate_argv(tmp, "--allow-unreached"),
         ("--allow-unreached", "--plan"),
         id="allow-unreached-without-a-plan",
     ),
     pytest.param(
-        lambda tmp: [
-            "simulate",
-            "--bevel-deg",
-            "0",
-            "--lengths-mm",
-            "10",
-            "--another-world",
-            "--out",
-            str(tmp / "out"),
-        ],
+        lambda tmp: _simulate_argv(tmp, "--another-world"),
         ("--another-world", "--plan"),
         id="another-world-without-a-plan",
     ),
