@@ -478,6 +478,11 @@ ARGV_CASES = [
         id="empty-list-item",  # was silently dropped
     ),
     pytest.param(
+        lambda tmp: _simulate_argv(tmp, "--perturb", "0.3", "--seed", "-1"),
+        ("--seed", "-1", "0.."),
+        id="negative-seed",  # was a traceback from numpy
+    ),
+    pytest.param(
         lambda tmp: _simulate_argv(tmp, "--seed", "3"),
         ("--seed 3", "--perturb"),
         id="seed-without-perturb",  # was silently ignored

@@ -188,6 +188,11 @@ CONTRACT_CASES = [
     ),
     pytest.param(_set("rotations_deg", [0.0, "x", 1.0]), ("rotations_deg",), id="not-numbers"),
     pytest.param(_set("status", None), ("status",), id="no-status"),
+    pytest.param(_set("status", "bogus"), ("status = 'bogus'", "reached"), id="unknown-status"),
+    pytest.param(_drop("scenario_sha256"), ("scenario_sha256 is missing",), id="no-hash"),
+    pytest.param(
+        _set("scenario_content", []), ("scenario_content is not a table",), id="content-a-list"
+    ),
 ]
 
 
@@ -351,7 +356,9 @@ def _simulate_argv(tmp_path: Path, cache: Path, out: str) -> list[str]:
     ]
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "another-model", "bad-shape"])
+@pytest.mark.parametrize(
+    "damage", ["truncated", "garbage", "another-model", "bad-shape", "changed-numbers"]
+)
 def test_a_damaged_cache_is_rebuilt_with_one_warning(
     damage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -367,11 +374,14 @@ def test_a_damaged_cache_is_rebuilt_with_one_warning(
     else:
         with np.load(entry) as data:
             key, dofs, block = str(data["key"]), data["dofs"], data["block"]
+            checksum = str(data["checksum"])
         if damage == "another-model":
             key = "0" * 64
-        else:
+        elif damage == "bad-shape":
             block = block[:-1]
-        np.savez(entry, key=np.array(key), dofs=dofs, block=block)
+        else:  # right key and shape, other numbers (a flipped bit, another writer)
+            block = 2.0 * block
+        np.savez(entry, key=np.array(key), dofs=dofs, block=block, checksum=np.array(checksum))
     rc, _, err = _run(_simulate_argv(tmp_path, cache, "b"), capsys)
     assert rc == 0, err
     warnings = [line for line in err.splitlines() if "cache" in line]
@@ -433,3 +443,46 @@ def test_a_plans_clearance_is_no_more_than_its_own_timeline_shows(
     seen = prefix_clearance(np.asarray(tl["tip_mm"]), obstacles).min(axis=0)
     for name, shown in zip(names, seen, strict=True):
         assert plan["clearance_mm"][name] <= shown + 1e-6, (name, plan["clearance_mm"][name])
+
+
+def test_a_world_overlay_changes_physics_not_where_things_are(
+    planned: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A --world that moved the entry once executed the plan 13 mm off, without a word."""
+    moved = tmp_path / "moved.toml"
+    moved.write_text("[entry]\nstart_mm = [40.0, 0.0, 5.0]\n", encoding="utf-8")
+    argv = ["simulate", "--plan", str(planned), "--world", str(moved), "--no-figure"]
+    rc, _, err = _run([*argv, "--out", str(tmp_path / "a")], capsys)
+    _one_error(rc, err, "--world", "entry.start_mm", "--another-world")
+    rc, _, err = _run([*argv, "--another-world", "--out", str(tmp_path / "b")], capsys)
+    assert rc == 0, err
+    physics = tmp_path / "physics.toml"
+    physics.write_text("[needle]\ncurvature_per_mm = 5e-4\n", encoding="utf-8")
+    argv = ["simulate", "--plan", str(planned), "--world", str(physics), "--no-figure"]
+    rc, _, err = _run([*argv, "--out", str(tmp_path / "c")], capsys)
+    assert rc == 0, err
+    sim = _simulation(tmp_path / "c")
+    assert sim["world"]["kind"] == "file"
+    assert sim["world"]["executed_sha256"] == sim["scenario_sha256"]
+    assert sim["world"]["plan_sha256"] != sim["scenario_sha256"]
+    assert any(d.startswith("needle.curvature_per_mm") for d in sim["world"]["differs"])
+    assert isinstance(sim["executed"]["reached"], bool)
+
+
+def test_a_closed_stdout_is_no_bad_input(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``needlesteer reach | head -1``: the reader went away; once 'error: cannot write'."""
+
+    class Closed:
+        def write(self, text: str) -> int:
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self) -> None:
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr("sys.stdout", Closed())
+    rc = main(["reach"])
+    monkeypatch.undo()
+    assert rc == 141
+    assert "error" not in capsys.readouterr().err

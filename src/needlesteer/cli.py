@@ -7,8 +7,10 @@ collision: the plan file still says why), 2 bad input (one line per problem, no 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -36,6 +38,7 @@ from needlesteer.simulate import timeline
 
 EXIT_OK, EXIT_RESULT, EXIT_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # the shell's convention for SIGINT
+EXIT_BROKEN_PIPE = 141  # and for SIGPIPE: the reader of stdout went away
 MAX_SIMULATION_STEPS = 100_000  # about two minutes of model steps on the paper phantom
 DEFAULT_SCENARIO = "paper-phantom"
 DEFAULT_FIT = ("curvature", "friction", "cutting", "axial-loss", "relaxation")
@@ -104,9 +107,7 @@ def _add_aim_argument(parser: argparse.ArgumentParser, default: str) -> None:
 def _folder(flag: str) -> Any:
     def parse(text: str) -> Path:
         if not text.strip():
-            raise argparse.ArgumentTypeError(
-                f"an empty {flag} is not allowed: name a folder (e.g. {flag} results)"
-            )
+            raise argparse.ArgumentTypeError(f"an empty {flag} is not allowed: name a folder")
         return Path(text)
 
     return parse
@@ -156,7 +157,11 @@ def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
         help="execute in a world whose curvature, modulus, friction and axial loss are each "
         "drawn within +-F (0.3: +-30 %%) of the scenario's",
     )
-    parser.add_argument("--seed", type=int, help="seed of the --perturb draw (default 0)")
+    parser.add_argument(
+        "--seed",
+        type=_int_in(0, 2**63 - 1, "a seed"),
+        help="seed of the --perturb draw (and of the closed loop's tracker noise; default 0)",
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -368,7 +373,12 @@ def _parser() -> argparse.ArgumentParser:
         default=50,
         help="perturbed worlds per experiment (default 50)",
     )
-    rp.add_argument("--seed", type=int, default=0, help="seed of the worlds (default 0)")
+    rp.add_argument(
+        "--seed",
+        type=_int_in(0, 2**63 - 1, "a seed"),
+        default=0,
+        help="seed of the worlds (default 0)",
+    )
     _add_aim_argument(rp, "exact, as the paper")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     _add_cache_arguments(rp)
@@ -477,7 +487,16 @@ def _cache(args: argparse.Namespace) -> Any:
         folder = args.cache if getattr(args, "cache", None) is not None else None
         if folder is not None:
             _make_folder(folder, "--cache")
-        args._cache = ComplianceCache(folder or default_cache_dir())
+        folder = folder or default_cache_dir()
+        if folder.exists() and not folder.is_dir():
+            print(
+                f"needlesteer: warning: the tissue cache {folder} is a file, not a folder: "
+                "no cache this run",
+                file=sys.stderr,
+            )
+            args.no_cache = True
+            return None
+        args._cache = ComplianceCache(folder)
     return args._cache
 
 
@@ -823,8 +842,11 @@ def _plan_and_world(args: argparse.Namespace) -> tuple[Any, list[float], list[fl
                 file=sys.stderr,
             )
         scenario = named
-    elif args.another_world:
-        raise _InputError("--another-world needs the scenario to execute the plan in")
+    elif args.another_world and args.world is None:
+        raise _InputError(
+            "--another-world needs the other world: a scenario to execute the plan in, or a "
+            "--world overlay"
+        )
     info["executed_sha256"] = scenario_digest(scenario)
     return scenario, list(pf.rotations_deg), list(pf.base_lengths_mm), info
 
@@ -907,22 +929,40 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     _check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths))
     world, world_info = _world(scenario, args)
     if plan_info is not None:  # the world's kind: the plan's own, another scenario, a draw
+        from needlesteer.scenario import scenario_digest
+
         world_info = {"kind": "planned", **plan_info, **(world_info or {})}
+        world_info["executed_sha256"] = scenario_digest(world)
     _prepare_out(args, [*_SIMULATION_FILES, *_figures(args, *_SIMULATION_FIGURES)])
     _execute(world, rotations_deg, lengths, args, world_info=world_info)
     return EXIT_OK
 
 
+# what a --world overlay may not change without --another-world: where things are
+_WHERE_THINGS_ARE = ("entry.", "target.", "obstacles", "tissue.size_mm", "regions", "mesh.")
+
+
 def _world(scenario: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any] | None]:
     """The world a plan is executed in: the scenario, a --world overlay or a --perturb draw."""
     if getattr(args, "world", None) is not None:
+        from needlesteer.scenario import scenario_differences
         from needlesteer.world import world_from_file
 
         try:
             world = world_from_file(scenario, args.world)
         except ScenarioError as exc:
             raise _InputError(*exc.problems) from None
-        return world, {"kind": "file", "file": str(args.world)}
+        differs = scenario_differences(scenario, world)
+        moved = [d for d in differs if d.startswith(_WHERE_THINGS_ARE)]
+        a_plan = args.command == "plan" or getattr(args, "plan", None) is not None
+        if moved and a_plan and not getattr(args, "another_world", False):
+            more = f"; and {len(moved) - 3} more" if len(moved) > 3 else ""
+            raise _InputError(
+                f"--world {args.world} moves what the plan was planned around "
+                f"({'; '.join(moved[:3])}{more}): a world differs in its physics (needle, "
+                "tissue, interaction); pass --another-world to execute it there anyway"
+            )
+        return world, {"kind": "file", "file": str(args.world), "differs": differs}
     if args.command in ("plan", "simulate") and args.perturb is None and args.seed is not None:
         raise _InputError(
             f"--seed {args.seed} seeds the --perturb draw: add --perturb F, or leave --seed out"
@@ -1471,12 +1511,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in exc.lines:
             print(f"needlesteer: error: {line}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:  # stdout closed early (| head): the files are written; be quiet
+        with contextlib.suppress(OSError, AttributeError, ValueError):  # no real stdout
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
     except OSError as exc:  # a file that cannot be written: a full disk, no permission
         where = f" {exc.filename}" if exc.filename else ""
         print(f"needlesteer: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:  # every file is written whole or not at all: nothing to undo
-        print("\nneedlesteer: interrupted; no file was left half-written", file=sys.stderr)
+        print("\nneedlesteer: error: interrupted; no file was left half-written", file=sys.stderr)
         return EXIT_INTERRUPTED
 
 

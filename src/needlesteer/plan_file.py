@@ -20,14 +20,14 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
 from needlesteer import __version__
 from needlesteer.kinematics import wrap_angle
 from needlesteer.output import write_json_atomic
-from needlesteer.planning.result import PlanResult
+from needlesteer.planning.result import PlanResult, Status
 from needlesteer.scenario import (
     Scenario,
     ScenarioError,
@@ -234,8 +234,12 @@ def read_plan(path: Path) -> PlanFile:
     problems: list[str] = []
     content = data.get("scenario_content")
     scenario = None
-    if not isinstance(content, dict):
+    if content is None:
         problems.append(f"{where}: scenario_content is missing: the plan does not say its world")
+    elif not isinstance(content, dict):
+        problems.append(f"{where}: scenario_content is not a table (a JSON object)")
+    elif not isinstance(data.get("scenario_sha256"), str):
+        problems.append(f"{where}: scenario_sha256 is missing: the plan's world cannot be checked")
     else:
         try:
             scenario = scenario_from_dict(content, f"{where}: scenario_content")
@@ -291,8 +295,10 @@ def read_plan(path: Path) -> PlanFile:
                 "tip"
             )
     status = data.get("status")
-    if not isinstance(status, str):
-        problems.append(f"{where}: status = {status!r} is not a plan status")
+    if status not in get_args(Status):
+        problems.append(
+            f"{where}: status = {status!r} is not a plan status ({', '.join(get_args(Status))})"
+        )
     if problems:
         raise PlanFileError(problems)
     assert scenario is not None

@@ -74,6 +74,20 @@ def executed_outcome(run: TissueRun) -> dict[str, Any]:
     }
 
 
+def _judged(outcome: dict[str, Any], scenario: Scenario) -> dict[str, Any]:
+    """The outcome with ``reached``: the tip stopped within the target's tolerance and the
+    needle touched no obstacle (clearance above needle radius + obstacle radius)."""
+    error = outcome["target_error_mm"]
+    touched = [
+        o.name
+        for o in scenario.obstacles
+        if (c := outcome["clearance_mm"].get(o.name)) is not None
+        and c <= o.radius_mm + scenario.needle.radius_mm
+    ]
+    reached = error is not None and error <= scenario.tolerance_mm and not touched
+    return {**outcome, "reached": reached, "touched": touched}
+
+
 def simulation_to_dict(
     scenario: Scenario,
     run: TissueRun,
@@ -114,7 +128,7 @@ def simulation_to_dict(
         "duration_s": finite_or_none(run.t_s[-1]),
         "samples": len(run.t_s),
         "markers": markers,
-        "executed": executed_outcome(run),
+        "executed": _judged(executed_outcome(run), scenario),
         "world": world or {"kind": "the scenario's own model"},
         "warnings": warnings,
         "parameters": {

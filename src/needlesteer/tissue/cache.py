@@ -12,9 +12,10 @@ material, element order, supports; :attr:`TissueModel.fingerprint`), the package
 and the cache format. The key names the file and is stored inside it, so an entry of
 another model or another version is never read as this one's.
 
-Safety. Entries are written atomically (:mod:`needlesteer.output`). An entry that cannot be
-used (truncated, not an ``.npz``, another key inside, arrays of the wrong shape or with
-non-finite values) is ignored with a one-line warning and rebuilt by the run; it never
+Safety. Entries are written atomically (:mod:`needlesteer.output`), with a SHA-256 of their
+arrays. An entry that cannot be used (truncated, not an ``.npz``, another key inside,
+arrays of the wrong shape, with non-finite values or that do not match the checksum) is
+ignored with a one-line warning and rebuilt by the run; it never
 stops the run. Cost: reading is one ``np.load`` of |S|^2 floats; writing happens only when
 the run added columns, and an entry is not written past :data:`MAX_CACHED_DOFS` dofs.
 """
@@ -40,7 +41,7 @@ __all__ = ["CACHE_ENV", "MAX_CACHED_DOFS", "ComplianceCache", "default_cache_dir
 
 log = logging.getLogger(__name__)
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: a checksum of the arrays
 CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
 MAX_CACHED_DOFS = 6000  # an entry of 6000 dofs is 288 MB: larger ones are not written
 
@@ -91,7 +92,10 @@ class ComplianceCache:
                 stored = str(data["key"])
                 dofs = np.asarray(data["dofs"])
                 block = np.asarray(data["block"])
+                checksum = str(data["checksum"])
             problem = _check(stored, key, dofs, block, n_dofs)
+            if not problem and checksum != _checksum(dofs, block):
+                problem = "its numbers do not match its checksum"
         except Exception as exc:  # a cache must never stop a run: any failure is a rebuild
             problem = f"it cannot be read ({type(exc).__name__}: {exc})"
         if problem:
@@ -113,13 +117,25 @@ class ComplianceCache:
         dofs, block = compliance.export()
         path = self.path(fingerprint)
         key = np.array(self.key(fingerprint))
+        checksum = np.array(_checksum(dofs, block))
+
+        def write(tmp: Path) -> None:
+            np.savez(tmp, key=key, dofs=dofs, block=block, checksum=checksum)
+
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, lambda tmp: np.savez(tmp, key=key, dofs=dofs, block=block))
+            atomic_write(path, write)
         except OSError as exc:
             self.warnings.append(f"tissue cache {path} could not be written ({exc.strerror})")
             return
         self._loaded[fingerprint] = compliance.size
+
+
+def _checksum(dofs: np.ndarray, block: np.ndarray) -> str:
+    """SHA-256 of an entry's arrays, as stored: a changed bit is a rebuilt entry."""
+    h = hashlib.sha256(np.ascontiguousarray(dofs, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(block, dtype=np.float64).tobytes())
+    return h.hexdigest()
 
 
 def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: int) -> str:
