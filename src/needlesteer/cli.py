@@ -164,14 +164,8 @@ def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="needlesteer",
-        description="Plan and simulate bevel-tip needle insertion into soft tissue.",
-    )
-    p.add_argument("--version", action="version", version=f"needlesteer {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
+def _add_plan_parser(sub: Any) -> None:
+    """Arguments of the plan command: plan an insertion."""
     plan = sub.add_parser(
         "plan",
         help="plan an insertion and write plan.json and plan.png",
@@ -213,6 +207,9 @@ def _parser() -> argparse.ArgumentParser:
     _add_world_arguments(plan)
     _add_cache_arguments(plan)
 
+
+def _add_evaluate_parser(sub: Any) -> None:
+    """Arguments of the evaluate command: score a given plan."""
     ev = sub.add_parser(
         "evaluate",
         help="score a given plan (turns or bevel angles, depths)",
@@ -239,6 +236,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--format", choices=["table", "json"], default="table")
 
+
+def _add_reach_parser(sub: Any) -> None:
+    """Arguments of the reach command: reachability and entry points."""
     reach = sub.add_parser(
         "reach",
         help="is the target reachable, and from which entry points (eq. 14)",
@@ -256,6 +256,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     reach.add_argument("--format", choices=["table", "json"], default="table")
 
+
+def _add_simulate_parser(sub: Any) -> None:
+    """Arguments of the simulate command: insert a plan into the tissue model."""
     sim = sub.add_parser(
         "simulate",
         help="insert a plan into the tissue model: markers.csv, simulation.json, figures, VTU",
@@ -317,6 +320,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_cache_arguments(sim)
 
+
+def _add_calibrate_parser(sub: Any) -> None:
+    """Arguments of the calibrate command: fit parameters to recordings."""
     cal = sub.add_parser(
         "calibrate",
         help="fit needle curvature and tissue-interaction parameters to a recorded insertion",
@@ -357,6 +363,9 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("--no-figure", action="store_true", help="do not draw calibration.png")
     _add_cache_arguments(cal)
 
+
+def _add_reproduce_parser(sub: Any) -> None:
+    """Arguments of the reproduce command: the paper's experiment."""
     rp = sub.add_parser(
         "reproduce",
         help="reproduce the paper's experiment: plans, executions, Table 3, figures",
@@ -383,6 +392,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     _add_cache_arguments(rp)
 
+
+def _add_closed_loop_parser(sub: Any) -> None:
+    """Arguments of the closed-loop command: steer from observations."""
     cl = sub.add_parser(
         "closed-loop",
         help="steer from noisy observations, re-planning at every rotation point",
@@ -432,6 +444,22 @@ def _parser() -> argparse.ArgumentParser:
     cl.add_argument("--no-figure", action="store_true", help="do not draw closed_loop.png")
     _add_cache_arguments(cl)
 
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="needlesteer",
+        description="Plan and simulate bevel-tip needle insertion into soft tissue.",
+    )
+    p.add_argument("--version", action="version", version=f"needlesteer {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    _add_plan_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_reach_parser(sub)
+    _add_simulate_parser(sub)
+    _add_calibrate_parser(sub)
+    _add_reproduce_parser(sub)
+    _add_closed_loop_parser(sub)
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
 
@@ -460,8 +488,6 @@ def _prepare_out(args: argparse.Namespace, names: Sequence[str]) -> None:
     from needlesteer.output import OutputExistsError, check_replaceable
 
     out = args.out
-    if out.exists() and not out.is_dir():
-        raise _InputError(f"--out {str(out)!r} is a file, not a folder")
     try:
         check_replaceable(out, names, args.overwrite)
     except OutputExistsError as exc:
@@ -484,7 +510,7 @@ def _cache(args: argparse.Namespace) -> Any:
     if getattr(args, "no_cache", False):
         return None
     if getattr(args, "_cache", None) is None:
-        folder = args.cache if getattr(args, "cache", None) is not None else None
+        folder = getattr(args, "cache", None)
         if folder is not None:
             _make_folder(folder, "--cache")
         folder = folder or default_cache_dir()
@@ -880,9 +906,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         scenario, rotations_deg, lengths, plan_info = _plan_and_world(args)
         given = "--plan"
     else:
-        for flag, value in (("--another-world", args.another_world),):
-            if value:
-                raise _InputError(f"{flag} is about a --plan file: add --plan or leave it out")
+        if args.another_world:
+            raise _InputError("--another-world is about a --plan file: add --plan or leave it out")
         if args.allow_unreached:
             raise _InputError("--allow-unreached is about a --plan file: add --plan")
         scenario = _load(args.scenario or DEFAULT_SCENARIO)
