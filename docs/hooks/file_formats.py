@@ -1,0 +1,394 @@
+"""MkDocs hook: the file-format tables, generated from the code so they cannot drift.
+
+A page holds a marker, an HTML comment such as ``<!-- generated: scenario-keys -->``, and
+the hook replaces it with a table made from what the code writes:
+
+- ``scenario-keys``: every key :func:`needlesteer.scenario.scenario_to_dict` writes for the
+  built-in ``paper-phantom`` (with one circle and one box region added, so that the
+  ``[[regions]]`` keys are written too), its type and the built-in value;
+- ``plan-keys``: every top-level key of the ``plan.json`` that ``needlesteer plan --planner
+  static`` writes, its JSON type and, for the tables of named columns, their names;
+- ``public-api``: every name of ``import needlesteer as ns`` (``needlesteer._API``, the
+  lazy-import table) with the object it stands for.
+
+The meaning of each key is written here, in :data:`SCENARIO_KEYS` and :data:`PLAN_KEYS`. The
+build fails (a :class:`~mkdocs.exceptions.PluginError`) when the code writes a key that has
+no meaning here, when a meaning names a key the code no longer writes, or when a page has
+lost its marker. ``tests/test_docs.py`` checks the same without building the site.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import json
+import re
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+try:
+    from mkdocs.exceptions import PluginError
+except ImportError:  # pragma: no cover - the tests import this file without mkdocs' help
+    PluginError = RuntimeError  # type: ignore[misc,assignment]
+
+ROOT = Path(__file__).resolve().parents[2]
+if importlib.util.find_spec("needlesteer") is None:  # a source tree, not installed
+    sys.path.insert(0, str(ROOT / "src"))
+
+MARKER = "<!-- generated: {} -->"
+
+# key -> (meaning, allowed). Dotted keys are tables (``tissue.size_mm`` is ``size_mm`` in
+# ``[tissue]``); ``obstacles[].name`` is ``name`` in each ``[[obstacles]]``.
+SCENARIO_KEYS: dict[str, tuple[str, str]] = {
+    "format_version": ("scenario format", "1"),
+    "name": ("label", "a string; defaults to the file name"),
+    "description": ("label", "a string"),
+    "tissue.size_mm": ("block `[0, x] x [0, y] x [0, z]`, world frame", "3 numbers > 0"),
+    "tissue.youngs_modulus_kpa": ("Young's modulus, kPa", "> 0"),
+    "tissue.poisson_ratio": ("Poisson ratio", "0 <= nu < 0.5"),
+    "tissue.plane": ("2D model: plane `strain` or plane `stress`", "default `strain`"),
+    "needle.diameter_mm": ("needle diameter", "> 0"),
+    "needle.length_mm": ("needle length", "> 0"),
+    "needle.bevel_angle_deg": ("bevel angle", "0 < a < 90, default 30"),
+    "needle.curvature_per_mm": (
+        "curvature kappa = 1 / bending radius",
+        ">= 0; 0 only if the target is on the straight line",
+    ),
+    "entry.start_mm": ("entry point", "on a face of the block"),
+    "entry.direction": (
+        "insertion direction (body z)",
+        "nonzero, entering through the entry face",
+    ),
+    "entry.bevel_zero_direction": (
+        "where the tip curves at bevel 0 (body y)",
+        "nonzero, perpendicular to `direction`",
+    ),
+    "insertion.speed_mm_s": ("base speed", "0.01..100"),
+    "insertion.pause_after_rotation_s": ("rest after each rotation", "0..3600, default 0"),
+    "insertion.segment_lengths_mm": (
+        "nominal segment lengths, n_0 = their count",
+        "> 0, non-increasing, at most 50, sum <= needle length",
+    ),
+    "insertion.camera_rate_hz": (
+        "timeline sampling during motion",
+        "0 < r <= 240, default 12",
+    ),
+    "insertion.hold_at_end_s": (
+        "rest after the last segment (tissue model)",
+        "0..3600, default 10",
+    ),
+    "target.name": ("the goal's name", "non-empty"),
+    "target.position_mm": ("the goal", "inside the block, outside every obstacle"),
+    "target.tolerance_mm": ("end constraint", "0 < t <= 50, default 0.5"),
+    "obstacles[].name": ("a structure to avoid", "non-empty, unique"),
+    "obstacles[].position_mm": ("its centre", "inside the block, not on the entry point"),
+    "obstacles[].radius_mm": ("its radius: 0 for a point, else a sphere", ">= 0"),
+    "cost.kappa_g": ("attractive factor of the general insertion error", ">= 0, default 1"),
+    "cost.kappa_o": ("repulsive factor", ">= 0, default 10"),
+    "cost.d0_mm": ("safety distance", "> 0, default 2"),
+    "cost.sample_spacing_mm": ("depth spacing of the cost samples", "0.01..5, default 0.5"),
+    "planner.candidates": (
+        "M, initial angles over the full turn (both ends included: M - 1 distinct)",
+        "2..3600, default 21",
+    ),
+    "planner.max_segments": ("cap on the segment count", "n_0..50, default 50"),
+    "planner.aim": (
+        "`exact`: every tip on the predicted target (the paper's); `cost`: the chosen plan "
+        "may end off it, within half the tolerance (or the exact aim's own miss if larger), "
+        "where that lowers eq. 17 (see [How the planner works](../explanation/planner.md))",
+        "`exact` or `cost`, default `exact`",
+    ),
+    "interaction.friction_static_n_per_mm": (
+        "friction per mm of inserted shaft at the stick limit, N/mm",
+        "0..1",
+    ),
+    "interaction.friction_kinetic_n_per_mm": (
+        "friction per mm of inserted shaft while slipping, N/mm",
+        "0..1, <= the static limit",
+    ),
+    "interaction.cutting_force_n": ("the push of the tip on the tissue ahead, N", "0..20"),
+    "interaction.puncture_force_n": (
+        "the indented surface's reaction at which the tip cuts in, N",
+        "0..20",
+    ),
+    "interaction.axial_loss": (
+        "fraction of base travel that does not reach the tip after the puncture",
+        "0..0.5",
+    ),
+    "interaction.relaxation_time_s": ("time constant of the relaxation in a pause", "0.001..1e4"),
+    "interaction.relaxation_fraction": (
+        "fraction of the interface forces that relaxes in a long pause",
+        "0..1",
+    ),
+    "interaction.constraint_spacing_mm": ("arc length between constraint points", "0.1..10"),
+    "interaction.thickness_mm": ("phantom thickness the 2D model stands for", "0.1..1000"),
+    "interaction.capture_deformed": (
+        "a new constraint point is the material point under the tip in the deformed tissue "
+        "(`true`), or at rest",
+        "`true` or `false`",
+    ),
+    "regions[].name": ("a part of the tissue with another modulus", "defaults to `regionN`"),
+    "regions[].shape": ("its outline, in the insertion plane", "`circle` or `box`"),
+    "regions[].youngs_modulus_kpa": ("its Young's modulus (elements by centroid)", "> 0"),
+    "regions[].centre_mm": ("a circle's centre, x and y", "2 numbers"),
+    "regions[].radius_mm": ("a circle's radius", "> 0"),
+    "regions[].min_mm": ("a box's lower corner, x and y", "2 numbers"),
+    "regions[].max_mm": ("a box's upper corner, x and y", "2 numbers, above `min_mm`"),
+    "mesh.element_size_mm": ("element size of the structured block", "0.05..100, default 2"),
+    "mesh.corridor_half_width_mm": (
+        "half width of the refined corridor along the straight insertion",
+        "0..1000 (0 for none), default 6",
+    ),
+    "mesh.corridor_element_size_mm": ("element size in the corridor", "0.05..100, default 1"),
+    "mesh.order": ("element order (P2 avoids locking near nu = 0.5)", "1 or 2, default 2"),
+    "mesh.fixed_edges": (
+        "the block's supported edges",
+        "a non-empty list of `x_min`, `x_max`, `y_min`, `y_max`",
+    ),
+    "mesh.file": (
+        "a mesh file (gmsh, VTK, ... through meshio) instead of the block, relative to the "
+        "scenario",
+        'a path, `""` for none',
+    ),
+}
+
+# the regions added to the built-in scenario so that scenario_to_dict writes their keys
+DOC_REGIONS: list[dict[str, Any]] = [
+    {"name": "inclusion", "shape": "circle", "youngs_modulus_kpa": 60.0,
+     "centre_mm": [30.0, 60.0], "radius_mm": 5.0},
+    {"name": "layer", "shape": "box", "youngs_modulus_kpa": 45.0,
+     "min_mm": [0.0, 120.0], "max_mm": [80.0, 150.0]},
+]  # fmt: skip
+
+PLAN_KEYS: dict[str, str] = {
+    "format_version": "plan format (provenance)",
+    "needlesteer_version": "the version that wrote it (provenance)",
+    "scenario": "the scenario's name (provenance)",
+    "scenario_sha256": (
+        "SHA-256 of the scenario, the mesh file's bytes included: `simulate --plan` refuses "
+        "an edited scenario"
+    ),
+    "scenario_content": (
+        "the whole scenario the plan was planned in, as in "
+        "[the scenario file](scenario-file.md): where `simulate --plan` executes it"
+    ),
+    "planner": "`static` or `dynamic` (provenance)",
+    "status": (
+        "`reached`, `infeasible` (no plan met the end constraint: the closest is given) or "
+        "`collision` (every plan that reached the target hit an obstacle)"
+    ),
+    "reason": "why, when the status is not `reached`; or a note such as a raised segment count",
+    "note": "what the numbers mean (a static plan is the model's own)",
+    "n_segments": "the segment count used",
+    "segment_counts_tried": "the segment counts tried (3, 6, 12, ...)",
+    "rotations_deg": "relative base turns before each segment, what a rotator is commanded",
+    "bevel_deg": "absolute bevel angle of each segment: the running sum, wrapped to [-180, 180)",
+    "segment_lengths_mm": "arc length of each segment",
+    "insertion_depths_mm": (
+        "cumulative base travel at the end of each segment, what the stage is commanded"
+    ),
+    "tip_arc_depths_mm": (
+        "cumulative arc length of the tip at the end of each segment (the running sum of "
+        "`segment_lengths_mm`; less than the base travel by the puncture and the axial loss "
+        "in a dynamic plan)"
+    ),
+    "start_pose": "4 x 4 tip frame at entry, world frame, rows",
+    "tip_final_mm": "the tip at the end of the plan",
+    "target_final_mm": "the target at the end of the plan (where the tissue moved it)",
+    "target_error_mm": "distance between the two",
+    "clearance_mm": (
+        "per obstacle, the minimum needle-axis-to-marker-centre distance over the insertion: "
+        "a lower bound of it, over every instant and the whole needle body, not only at the "
+        "depth samples"
+    ),
+    "min_clearance_mm": "the smallest of `clearance_mm`",
+    "clearance_method": (
+        "how the clearances were found: `interval-bound` (exact between the model's states, "
+        "the obstacles moving linearly from one to the next, less the arcs' departure from "
+        "their chords)"
+    ),
+    "clearance_note": "the same in words",
+    "cost": (
+        "sum of the general insertion error over depth samples (eq. 17); `null` when infinite"
+    ),
+    "cost_status": "`ok`, or `collision` when the cost is infinite",
+    "timeline": (
+        "the insertion over time: samples at the camera rate while the base moves, every 2 s "
+        "in a pause; `obstacles_mm` by obstacle name"
+    ),
+    "parameters": "the planner's parameters, from the scenario (`candidates` is M)",
+}
+
+# plan keys whose table has fixed column names, listed in the table
+PLAN_TABLES = ("timeline", "parameters")
+
+
+def check(documented: set[str], written: set[str], what: str) -> None:
+    """Raise a PluginError unless the documented keys are exactly those the code writes."""
+    missing = sorted(written - documented)
+    stale = sorted(documented - written)
+    problems = []
+    if missing:
+        problems.append(f"written by the code but not documented: {', '.join(missing)}")
+    if stale:
+        problems.append(f"documented but no longer written: {', '.join(stale)}")
+    if problems:
+        raise PluginError(
+            f"{what}: {'; '.join(problems)} (docs/hooks/file_formats.py keeps the meanings)"
+        )
+
+
+def flat_keys(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Dotted key -> value; an array of tables ``obstacles`` gives ``obstacles[].name``."""
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flat_keys(value, f"{name}."))
+        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            for item in value:
+                for k, v in flat_keys(item, f"{name}[].").items():
+                    out.setdefault(k, v)
+        elif isinstance(value, list) and not value and name in ("obstacles", "regions"):
+            continue  # an empty array of tables has no keys to show
+        else:
+            out[name] = value
+    return out
+
+
+def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
+    """The built-in scenario's table and the same with :data:`DOC_REGIONS`, as written."""
+    from needlesteer.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+
+    builtin = scenario_to_dict(load_scenario("paper-phantom"))
+    with_regions = scenario_to_dict(
+        scenario_from_dict({**builtin, "regions": DOC_REGIONS}, source="docs")
+    )
+    return builtin, with_regions
+
+
+def _type(value: Any) -> str:
+    if isinstance(value, bool):
+        return "boolean"
+    if value is None:
+        return "null"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list):
+        kinds = {_type(v).replace("integer", "number") for v in value}
+        if len(kinds) != 1:
+            return "array"
+        inner = kinds.pop()
+        plural = inner.replace("array", "arrays", 1) if inner.startswith("array") else f"{inner}s"
+        return f"array of {plural}"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__  # pragma: no cover
+
+
+def _show(value: Any) -> str:
+    text = json.dumps(value, ensure_ascii=False).replace("|", "\\|")
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"`{text}`"
+
+
+def _roles_to_code(text: str) -> str:
+    """reST roles and literals (``:func:`x` ``, ````x````) as Markdown code."""
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", text)
+    return re.sub(r"``([^`]+)``", r"`\1`", text)
+
+
+def _cell(text: str) -> str:
+    return text.replace("\n", " ").replace("|", "\\|")
+
+
+def scenario_table() -> str:
+    """The scenario file's key table (markdown)."""
+    builtin, with_regions = documentation_scenario()
+    shown = flat_keys(builtin)
+    written = flat_keys(with_regions)
+    check(set(SCENARIO_KEYS), set(written), "the scenario file's keys")
+    rows = [
+        "| key | meaning | type | allowed | `paper-phantom` |",
+        "|---|---|---|---|---|",
+    ]
+    for key, value in written.items():
+        meaning, allowed = SCENARIO_KEYS[key]
+        builtin_value = _show(shown[key]) if key in shown else "(none)"
+        rows.append(
+            f"| `{key}` | {_cell(meaning)} | {_type(value)} | {_cell(allowed)} | {builtin_value} |"
+        )
+    return "\n".join(rows)
+
+
+def plan_content() -> dict[str, Any]:
+    """The ``plan.json`` that ``needlesteer plan --planner static`` writes (about 2 s)."""
+    from needlesteer.cli import main
+
+    with tempfile.TemporaryDirectory() as tmp:
+        args = ["plan", "--planner", "static", "--no-figure", "--no-cache", "--out", tmp]
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = main(args)
+        if code not in (0, None):
+            raise PluginError(f"needlesteer {' '.join(args)} exited with {code}")
+        return json.loads((Path(tmp) / "plan.json").read_text())
+
+
+def plan_table(plan: dict[str, Any] | None = None) -> str:
+    """The plan file's key table (markdown)."""
+    plan = plan_content() if plan is None else plan
+    check(set(PLAN_KEYS), set(plan), "the plan file's keys")
+    rows = ["| key | meaning | type |", "|---|---|---|"]
+    for key, value in plan.items():
+        meaning = PLAN_KEYS[key]
+        if key in PLAN_TABLES:
+            meaning += ": " + ", ".join(f"`{k}`" for k in value)
+        kind = {"integer": "integer", "number": "number"}.get(_type(value), _type(value))
+        kind = kind.replace("table", "object")
+        rows.append(f"| `{key}` | {_cell(meaning)} | {kind} |")
+    return "\n".join(rows)
+
+
+def public_api_table() -> str:
+    """``ns.NAME`` -> the object it stands for (markdown)."""
+    import needlesteer
+
+    rows = ["| `ns.` name | defined as | what it is |", "|---|---|---|"]
+    for name in sorted(needlesteer._API, key=str.lower):
+        module, attr = needlesteer._API[name]
+        # from its module: a submodule of the same name, once imported, hides the lazy name
+        value = getattr(importlib.import_module(module), attr)
+        doc = (value.__doc__ or "").strip().splitlines()
+        summary = _roles_to_code(doc[0]) if doc else ""
+        # a name that is also a submodule (ns.simulate, ns.calibrate) is documented there
+        shadowed = importlib.util.find_spec(f"needlesteer.{name}") is not None
+        target = f"{module}.{attr}" if shadowed else f"needlesteer.{name}"
+        rows.append(f"| [`{name}`][{target}] | `{module}.{attr}` | {_cell(summary)} |")
+    return "\n".join(rows)
+
+
+GENERATORS = {
+    "reference/scenario-file.md": ("scenario-keys", scenario_table),
+    "reference/plan-file.md": ("plan-keys", plan_table),
+    "reference/api/needlesteer.md": ("public-api", public_api_table),
+}
+
+
+def on_page_markdown(markdown: str, *, page: Any, config: Any, files: Any) -> str:
+    """Fill a page's marker with its generated table."""
+    entry = GENERATORS.get(page.file.src_uri)
+    if entry is None:
+        return markdown
+    name, make = entry
+    marker = MARKER.format(name)
+    if marker not in markdown:
+        raise PluginError(f"{page.file.src_uri} has lost its marker {marker}")
+    return markdown.replace(marker, make())
