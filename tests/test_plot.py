@@ -1,7 +1,7 @@
 """Figures that do not mislead: properties of the drawn artists, not pixels.
 
 No tissue model is built: the plans come from the static planner, the runs and timelines are
-made up here, and the animation's tissue is a stand-in with a small mesh.
+made up here, and the animation's tissue fields come from a stand-in with a small mesh.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from needlesteer.planning import plan_static
 from needlesteer.planning.result import PlanResult
 from needlesteer.scenario import Marker, Scenario, load_scenario
 from needlesteer.simulate import Timeline, TissueRun
+from needlesteer.tissue.snapshots import SnapshotFields, snapshot_fields
 
 # --- made-up inputs ----------------------------------------------------------------------
 
@@ -131,7 +132,7 @@ def mesh(size: tuple[float, float] = (80.0, 150.0)) -> tuple[np.ndarray, np.ndar
 
 @dataclass
 class StandInTissue:
-    """What the animation asks of a TissueModel: a mesh and a field per snapshot."""
+    """What :func:`snapshot_fields` asks of a TissueModel: a mesh and a field per load."""
 
     points: np.ndarray
     triangles: np.ndarray
@@ -150,6 +151,11 @@ class StandInTissue:
 
     def vertex_displacements(self, u: np.ndarray) -> np.ndarray:
         return np.column_stack([0.0 * self.points[:, 0], 0.01 * u[0] * self.points[:, 1] / 150])
+
+
+def stand_in_fields(run: ClosedLoopRun) -> SnapshotFields:
+    """The stand-in tissue's fields at the run's snapshots, as the CLI computes them."""
+    return snapshot_fields(StandInTissue(*mesh()), run.snapshots)  # type: ignore[arg-type]
 
 
 def calibration(scenario: Scenario) -> Calibration:
@@ -294,7 +300,7 @@ def test_plan_figure_with_a_timeline_draws_the_moved_obstacles_and_tracks(
     scenario: Scenario, result: PlanResult
 ) -> None:
     plan, timeline = moved_plan(scenario, result)
-    fig = plot.draw_plan_figure(scenario, plan, timeline=timeline)
+    fig = plot.plan_figure(scenario, plan, timeline=timeline)
     for end, rest in zip(timeline.obstacles_mm[-1], scenario.obstacle_positions_mm, strict=True):
         assert any(opaque(line) for line in markers_at(fig, end))
         assert not any(opaque(line) for line in markers_at(fig, rest))
@@ -466,8 +472,7 @@ def test_closed_loop_animation_is_no_strip_and_has_axes_a_colour_bar_and_names(
     from PIL import Image
 
     run = closed_loop_run(scenario)
-    tissue = StandInTissue(*mesh())
-    n = plot.closed_loop_animation(scenario, run, tissue, tmp_path / "a.gif", run)  # type: ignore[arg-type]
+    n = plot.closed_loop_animation(scenario, run, stand_in_fields(run), tmp_path / "a.gif", run)
     assert n == len(run.snapshots)
     with Image.open(tmp_path / "a.gif") as gif:
         assert gif.n_frames == n
@@ -482,9 +487,26 @@ def test_closed_loop_animation_is_no_strip_and_has_axes_a_colour_bar_and_names(
     assert_texts_inside(fig)
 
 
+def test_closed_loop_animation_of_a_model_draws_the_pictures_of_its_fields(
+    scenario: Scenario, tmp_path: Path
+) -> None:
+    """The former call, with the world's model (the CLI's), computes the same fields first."""
+    from PIL import Image, ImageChops, ImageSequence
+
+    run = closed_loop_run(scenario)
+    tissue = StandInTissue(*mesh())
+    plot.closed_loop_animation(scenario, run, tissue, tmp_path / "model.gif", run)  # type: ignore[arg-type]
+    plot.closed_loop_animation(scenario, run, stand_in_fields(run), tmp_path / "fields.gif", run)
+    with Image.open(tmp_path / "model.gif") as a, Image.open(tmp_path / "fields.gif") as b:
+        pictures = list(zip(ImageSequence.Iterator(a), ImageSequence.Iterator(b), strict=True))
+        assert len(pictures) == len(run.snapshots)
+        for x, y in pictures:
+            assert ImageChops.difference(x.convert("RGB"), y.convert("RGB")).getbbox() is None
+
+
 def test_closed_loop_frames_move_the_names_with_the_markers(scenario: Scenario) -> None:
     run = closed_loop_run(scenario)
-    fig, draw = plot.closed_loop_frames(scenario, run, StandInTissue(*mesh()), None)  # type: ignore[arg-type]
+    fig, draw = plot.closed_loop_frames(scenario, run, stand_in_fields(run), None)
     index = run.snapshots[-1][0]
     draw(len(run.snapshots) - 1)
     where = dict(zip(run.marker_names, run.markers_mm[index, :, :2], strict=True))
@@ -494,3 +516,54 @@ def test_closed_loop_frames_move_the_names_with_the_markers(scenario: Scenario) 
         assert isinstance(t, Annotation)
         assert np.allclose(t.xy, where[t.get_text()])
     assert f"t = {run.t_s[index]:.1f} s" in fig.get_suptitle()
+
+
+def test_closed_loop_frames_shade_the_mesh_deformed_by_each_snapshots_field(
+    scenario: Scenario,
+) -> None:
+    run = closed_loop_run(scenario)
+    fields = stand_in_fields(run)
+    fig, draw = plot.closed_loop_frames(scenario, run, fields, None)
+    for i in range(len(run.snapshots)):
+        draw(i)
+        (shading,) = [c for c in fig.axes[0].collections if c.get_array() is not None]
+        magnitude = np.linalg.norm(fields.displacements_mm[i], axis=1)
+        assert np.allclose(np.asarray(shading.get_array()), magnitude)
+        assert shading.norm.vmax == pytest.approx(fields.peak_mm)
+
+
+def test_closed_loop_frames_want_one_field_per_snapshot(scenario: Scenario) -> None:
+    run = closed_loop_run(scenario)
+    fields = stand_in_fields(replace(run, snapshots=run.snapshots[:-1]))
+    with pytest.raises(ValueError, match="2 tissue fields for 3 snapshots"):
+        plot.closed_loop_frames(scenario, run, fields)
+
+
+# --- one function per figure: the figure returned, written only when asked -----------------
+
+
+def test_a_figure_is_returned_and_written_only_to_a_path_given(
+    scenario: Scenario, result: PlanResult, saved: list[Figure], tmp_path: Path
+) -> None:
+    fig = plot.plan_figure(scenario, result)
+    assert isinstance(fig, Figure) and not saved and not list(tmp_path.iterdir())
+    run = tissue_run(scenario)
+    written = plot.markers_figure(run, tmp_path / "markers.png")
+    assert saved == [written] and (tmp_path / "markers.png").stat().st_size > 0
+    assert [p.name for p in tmp_path.iterdir()] == ["markers.png"]  # no temporary left
+
+
+def test_figures_the_caller_ignores_do_not_pile_up(
+    scenario: Scenario, result: PlanResult, tmp_path: Path
+) -> None:
+    """Nothing (pyplot's registry above all) keeps a figure that was saved and dropped."""
+    import gc
+    import weakref
+
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    ref = weakref.ref(plot.plan_figure(scenario, result, tmp_path / "plan.png"))
+    gc.collect()
+    assert ref() is None
+    assert plt.get_fignums() == before
