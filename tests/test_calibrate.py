@@ -156,7 +156,7 @@ def test_parameters_that_only_appear_together_are_reported_unidentifiable(
 def test_a_simulated_markers_csv_is_a_valid_recording(
     small: Scenario, truth_run: TissueRun, tmp_path: Path
 ) -> None:
-    from needlesteer.simulation_file import write_markers_csv
+    from needlesteer.io.simulation_file import write_markers_csv
 
     write_markers_csv(tmp_path / "run.csv", truth_run)
     (tmp_path / "run.toml").write_text(
@@ -189,8 +189,8 @@ def test_the_calibrate_command_writes_a_scenario_that_simulate_accepts(
     import json
 
     from needlesteer.cli import main
+    from needlesteer.io.simulation_file import write_markers_csv
     from needlesteer.scenario import save_scenario
-    from needlesteer.simulation_file import write_markers_csv
 
     start = _start(small, ["curvature"], 1.25)
     save_scenario(start, tmp_path / "start.toml")

@@ -9,6 +9,7 @@ import pytest
 from scipy.optimize import minimize
 from shared_models import shared_model
 
+from needlesteer.analysis import executed_outcome
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics
 from needlesteer.planning import plan_static
 from needlesteer.planning.fan import (
@@ -29,7 +30,6 @@ from needlesteer.scenario import (
     load_scenario,
 )
 from needlesteer.simulate import simulate_in_tissue
-from needlesteer.simulation_file import executed_outcome
 from needlesteer.tissue.model import TissueModel
 
 

@@ -21,8 +21,8 @@ from typing import Any, NoReturn
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.io.plan_file import plan_to_dict, write_plan
 from needlesteer.kinematics import wrap_angle
-from needlesteer.plan_file import plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
 from needlesteer.planning.fan import plan_clearance
 from needlesteer.progress import Progress
@@ -835,7 +835,7 @@ def _plan_and_world(args: argparse.Namespace) -> tuple[Any, list[float], list[fl
     That is the scenario the plan carries, unless the user names another: one that differs
     where it matters is refused unless --another-world says so.
     """
-    from needlesteer.plan_file import PlanFileError, read_plan
+    from needlesteer.io.plan_file import PlanFileError, read_plan
     from needlesteer.scenario import scenario_differences, scenario_digest
 
     try:
@@ -1021,13 +1021,13 @@ def _execute(
     world_info: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Insert a plan (turns, base travel per segment) into a scenario's tissue; write files."""
-    from needlesteer.simulate import insertion_samples, simulate_in_tissue
-    from needlesteer.simulation_file import (
+    from needlesteer.io.simulation_file import (
         simulation_to_dict,
         write_markers_csv,
         write_simulation,
         write_vtu,
     )
+    from needlesteer.simulate import insertion_samples, simulate_in_tissue
 
     retract = getattr(args, "retract", False)
     steps = len(insertion_samples(scenario, np.asarray(lengths), retract)[0])
@@ -1115,7 +1115,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         missing_uncertainty,
         uncertainty_stated,
     )
-    from needlesteer.calibration_file import calibration_to_dict, write_calibration
+    from needlesteer.io.calibration_file import calibration_to_dict, write_calibration
     from needlesteer.observations import ObservationError, load_observations
     from needlesteer.scenario import save_scenario
     from needlesteer.tissue import MeshError
@@ -1214,10 +1214,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from needlesteer.io.json_values import finite_or_none
+    from needlesteer.io.simulation_file import write_markers_csv
     from needlesteer.output import write_json_atomic, write_text_atomic
-    from needlesteer.plan_file import finite_or_none
     from needlesteer.reproduce import PAPER, reproduce_paper, reproduction_markdown
-    from needlesteer.simulation_file import write_markers_csv
 
     names = ["reproduction.md", "reproduction.json", "markers-3rotation.csv"]
     names += ["markers-4rotation.csv"]
@@ -1341,7 +1341,7 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         run_closed_loop,
         run_open_loop,
     )
-    from needlesteer.closed_loop_file import (
+    from needlesteer.io.closed_loop_file import (
         closed_loop_summary,
         write_estimates_csv,
         write_summary,

@@ -8,8 +8,11 @@ numbers (absolute bevel angles, SPEC.md's reading, and relative turns); and the 
 marker data of SPEC.md next to the model's. The numbers to compare with are the paper's
 Table 3 (:data:`PAPER`).
 
-Cost: two dynamic plans, and one tissue simulation per execution (2 x (draws + 3)), each
-with its own model when the world's modulus differs: about 2 s an execution.
+Cost: two dynamic plans, and one tissue simulation per execution (2 x (draws + 4): the
+plan in its own model, ``draws`` perturbed worlds, the paper's plan under both readings and
+the static plan), each perturbed world with a model of its own (its modulus differs, so its
+compliance is computed afresh); the two phantoms' compliance is read from the cache when
+there is one.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from needlesteer.analysis import executed_outcome
 from needlesteer.observations import load_observations
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
@@ -27,7 +31,6 @@ from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
-from needlesteer.simulation_file import executed_outcome
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.model import TissueModel
 from needlesteer.world import perturbed_world

@@ -17,14 +17,14 @@ from typing import Any
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.analysis import calibration_warnings
 from needlesteer.calibrate import COLLINEARITY_LIMIT, Calibration, Prediction
+from needlesteer.io.json_values import finite_or_none
 from needlesteer.output import write_json_atomic
-from needlesteer.plan_file import finite_or_none
 
 __all__ = [
     "CALIBRATION_FORMAT_VERSION",
     "calibration_to_dict",
-    "calibration_warnings",
     "write_calibration",
 ]
 
@@ -55,31 +55,6 @@ def _residuals(pred: Prediction) -> dict[str, Any]:
     for entry in out.values():
         if not entry["values"]:
             del entry["values"]
-    return out
-
-
-def calibration_warnings(cal: Calibration) -> list[str]:
-    """What a user must know before trusting the fitted values."""
-    out = []
-    for direction in cal.weak_directions:
-        combo = " ".join(f"{c:+.2f} {n}" for n, c in direction.items())
-        out.append(
-            f"poorly identifiable (collinearity index {cal.collinearity:.3g} > "
-            f"{COLLINEARITY_LIMIT:g}): the data hardly see the combination [{combo}] of the "
-            "normalised parameters; fix one of them or add measurements"
-        )
-    for name in cal.at_bounds:
-        out.append(f"{name} ended on a bound of its range: its standard error assumes it free")
-    if not cal.sigma_known:
-        out.append(
-            "the recording states no uncertainty: residuals weighted equally, standard "
-            "errors from the residual scatter (reduced chi-square set to 1)"
-        )
-    elif cal.dof > 0 and cal.chi2 / cal.dof > 4.0:
-        out.append(
-            f"reduced chi-square {cal.chi2 / cal.dof:.3g}: the model does not fit the data "
-            "within their stated uncertainty; the standard errors are too small"
-        )
     return out
 
 

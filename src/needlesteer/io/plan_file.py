@@ -25,6 +25,8 @@ from typing import Any, get_args
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.errors import NeedlesteerInputError
+from needlesteer.io.json_values import finite_or_none, rounded
 from needlesteer.kinematics import wrap_angle
 from needlesteer.output import write_json_atomic
 from needlesteer.planning.result import PlanResult, Status
@@ -42,10 +44,8 @@ __all__ = [
     "PLAN_FORMAT_VERSION",
     "PlanFile",
     "PlanFileError",
-    "finite_or_none",
     "plan_to_dict",
     "read_plan",
-    "rounded",
     "write_plan",
 ]
 
@@ -63,21 +63,6 @@ CLEARANCE_NOTES = {
 # how far the plan's redundant numbers may disagree (each is rounded to 1e-6 in the file)
 _AGREE_DEG = 1e-4
 _AGREE_MM = 1e-4
-_DIGITS = 6
-
-
-def finite_or_none(x: float) -> float | None:
-    """A finite number rounded for the file, or None for inf/NaN."""
-    x = float(x)
-    return round(x, _DIGITS) if math.isfinite(x) else None
-
-
-def rounded(a: Any) -> Any:
-    """Nested lists of rounded numbers (None for non-finite values)."""
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim == 0:
-        return finite_or_none(float(arr))
-    return [rounded(v) for v in arr]
 
 
 def plan_to_dict(
@@ -163,7 +148,7 @@ def write_plan(path: Path, content: dict[str, Any]) -> None:
     write_json_atomic(path, content)
 
 
-class PlanFileError(ValueError):
+class PlanFileError(NeedlesteerInputError):
     """A plan file that cannot be executed; ``problems`` holds one line per problem."""
 
     def __init__(self, problems: list[str]):

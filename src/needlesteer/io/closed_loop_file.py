@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.analysis import closed_loop_outcome
 from needlesteer.closed_loop import ClosedLoopRun, NeedleFit
+from needlesteer.io.json_values import finite_or_none, rounded
 from needlesteer.output import open_atomic, write_json_atomic
-from needlesteer.plan_file import finite_or_none, rounded
 from needlesteer.scenario import Scenario
 
 __all__ = [
@@ -89,7 +90,7 @@ def closed_loop_summary(
     """
     times = run.frame_seconds
     replan_s = [r.seconds for r in run.replans]
-    status, reason = outcome(run, scenario) if scenario is not None else (None, None)
+    status, reason = closed_loop_outcome(run, scenario) if scenario is not None else (None, None)
     out: dict[str, Any] = {
         "needlesteer_version": __version__,
         "status": status,
@@ -153,26 +154,6 @@ def closed_loop_summary(
             "clearance_mm": {k: finite_or_none(v) for k, v in open_loop.clearance_mm.items()},
         }
     return out
-
-
-def outcome(run: ClosedLoopRun, scenario: Scenario) -> tuple[str, str]:
-    """A run's status and its reason (see :func:`closed_loop_summary`)."""
-    if not run.estimates:
-        return "no frames", "the controller received no frame: it steered blind"
-    hits = [
-        f"{o.name} ({run.clearance_mm[o.name]:.3g} mm)"
-        for o in scenario.obstacles
-        if o.name in run.clearance_mm
-        and run.clearance_mm[o.name] <= o.radius_mm + scenario.needle.radius_mm
-    ]
-    if hits:
-        return "collision", "the needle touched " + ", ".join(hits)
-    if not run.target_error_mm <= scenario.tolerance_mm:
-        return "missed", (
-            f"the tip stopped {run.target_error_mm:.3g} mm from the target "
-            f"(tolerance {scenario.tolerance_mm:g} mm)"
-        )
-    return "reached", ""
 
 
 def write_summary(path: Path, content: dict[str, Any]) -> None:

@@ -20,16 +20,15 @@ from typing import Any
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.analysis import executed_outcome, judged_outcome, simulation_warnings
+from needlesteer.io.json_values import finite_or_none, rounded
 from needlesteer.output import atomic_write, open_atomic, write_json_atomic
-from needlesteer.plan_file import finite_or_none, rounded
 from needlesteer.scenario import Scenario, scenario_digest
 from needlesteer.simulate import TissueRun
 
 __all__ = [
     "SIMULATION_FORMAT_VERSION",
-    "executed_outcome",
     "simulation_to_dict",
-    "simulation_warnings",
     "write_markers_csv",
     "write_simulation",
     "write_vtu",
@@ -47,45 +46,6 @@ def write_markers_csv(path: Path, run: TissueRun) -> None:
             w.writerow([f"{t:.6f}", "tip", *(f"{v:.6f}" for v in run.tip_mm[i])])
             for k, name in enumerate(run.marker_names):
                 w.writerow([f"{t:.6f}", name, *(f"{v:.6f}" for v in run.markers_mm[i, k])])
-
-
-def executed_outcome(run: TissueRun) -> dict[str, Any]:
-    """Target error when the tip stops, and the clearance to every obstacle over the insertion.
-
-    The clearance is the distance from each obstacle's centre, where the tissue moves it, to
-    the needle axis inserted so far (the tip's track: the needle follows its tip), minimised
-    over the insertion up to the stop: exactly between the samples too, the tip and the
-    markers moving linearly from one sample to the next
-    (:func:`needlesteer.cost.interval_clearance`).
-    """
-    from needlesteer.cost import interval_clearance
-
-    stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
-    tip, target = run.tip_mm[stop], run.markers_mm[stop, 0]
-    d_on = interval_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, 1:])[None, :]
-    return {
-        "t_stop_s": finite_or_none(run.t_s[stop]),
-        "tip_at_stop_mm": rounded(tip),
-        "target_at_stop_mm": rounded(target),
-        "target_error_mm": finite_or_none(float(np.linalg.norm(tip - target))),
-        "clearance_mm": {
-            name: finite_or_none(d_on[:, k].min()) for k, name in enumerate(run.marker_names[1:])
-        },
-    }
-
-
-def _judged(outcome: dict[str, Any], scenario: Scenario) -> dict[str, Any]:
-    """The outcome with ``reached``: the tip stopped within the target's tolerance and the
-    needle touched no obstacle (clearance above needle radius + obstacle radius)."""
-    error = outcome["target_error_mm"]
-    touched = [
-        o.name
-        for o in scenario.obstacles
-        if (c := outcome["clearance_mm"].get(o.name)) is not None
-        and c <= o.radius_mm + scenario.needle.radius_mm
-    ]
-    reached = error is not None and error <= scenario.tolerance_mm and not touched
-    return {**outcome, "reached": reached, "touched": touched}
 
 
 def simulation_to_dict(
@@ -128,7 +88,7 @@ def simulation_to_dict(
         "duration_s": finite_or_none(run.t_s[-1]),
         "samples": len(run.t_s),
         "markers": markers,
-        "executed": _judged(executed_outcome(run), scenario),
+        "executed": judged_outcome(executed_outcome(run), scenario),
         "world": world or {"kind": "the scenario's own model"},
         "warnings": warnings,
         "parameters": {
@@ -151,30 +111,6 @@ def simulation_to_dict(
             },
         },
     }
-
-
-def simulation_warnings(scenario: Scenario, run: TissueRun) -> list[str]:
-    """What in a run lies outside the small strains the linear model stands for."""
-    out = []
-    disp = np.linalg.norm(run.markers_mm[:, :, :2] - run.markers_mm[:1, :, :2], axis=2)
-    size = np.asarray(scenario.tissue.size_mm[:2])
-    for k, name in enumerate(run.marker_names):
-        final = run.markers_mm[-1, k, :2]
-        if disp[:, k].max() > 10.0 or np.any(final < 0) or np.any(final > size):
-            out.append(
-                f"marker {name} moved {disp[:, k].max():.3g} mm: far beyond the small "
-                "strains of this linear model; check the interaction forces"
-            )
-    base = float(run.base_mm.max())
-    deepest = float(run.tip_arc_mm.max())  # a retracted needle ends at arc 0
-    lost = base - deepest
-    if base > 0 and lost > 0.2 * base:
-        out.append(
-            f"the tip advanced {deepest:.3g} mm for {base:.3g} mm of base "
-            f"travel: {lost:.3g} mm lost to the puncture and the axial loss; check "
-            "puncture_force_n and axial_loss"
-        )
-    return out
 
 
 def write_simulation(path: Path, content: dict[str, Any]) -> None:
