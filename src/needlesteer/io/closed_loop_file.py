@@ -4,6 +4,8 @@
   markers in every frame (the world's truth, not what the camera saw);
 - ``estimates.csv``: per frame the estimated tip and target, the fitted needle parameters,
   the marker scale alpha and the controller's time for the frame;
+- ``closed_loop.json`` of a replay (``--observations``): the commands the controller
+  would give, the frames it received and its last estimates (:func:`replay_summary`);
 - ``closed_loop.json``: the commands, every re-plan, the outcome (target error when the
   tip stops, clearances), the open-loop baseline in the same world, timing.
 """
@@ -11,6 +13,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +21,14 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.analysis import closed_loop_outcome
-from needlesteer.closed_loop import ClosedLoopRun, NeedleFit
+from needlesteer.closed_loop import ClosedLoop, ClosedLoopRun, NeedleFit
 from needlesteer.io.json_values import finite_or_none, rounded
 from needlesteer.output import open_atomic, write_json_atomic
 from needlesteer.scenario import Scenario
 
 __all__ = [
     "closed_loop_summary",
+    "replay_summary",
     "write_estimates_csv",
     "write_summary",
     "write_trajectory_csv",
@@ -154,6 +158,31 @@ def closed_loop_summary(
             "clearance_mm": {k: finite_or_none(v) for k, v in open_loop.clearance_mm.items()},
         }
     return out
+
+
+def replay_summary(loop: ClosedLoop, source: str) -> dict[str, Any]:
+    """The content of closed_loop.json for a recording replayed through ``loop``.
+
+    ``source``: the recording's name or path, as the user gave it.
+    """
+    return {
+        "note": f"replay of {source}: the commands the controller would give",
+        "commands": [
+            {
+                "kind": c.kind,
+                "t_s": c.t_s,
+                "rotate_deg": math.degrees(c.rotate_rad),
+                "insert_mm": c.insert_mm,
+                "at_base_mm": c.at_base_mm,
+            }
+            for c in loop.commands
+        ],
+        "frames": len(loop.estimates),
+        "final_estimates": {
+            "tip_mm": loop.estimates[-1]["tip_mm"].round(4).tolist() if loop.estimates else None,
+            "params": loop.estimates[-1]["params"].tolist() if loop.estimates else None,
+        },
+    }
 
 
 def write_summary(path: Path, content: dict[str, Any]) -> None:

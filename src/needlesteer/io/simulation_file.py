@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from needlesteer.simulate import TissueRun
 
 __all__ = [
     "SIMULATION_FORMAT_VERSION",
+    "WorldKind",
     "simulation_to_dict",
     "write_markers_csv",
     "write_simulation",
@@ -35,6 +36,11 @@ __all__ = [
 ]
 
 SIMULATION_FORMAT_VERSION = 1
+
+WorldKind = Literal["planned", "another scenario", "file", "perturbed"]
+"""simulation.json's ``world.kind``: the world a plan was executed in, when not the
+scenario's own model: the one it was planned in (``--plan``), another scenario, a
+``--world`` overlay file or a ``--perturb`` draw."""
 
 
 def write_markers_csv(path: Path, run: TissueRun) -> None:

@@ -1,0 +1,198 @@
+"""``needlesteer closed-loop``: steer from noisy observations, re-planning at each rotation.
+
+The open-loop plan is :func:`needlesteer.planning.rolling.plan_dynamic`; the closed loop
+:func:`needlesteer.closed_loop.run_closed_loop` in a simulated world (the scenario, a
+``--world`` overlay or a ``--perturb`` draw, with the needle's torsion lag and bevel
+error), with the same plan run open-loop in the same world as the baseline
+(:func:`needlesteer.closed_loop.run_open_loop`). With ``--observations`` a recording is
+replayed through the controller instead (:func:`needlesteer.recording.replay_frames`).
+Files: :mod:`needlesteer.io.closed_loop_file`. Cost: one dynamic plan, then one world
+simulation per frame and one re-plan per rotation point (twice: closed and open loop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from needlesteer.cli.common import (
+    EXIT_OK,
+    EXIT_RESULT,
+    InputError,
+    build_model,
+    figures,
+    input_error,
+    keep_cache,
+    load,
+    prepare_out,
+)
+from needlesteer.cli.report import fmt, print_closed_loop, print_command
+from needlesteer.cli.worlds import choose_world
+from needlesteer.progress import Progress
+from needlesteer.scenario import Scenario
+
+__all__ = ["cmd_closed_loop"]
+
+
+def _closed_loop_settings(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """The closed-loop flags, checked: every refused value named with what is allowed."""
+    problems = []
+    checks = (
+        ("--noise-mm", args.noise_mm, 0.0, 50.0, "a tracker sigma 0..50 mm"),
+        ("--rate-hz", args.rate_hz, 0.5, 60.0, "a tracker frame rate 0.5..60 Hz"),
+        ("--drop", args.drop, 0.0, 0.9, "a fraction 0..0.9 of frames dropped"),
+        ("--torsion-lag", args.torsion_lag, 0.0, 0.9, "a fraction 0..0.9"),
+        ("--bevel-error-deg", args.bevel_error_deg, -180.0, 180.0, "an angle -180..180 deg"),
+    )
+    for flag, value, lo, hi, what in checks:
+        if not (math.isfinite(value) and lo <= value <= hi):
+            problems.append(f"{flag} {value:g} is not allowed: {what}")
+    if problems:
+        raise InputError(*problems)
+    # the controller must see the needle before the first rotation point
+    ins = scenario.insertion
+    first_s = ins.segment_lengths_mm[0] / ins.speed_mm_s
+    latency_s = args.latency_frames / args.rate_hz
+    if latency_s >= first_s:
+        raise InputError(
+            f"--latency-frames {args.latency_frames} at --rate-hz {args.rate_hz:g} is a "
+            f"{latency_s:.3g} s delay, not less than the {first_s:.3g} s of the first segment: "
+            "the controller would see no frame before it must turn; lower the latency or "
+            "raise the rate"
+        )
+    return {
+        "noise_mm": args.noise_mm,
+        "rate_hz": args.rate_hz,
+        "drop_fraction": args.drop,
+        "latency_frames": args.latency_frames,
+        "torsion_lag": args.torsion_lag,
+        "bevel_error_deg": args.bevel_error_deg,
+        "seed": args.seed,
+    }
+
+
+def _recording(name: str, scenario: Scenario) -> list[Any]:
+    """The frames of the recording --observations names, or its problems as an input error."""
+    from needlesteer.observations import ObservationError, load_observations
+    from needlesteer.recording import RecordingError, replay_frames
+
+    try:
+        rec = load_observations(name)
+    except ObservationError as exc:
+        raise InputError(*exc.problems) from None
+    try:
+        return replay_frames(rec, scenario)
+    except RecordingError as exc:
+        raise input_error(exc, f"--observations {name!r}: ") from None
+
+
+def _replay(
+    args: argparse.Namespace, scenario: Scenario, model: Any, plan: Any, recording: list[Any]
+) -> int:
+    """Replay a recording through the controller: the commands it would give."""
+    from needlesteer.closed_loop import ClosedLoop
+    from needlesteer.io.closed_loop_file import replay_summary, write_summary
+
+    loop = ClosedLoop(scenario, model, plan, noise_mm=args.noise_mm, rate_hz=args.rate_hz)
+    for cmd in loop.run(recording):
+        print_command(cmd)
+    replay = replay_summary(loop, args.observations)
+    write_summary(args.out / "closed_loop.json", replay)
+    print(f"wrote         {args.out / 'closed_loop.json'}")
+    keep_cache(args, model)
+    return EXIT_OK
+
+
+def cmd_closed_loop(args: argparse.Namespace) -> int:
+    """Run ``needlesteer closed-loop``; the exit code."""
+    from needlesteer.closed_loop import (
+        NeedleErrors,
+        ObservationSettings,
+        run_closed_loop,
+        run_open_loop,
+    )
+    from needlesteer.io.closed_loop_file import (
+        closed_loop_summary,
+        write_estimates_csv,
+        write_summary,
+        write_trajectory_csv,
+    )
+    from needlesteer.planning.rolling import plan_dynamic
+
+    scenario = load(args.scenario)
+    if args.seed is None:  # the closed loop's seed also draws the tracker noise
+        args.seed = 0
+    settings = _closed_loop_settings(args, scenario)
+    if args.observations is not None and (args.world is not None or args.perturb is not None):
+        raise InputError("--observations replays a recording: it takes no --world/--perturb")
+    world, world_info = choose_world(scenario, args)
+    recording = _recording(args.observations, scenario) if args.observations else None
+    if recording is not None:
+        names = ["closed_loop.json"]
+    else:
+        names = ["trajectory.csv", "estimates.csv", "closed_loop.json"]
+        names += figures(args, "closed_loop.png") + (["closed_loop.gif"] if args.animate else [])
+    prepare_out(args, names)
+    bar = Progress("closed-loop")
+    bar.phase("building the tissue model")
+    model = build_model(scenario, args)
+    bar.phase("the open-loop plan")
+    plan = plan_dynamic(scenario, model=model)
+    bar.close()
+    print(f"open-loop plan: {plan.status}, turns [{fmt(np.degrees(plan.rotations_rad))}] deg")
+    if recording is not None:
+        return _replay(args, scenario, model, plan, recording)
+    errors = NeedleErrors(args.torsion_lag, args.bevel_error_deg)
+    observation = ObservationSettings(args.rate_hz, args.noise_mm, args.drop, args.latency_frames)
+    world_model = build_model(world, args, share=model)
+    run = run_closed_loop(
+        scenario,
+        world,
+        model=model,
+        world_model=world_model,
+        plan=plan,
+        errors=errors,
+        observation=observation,
+        seed=args.seed,
+        on_command=print_command,
+    )
+    open_loop = run_open_loop(
+        plan, model, world, world_model=world_model, errors=errors, rate_hz=args.rate_hz
+    )
+    out = args.out
+    write_trajectory_csv(out / "trajectory.csv", run)
+    write_estimates_csv(out / "estimates.csv", run)
+    content = closed_loop_summary(run, open_loop, settings, world_info, scenario)
+    write_summary(out / "closed_loop.json", content)
+    written = [str(out / n) for n in ("trajectory.csv", "estimates.csv", "closed_loop.json")]
+    keep_cache(args, model)
+    if content["status"] == "no frames":
+        print(f"needlesteer: {content['reason']}; no figure drawn", file=sys.stderr)
+        print(f"wrote         {', '.join(written)}")
+        return EXIT_RESULT
+    written += _draw_figures(args, scenario, run, open_loop, world_model)
+    print_closed_loop(run, open_loop, content, written)
+    return EXIT_OK if content["status"] == "reached" else EXIT_RESULT
+
+
+def _draw_figures(
+    args: argparse.Namespace, scenario: Scenario, run: Any, open_loop: Any, world_model: Any
+) -> list[str]:
+    """closed_loop.png (unless --no-figure) and closed_loop.gif (with --animate)."""
+    out = args.out
+    written = []
+    if not args.no_figure:
+        from needlesteer.plot import closed_loop_figure
+
+        closed_loop_figure(scenario, run, open_loop, out / "closed_loop.png")
+        written.append(str(out / "closed_loop.png"))
+    if args.animate:
+        from needlesteer.plot import closed_loop_animation
+
+        closed_loop_animation(scenario, run, world_model, out / "closed_loop.gif", open_loop)
+        written.append(str(out / "closed_loop.gif"))
+    return written

@@ -1,0 +1,156 @@
+"""``needlesteer plan``: plan an insertion, write plan.json (and plan.png), and with
+``--execute`` insert it into the tissue model or a ``--world`` / ``--perturb`` world.
+
+Phases: the world is chosen first (a bad world fails before the planning); the plan is
+made by :func:`needlesteer.planning.rolling.plan_dynamic` (in the tissue model, its
+clearances bounded over the full insertion) or :func:`needlesteer.planning.plan_static`;
+its timeline (:func:`needlesteer.simulate.timeline`) is sampled at the camera rate and
+written with it by :mod:`needlesteer.io.plan_file`. Cost: the planner's (a model
+factorisation or cache read, and the fan's simulations, for the dynamic planner), then one
+timeline; ``--execute`` adds one tissue simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from needlesteer.cli.common import (
+    EXIT_OK,
+    EXIT_RESULT,
+    SIMULATION_FIGURES,
+    SIMULATION_FILES,
+    InputError,
+    build_model,
+    figures,
+    keep_cache,
+    load,
+    prepare_out,
+)
+from needlesteer.cli.report import print_json, print_plan
+from needlesteer.cli.simulate import execute_and_write
+from needlesteer.cli.worlds import choose_world
+from needlesteer.execute import segment_base_travel
+from needlesteer.io.plan_file import plan_to_dict, write_plan
+from needlesteer.planning import PlanningProblem, PlanResult, StaticPredictor, plan_static
+from needlesteer.progress import Progress
+from needlesteer.scenario import Scenario
+from needlesteer.se3 import FloatArray
+from needlesteer.simulate import Timeline, timeline
+
+__all__ = ["cmd_plan"]
+
+
+@dataclass(frozen=True)
+class _Planned:
+    """A planner's result with what its timeline and execution need.
+
+    ``base_depths_mm``: the dynamic plan's cumulative base travel (None for a static plan);
+    ``model``: the tissue model it was planned in (None for a static plan).
+    """
+
+    result: PlanResult
+    predictor: Any
+    base_depths_mm: FloatArray | None
+    model: Any
+
+
+def _plan(
+    scenario: Scenario, problem: PlanningProblem, args: argparse.Namespace, bar: Progress
+) -> _Planned:
+    """Plan with the --planner, --segments and --candidates asked for."""
+    if args.planner == "dynamic":
+        from needlesteer.planning.rolling import bound_by_insertion, plan_dynamic
+        from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+
+        bar.phase("building the tissue model")
+        model = build_model(scenario, args)
+        bar.phase("planning in the tissue model")
+        result = plan_dynamic(
+            scenario,
+            model=model,
+            n_segments=args.segments,
+            candidates=args.candidates,
+            full_insertion_clearance=False,
+        )
+        # the timeline: the chosen plan inserted in full in the tissue model, finely; the
+        # same insertion bounds the clearances the plan reports
+        predictor = TissuePredictor(scenario, model)
+        result = bound_by_insertion(result, problem, predictor)
+        base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
+        return _Planned(result, predictor, base_depths, model)
+    bar.phase("planning")
+    result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
+    static = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    return _Planned(result, static, None, None)
+
+
+def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -> Timeline:
+    """The plan inserted at the scenario's speed, sampled at its camera rate."""
+    result = planned.result
+    return timeline(
+        problem.T_world_start,
+        result.rotations_rad,
+        result.lengths_mm,
+        problem.kappa,
+        planned.predictor,
+        scenario.cost,
+        problem.needle_radius_mm,
+        problem.obstacle_radii_mm,
+        speed_mm_s=scenario.insertion.speed_mm_s,
+        pause_s=scenario.insertion.pause_after_rotation_s,
+        rate_hz=scenario.insertion.camera_rate_hz,
+    )
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """Run ``needlesteer plan``; the exit code."""
+    scenario = load(args.scenario)
+    if args.aim is not None:
+        scenario = replace(scenario, planner=replace(scenario.planner, aim=args.aim))
+    if (args.world is not None or args.perturb is not None) and not args.execute:
+        raise InputError("--world and --perturb say where to execute the plan: add --execute")
+    world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
+    names = ["plan.json", *figures(args, "plan.png")]
+    if args.execute:
+        names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
+    prepare_out(args, names)
+    bar = Progress("plan")
+    problem = PlanningProblem.from_scenario(scenario)
+    planned = _plan(scenario, problem, args, bar)
+    result, base_depths, model = planned.result, planned.base_depths_mm, planned.model
+    bar.phase("the plan's timeline")
+    tl = _timeline(scenario, problem, planned)
+    content = plan_to_dict(scenario, result, tl, base_depths)
+    plan_path = args.out / "plan.json"
+    write_plan(plan_path, content)
+    written = [str(plan_path)]
+    if not args.no_figure:
+        from needlesteer.plot import plan_figure
+
+        bar.phase("drawing plan.png")
+        plan_figure(scenario, result, args.out / "plan.png", timeline=tl)
+        written.append(str(args.out / "plan.png"))
+    bar.close()
+    if args.format == "json":
+        summary = {k: v for k, v in content.items() if k != "timeline"}
+        summary["files"] = written
+        print_json(summary)
+    else:
+        print_plan(scenario, result, base_depths, written)
+    if args.execute:
+        lengths = segment_base_travel(result, base_depths)
+        same = world_info is None and args.planner == "dynamic"
+        execute_and_write(
+            world,
+            np.degrees(result.rotations_rad).tolist(),
+            lengths,
+            args,
+            model=model if same else None,
+            world_info=world_info,
+        )
+    keep_cache(args, model)
+    return EXIT_OK if result.status == "reached" else EXIT_RESULT
