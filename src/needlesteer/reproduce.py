@@ -95,6 +95,66 @@ def _spread(values: list[float]) -> dict[str, float]:
     }
 
 
+def _experiment_summary(
+    ref: dict[str, Any],
+    result: PlanResult,
+    base: FloatArray,
+    outcome: dict[str, Any],
+    runs: list[Execution],
+    static_outcome: dict[str, Any],
+    readings: dict[str, Execution],
+) -> dict[str, Any]:
+    """One experiment's summary: the paper's numbers, our plan, its executions."""
+    errors = [e.outcome["target_error_mm"] for e in runs]
+    return {
+        "paper": ref,
+        "plan": {
+            "bevel_deg": np.degrees(result.bevel_rad).round(2).tolist(),
+            "rotations_deg": np.degrees(result.rotations_rad).round(2).tolist(),
+            "base_travel_mm": np.round(base, 3).tolist(),
+            "status": result.status,
+            "planned_target_error_mm": round(result.target_error_mm, 4),
+            "planned_clearance_mm": {k: round(v, 3) for k, v in result.clearance_mm.items()},
+        },
+        "executed_own_model": outcome,
+        "executed_perturbed": {
+            "target_error_mm": _spread(errors) if errors else None,
+            "clearance_mm": {
+                k: _spread([e.outcome["clearance_mm"][k] for e in runs]) for k in ("O2", "O5")
+            }
+            if runs
+            else None,
+            "within_1_mm": float(np.mean(np.asarray(errors) <= 1.0)) if errors else None,
+        },
+        "static_plan_executed_own_model": static_outcome,
+        "paper_plan_in_our_model": {k: v.outcome for k, v in readings.items()},
+    }
+
+
+def _markers_3rotation(paper_run: TissueRun) -> dict[str, Any]:
+    """The 3-rotation marker data next to the model running the paper's plan."""
+    obs = load_observations("paper-3rotation")
+    markers = {}
+    for mname, entry in obs.summary.items():
+        if mname == "tip":
+            model_final = paper_run.tip_mm[-1, :2]
+            peak = None
+        else:
+            k = paper_run.marker_names.index(mname)
+            xy = paper_run.markers_mm[:, k, :2]
+            model_final = xy[-1]
+            peak = np.abs(xy - xy[0]).max(axis=0)
+        markers[mname] = {
+            "measured_final_mm": None if entry.final_mm is None else entry.final_mm.tolist(),
+            "model_final_mm": np.round(model_final, 3).tolist(),
+            "measured_max_mm": None
+            if entry.max_displacement_mm is None
+            else entry.max_displacement_mm.tolist(),
+            "model_max_mm": None if peak is None else np.round(peak, 3).tolist(),
+        }
+    return markers
+
+
 def reproduce_paper(
     draws: int = 50,
     seed: int = 0,
@@ -145,58 +205,72 @@ def reproduce_paper(
             run_p, out_p = _execute(s, rot, travel, model)
             readings[label] = Execution(label, run_p, out_p)
         paper_plans[name] = readings
-        errors = [e.outcome["target_error_mm"] for e in runs]
-        summary[name] = {
-            "paper": ref,
-            "plan": {
-                "bevel_deg": np.degrees(result.bevel_rad).round(2).tolist(),
-                "rotations_deg": np.degrees(result.rotations_rad).round(2).tolist(),
-                "base_travel_mm": np.round(base, 3).tolist(),
-                "status": result.status,
-                "planned_target_error_mm": round(result.target_error_mm, 4),
-                "planned_clearance_mm": {k: round(v, 3) for k, v in result.clearance_mm.items()},
-            },
-            "executed_own_model": outcome,
-            "executed_perturbed": {
-                "target_error_mm": _spread(errors) if errors else None,
-                "clearance_mm": {
-                    k: _spread([e.outcome["clearance_mm"][k] for e in runs]) for k in ("O2", "O5")
-                }
-                if runs
-                else None,
-                "within_1_mm": float(np.mean(np.asarray(errors) <= 1.0)) if errors else None,
-            },
-            "static_plan_executed_own_model": _execute(
-                s,
-                statics[name].rotations_rad,
-                np.diff(statics[name].insertion_depths_mm, prepend=0.0),
-                model,
-            )[1],
-            "paper_plan_in_our_model": {k: v.outcome for k, v in readings.items()},
-        }
+        static_outcome = _execute(
+            s,
+            statics[name].rotations_rad,
+            np.diff(statics[name].insertion_depths_mm, prepend=0.0),
+            model,
+        )[1]
+        summary[name] = _experiment_summary(
+            ref, result, base, outcome, runs, static_outcome, readings
+        )
     # the 3-rotation marker data against the model running the paper's plan
-    obs = load_observations("paper-3rotation")
     paper_run = paper_plans["paper-phantom"]["absolute bevel angles"].run
-    markers = {}
-    for mname, entry in obs.summary.items():
-        if mname == "tip":
-            model_final = paper_run.tip_mm[-1, :2]
-            peak = None
-        else:
-            k = paper_run.marker_names.index(mname)
-            xy = paper_run.markers_mm[:, k, :2]
-            model_final = xy[-1]
-            peak = np.abs(xy - xy[0]).max(axis=0)
-        markers[mname] = {
-            "measured_final_mm": None if entry.final_mm is None else entry.final_mm.tolist(),
-            "model_final_mm": np.round(model_final, 3).tolist(),
-            "measured_max_mm": None
-            if entry.max_displacement_mm is None
-            else entry.max_displacement_mm.tolist(),
-            "model_max_mm": None if peak is None else np.round(peak, 3).tolist(),
-        }
-    summary["markers_3rotation"] = markers
+    summary["markers_3rotation"] = _markers_3rotation(paper_run)
     return Reproduction(scenarios, plans, statics, own, perturbed, factors, paper_plans, summary)
+
+
+def _experiment_lines(name: str, s: dict[str, Any]) -> list[str]:
+    """The tables of one experiment in ``reproduction.md``; ``s`` is its summary."""
+    paper, plan = s["paper"], s["plan"]
+    own = s["executed_own_model"]
+    pert = s["executed_perturbed"]
+    n = len(paper["bevel_deg"])
+    lines = [
+        f"## {n} segments ({name})",
+        "",
+        "| | ours | paper |",
+        "|---|---|---|",
+        f"| bevel angles (deg, absolute) | {', '.join(f'{v:.2f}' for v in plan['bevel_deg'])}"
+        f" | {', '.join(f'{v:.2f}' for v in paper['bevel_deg'])} |",
+        f"| base travel (mm) | {', '.join(f'{v:.2f}' for v in plan['base_travel_mm'])} | "
+        f"{', '.join(f'{v:.0f}' for v in paper['base_travel_mm'])} |",
+        f"| target error, executed in our model (mm) | {own['target_error_mm']:.3f} | "
+        f"{paper['target_error_mm']:.2f} (experiment) |",
+    ]
+    if pert["target_error_mm"] is not None:
+        te = pert["target_error_mm"]
+        lines.append(
+            f"| target error, perturbed worlds: median (10-90 %) | {te['median']:.3f} "
+            f"({te['p10']:.3f}-{te['p90']:.3f}) | {paper['target_error_mm']:.2f} |"
+        )
+    for k in ("O2", "O5"):
+        row = f"| clearance {k}, our model (mm) | {own['clearance_mm'][k]:.3f} | "
+        lines.append(row + f"{paper['clearance_mm'][k]:.2f} |")
+        if pert["clearance_mm"] is not None:
+            c = pert["clearance_mm"][k]
+            lines.append(
+                f"| clearance {k}, perturbed worlds: median (10-90 %) | {c['median']:.3f} "
+                f"({c['p10']:.3f}-{c['p90']:.3f}) | {paper['clearance_mm'][k]:.2f} |"
+            )
+    static = s["static_plan_executed_own_model"]
+    lines += [
+        "| static plan (it knows no tissue: base travel = its arc lengths), executed in "
+        f"our model: target error (mm) | "
+        f"{static['target_error_mm']:.3f} | |",
+        "",
+        "The paper's own plan executed in our model:",
+        "",
+        "| reading of the published angles | target error (mm) | tip when it stops (mm) |",
+        "|---|---|---|",
+    ]
+    for label, out in s["paper_plan_in_our_model"].items():
+        lines.append(
+            f"| {label} | {out['target_error_mm']:.3f} | "
+            f"{', '.join(f'{v:.2f}' for v in out['tip_at_stop_mm'][:2])} |"
+        )
+    lines.append("")
+    return lines
 
 
 def reproduction_markdown(rep: Reproduction) -> str:
@@ -214,55 +288,7 @@ def reproduction_markdown(rep: Reproduction) -> str:
         "",
     ]
     for name in PAPER:
-        s = rep.summary[name]
-        paper, plan = s["paper"], s["plan"]
-        own = s["executed_own_model"]
-        pert = s["executed_perturbed"]
-        n = len(paper["bevel_deg"])
-        lines += [
-            f"## {n} segments ({name})",
-            "",
-            "| | ours | paper |",
-            "|---|---|---|",
-            f"| bevel angles (deg, absolute) | {', '.join(f'{v:.2f}' for v in plan['bevel_deg'])}"
-            f" | {', '.join(f'{v:.2f}' for v in paper['bevel_deg'])} |",
-            f"| base travel (mm) | {', '.join(f'{v:.2f}' for v in plan['base_travel_mm'])} | "
-            f"{', '.join(f'{v:.0f}' for v in paper['base_travel_mm'])} |",
-            f"| target error, executed in our model (mm) | {own['target_error_mm']:.3f} | "
-            f"{paper['target_error_mm']:.2f} (experiment) |",
-        ]
-        if pert["target_error_mm"] is not None:
-            te = pert["target_error_mm"]
-            lines.append(
-                f"| target error, perturbed worlds: median (10-90 %) | {te['median']:.3f} "
-                f"({te['p10']:.3f}-{te['p90']:.3f}) | {paper['target_error_mm']:.2f} |"
-            )
-        for k in ("O2", "O5"):
-            row = f"| clearance {k}, our model (mm) | {own['clearance_mm'][k]:.3f} | "
-            lines.append(row + f"{paper['clearance_mm'][k]:.2f} |")
-            if pert["clearance_mm"] is not None:
-                c = pert["clearance_mm"][k]
-                lines.append(
-                    f"| clearance {k}, perturbed worlds: median (10-90 %) | {c['median']:.3f} "
-                    f"({c['p10']:.3f}-{c['p90']:.3f}) | {paper['clearance_mm'][k]:.2f} |"
-                )
-        static = s["static_plan_executed_own_model"]
-        lines += [
-            "| static plan (it knows no tissue: base travel = its arc lengths), executed in "
-            f"our model: target error (mm) | "
-            f"{static['target_error_mm']:.3f} | |",
-            "",
-            "The paper's own plan executed in our model:",
-            "",
-            "| reading of the published angles | target error (mm) | tip when it stops (mm) |",
-            "|---|---|---|",
-        ]
-        for label, out in s["paper_plan_in_our_model"].items():
-            lines.append(
-                f"| {label} | {out['target_error_mm']:.3f} | "
-                f"{', '.join(f'{v:.2f}' for v in out['tip_at_stop_mm'][:2])} |"
-            )
-        lines.append("")
+        lines += _experiment_lines(name, rep.summary[name])
     lines += [
         "## Markers of the 3-rotation experiment (the paper's plan in our model)",
         "",

@@ -185,19 +185,8 @@ def _numbers(data: dict[str, Any], key: str, where: str, problems: list[str]) ->
     return [float(v) for v in value] if ok and value else []
 
 
-def read_plan(path: Path) -> PlanFile:
-    """Read and check a plan file written by :func:`write_plan`.
-
-    Raises
-    ------
-    PlanFileError
-        One line per problem, each naming the field: unreadable or not JSON, a missing or
-        unknown ``format_version``, a missing or edited scenario (its digest differs), or
-        numbers that no longer agree (``bevel_deg`` is not the running sum of
-        ``rotations_deg``; ``tip_arc_depths_mm`` is not the running sum of
-        ``segment_lengths_mm``; ``insertion_depths_mm`` does not increase or is shorter
-        than the tip's arc).
-    """
+def _plan_json(path: Path) -> dict[str, Any]:
+    """The plan file's JSON object, of the format version this needlesteer reads."""
     where = str(path)
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -216,7 +205,11 @@ def read_plan(path: Path) -> PlanFile:
                 f"format_version {PLAN_FORMAT_VERSION} (plan again with 'needlesteer plan')"
             ]
         )
-    problems: list[str] = []
+    return data
+
+
+def _embedded_scenario(data: dict[str, Any], where: str, problems: list[str]) -> Scenario | None:
+    """The scenario the plan carries, rebuilt and checked against its digest."""
     content = data.get("scenario_content")
     scenario = None
     if content is None:
@@ -239,13 +232,15 @@ def read_plan(path: Path) -> PlanFile:
                     f"scenario_content (sha256 {digest[:12]}...): the plan's world was edited"
                     + (" or its mesh file changed" if scenario.mesh.file else "")
                 )
-    rot = _numbers(data, "rotations_deg", where, problems)
-    bevel = _numbers(data, "bevel_deg", where, problems)
-    seg = _numbers(data, "segment_lengths_mm", where, problems)
-    base = _numbers(data, "insertion_depths_mm", where, problems)
-    arc = _numbers(data, "tip_arc_depths_mm", where, problems)
-    lists = {"rotations_deg": rot, "bevel_deg": bevel, "segment_lengths_mm": seg}
-    lists |= {"insertion_depths_mm": base, "tip_arc_depths_mm": arc}
+    return scenario
+
+
+def _check_agreement(lists: dict[str, list[float]], where: str, problems: list[str]) -> None:
+    """The plan's redundant numbers must agree: the bevel angles are the running sum of
+    the turns, the tip's arc depths that of the segment lengths, and the base depths
+    increase and are no shorter than the tip's arc."""
+    rot, bevel, seg = lists["rotations_deg"], lists["bevel_deg"], lists["segment_lengths_mm"]
+    base, arc = lists["insertion_depths_mm"], lists["tip_arc_depths_mm"]
     if all(lists.values()) and len({len(v) for v in lists.values()}) > 1:
         counts = ", ".join(f"{k} {len(v)}" for k, v in lists.items())
         problems.append(f"{where}: the plan's lists differ in length ({counts})")
@@ -279,6 +274,33 @@ def read_plan(path: Path) -> PlanFile:
                 f"tip_arc_depths_mm[{i}] = {arc[i]:g}: the base cannot travel less than the "
                 "tip"
             )
+
+
+def read_plan(path: Path) -> PlanFile:
+    """Read and check a plan file written by :func:`write_plan`.
+
+    Raises
+    ------
+    PlanFileError
+        One line per problem, each naming the field: unreadable or not JSON, a missing or
+        unknown ``format_version``, a missing or edited scenario (its digest differs), or
+        numbers that no longer agree (``bevel_deg`` is not the running sum of
+        ``rotations_deg``; ``tip_arc_depths_mm`` is not the running sum of
+        ``segment_lengths_mm``; ``insertion_depths_mm`` does not increase or is shorter
+        than the tip's arc).
+    """
+    where = str(path)
+    data = _plan_json(path)
+    problems: list[str] = []
+    scenario = _embedded_scenario(data, where, problems)
+    rot = _numbers(data, "rotations_deg", where, problems)
+    bevel = _numbers(data, "bevel_deg", where, problems)
+    seg = _numbers(data, "segment_lengths_mm", where, problems)
+    base = _numbers(data, "insertion_depths_mm", where, problems)
+    arc = _numbers(data, "tip_arc_depths_mm", where, problems)
+    lists = {"rotations_deg": rot, "bevel_deg": bevel, "segment_lengths_mm": seg}
+    lists |= {"insertion_depths_mm": base, "tip_arc_depths_mm": arc}
+    _check_agreement(lists, where, problems)
     status = data.get("status")
     if status not in get_args(Status):
         problems.append(
