@@ -4,6 +4,8 @@
   markers in every frame (the world's truth, not what the camera saw);
 - ``estimates.csv``: per frame the estimated tip and target, the fitted needle parameters,
   the marker scale alpha and the controller's time for the frame;
+- ``closed_loop.json`` of a replay (``--observations``): the commands the controller
+  would give, the frames it received and its last estimates (:func:`replay_summary`);
 - ``closed_loop.json``: the commands, every re-plan, the outcome (target error when the
   tip stops, clearances), the open-loop baseline in the same world, timing.
 """
@@ -11,19 +13,22 @@
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from needlesteer import __version__
-from needlesteer.closed_loop import ClosedLoopRun, NeedleFit
+from needlesteer.analysis import closed_loop_outcome
+from needlesteer.closed_loop import ClosedLoop, ClosedLoopRun, NeedleFit
+from needlesteer.io.json_values import finite_or_none, rounded
 from needlesteer.output import open_atomic, write_json_atomic
-from needlesteer.plan_file import finite_or_none, rounded
 from needlesteer.scenario import Scenario
 
 __all__ = [
     "closed_loop_summary",
+    "replay_summary",
     "write_estimates_csv",
     "write_summary",
     "write_trajectory_csv",
@@ -89,7 +94,7 @@ def closed_loop_summary(
     """
     times = run.frame_seconds
     replan_s = [r.seconds for r in run.replans]
-    status, reason = outcome(run, scenario) if scenario is not None else (None, None)
+    status, reason = closed_loop_outcome(run, scenario) if scenario is not None else (None, None)
     out: dict[str, Any] = {
         "needlesteer_version": __version__,
         "status": status,
@@ -155,24 +160,29 @@ def closed_loop_summary(
     return out
 
 
-def outcome(run: ClosedLoopRun, scenario: Scenario) -> tuple[str, str]:
-    """A run's status and its reason (see :func:`closed_loop_summary`)."""
-    if not run.estimates:
-        return "no frames", "the controller received no frame: it steered blind"
-    hits = [
-        f"{o.name} ({run.clearance_mm[o.name]:.3g} mm)"
-        for o in scenario.obstacles
-        if o.name in run.clearance_mm
-        and run.clearance_mm[o.name] <= o.radius_mm + scenario.needle.radius_mm
-    ]
-    if hits:
-        return "collision", "the needle touched " + ", ".join(hits)
-    if not run.target_error_mm <= scenario.tolerance_mm:
-        return "missed", (
-            f"the tip stopped {run.target_error_mm:.3g} mm from the target "
-            f"(tolerance {scenario.tolerance_mm:g} mm)"
-        )
-    return "reached", ""
+def replay_summary(loop: ClosedLoop, source: str) -> dict[str, Any]:
+    """The content of closed_loop.json for a recording replayed through ``loop``.
+
+    ``source``: the recording's name or path, as the user gave it.
+    """
+    return {
+        "note": f"replay of {source}: the commands the controller would give",
+        "commands": [
+            {
+                "kind": c.kind,
+                "t_s": c.t_s,
+                "rotate_deg": math.degrees(c.rotate_rad),
+                "insert_mm": c.insert_mm,
+                "at_base_mm": c.at_base_mm,
+            }
+            for c in loop.commands
+        ],
+        "frames": len(loop.estimates),
+        "final_estimates": {
+            "tip_mm": loop.estimates[-1]["tip_mm"].round(4).tolist() if loop.estimates else None,
+            "params": loop.estimates[-1]["params"].tolist() if loop.estimates else None,
+        },
+    }
 
 
 def write_summary(path: Path, content: dict[str, Any]) -> None:
