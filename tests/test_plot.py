@@ -487,23 +487,6 @@ def test_closed_loop_animation_is_no_strip_and_has_axes_a_colour_bar_and_names(
     assert_texts_inside(fig)
 
 
-def test_closed_loop_animation_of_a_model_draws_the_pictures_of_its_fields(
-    scenario: Scenario, tmp_path: Path
-) -> None:
-    """The former call, with the world's model (the CLI's), computes the same fields first."""
-    from PIL import Image, ImageChops, ImageSequence
-
-    run = closed_loop_run(scenario)
-    tissue = StandInTissue(*mesh())
-    plot.closed_loop_animation(scenario, run, tissue, tmp_path / "model.gif", run)  # type: ignore[arg-type]
-    plot.closed_loop_animation(scenario, run, stand_in_fields(run), tmp_path / "fields.gif", run)
-    with Image.open(tmp_path / "model.gif") as a, Image.open(tmp_path / "fields.gif") as b:
-        pictures = list(zip(ImageSequence.Iterator(a), ImageSequence.Iterator(b), strict=True))
-        assert len(pictures) == len(run.snapshots)
-        for x, y in pictures:
-            assert ImageChops.difference(x.convert("RGB"), y.convert("RGB")).getbbox() is None
-
-
 def test_closed_loop_frames_move_the_names_with_the_markers(scenario: Scenario) -> None:
     run = closed_loop_run(scenario)
     fig, draw = plot.closed_loop_frames(scenario, run, stand_in_fields(run), None)

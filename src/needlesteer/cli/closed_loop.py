@@ -192,7 +192,9 @@ def _draw_figures(
         written.append(str(out / "closed_loop.png"))
     if args.animate:
         from needlesteer.plot import closed_loop_animation
+        from needlesteer.tissue.snapshots import snapshot_fields
 
-        closed_loop_animation(scenario, run, world_model, out / "closed_loop.gif", open_loop)
+        fields = snapshot_fields(world_model, run.snapshots)
+        closed_loop_animation(scenario, run, fields, out / "closed_loop.gif", open_loop)
         written.append(str(out / "closed_loop.gif"))
     return written

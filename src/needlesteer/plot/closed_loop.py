@@ -33,11 +33,10 @@ from needlesteer.plot.layout import layout_with_legend_below
 from needlesteer.plot.marks import OBSTACLE, TARGET, obstacle_circles
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.snapshots import SnapshotFields, snapshot_fields
+from needlesteer.tissue.snapshots import SnapshotFields
 
 if TYPE_CHECKING:
     from needlesteer.closed_loop import ClosedLoopRun
-    from needlesteer.tissue.model import TissueModel
 
 __all__ = ["closed_loop_animation", "closed_loop_figure", "closed_loop_frames"]
 
@@ -424,7 +423,7 @@ def _draw_picture(p: _Picture, run: ClosedLoopRun, fields: SnapshotFields, i: in
 def closed_loop_animation(
     scenario: Scenario,
     run: ClosedLoopRun,
-    fields: SnapshotFields | TissueModel,
+    fields: SnapshotFields,
     path: Path,
     open_loop: ClosedLoopRun | None = None,
 ) -> int:
@@ -435,10 +434,9 @@ def closed_loop_animation(
     ----------
     scenario : Scenario
     run : ClosedLoopRun
-    fields : SnapshotFields or TissueModel
-        The tissue at each of ``run.snapshots``
-        (:func:`needlesteer.tissue.snapshots.snapshot_fields`). A model (the world's) is
-        accepted for the callers of the former signature and its fields computed first.
+    fields : SnapshotFields
+        The tissue at each of ``run.snapshots``, computed by the library
+        (:func:`needlesteer.tissue.snapshots.snapshot_fields`): drawing solves nothing.
     path : Path
         The GIF to write, atomically.
     open_loop : ClosedLoopRun, optional
@@ -453,8 +451,6 @@ def closed_loop_animation(
 
     from needlesteer.output import atomic_write
 
-    if not isinstance(fields, SnapshotFields):
-        fields = snapshot_fields(fields, run.snapshots)
     fig, draw = closed_loop_frames(scenario, run, fields, open_loop)
     anim = FuncAnimation(fig, draw, frames=len(run.snapshots))
     atomic_write(path, lambda tmp: anim.save(str(tmp), writer=PillowWriter(fps=4)))
