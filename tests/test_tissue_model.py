@@ -202,8 +202,7 @@ def test_real_time_steps_equal_the_full_lagrange_solve(seed: int) -> None:
     t = np.append(np.arange(0.0, depth / 5.0, 1 / 12), [depth / 5.0, depth / 5.0 + 2.0])
     base = np.minimum(5.0 * t, depth)
     fast, slow = _model(), _model()
-    slow.reference_solver = True
-    a, b = run(fast, path, t, base), run(slow, path, t, base)
+    a, b = run(fast, path, t, base), run(slow, path, t, base, solver="reference")
     scale = np.abs(a.markers_mm - fast.markers_mm[None]).max()
     assert scale > 0.01
     np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-8 * scale)

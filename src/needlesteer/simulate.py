@@ -6,6 +6,7 @@ advances the segment's length at ``speed_mm_s``. Motion is sampled at the camera
 (12 Hz: about 250 samples for the paper's 20 s of motion); each pause is kept in the time
 axis but sampled sparsely (every ``pause_sample_s``, both ends included). Marker positions
 come from a :class:`~needlesteer.planning.MarkerPredictor` (the identity for a static plan).
+The sampling is the insertion protocol's camera clock (:mod:`needlesteer.tissue.schedule`).
 
 The insertion error at a sample uses the needle inserted up to that sample's depth, with
 the body sampled on its exact arcs (every ``sample_spacing_mm`` and at every turning point),
@@ -14,7 +15,10 @@ not just the timeline's tip positions.
 :func:`simulate_in_tissue` executes a plan in the tissue model instead: the base travel of
 each segment is what the stage is commanded; the tip's arc length in the tissue is less
 (puncture, axial loss); the markers move with the tissue, rest samples every 0.5 s (the
-relaxation is exact at any sampling), and a hold follows the last segment.
+relaxation is exact at any sampling), and a hold follows the last segment: the protocol's
+:func:`~needlesteer.tissue.schedule.insertion_schedule`, one model step per row. Cost: one
+model step per row (about 12 per second of motion and 2 per second of rest), after the
+compliance of the path's elements is computed in one batch (``prefetch``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,12 @@ from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
+from needlesteer.tissue.schedule import (
+    InsertionProtocol,
+    Segments,
+    camera_samples,
+    insertion_schedule,
+)
 
 if TYPE_CHECKING:  # the tissue model imports scikit-fem: only when a run needs it
     from needlesteer.tissue.model import TissueModel
@@ -38,6 +48,7 @@ __all__ = [
     "Timeline",
     "TissueRun",
     "insertion_samples",
+    "protocol_of",
     "simulate_in_tissue",
     "timeline",
     "timeline_samples",
@@ -78,44 +89,14 @@ def timeline_samples(
     rate_hz: float = 12.0,
     pause_sample_s: float = 2.0,
 ) -> tuple[FloatArray, FloatArray, np.ndarray]:
-    """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan.
-
-    Motion is sampled on one camera clock (frames at k / rate_hz), with the start and end
-    of each motion added, so that no frame is skipped at a segment boundary.
+    """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan: the insertion
+    protocol's camera clock (:func:`needlesteer.tissue.schedule.camera_samples`).
 
     >>> t, d, moving = timeline_samples(np.array([1.0, 0.7]), 1.0, 0.0, rate_hz=2.0)
     >>> t.tolist(), d.tolist()
     ([0.0, 0.5, 1.0, 1.5, 1.7], [0.0, 0.5, 1.0, 1.5, 1.7])
     """
-    times: list[FloatArray] = []
-    depths: list[FloatArray] = []
-    flags: list[np.ndarray] = []
-    t0, d0 = 0.0, 0.0
-    for length in lengths_mm:
-        if pause_s > 0.0:
-            tp = np.append(np.arange(0.0, pause_s, pause_sample_s), pause_s)
-            times.append(t0 + tp)
-            depths.append(np.full(len(tp), d0))
-            flags.append(np.zeros(len(tp), dtype=bool))
-            t0 += pause_s
-        duration = float(length) / speed_mm_s
-        # camera frames on one clock (k / rate from t = 0), plus the start of the motion
-        k0 = int(np.ceil(t0 * rate_hz - 1e-9))
-        frames = np.arange(k0, int(np.ceil((t0 + duration) * rate_hz - 1e-9))) / rate_hz
-        tm = np.unique(np.concatenate([[0.0], frames - t0]))
-        tm = tm[(tm >= 0.0) & (tm < duration - 1e-9)]
-        times.append(t0 + tm)
-        depths.append(d0 + speed_mm_s * tm)
-        flags.append(np.ones(len(tm), dtype=bool))
-        t0 += duration
-        d0 += float(length)
-    times.append(np.array([t0]))
-    depths.append(np.array([d0]))
-    flags.append(np.array([False]))
-    t, d, f = np.concatenate(times), np.concatenate(depths), np.concatenate(flags)
-    keep = np.ones(len(t), dtype=bool)
-    keep[1:] = np.diff(t) > 1e-9  # a pause's end and the motion's start are one sample
-    return t[keep], d[keep], f[keep]
+    return camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
 
 
 def timeline(
@@ -197,43 +178,36 @@ class TissueRun:
     load: FloatArray
 
 
+def protocol_of(scenario: Scenario, retract: bool = False) -> InsertionProtocol:
+    """The scenario's insertion protocol as :func:`simulate_in_tissue` runs it: the camera
+    clock while the base moves, every 0.5 s at rest (the pauses, the hold at the end), and
+    the retraction with ``retract``."""
+    ins = scenario.insertion
+    return InsertionProtocol(
+        "camera",
+        speed_mm_s=ins.speed_mm_s,
+        pause_s=ins.pause_after_rotation_s,
+        rate_hz=ins.camera_rate_hz,
+        rest_sample_s=0.5,
+        hold_s=ins.hold_at_end_s,
+        retract=retract,
+    )
+
+
 def insertion_samples(
     scenario: Scenario, base_lengths_mm: FloatArray, retract: bool = False
 ) -> tuple[FloatArray, FloatArray, np.ndarray]:
     """The times (S,), base travel (S,) and moving flags (S,) :func:`simulate_in_tissue`
-    steps the tissue model at: the camera rate while the base moves, every 0.5 s at rest
-    (the pauses, the hold at the end), and the retraction with ``retract``. ``S`` is the
-    number of model steps the simulation costs.
+    steps the tissue model at (:func:`protocol_of`). ``S`` is the number of model steps the
+    simulation costs.
 
     >>> from needlesteer.scenario import load_scenario
     >>> t, base, moving = insertion_samples(load_scenario("paper-phantom"), [34.0, 33.0, 33.0])
     >>> len(t), float(base[-1])
     (323, 100.0)
     """
-    ins = scenario.insertion
-    base_lengths = np.asarray(base_lengths_mm, dtype=np.float64)
-    t, base, moving = timeline_samples(
-        base_lengths,
-        ins.speed_mm_s,
-        ins.pause_after_rotation_s,
-        ins.camera_rate_hz,
-        pause_sample_s=0.5,
-    )
-    if ins.hold_at_end_s > 0:
-        hold = np.append(np.arange(0.5, ins.hold_at_end_s, 0.5), ins.hold_at_end_s)
-        t = np.concatenate([t, t[-1] + hold])
-        base = np.concatenate([base, np.full(len(hold), base[-1])])
-        moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
-    if retract:
-        total = float(base[-1])
-        back = np.append(
-            np.arange(1.0, total * ins.camera_rate_hz / ins.speed_mm_s, 1.0) / ins.camera_rate_hz,
-            total / ins.speed_mm_s,
-        )
-        t = np.concatenate([t, t[-1] + back])
-        base = np.concatenate([base, np.maximum(0.0, total - ins.speed_mm_s * back)])
-        moving = np.concatenate([moving, np.ones(len(back), dtype=bool)])
-    return t, base, moving
+    sc = insertion_schedule(Segments.from_lengths(base_lengths_mm), protocol_of(scenario, retract))
+    return sc.t_s, sc.base_mm, sc.moving
 
 
 def simulate_in_tissue(
@@ -262,31 +236,30 @@ def simulate_in_tissue(
         Called after every step.
     """
     from needlesteer.tissue.model import TissueModel as _TissueModel
-    from needlesteer.tissue.model import run, tip_arc_for_base
-    from needlesteer.tissue.path import NeedlePath
+    from needlesteer.tissue.schedule import run_from
 
     tm = model if model is not None else _TissueModel.from_scenario(scenario)
-    base_lengths = np.asarray(base_lengths_mm, dtype=np.float64)
-    t, base, moving = insertion_samples(scenario, base_lengths, retract)
-    ends = np.array([tip_arc_for_base(tm, float(b)) for b in np.cumsum(base_lengths)])
+    segments = Segments.from_lengths(base_lengths_mm)
+    schedule = insertion_schedule(segments, protocol_of(scenario, retract))
+    ends = np.array([tm.tip_arc_for_base(float(b)) for b in segments.ends_mm])
     arcs = np.diff(ends, prepend=0.0)
     arcs = np.maximum(arcs, 1e-9)
     T0 = scenario.entry.pose()
     kappa = scenario.needle.curvature_per_mm
-    path = NeedlePath.from_plan(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
+    path = tm.needle_path(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
     tm.prefetch(path)
-    traj = run(tm, path, t, base, progress)
+    traj = run_from(tm, path, tm.initial_state(), schedule, progress)
     markers, tips, state = traj.markers_mm, traj.tip_arc_mm, traj.final
     tip_xyz = positions_at_depths(T0, rotations_rad, arcs, kappa, np.minimum(tips, arcs.sum()))
     return TissueRun(
-        t,
-        base,
+        schedule.t_s,
+        schedule.base_mm,
         tips,
-        moving,
+        schedule.moving,
         tip_xyz,
         markers,
         tm.marker_names,
-        base_lengths,
+        segments.lengths_mm,
         arcs,
         state.load_dofs,
         state.load,

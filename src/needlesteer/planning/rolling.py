@@ -48,15 +48,20 @@ from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning.fan import PlanningProblem, plan_clearance, plan_fan
 from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
 from needlesteer.planning.result import PlanResult
-from needlesteer.planning.tissue_predictor import (
-    REST_START_S,
-    TissuePredictor,
-    base_for_tip_arc,
-)
+from needlesteer.planning.tissue_predictor import TissuePredictor
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.model import TissueModel, TissueState, initial_state, step
+from needlesteer.tissue.model import TissueModel, TissueState, initial_state
 from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.schedule import (
+    REST_START_S,
+    InsertionProtocol,
+    Segments,
+    insertion_schedule,
+    rest_schedule,
+    run_schedule,
+)
+from needlesteer.tissue.travel import base_for_tip_arc
 
 __all__ = ["RollingTissuePredictor", "bound_by_insertion", "plan_dynamic"]
 
@@ -92,6 +97,10 @@ class RollingTissuePredictor:
         self.full = TissuePredictor(scenario, self.model, step_mm=step_mm)
         self.n_steps = 0
         self._pause = scenario.insertion.pause_after_rotation_s
+        # the rest after a rotation: one look-ahead row at its start, then the whole pause
+        self._rest_protocol = InsertionProtocol(
+            "even", pause_s=self._pause, rest_start_s=REST_START_S
+        )
         self._rot: FloatArray = np.zeros(0)
         self._len: FloatArray = np.zeros(0)
         self._state = initial_state(self.model)
@@ -155,13 +164,14 @@ class RollingTissuePredictor:
             )
             if self._pause > 0:  # the rest after the next rotation: the interface relaxes
                 # first, for the knots, the rest's start (REST_START_S into it), off the
-                # insertion's states
-                held = step(self.model, path, state, state.base_mm, REST_START_S)
-                state = step(self.model, path, state, state.base_mm, self._pause)
-                self.n_steps += 2
+                # insertion's states; both rows in one next()
+                rest = rest_schedule(state.base_mm, self._rest_protocol)
+                for row in run_schedule(self.model, path, state, rest):
+                    self.n_steps += 1
+                    arcs.append(row.tip_arc_mm)
+                    marks.append(row.markers_mm)
+                state = row
                 yield
-                arcs += [held.tip_arc_mm, state.tip_arc_mm]
-                marks += [held.markers_mm, state.markers_mm]
             arcs_all += arcs
             marks_all += marks
         # the new prefix takes effect only once it is complete
@@ -188,17 +198,19 @@ class RollingTissuePredictor:
     def _insert_steps(
         self, state: TissueState, path: NeedlePath, d0: float, d1: float, step_mm: float
     ) -> Generator[None, None, tuple[TissueState, list[float], list[FloatArray]]]:
-        """Advance the tip from arc d0 to d1 in base steps of at most ``step_mm``."""
+        """Advance the tip from arc d0 to d1 in base steps of at most ``step_mm``: the
+        insertion protocol's ``"even"`` schedule of one segment (from the entry, the
+        puncture a knot), one model step per ``next()``."""
         b0, b1 = (float(b) for b in base_for_tip_arc(self.model, np.array([d0, d1])))
         if d0 == 0.0:
             b0 = 0.0
-        n = max(1, int(np.ceil((b1 - b0) / step_mm - 1e-9)))
-        grid = np.linspace(b0, b1, n + 1)[1:]
-        if d0 == 0.0:  # the puncture is a knot: no step straddles it
-            grid = np.unique(np.append(grid, self.model.puncture_base_mm))
+        protocol = InsertionProtocol("even", step_mm=step_mm, puncture_knot=d0 == 0.0)
+        schedule = insertion_schedule(
+            Segments.from_ends([b1], b0), protocol, self.model.puncture_base_mm
+        )
         arcs, marks = [], []
-        for b in grid:
-            state = step(self.model, path, state, float(b))
+        for new in run_schedule(self.model, path, state, schedule):
+            state = new
             self.n_steps += 1
             arcs.append(state.tip_arc_mm)
             marks.append(state.markers_mm)

@@ -3,20 +3,23 @@
 For a candidate plan (relative turns and segment arc lengths from the entry), the predictor
 inserts the needle along the plan's path in the tissue model, quasi-statically, in steps of
 ``step_mm`` of base travel, with a rest of the scenario's pause at every rotation (the
-interface relaxes there), and reads the markers at the depths the planner asks for
-(linear interpolation between steps). Base travel is found from arc length by inverting
-the puncture and axial-loss relation of :func:`needlesteer.tissue.model.tip_arc_for_base`.
+interface relaxes there): the insertion protocol's ``"grid"`` schedule
+(:mod:`needlesteer.tissue.schedule`). It reads the markers at the depths the planner asks
+for (linear interpolation between steps). Base travel is found from arc length by
+inverting the puncture and axial-loss relation (:mod:`needlesteer.tissue.travel`).
 
 Its knots (:meth:`TissuePredictor.knots`) are every state of that insertion, the ones the
 interpolation drops included (the indentation before the puncture, the markers when the
 base stops at a rotation and when the rest begins): a plan's clearance is bounded over
 all of them.
 
-Cost: one model step per ``step_mm`` (a few ms each on the paper phantom, see
-``benchmarks/RESULTS.md``), plus one per rotation (the rest's start, for the knots), after
-the compliance columns of the path's elements are cached (the first candidates through a
-region pay for them). The last plan's states are kept: its knots and its prediction cost
-one insertion.
+Cost: one model step per ``step_mm`` (timed in ``benchmarks/RESULTS.md``), plus two per
+rotation (the rest, and its start for the knots), after the compliance columns of the
+path's elements are cached (the first candidates through a region pay for them). The
+last plan's states are kept: its knots and its prediction cost one insertion.
+:data:`REST_START_S` and :func:`base_for_tip_arc` live in the tissue package
+(:mod:`needlesteer.tissue.schedule`, :mod:`needlesteer.tissue.travel`) and are
+re-exported here.
 """
 
 from __future__ import annotations
@@ -26,25 +29,17 @@ import numpy as np
 from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.model import TissueModel, initial_state, step
-from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.schedule import (
+    REST_START_S,
+    InsertionProtocol,
+    Segments,
+    insertion_schedule,
+    run_schedule,
+)
+from needlesteer.tissue.travel import base_for_tip_arc
 
 __all__ = ["REST_START_S", "TissuePredictor", "base_for_tip_arc"]
-
-REST_START_S = 1e-9
-"""How long into a rest its first knot is, s: the state once the base has stopped and the
-interface holds by static friction, the relaxation not yet begun (the model's rest states
-from there lie on one line, to rounding; a rest of no time would be the friction solve's
-own state, which its tolerance puts some 1e-6 mm off that line)."""
-
-
-def base_for_tip_arc(model: TissueModel, arc_mm: FloatArray) -> FloatArray:
-    """Base travel (mm) that puts the tip at arc length ``arc_mm`` (inverse of the losses).
-
-    For arc 0 it is the puncture point: the base travel spent indenting the surface.
-    """
-    arc = np.asarray(arc_mm, dtype=np.float64)
-    return np.asarray(model.puncture_base_mm + arc / (1.0 - model.interaction.axial_loss))
 
 
 class TissuePredictor:
@@ -72,6 +67,16 @@ class TissuePredictor:
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
         self.step_mm = step_mm
         self.pauses = pauses
+        pause = scenario.insertion.pause_after_rotation_s if pauses else 0.0
+        # base travel every step_mm from the entry, the puncture and the rotations knots;
+        # at each rotation the rest, after a look-ahead row at its start (for the knots)
+        self.protocol = InsertionProtocol(
+            "grid",
+            speed_mm_s=scenario.insertion.speed_mm_s,
+            pause_s=pause,
+            step_mm=step_mm,
+            rest_start_s=REST_START_S,
+        )
         self.n_steps = 0
         self._last: tuple[tuple[bytes, bytes], FloatArray, FloatArray] | None = None
 
@@ -107,39 +112,18 @@ class TissuePredictor:
         if self._last is not None and self._last[0] == key:
             return self._last[1], self._last[2]
         m = self.model
-        path = NeedlePath.from_plan(
+        path = m.needle_path(
             self.scenario.entry.pose(), rot, lengths, self.scenario.needle.curvature_per_mm
         )
-        b_end = float(base_for_tip_arc(m, np.array([lengths.sum()]))[0])
-        knots = base_for_tip_arc(m, np.cumsum(lengths)[:-1])
-        grid = np.unique(
-            np.concatenate(
-                [
-                    np.arange(0.0, b_end, self.step_mm),
-                    [m.puncture_base_mm],
-                    knots,
-                    [b_end],
-                ]
-            )
-        )
-        pause = self.scenario.insertion.pause_after_rotation_s if self.pauses else 0.0
-        state = initial_state(m)
+        b_end = float(m.base_for_tip_arc(np.array([lengths.sum()]))[0])
+        ends = np.append(m.base_for_tip_arc(np.cumsum(lengths)[:-1]), b_end)
+        schedule = insertion_schedule(Segments.from_ends(ends), self.protocol, m.puncture_base_mm)
         arcs = [0.0]
         markers = [m.markers_mm.copy()]
-        for b in grid[1:]:
-            state = step(m, path, state, float(b))
+        for state in run_schedule(m, path, m.initial_state(), schedule):
             self.n_steps += 1
             arcs.append(state.tip_arc_mm)
             markers.append(state.markers_mm)
-            if pause > 0 and np.any(np.isclose(b, knots)):
-                # the rest after the rotation; first, for the knots, its start (a rest of
-                # REST_START_S: static friction, the relaxation not yet begun), off the
-                # insertion's states
-                held = step(m, path, state, float(b), REST_START_S)
-                state = step(m, path, state, float(b), pause)
-                self.n_steps += 2
-                arcs += [held.tip_arc_mm, state.tip_arc_mm]
-                markers += [held.markers_mm, state.markers_mm]
         arc = np.asarray(arcs)
         mk = np.asarray(markers)  # (S, 1 + K, 3); tip arc is non-decreasing along the steps
         self._last = (key, arc, mk)

@@ -6,9 +6,9 @@ Model (built once per scenario, after pinocchio's model/data split):
    default (P1 locks as nu -> 0.5), plane strain or plane stress, an optional modulus factor
    per element (inclusions, layers). Cost: O(N) for N dofs.
 2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky
-   (cholespy: K_ff is symmetric positive definite). Measured on a 17.7k-dof P2 mesh, its
-   batched column solves cost about 1.1 ms a column against 8 ms for scipy's SuperLU
-   (``splu``, ``MMD_AT_PLUS_A``), whose LU of this matrix fills to 2.5M entries.
+   (cholespy: K_ff is symmetric positive definite): its batched column solves are several
+   times cheaper than scipy's SuperLU (``splu``), whose LU of this matrix fills in far more
+   (the figures: ``benchmarks/RESULTS.md``).
 3. Compliance, lazily: the columns ``K^-1 e_j`` for the dofs j that constraints or forces
    touch, each one sparse triangular solve pair, computed in batches and cached. Only the
    rows at the dofs of interest are kept (the touched dofs and the markers' dofs), so memory
@@ -41,6 +41,7 @@ from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector
 from skfem.helpers import ddot, sym_grad, trace
 
 from needlesteer.se3 import FloatArray
+from needlesteer.tissue.probes import PointProbes
 
 __all__ = [
     "EDGES",
@@ -70,69 +71,6 @@ def _edge_selector(mesh: MeshTri, edge: str) -> Callable[[FloatArray], np.ndarra
     value = lo[axis] if edge.endswith("min") else hi[axis]
     tol = 1e-9 * float(np.ptp(mesh.p, axis=1).max())
     return lambda x: np.abs(x[axis] - value) < tol
-
-
-@dataclass(frozen=True)
-class PointProbes:
-    """Interpolation at points, stored densely: each point's element dofs and weights.
-
-    A point's displacement is ``u[dofs[p, c]] @ weights[p]`` for component c (0: x, 1: y):
-    the element's shape functions at the point (barycentric for P1). The same rows as a
-    sparse matrix, for the direct solves, come from :meth:`csr`. Dense arrays cost no
-    sparse bookkeeping, which dominates at the few points a real-time step adds.
-
-    Attributes
-    ----------
-    dofs : ndarray of int, shape (P, 2, nb)
-    weights : ndarray, shape (P, nb)
-    n_dofs : int
-    """
-
-    dofs: np.ndarray
-    weights: FloatArray
-    n_dofs: int
-
-    def __len__(self) -> int:
-        return int(self.weights.shape[0])
-
-    @classmethod
-    def empty(cls, n_dofs: int, nb: int) -> PointProbes:
-        """No points."""
-        return cls(np.zeros((0, 2, nb), dtype=np.int64), np.zeros((0, nb)), n_dofs)
-
-    def take(self, index: np.ndarray) -> PointProbes:
-        """The probes of some of the points (an index or a mask)."""
-        return PointProbes(self.dofs[index], self.weights[index], self.n_dofs)
-
-    def concat(self, *others: PointProbes) -> PointProbes:
-        """These points followed by the others'."""
-        return PointProbes(
-            np.concatenate([self.dofs, *(o.dofs for o in others)]),
-            np.concatenate([self.weights, *(o.weights for o in others)]),
-            self.n_dofs,
-        )
-
-    def csr(self) -> sp.csr_matrix:
-        """The sparse rows (2P, N): x components of every point, then the y components."""
-        n, nb = self.weights.shape
-        rows = np.repeat(np.arange(2 * n).reshape(2, n).T[:, :, None], nb, axis=2)
-        w = np.repeat(self.weights[:, None, :], 2, axis=1)
-        return sp.csr_matrix(
-            (w.ravel(), (rows.ravel(), self.dofs.ravel())), shape=(2 * n, self.n_dofs)
-        )
-
-    def spread(self, forces: FloatArray) -> tuple[np.ndarray, FloatArray]:
-        """Point forces (P, 2) as a load on the dofs: (sorted dofs, values)."""
-        if not len(self):
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
-        values = self.weights[:, None, :] * np.asarray(forces, dtype=np.float64)[:, :, None]
-        dofs, where = np.unique(self.dofs.ravel(), return_inverse=True)
-        summed = np.bincount(where, weights=values.ravel(), minlength=len(dofs))
-        return dofs, np.asarray(summed, dtype=np.float64)
-
-    def interpolate(self, u: FloatArray) -> FloatArray:
-        """Displacement (P, 2) at the points from a full dof vector (N,)."""
-        return np.asarray(np.einsum("pcj,pj->pc", u[self.dofs], self.weights))
 
 
 class ElasticModel:

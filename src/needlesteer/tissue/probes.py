@@ -1,0 +1,83 @@
+"""Interpolation at points in dense form: each point's element dofs and shape-function weights.
+
+A point's displacement is a weighted sum over the few dofs of its element, so a set of P
+points is stored as two small arrays (dofs (P, 2, nb), weights (P, nb)) instead of a
+sparse matrix: taking, concatenating, spreading forces and interpolating are O(P nb)
+numpy operations with no sparse bookkeeping, which would dominate at the few points a
+real-time step adds. :meth:`PointProbes.csr` gives the same rows as a sparse matrix for
+the direct solves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from needlesteer.se3 import FloatArray
+
+__all__ = ["PointProbes"]
+
+
+@dataclass(frozen=True)
+class PointProbes:
+    """Interpolation at points, stored densely: each point's element dofs and weights.
+
+    A point's displacement is ``u[dofs[p, c]] @ weights[p]`` for component c (0: x, 1: y):
+    the element's shape functions at the point (barycentric for P1). The same rows as a
+    sparse matrix, for the direct solves, come from :meth:`csr`. Dense arrays cost no
+    sparse bookkeeping, which dominates at the few points a real-time step adds.
+
+    Attributes
+    ----------
+    dofs : ndarray of int, shape (P, 2, nb)
+    weights : ndarray, shape (P, nb)
+    n_dofs : int
+    """
+
+    dofs: np.ndarray
+    weights: FloatArray
+    n_dofs: int
+
+    def __len__(self) -> int:
+        return int(self.weights.shape[0])
+
+    @classmethod
+    def empty(cls, n_dofs: int, nb: int) -> PointProbes:
+        """No points."""
+        return cls(np.zeros((0, 2, nb), dtype=np.int64), np.zeros((0, nb)), n_dofs)
+
+    def take(self, index: np.ndarray) -> PointProbes:
+        """The probes of some of the points (an index or a mask)."""
+        return PointProbes(self.dofs[index], self.weights[index], self.n_dofs)
+
+    def concat(self, *others: PointProbes) -> PointProbes:
+        """These points followed by the others'."""
+        return PointProbes(
+            np.concatenate([self.dofs, *(o.dofs for o in others)]),
+            np.concatenate([self.weights, *(o.weights for o in others)]),
+            self.n_dofs,
+        )
+
+    def csr(self) -> sp.csr_matrix:
+        """The sparse rows (2P, N): x components of every point, then the y components."""
+        n, nb = self.weights.shape
+        rows = np.repeat(np.arange(2 * n).reshape(2, n).T[:, :, None], nb, axis=2)
+        w = np.repeat(self.weights[:, None, :], 2, axis=1)
+        return sp.csr_matrix(
+            (w.ravel(), (rows.ravel(), self.dofs.ravel())), shape=(2 * n, self.n_dofs)
+        )
+
+    def spread(self, forces: FloatArray) -> tuple[np.ndarray, FloatArray]:
+        """Point forces (P, 2) as a load on the dofs: (sorted dofs, values)."""
+        if not len(self):
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        values = self.weights[:, None, :] * np.asarray(forces, dtype=np.float64)[:, :, None]
+        dofs, where = np.unique(self.dofs.ravel(), return_inverse=True)
+        summed = np.bincount(where, weights=values.ravel(), minlength=len(dofs))
+        return dofs, np.asarray(summed, dtype=np.float64)
+
+    def interpolate(self, u: FloatArray) -> FloatArray:
+        """Displacement (P, 2) at the points from a full dof vector (N,)."""
+        return np.asarray(np.einsum("pcj,pj->pc", u[self.dofs], self.weights))
