@@ -86,13 +86,12 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
                 t_prev = float(ti)
             warm_medians.append(statistics.median(warm))
     # the same steps as full sparse re-solves, from mid-insertion
-    model.reference_solver = True
     ref = []
     state = mid_state
     for j in range(reference_steps):
         i = mid_i + 1 + j
         t1 = time.perf_counter()
-        state = step(model, path, state, float(base[i]), float(t[i] - t[i - 1]))
+        state = step(model, path, state, float(base[i]), float(t[i] - t[i - 1]), solver="reference")
         ref.append(time.perf_counter() - t1)
     fast_same = times[mid_i + 1 : mid_i + 1 + max(1, reference_steps)]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
