@@ -24,7 +24,7 @@ from needlesteer.observations import load_observations
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.planning.tissue_predictor import base_for_tip_arc
-from needlesteer.scenario import AIMS, Scenario, load_scenario
+from needlesteer.scenario import AIMS, Aim, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
 from needlesteer.simulation_file import executed_outcome
@@ -96,7 +96,7 @@ def reproduce_paper(
     draws: int = 50,
     seed: int = 0,
     fraction: float = 0.3,
-    aim: str = "exact",
+    aim: Aim = "exact",
     progress: Callable[[str], None] | None = None,
     cache: ComplianceCache | None = None,
 ) -> Reproduction:

@@ -1,0 +1,268 @@
+"""The scenario store: built-in scenarios, TOML files, the table form and its digest.
+
+:func:`load_scenario` takes a built-in name (``needlesteer/data/scenarios/*.toml``, listed
+by :func:`builtin_scenarios`) or a path, parses the TOML and validates it
+(:func:`needlesteer.scenario.read.scenario_from_dict`); :func:`save_scenario` writes what
+:func:`scenario_to_dict` gives, which reads back to an equal Scenario.
+:func:`scenario_digest` is the SHA-256 of that table (and of the mesh file's bytes), and
+:func:`scenario_differences` lists, field by field, where one scenario is another world
+than another. Each is one pass over the table, O(K + R) for K obstacles and R regions
+(plus the mesh file's size for the digest).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from needlesteer.output import write_text_atomic
+from needlesteer.scenario.read import scenario_from_dict
+from needlesteer.scenario.read_tissue import INTERACTION_FIELDS
+from needlesteer.scenario.values import FORMAT_VERSION, Marker, Scenario, ScenarioError
+from needlesteer.tissue.params import Region
+
+__all__ = [
+    "builtin_scenarios",
+    "load_scenario",
+    "save_scenario",
+    "scenario_differences",
+    "scenario_digest",
+    "scenario_to_dict",
+]
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped with needlesteer.
+
+    >>> 'paper-phantom' in builtin_scenarios()
+    True
+    """
+    folder = resources.files("needlesteer") / "data" / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path, and validate it.
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, unreadable file, malformed TOML, or any invalid field.
+
+    Examples
+    --------
+    >>> s = load_scenario("paper-phantom")
+    >>> s.target.name, len(s.obstacles)
+    ('G', 5)
+    """
+    text_name = str(name_or_path)
+    path = Path(text_name)
+    if text_name in builtin_scenarios() and not path.exists():
+        resource = resources.files("needlesteer") / "data" / "scenarios" / f"{text_name}.toml"
+        text = resource.read_text(encoding="utf-8")
+        source = text_name
+    else:
+        if not path.exists():
+            known = ", ".join(builtin_scenarios())
+            raise ScenarioError(
+                [
+                    f"scenario {text_name!r} is neither a built-in name ({known}) "
+                    "nor an existing file"
+                ]
+            )
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError([f"{text_name}: cannot read the file ({exc})"]) from None
+        source = path.name
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([f"{source}: malformed TOML: {exc}"]) from None
+    if "name" not in data:
+        data["name"] = path.stem if source == path.name else source
+    scenario = scenario_from_dict(data, source)
+    if scenario.mesh.file:
+        mesh_path = Path(scenario.mesh.file)
+        if not mesh_path.is_absolute() and source == path.name:
+            mesh_path = path.parent / mesh_path
+        if not mesh_path.is_file():
+            raise ScenarioError(
+                [
+                    f"{source}: mesh.file = {scenario.mesh.file!r} is not an "
+                    "existing file (a path relative to the scenario file)"
+                ]
+            )
+        scenario = replace(scenario, mesh=replace(scenario.mesh, file=str(mesh_path)))
+    return scenario
+
+
+def scenario_to_dict(s: Scenario) -> dict[str, Any]:
+    """The TOML table of a scenario (the inverse of :func:`scenario_from_dict`)."""
+
+    target = {
+        "name": s.target.name,
+        "position_mm": list(s.target.position_mm),
+        "tolerance_mm": s.tolerance_mm,
+    }
+    return {
+        "format_version": FORMAT_VERSION,
+        "name": s.name,
+        "description": s.description,
+        "tissue": {
+            "size_mm": list(s.tissue.size_mm),
+            "youngs_modulus_kpa": s.tissue.youngs_modulus_kpa,
+            "poisson_ratio": s.tissue.poisson_ratio,
+            "plane": s.tissue.plane,
+        },
+        "needle": {
+            "diameter_mm": s.needle.diameter_mm,
+            "length_mm": s.needle.length_mm,
+            "bevel_angle_deg": s.needle.bevel_angle_deg,
+            "curvature_per_mm": s.needle.curvature_per_mm,
+        },
+        "entry": {
+            "start_mm": list(s.entry.start_mm),
+            "direction": list(s.entry.direction),
+            "bevel_zero_direction": list(s.entry.bevel_zero_direction),
+        },
+        "insertion": {
+            "speed_mm_s": s.insertion.speed_mm_s,
+            "pause_after_rotation_s": s.insertion.pause_after_rotation_s,
+            "segment_lengths_mm": list(s.insertion.segment_lengths_mm),
+            "camera_rate_hz": s.insertion.camera_rate_hz,
+            "hold_at_end_s": s.insertion.hold_at_end_s,
+        },
+        "target": target,
+        "obstacles": [_marker_table(o) for o in s.obstacles],
+        "cost": {
+            "kappa_g": s.cost.kappa_g,
+            "kappa_o": s.cost.kappa_o,
+            "d0_mm": s.cost.d0_mm,
+            "sample_spacing_mm": s.cost.sample_spacing_mm,
+        },
+        "planner": {
+            "candidates": s.planner.candidates,
+            "max_segments": s.planner.max_segments,
+            "aim": s.planner.aim,
+        },
+        "interaction": {
+            **{k: getattr(s.interaction, k) for k in INTERACTION_FIELDS},
+            "capture_deformed": s.interaction.capture_deformed,
+        },
+        "regions": [_region_table(r) for r in s.regions],
+        "mesh": {
+            "element_size_mm": s.mesh.element_size_mm,
+            "corridor_half_width_mm": s.mesh.corridor_half_width_mm,
+            "corridor_element_size_mm": s.mesh.corridor_element_size_mm,
+            "order": s.mesh.order,
+            "fixed_edges": list(s.mesh.fixed_edges),
+            "file": s.mesh.file,
+        },
+    }
+
+
+def _marker_table(m: Marker) -> dict[str, Any]:
+    return {"name": m.name, "position_mm": list(m.position_mm), "radius_mm": m.radius_mm}
+
+
+def _region_table(r: Region) -> dict[str, Any]:
+    return {
+        "name": r.name,
+        "shape": r.shape,
+        "youngs_modulus_kpa": r.youngs_modulus_kpa,
+        **(
+            {"centre_mm": list(r.centre_mm), "radius_mm": r.radius_mm}
+            if r.shape == "circle"
+            else {"min_mm": list(r.min_mm), "max_mm": list(r.max_mm)}
+        ),
+    }
+
+
+def scenario_digest(s: Scenario) -> str:
+    """SHA-256 of everything a scenario says (its table, and its mesh file's bytes if any).
+
+    Two scenarios with the same digest plan and execute the same: a plan file records it
+    to tell the scenario it was planned in from any other.
+
+    Raises
+    ------
+    ScenarioError
+        The scenario's mesh file cannot be read.
+
+    >>> a = load_scenario("paper-phantom")
+    >>> scenario_digest(a) == scenario_digest(load_scenario("paper-phantom"))
+    True
+    >>> scenario_digest(a) == scenario_digest(replace(a, tolerance_mm=0.4))
+    False
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps(scenario_to_dict(s), sort_keys=True, separators=(",", ":")).encode())
+    if s.mesh.file:
+        try:
+            h.update(Path(s.mesh.file).read_bytes())
+        except OSError as exc:
+            raise ScenarioError(
+                [f"mesh.file = {s.mesh.file!r} cannot be read ({exc.strerror})"]
+            ) from None
+    return h.hexdigest()
+
+
+# what does not change where and how a plan executes: its name, its words, the planner's
+# settings and the cost it was chosen by
+_EXECUTION_IGNORES = ("format_version", "name", "description", "planner", "cost")
+
+
+def scenario_differences(planned: Scenario, other: Scenario) -> list[str]:
+    """The fields in which ``other`` is another world than ``planned``, one line each.
+
+    Only what changes an execution counts: the tissue, needle, entry, insertion, target,
+    obstacles, interaction, regions and mesh (not the name, the description, the planner
+    settings or the cost parameters).
+
+    >>> a = load_scenario("paper-phantom")
+    >>> b = replace(a, name="copy", target=replace(a.target, position_mm=(52.5, 80.0, 5.0)))
+    >>> scenario_differences(a, b)
+    ['target.position_mm: [52.5, 80.0, 5.0] instead of [52.66, 97.64, 5.08]']
+    """
+
+    def flat(value: Any, key: str, out: dict[str, Any]) -> dict[str, Any]:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                flat(v, f"{key}.{k}" if key else k, out)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            if key != "obstacles" and key != "regions":
+                out[key] = value
+            else:
+                out[f"{key} (count)"] = len(value)
+                for i, v in enumerate(value):
+                    flat(v, f"{key}[{i}]", out)
+        else:
+            out[key] = value
+        return out
+
+    def table(s: Scenario) -> dict[str, Any]:
+        d = {k: v for k, v in scenario_to_dict(s).items() if k not in _EXECUTION_IGNORES}
+        return flat(d, "", {})
+
+    a, b = table(planned), table(other)
+    lines = []
+    for key in [*a, *(k for k in b if k not in a)]:
+        if a.get(key) != b.get(key):
+            lines.append(f"{key}: {b.get(key, '(none)')} instead of {a.get(key, '(none)')}")
+    if planned.mesh.file and other.mesh.file and not lines:
+        if scenario_digest(planned) != scenario_digest(other):
+            lines.append(f"mesh.file: {other.mesh.file} holds another mesh")
+    return lines
+
+
+def save_scenario(s: Scenario, path: str | Path) -> None:
+    """Write a scenario as TOML that :func:`load_scenario` reads back to an equal Scenario."""
+    write_text_atomic(Path(path), tomli_w.dumps(scenario_to_dict(s)))

@@ -1,0 +1,189 @@
+"""The scenario's values: the needle, the entry frame, the insertion, markers, the planner.
+
+Frozen dataclasses, built only by :func:`needlesteer.scenario.scenario_from_dict`, which
+checks every field; a :class:`Scenario` that was built is valid, and the code behind it
+trusts it. The tissue's own parameters (:class:`~needlesteer.tissue.params.Tissue`,
+regions, interaction, mesh) live in :mod:`needlesteer.tissue.params`, so that the tissue
+model reads them without importing this layer.
+
+Units are in the field names, as in the file: mm, s, degrees, 1/mm, kPa.
+:meth:`Entry.pose` gives the (4, 4) tip frame at entry (O(1)); the obstacle arrays of
+:class:`Scenario` are built on each access, O(K) for K obstacles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from needlesteer.cost import CostParameters
+from needlesteer.se3 import FloatArray
+from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region, Tissue
+
+__all__ = [
+    "AIMS",
+    "FORMAT_VERSION",
+    "MAX_ELEMENTS",
+    "MAX_SEGMENTS",
+    "Aim",
+    "Entry",
+    "Insertion",
+    "Marker",
+    "Needle",
+    "PlannerSettings",
+    "Scenario",
+    "ScenarioError",
+]
+
+FORMAT_VERSION = 1
+"""The scenario file format this needlesteer reads and writes."""
+
+MAX_SEGMENTS = 50
+"""Paper 3.4.2: past 50 segments the target is unreachable."""
+
+MAX_ELEMENTS = 2e6
+"""The structured tissue mesh: larger ones do not fit a workstation's memory."""
+
+Aim = Literal["exact", "cost"]
+"""What the planner aims at (see :class:`PlannerSettings`)."""
+
+AIMS: dict[Aim, str] = {
+    "exact": "every candidate's tip on the predicted target (the paper's)",
+    "cost": "the chosen plan may end off the predicted target, within half the tolerance (or "
+    "the exact aim's own miss if larger), where that lowers the general insertion error "
+    "(eq. 17: wider of the obstacles within d0)",
+}
+"""``planner.aim``: its values, and what each does."""
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; ``problems`` holds one line per problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+@dataclass(frozen=True)
+class Needle:
+    """The needle: diameter and length in mm, bevel angle in degrees, curvature in 1/mm."""
+
+    diameter_mm: float
+    length_mm: float
+    bevel_angle_deg: float
+    curvature_per_mm: float
+
+    @property
+    def radius_mm(self) -> float:
+        """Half the diameter, mm."""
+        return 0.5 * self.diameter_mm
+
+
+@dataclass(frozen=True)
+class Entry:
+    """The entry frame: point on the tissue surface, insertion direction, bevel-0 direction.
+
+    ``direction`` is body z and ``bevel_zero_direction`` body y (the way the tip curves at
+    bevel angle 0); both unit vectors in the world frame.
+    """
+
+    start_mm: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    bevel_zero_direction: tuple[float, float, float]
+
+    def pose(self) -> FloatArray:
+        """Tip frame at entry, (4, 4), world frame: columns body x, y, z and the start point.
+
+        >>> e = Entry((53.0, 0.0, 5.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0))
+        >>> e.pose()[:3, 0]  # body x = world -z, as in SPEC.md
+        array([ 0.,  0., -1.])
+        """
+        z = np.asarray(self.direction, dtype=np.float64)
+        y = np.asarray(self.bevel_zero_direction, dtype=np.float64)
+        T = np.eye(4)
+        T[:3, 0] = np.cross(y, z)
+        T[:3, 1] = y
+        T[:3, 2] = z
+        T[:3, 3] = self.start_mm
+        return T
+
+
+@dataclass(frozen=True)
+class Insertion:
+    """How the needle is driven: speed, pauses after rotations, nominal segment lengths.
+
+    Attributes
+    ----------
+    speed_mm_s : float
+        Base insertion speed, mm/s.
+    pause_after_rotation_s : float
+        Rest after each base rotation, s.
+    segment_lengths_mm : tuple of float
+        Nominal segment lengths, mm, not growing along the plan.
+    camera_rate_hz : float
+        The timeline's sampling, Hz.
+    hold_at_end_s : float
+        Rest after the last segment, s.
+    """
+
+    speed_mm_s: float
+    pause_after_rotation_s: float
+    segment_lengths_mm: tuple[float, ...]
+    camera_rate_hz: float = 12.0
+    hold_at_end_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A named point (or sphere of ``radius_mm``) in the tissue, world frame, mm."""
+
+    name: str
+    position_mm: tuple[float, float, float]
+    radius_mm: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Candidate fan size M (paper eq. 20), the cap on the segment count (paper 3.4.2) and
+    the aim.
+
+    ``aim``: one of :data:`AIMS`, ``"exact"`` (the paper's: inverse kinematics puts every
+    candidate's tip on the predicted target) or ``"cost"`` (see
+    :func:`needlesteer.planning.fan._refine`).
+    """
+
+    candidates: int = 21
+    max_segments: int = MAX_SEGMENTS
+    aim: Aim = "exact"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a planner needs; valid by construction (see :func:`scenario_from_dict`)."""
+
+    name: str
+    description: str
+    tissue: Tissue
+    needle: Needle
+    entry: Entry
+    insertion: Insertion
+    target: Marker
+    tolerance_mm: float
+    obstacles: tuple[Marker, ...]
+    cost: CostParameters = field(default_factory=CostParameters)
+    planner: PlannerSettings = field(default_factory=PlannerSettings)
+    interaction: InteractionParameters = field(default_factory=InteractionParameters)
+    mesh: MeshSettings = field(default_factory=MeshSettings)
+    regions: tuple[Region, ...] = ()
+
+    @property
+    def obstacle_positions_mm(self) -> FloatArray:
+        """Obstacle centres, (K, 3), mm."""
+        return np.array([o.position_mm for o in self.obstacles], dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def obstacle_radii_mm(self) -> FloatArray:
+        """Obstacle radii, (K,), mm."""
+        return np.array([o.radius_mm for o in self.obstacles], dtype=np.float64)
