@@ -36,11 +36,13 @@ alone is read with the header of the same name and suffix ``.toml`` beside it.
 
 Without a stated uncertainty the measurements are weighted equally and the standard errors
 of a fit come from its residuals (a reduced chi-square of one).
+
+Loading reads the header and the tracks CSV (:mod:`needlesteer.observation_tracks`) once,
+O(N) for N rows, and raises every problem found together as one :class:`ObservationError`.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -50,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from needlesteer.observation_tracks import Tracks, read_tracks
 from needlesteer.se3 import FloatArray
 
 __all__ = [
@@ -62,7 +65,6 @@ __all__ = [
 ]
 
 OBSERVATIONS_FORMAT = "needlesteer-observations"
-TRACK_COLUMNS = ("t_s", "marker", "x_mm", "y_mm", "z_mm")
 
 
 class ObservationError(ValueError):
@@ -280,6 +282,50 @@ def _positive(data: dict[str, Any], key: str, where: str, problems: list[str]) -
 
 def _from_header(data: dict[str, Any], source: str, folder: Path | None) -> Observations:
     problems: list[str] = []
+    _check_format(data, source, problems)
+    name = str(data.get("name", Path(source).stem))
+    plan = data.get("plan")
+    rotations = lengths = None
+    timing: dict[str, float | None] = {}
+    if not isinstance(plan, dict):
+        problems.append(
+            f"{source}: no [plan] table: the executed plan (bevel_deg or rotations_deg, "
+            "base_travel_mm) is needed"
+        )
+    else:
+        rotations, lengths, timing = _read_plan(plan, source, problems)
+    unc = data.get("uncertainty", {})
+    sigma = _positive(unc, "sigma_mm", f"{source}: uncertainty", problems) if unc else None
+    summary = _read_summary(data.get("summary", {}), source, problems)
+    tracks: Tracks | None = None
+    if "tracks" in data:
+        tracks = read_tracks(data["tracks"], source, folder, problems)
+    if tracks is None and not summary and not problems:
+        problems.append(f"{source}: nothing measured: give [tracks] file or [summary.<marker>]")
+    if problems:
+        raise ObservationError(problems)
+    assert rotations is not None and lengths is not None
+    if tracks is None:
+        tracks = Tracks(np.zeros(0), (), np.zeros((0, 2)), np.zeros(0))
+    return Observations(
+        name=name,
+        scenario=str(data.get("scenario", "")),
+        rotations_rad=rotations,
+        base_lengths_mm=lengths,
+        speed_mm_s=timing["speed_mm_s"],
+        pause_after_rotation_s=timing["pause_after_rotation_s"],
+        hold_at_end_s=timing["hold_at_end_s"],
+        sigma_mm=sigma,
+        track_t_s=tracks.t_s,
+        track_marker=tracks.marker,
+        track_xy_mm=tracks.xy_mm,
+        track_sigma_mm=tracks.sigma_mm,
+        summary=summary,
+    )
+
+
+def _check_format(data: dict[str, Any], source: str, problems: list[str]) -> None:
+    """The header's format, version and top-level keys."""
     fmt = data.get("format", OBSERVATIONS_FORMAT)
     if fmt != OBSERVATIONS_FORMAT:
         problems.append(f"{source}: format = {fmt!r}: must be {OBSERVATIONS_FORMAT!r}")
@@ -291,69 +337,38 @@ def _from_header(data: dict[str, Any], source: str, folder: Path | None) -> Obse
     for key in data:
         if key not in known_top:
             problems.append(f"{source}: unknown key {key!r} (allowed: {', '.join(known_top)})")
-    name = str(data.get("name", Path(source).stem))
-    plan = data.get("plan")
-    rotations = lengths = None
-    timing: dict[str, float | None] = {}
-    if not isinstance(plan, dict):
+
+
+def _read_plan(
+    plan: dict[str, Any], source: str, problems: list[str]
+) -> tuple[FloatArray | None, FloatArray | None, dict[str, float | None]]:
+    """The executed plan: relative rotations (rad), base travel (mm), and its timing."""
+    rotations = None
+    lengths = _numbers(plan.get("base_travel_mm"), f"{source}: plan.base_travel_mm", problems)
+    if lengths is not None and np.any(lengths <= 0):
         problems.append(
-            f"{source}: no [plan] table: the executed plan (bevel_deg or rotations_deg, "
-            "base_travel_mm) is needed"
+            f"{source}: plan.base_travel_mm = {lengths.tolist()}: every segment must "
+            "advance (> 0 mm)"
+        )
+    if ("bevel_deg" in plan) == ("rotations_deg" in plan):
+        problems.append(
+            f"{source}: plan needs exactly one of bevel_deg (absolute) or rotations_deg (relative)"
         )
     else:
-        lengths = _numbers(plan.get("base_travel_mm"), f"{source}: plan.base_travel_mm", problems)
-        if lengths is not None and np.any(lengths <= 0):
-            problems.append(
-                f"{source}: plan.base_travel_mm = {lengths.tolist()}: every segment must "
-                "advance (> 0 mm)"
-            )
-        if ("bevel_deg" in plan) == ("rotations_deg" in plan):
-            problems.append(
-                f"{source}: plan needs exactly one of bevel_deg (absolute) or rotations_deg "
-                "(relative)"
-            )
-        else:
-            key = "bevel_deg" if "bevel_deg" in plan else "rotations_deg"
-            angles = _numbers(plan[key], f"{source}: plan.{key}", problems)
-            if angles is not None:
-                rel = np.diff(angles, prepend=0.0) if key == "bevel_deg" else angles
-                rotations = np.radians(rel)
-                if lengths is not None and len(angles) != len(lengths):
-                    problems.append(
-                        f"{source}: plan.{key} has {len(angles)} angles but "
-                        f"plan.base_travel_mm {len(lengths)} segments: one angle per segment"
-                    )
-        for key in ("speed_mm_s", "pause_after_rotation_s", "hold_at_end_s"):
-            timing[key] = _positive(plan, key, f"{source}: plan", problems)
-    unc = data.get("uncertainty", {})
-    sigma = _positive(unc, "sigma_mm", f"{source}: uncertainty", problems) if unc else None
-    summary = _read_summary(data.get("summary", {}), source, problems)
-    tracks: tuple[FloatArray, tuple[str, ...], FloatArray, FloatArray] | None = None
-    if "tracks" in data:
-        tracks = _read_tracks(data["tracks"], source, folder, problems)
-    if tracks is None and not summary and not problems:
-        problems.append(f"{source}: nothing measured: give [tracks] file or [summary.<marker>]")
-    if problems:
-        raise ObservationError(problems)
-    assert rotations is not None and lengths is not None
-    t, names, xy, sig = (
-        tracks if tracks is not None else (np.zeros(0), (), np.zeros((0, 2)), np.zeros(0))
-    )
-    return Observations(
-        name=name,
-        scenario=str(data.get("scenario", "")),
-        rotations_rad=rotations,
-        base_lengths_mm=lengths,
-        speed_mm_s=timing["speed_mm_s"],
-        pause_after_rotation_s=timing["pause_after_rotation_s"],
-        hold_at_end_s=timing["hold_at_end_s"],
-        sigma_mm=sigma,
-        track_t_s=t,
-        track_marker=names,
-        track_xy_mm=xy,
-        track_sigma_mm=sig,
-        summary=summary,
-    )
+        key = "bevel_deg" if "bevel_deg" in plan else "rotations_deg"
+        angles = _numbers(plan[key], f"{source}: plan.{key}", problems)
+        if angles is not None:
+            rel = np.diff(angles, prepend=0.0) if key == "bevel_deg" else angles
+            rotations = np.radians(rel)
+            if lengths is not None and len(angles) != len(lengths):
+                problems.append(
+                    f"{source}: plan.{key} has {len(angles)} angles but "
+                    f"plan.base_travel_mm {len(lengths)} segments: one angle per segment"
+                )
+    timing: dict[str, float | None] = {}
+    for key in ("speed_mm_s", "pause_after_rotation_s", "hold_at_end_s"):
+        timing[key] = _positive(plan, key, f"{source}: plan", problems)
+    return rotations, lengths, timing
 
 
 def _read_summary(raw: Any, source: str, problems: list[str]) -> dict[str, SummaryEntry]:
@@ -396,100 +411,3 @@ def _read_summary(raw: Any, source: str, problems: list[str]) -> dict[str, Summa
         sigma = _positive(entry, "sigma_mm", where, problems)
         out[str(marker)] = SummaryEntry(None if final is None else final[:2], peak, sigma)
     return out
-
-
-def _read_tracks(
-    raw: Any, source: str, folder: Path | None, problems: list[str]
-) -> tuple[FloatArray, tuple[str, ...], FloatArray, FloatArray] | None:
-    if not isinstance(raw, dict) or not isinstance(raw.get("file"), str):
-        problems.append(f'{source}: tracks must be a table with file = "<tracks.csv>"')
-        return None
-    path = Path(raw["file"])
-    if not path.is_absolute() and folder is not None:
-        path = folder / path
-    if not path.is_file():
-        problems.append(
-            f"{source}: tracks.file = {raw['file']!r} is not an existing file (a path "
-            "relative to the header)"
-        )
-        return None
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        problems.append(f"{path.name}: cannot read the CSV ({exc})")
-        return None
-    if not rows:
-        problems.append(f"{path.name}: empty file (columns {', '.join(TRACK_COLUMNS)})")
-        return None
-    head = [h.strip() for h in rows[0]]
-    missing = [c for c in TRACK_COLUMNS if c not in head]
-    if missing:
-        problems.append(
-            f"{path.name}: missing column {', '.join(missing)} (the columns are "
-            f"{', '.join(TRACK_COLUMNS)}[, sigma_mm]; found {', '.join(head)})"
-        )
-        return None
-    col = {c: head.index(c) for c in head}
-    t, names, xy, sig = [], [], [], []
-    last: dict[str, float] = {}
-    before = len(problems)
-    for line, row in enumerate(rows[1:], start=2):
-        if not any(v.strip() for v in row):
-            continue
-        if len(problems) - before >= 5:
-            problems.append(f"{path.name}: more problems follow; fix these first")
-            break
-        if len(row) < len(head):
-            problems.append(f"{path.name} line {line}: {len(row)} fields, expected {len(head)}")
-            continue
-        values = {}
-        bad = False
-        for c in ("t_s", "x_mm", "y_mm", *(("sigma_mm",) if "sigma_mm" in col else ())):
-            text = row[col[c]].strip()
-            if c == "sigma_mm" and text == "":
-                values[c] = math.nan
-                continue
-            try:
-                v = float(text)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v) or (c == "sigma_mm" and v <= 0):
-                allowed = "a finite number > 0 (or empty)" if c == "sigma_mm" else "a finite number"
-                problems.append(f"{path.name} line {line}: {c} = {text!r}: must be {allowed}")
-                bad = True
-            values[c] = v
-        marker = row[col["marker"]].strip()
-        if not marker:
-            problems.append(f"{path.name} line {line}: marker is empty")
-            bad = True
-        if bad:
-            continue
-        if marker in last and values["t_s"] <= last[marker]:
-            problems.append(
-                f"{path.name} line {line}: t_s = {values['t_s']:g} after {last[marker]:g} for "
-                f"marker {marker}: each marker's times must increase"
-            )
-            continue
-        if values["t_s"] < 0:
-            problems.append(
-                f"{path.name} line {line}: t_s = {values['t_s']:g}: time runs from the first "
-                "rotation (>= 0 s)"
-            )
-            continue
-        last[marker] = values["t_s"]
-        t.append(values["t_s"])
-        names.append(marker)
-        xy.append((values["x_mm"], values["y_mm"]))
-        sig.append(values.get("sigma_mm", math.nan))
-    if len(problems) > before:
-        return None
-    if not t:
-        problems.append(f"{path.name}: no measurements (only the header row)")
-        return None
-    return (
-        np.asarray(t, dtype=np.float64),
-        tuple(names),
-        np.asarray(xy, dtype=np.float64),
-        np.asarray(sig, dtype=np.float64),
-    )
