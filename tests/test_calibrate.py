@@ -10,7 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needlesteer.calibrate import PARAMETERS, calibrate, predict, recording_scenario
+from needlesteer.calibrate import (
+    PARAMETERS,
+    calibrate,
+    fit_statistics,
+    jacobian,
+    missing_uncertainty,
+    predict,
+    recording_scenario,
+    uncertainty_stated,
+)
+from needlesteer.calibration_parameters import with_values
+from needlesteer.calibration_prediction import measurement_sigmas
 from needlesteer.observations import Observations, SummaryEntry, load_observations
 from needlesteer.scenario import Scenario, load_scenario
 from needlesteer.simulate import TissueRun, simulate_in_tissue
@@ -249,3 +260,80 @@ def test_recordings_fitted_together_constrain_more_than_each_alone(
     assert abs(both.values[0] - small.needle.curvature_per_mm) < 3 * both.std_errors[0]
     assert [o.name for o in both.recordings] == ["synthetic", "second"]
     assert len(both.after) == 2 and both.dof == a.n_values + b.n_values - 1
+
+
+# ------------------------------------------------------------------ the fit's parts
+
+
+def test_fit_statistics_of_a_linear_model_are_the_textbook_ones() -> None:
+    """For r = J x - y the covariance is (J^T J)^-1 (sigma known), or times chi2 / (n - p)."""
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(30, 2)) * [1.0, 50.0]  # columns of very different scale
+    params = (PARAMETERS["curvature"], PARAMETERS["friction"])
+    cov = np.linalg.inv(J.T @ J)
+    known = fit_statistics(J, params, chi2=12.0, n_residuals=30, sigma_known=True)
+    np.testing.assert_allclose(known.std_errors, np.sqrt(np.diag(cov)), rtol=1e-10)
+    corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+    np.testing.assert_allclose(known.correlation, corr, rtol=1e-10, atol=1e-14)
+    assert known.weak_directions == []
+    unknown = fit_statistics(J, params, chi2=12.0, n_residuals=30, sigma_known=False)
+    np.testing.assert_allclose(unknown.std_errors, known.std_errors * np.sqrt(12.0 / 28))
+    # two columns that are the same direction: not identifiable, no finite errors
+    both = fit_statistics(np.stack([J[:, 0], 3.0 * J[:, 0]], axis=1), params, 1.0, 30, True)
+    assert len(both.weak_directions) == 1 and set(both.weak_directions[0]) == {
+        "curvature",
+        "friction",
+    }
+    assert np.all(np.isinf(both.std_errors))
+
+
+class _Stepped:
+    """A residual with a jump at z0 = 1 in its first (track) entry, smooth in its second."""
+
+    tracks = np.array([True, False])
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        return np.array([2.0 * z[0] + (5.0 if z[0] > 1.0 else 0.0), 3.0 * z[0] ** 2])
+
+
+def test_the_jacobian_keeps_the_side_without_the_event_for_tracks_only() -> None:
+    lo, hi = np.array([0.0]), np.array([10.0])
+    J = jacobian(_Stepped(), np.array([1.0]), lo, hi, 1e-3)  # type: ignore[arg-type]
+    assert J.shape == (2, 1)
+    assert J[0, 0] == pytest.approx(2.0)  # the backward side, not the jump over h
+    assert J[1, 0] == pytest.approx(6.0, rel=1e-9)  # summary: central difference
+    at_bound = jacobian(_Stepped(), np.array([0.0]), lo, hi, 1e-3)  # type: ignore[arg-type]
+    assert at_bound[1, 0] == pytest.approx(3e-3, rel=1e-6)  # one-sided, forward
+
+
+def test_friction_moves_static_and_kinetic_together() -> None:
+    s = load_scenario("paper-phantom")
+    s = replace(s, interaction=replace(s.interaction, friction_static_n_per_mm=0.05))
+    ratio = 0.05 / s.interaction.friction_kinetic_n_per_mm
+    moved = with_values(s, (PARAMETERS["friction"], PARAMETERS["cutting"]), np.array([0.01, 0.7]))
+    assert moved.interaction.friction_kinetic_n_per_mm == 0.01
+    assert moved.interaction.friction_static_n_per_mm == pytest.approx(0.01 * ratio)
+    assert moved.interaction.cutting_force_n == 0.7
+    assert (PARAMETERS["axial-loss"].lower, PARAMETERS["axial-loss"].upper) == (0.0, 0.5)
+
+
+def test_recording_scenario_rests_until_the_last_measurement() -> None:
+    s = load_scenario("paper-phantom")
+    obs = Observations(
+        "r",
+        "",
+        ROTATIONS,
+        BASE,
+        speed_mm_s=10.0,
+        pause_after_rotation_s=1.0,
+        track_t_s=np.array([0.0, 40.0]),
+        track_marker=("tip", "tip"),
+        track_xy_mm=np.zeros((2, 2)),
+        track_sigma_mm=np.full(2, np.nan),
+    )
+    timed = recording_scenario(s, obs)
+    assert (timed.insertion.speed_mm_s, timed.insertion.pause_after_rotation_s) == (10.0, 1.0)
+    assert timed.insertion.hold_at_end_s == pytest.approx(40.0 - (2 * 1.0 + 60.0 / 10.0))
+    track, summary, known = measurement_sigmas(obs)
+    assert np.all(np.isnan(track)) and len(summary) == 0 and not known
+    assert not uncertainty_stated(obs) and missing_uncertainty(obs) is None

@@ -40,3 +40,15 @@ def test_the_same_seed_draws_the_same_scenarios() -> None:
     assert scenario_to_dict(one[0]) == scenario_to_dict(one[1])
     other = random_scenario(base, np.random.default_rng(10))
     assert scenario_to_dict(other) != scenario_to_dict(one[0])
+
+
+def test_a_draw_uses_only_the_callers_generator() -> None:
+    """Randomness is explicit: the generator alone decides, and each draw advances it."""
+    base = load_scenario("paper-phantom")
+    rng = np.random.default_rng(11)
+    first = random_scenario(base, rng)
+    second = random_scenario(base, rng)  # the generator moved on: another scenario
+    assert scenario_to_dict(first) != scenario_to_dict(second)
+    assert scenario_to_dict(first) == scenario_to_dict(
+        random_scenario(base, np.random.default_rng(11))
+    )

@@ -11,7 +11,7 @@ import pytest
 
 from needlesteer.cli import main
 from needlesteer.scenario import ScenarioError, load_scenario
-from needlesteer.world import PERTURBED, perturbed_world, world_from_file
+from needlesteer.world import PERTURBED, perturbed_world, scaled_world, world_from_file
 
 BASE = (resources.files("needlesteer") / "data" / "scenarios" / "paper-phantom.toml").read_text(
     encoding="utf-8"
@@ -103,3 +103,15 @@ def test_bad_worlds_give_one_clear_line(
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("needlesteer: error:") and expected in lines[0]
     assert not (tmp_path / "o" / "plan.json").exists()
+
+
+def test_a_perturbed_world_takes_its_factors_from_the_callers_generator_in_order() -> None:
+    """Randomness is explicit: four uniform draws from the given generator, nothing else."""
+    s = load_scenario("paper-phantom")
+    world, factors = perturbed_world(s, 0.2, np.random.default_rng(3))
+    expected = np.random.default_rng(3).uniform(0.8, 1.2, size=len(PERTURBED))
+    assert list(factors) == list(PERTURBED)
+    np.testing.assert_array_equal(list(factors.values()), expected)
+    assert world == scaled_world(s, factors)
+    assert world.needle.curvature_per_mm == s.needle.curvature_per_mm * factors["curvature"]
+    assert world.interaction.axial_loss == min(0.5, s.interaction.axial_loss * expected[3])

@@ -14,7 +14,10 @@ planner settings, and draws a new target and new obstacles:
   target, and all inside the tissue block.
 
 Every draw is validated as a scenario, so what it returns plans and simulates like a file.
-Randomness is explicit: the caller passes a ``numpy.random.Generator``.
+Randomness is explicit: the caller passes a ``numpy.random.Generator``, and the same
+generator state gives the same scenario. Cost: per target try one reachability solve
+(:func:`needlesteer.reachability.reachability`, four starts), at most 200 tries; the
+obstacles are drawn by rejection, O(count) expected tries.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ _MAX_TRIES = 200
 
 
 def _unit_normals(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) that make a right-handed frame with the unit ``axis`` (3,)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(axis, helper)
     u /= np.linalg.norm(u)

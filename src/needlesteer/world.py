@@ -9,7 +9,10 @@ plus or minus a fraction of the planner's values:
   (``interaction.friction_static_n_per_mm`` and ``friction_kinetic_n_per_mm`` by one factor)
   and ``interaction.axial_loss``, each by an independent factor uniform in [1 - f, 1 + f].
 
-Randomness is explicit: the caller passes a ``numpy.random.Generator``.
+Randomness is explicit: the caller passes a ``numpy.random.Generator`` (four uniform draws
+per world, in the order of :data:`PERTURBED`). An overlay is merged into the scenario's
+table and validated as a whole scenario (:func:`needlesteer.scenario.scenario_from_dict`),
+so a world is as valid as a file; both cost one pass over the table.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ def scaled_world(scenario: Scenario, factors: dict[str, float]) -> Scenario:
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over``'s keys, tables merged key by key, anything else replaced."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
