@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -29,7 +29,10 @@ if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
 
 __all__ = [
+    "Axis",
+    "Label",
     "Prediction",
+    "Quantity",
     "measurement_sigmas",
     "missing_uncertainty",
     "predict",
@@ -38,8 +41,16 @@ __all__ = [
     "weighted_residuals",
 ]
 
-Label = tuple[str, str, str]
-"""(marker, quantity, axis): quantity ``track``, ``final`` or ``max``; axis ``x`` or ``y``."""
+Quantity = Literal["track", "final", "max"]
+"""What a predicted coordinate is: a track sample, a final position or a maximal |d|."""
+
+Axis = Literal["x", "y"]
+"""The coordinate's axis in the XOY plane of the 2D model."""
+
+Label = tuple[str, Quantity, Axis]
+"""(marker, quantity, axis) of one predicted coordinate."""
+
+_AXES: tuple[tuple[Axis, int], ...] = (("x", 0), ("y", 1))
 
 Series = Callable[[str], FloatArray]
 """A marker's (or the tip's) simulated x, y over the run's instants, (T, 2), mm."""
@@ -75,8 +86,9 @@ class Prediction:
     observed : ndarray, shape (n,)
     sigma : ndarray, shape (n,)
         Uncertainty of each coordinate, mm (1 where the recording states none).
-    labels : list of (marker, quantity, axis)
-        ``quantity`` is ``track``, ``final`` or ``max``; axis ``x`` or ``y``.
+    labels : list of Label
+        (marker, quantity, axis): quantity ``track``, ``final`` or ``max``; axis ``x`` or
+        ``y``.
     run : TissueRun
     """
 
@@ -182,7 +194,7 @@ def _read_tracks(
         if not len(rows):
             continue
         xy = series(name)
-        for axis, a in (("x", 0), ("y", 1)):
+        for axis, a in _AXES:
             out.values.extend(np.interp(obs.track_t_s[rows], run.t_s, xy[:, a]))
             out.observed.extend(obs.track_xy_mm[rows, a])
             out.sigmas.extend(track_sigma[rows])
@@ -196,14 +208,14 @@ def _read_summary(
     for (name, entry), sig in zip(obs.summary.items(), summary_sigma, strict=True):
         xy = series(name)
         if entry.final_mm is not None:
-            for axis, a in (("x", 0), ("y", 1)):
+            for axis, a in _AXES:
                 out.values.append(float(xy[-1, a]))
                 out.observed.append(float(entry.final_mm[a]))
                 out.sigmas.append(float(sig))
                 out.labels.append((name, "final", axis))
         if entry.max_displacement_mm is not None:
             peak = np.abs(xy - xy[0]).max(axis=0)
-            for axis, a in (("x", 0), ("y", 1)):
+            for axis, a in _AXES:
                 out.values.append(float(peak[a]))
                 out.observed.append(float(entry.max_displacement_mm[a]))
                 out.sigmas.append(float(sig))
