@@ -75,12 +75,12 @@ import hashlib
 import logging
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 from skfem import MeshTri
 
-from needlesteer.scenario import InteractionParameters, MeshSettings, Region, Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.contact import Solver
@@ -93,11 +93,15 @@ from needlesteer.tissue.fe import (
 )
 from needlesteer.tissue.material import lame_parameters_mpa
 from needlesteer.tissue.mesh import block_mesh, check_covers, read_mesh
+from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region
 from needlesteer.tissue.path import NeedlePath
 from needlesteer.tissue.schedule import Trajectory, run
 from needlesteer.tissue.state import TissueState, initial_state
 from needlesteer.tissue.step import step
 from needlesteer.tissue.travel import base_for_tip_arc, tip_arc_for_base
+
+if TYPE_CHECKING:
+    from needlesteer.scenario import Scenario
 
 __all__ = [
     "InteractionParameters",
@@ -151,7 +155,7 @@ class TissueModel:
     --------
     A 20 x 30 mm block, the needle entering at (10, 0) along +y, one marker:
 
-    >>> from needlesteer.scenario import MeshSettings
+    >>> from needlesteer.tissue.params import MeshSettings
     >>> model = TissueModel((20.0, 30.0), 30.0, 0.45, "strain", ("m",),
     ...     np.array([[12.0, 10.0, 0.0]]), np.array([10.0, 0.0]), np.array([0.0, 1.0]),
     ...     mesh=MeshSettings(element_size_mm=3.0, corridor_half_width_mm=0.0))

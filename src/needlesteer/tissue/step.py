@@ -119,7 +119,7 @@ def step(
     Examples
     --------
     >>> from needlesteer.tissue.model import TissueModel, initial_state
-    >>> from needlesteer.scenario import MeshSettings
+    >>> from needlesteer.tissue.params import MeshSettings
     >>> model = TissueModel((20.0, 30.0), 30.0, 0.45, "strain", ("m",),
     ...     np.array([[12.0, 10.0, 0.0]]), np.array([10.0, 0.0]), np.array([0.0, 1.0]),
     ...     mesh=MeshSettings(element_size_mm=3.0, corridor_half_width_mm=0.0))
