@@ -105,9 +105,31 @@ def _closed_loop() -> Any:
     model = TissueModel.from_scenario(s)
     plan = plan_dynamic(s, model=model)
     errors = NeedleErrors(0.1, 3.0)
-    closed = run_closed_loop(s, world, model=model, plan=plan, errors=errors, seed=5)
+    rng = np.random.default_rng(5)
+    closed = run_closed_loop(s, world, model=model, plan=plan, errors=errors, rng=rng)
     opened = run_open_loop(plan, model, world, errors=errors)
-    return {"closed": closed, "open": opened}
+    return {"closed": _estimates_as_dicts(closed), "open": _estimates_as_dicts(opened)}
+
+
+def _estimates_as_dicts(run: Any) -> Any:
+    """A closed-loop run with its per-frame estimates in the layout the golden file keeps.
+
+    The estimates were dicts before the redesign; they are ``FrameEstimate`` records now,
+    the needle's parameters a ``NeedleEstimate``: back to ``params``, the optimiser's vector.
+    """
+    old = tuple(
+        {
+            "t_s": e.t_s,
+            "base_mm": e.base_mm,
+            "tip_mm": e.tip_mm,
+            "target_mm": e.target_mm,
+            "params": e.needle.to_vector(),
+            "alpha": e.alpha,
+            "seconds": e.seconds,
+        }
+        for e in run.estimates
+    )
+    return dataclasses.replace(run, estimates=old)
 
 
 def _calibrate() -> Any:

@@ -11,22 +11,27 @@ import pytest
 from shared_models import shared_model
 
 from needlesteer.closed_loop import (
+    Camera,
     ClosedLoop,
     ClosedLoopRun,
+    Command,
     Frame,
     MarkerFilter,
     NeedleErrors,
+    NeedleEstimate,
     NeedleFit,
     ObservationSettings,
     World,
     run_closed_loop,
     run_open_loop,
 )
+from needlesteer.closed_loop.runners import _drive
 from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning import PlanResult
 from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import Scenario, load_scenario
-from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.model import TissueModel, tip_arc_for_base
 from needlesteer.world import scaled_world
 
 Setup = tuple[Scenario, TissueModel, PlanResult]
@@ -52,12 +57,118 @@ def offset() -> Setup:
     return s, model, plan_dynamic(s, model=model)
 
 
+@pytest.fixture(scope="module")
+def coarse() -> Setup:
+    """A short insertion (two segments to a target 40 mm deep) in a coarse mesh."""
+    base = load_scenario("paper-phantom")
+    s = replace(
+        base,
+        mesh=replace(base.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
+        target=replace(base.target, position_mm=(52.66, 40.0, 5.08)),
+        obstacles=(),
+        insertion=replace(base.insertion, segment_lengths_mm=(20.0, 20.0)),
+    )
+    model = shared_model(s)
+    return s, model, plan_dynamic(s, model=model)
+
+
+def test_a_needle_estimate_is_the_optimisers_vector_by_name() -> None:
+    e = NeedleEstimate(5e-4, 0.07, 0.1, 0.02, 1.3)
+    x = e.to_vector()
+    assert x.tolist() == [5e-4, 0.07, 0.1, 0.02, 1.3]
+    assert NeedleEstimate.from_vector(x) == e
+    assert NeedleEstimate.names() == NeedleFit.NAMES
+    assert NeedleFit.NAMES == (
+        "curvature_per_mm",
+        "bevel_offset_rad",
+        "torsion_lag",
+        "axial_loss",
+        "puncture_mm",
+    )
+    assert not NeedleEstimate(np.nan, 0.0, 0.0, 0.0, 0.0).is_finite()
+
+
+def test_the_estimated_losses_are_the_tissue_models_formulas(coarse: Setup) -> None:
+    """With the model's puncture and axial loss, the fitted loss model is the model's."""
+    s, model, _ = coarse
+    fit = NeedleFit.for_scenario(s, model, 0.2)
+    assert fit.estimate.puncture_mm == model.puncture_base_mm
+    assert fit.estimate.axial_loss == model.interaction.axial_loss
+    for base in (0.0, 0.5 * model.puncture_base_mm, 12.3, 61.0):
+        assert fit.tip_arc(base) == tip_arc_for_base(model, base)
+    for arc in (0.0, 7.5, 40.0):
+        assert fit.base_for_arc(arc) == float(base_for_tip_arc(model, np.array(arc)))
+        assert fit.tip_arc(fit.base_for_arc(arc)) == pytest.approx(arc, abs=1e-12)
+
+
+def test_drive_runs_the_insertion_protocol(coarse: Setup) -> None:
+    """The pause, the insertion at speed and a stop ahead, frame by frame, by hand."""
+    s, model, _ = coarse
+    world = World(s, model)
+    rate, speed, pause = 12.0, s.insertion.speed_mm_s, s.insertion.pause_after_rotation_s
+
+    def decide(t: float, moving: bool) -> Command | None:
+        if moving and world.base_mm >= 5.0 - 1e-9:
+            return Command("stop", t, at_base_mm=8.0)
+        return None
+
+    first = Command("segment", 0.0, 0.3, 20.0)
+    rec, done = _drive(world, first, decide, rate, s.needle.length_mm)
+    assert done[0] is first and done[1].kind == "stop" and len(done) == 2
+    n_pause = round(pause * rate)
+    n_insert = round(5.0 / speed * rate)
+    assert len(rec.ts) == n_pause + n_insert + 1
+    np.testing.assert_allclose(np.diff(rec.ts[:-1]), 1.0 / rate, rtol=1e-9)
+    assert rec.bs[:n_pause] == [0.0] * n_pause  # the base rests while the pause lasts
+    np.testing.assert_allclose(
+        np.diff(rec.bs[n_pause - 1 : -1]), speed / rate, rtol=1e-9
+    )  # then inserts at speed
+    assert rec.bs[-1] == 8.0 == world.base_mm  # and goes on to the stop
+    assert rec.ts[-1] == pytest.approx(rec.ts[-2] + (8.0 - rec.bs[-2]) / speed, rel=1e-12)
+    assert [i for i, _, _ in rec.snapshots] == list(range(0, len(rec.ts), round(rate)))
+
+
+def test_the_controller_goes_through_its_phases(coarse: Setup) -> None:
+    s, model, plan = coarse
+    assert plan.n_segments == 2
+    world = World(s, model)
+    camera = Camera(ObservationSettings(noise_mm=0.0), np.random.default_rng(0))
+    # one piece of the decision a frame: it spreads over several frames
+    loop = ClosedLoop(s, model, plan, noise_mm=0.0, decision_steps=1)
+    assert loop.phase == "ready"
+    with pytest.raises(RuntimeError, match="start"):
+        loop.observe(Frame(0.0, 0.0, np.zeros(3), world.markers_mm()))
+    phases = []
+
+    def decide(t: float, moving: bool) -> Command | None:
+        frame = camera.look(world, t, moving)
+        assert frame is not None
+        cmd = loop.observe(frame)
+        phases.append(loop.phase)
+        return cmd
+
+    first = loop.start()
+    assert loop.phase == "inserting"
+    _drive(world, first, decide, 12.0, s.needle.length_mm)
+    changes = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert changes == ["inserting", "deciding", "last_segment", "stopped"]
+    assert [c.kind for c in loop.commands] == ["segment", "segment", "stop"]
+    assert len(loop.replans) == 1
+    assert len(loop.estimates) == len(phases) - 1  # the frame at the stop is not taken
+    assert loop.observe(Frame(99.0, 50.0, world.tip_mm(), world.markers_mm())) is None
+
+
 def test_the_needle_fit_recovers_a_curvature_lag_and_bevel_error_from_noisy_tips() -> None:
     s = load_scenario("paper-phantom")
     model = shared_model(s)
     fit = NeedleFit.for_scenario(s, model, 0.1)
     truth = NeedleFit.for_scenario(s, model, 0.1)
-    truth.x[:3] = [1.25 * truth.x[0], np.radians(4.0), 0.15]
+    truth.estimate = replace(
+        truth.estimate,
+        curvature_per_mm=1.25 * truth.estimate.curvature_per_mm,
+        bevel_offset_rad=float(np.radians(4.0)),
+        torsion_lag=0.15,
+    )
     turns, bases = np.radians([-60.0, 150.0, 40.0]), np.array([0.0, 35.0, 70.0])
     for t, b in zip(turns, bases, strict=True):
         fit.turned(float(t), float(b))
@@ -67,10 +178,10 @@ def test_the_needle_fit_recovers_a_curvature_lag_and_bevel_error_from_noisy_tips
     tips = np.array([truth.pose(float(b))[:3, 3] for b in samples])
     for b, tip in zip(samples, tips + rng.normal(0.0, 0.1, tips.shape), strict=True):
         fit.add(float(b), tip)
-    x = fit.fit()
-    assert x[0] == pytest.approx(truth.x[0], rel=0.05)
-    assert x[2] == pytest.approx(truth.x[2], abs=0.05)
-    assert np.degrees(x[1]) == pytest.approx(4.0, abs=1.5)
+    e = fit.fit()
+    assert e.curvature_per_mm == pytest.approx(truth.estimate.curvature_per_mm, rel=0.05)
+    assert e.torsion_lag == pytest.approx(truth.estimate.torsion_lag, abs=0.05)
+    assert np.degrees(e.bevel_offset_rad) == pytest.approx(4.0, abs=1.5)
     # the pose at the end is known far better than one frame (0.1 mm a coordinate)
     assert np.linalg.norm(fit.pose(float(samples[-1]))[:3, 3] - tips[-1]) < 0.05
 
@@ -99,6 +210,7 @@ def test_in_a_perfect_world_the_closed_loop_reproduces_the_open_loop_plan(paper:
         world_model=model,
         plan=plan,
         observation=ObservationSettings(noise_mm=0.0),
+        rng=np.random.default_rng(0),
     )
     open_loop = run_open_loop(plan, model, s, world_model=model)
     turns = [c.rotate_rad for c in run.commands if c.kind == "segment"]
@@ -117,7 +229,9 @@ def test_with_a_curvature_mismatch_the_closed_loop_reaches_and_the_open_loop_mis
     s, model, plan = offset
     world = scaled_world(s, _factors(curvature=1.3))
     wmodel = TissueModel.from_scenario(world, share=model)
-    run = run_closed_loop(s, world, model=model, world_model=wmodel, plan=plan, seed=2)
+    run = run_closed_loop(
+        s, world, model=model, world_model=wmodel, plan=plan, rng=np.random.default_rng(2)
+    )
     open_loop = run_open_loop(plan, model, world, world_model=wmodel)
     # the miss the kinematics predicts: the plan's arcs bent 30 % more
     T0, arcs = s.entry.pose(), plan.lengths_mm
@@ -131,7 +245,7 @@ def test_with_a_curvature_mismatch_the_closed_loop_reaches_and_the_open_loop_mis
     assert open_loop.target_error_mm == pytest.approx(predicted, abs=0.3)
     assert run.target_error_mm < s.tolerance_mm
     assert run.target_error_mm < 0.5 * open_loop.target_error_mm
-    assert run.estimates[-1]["params"][0] == pytest.approx(1.3 * k, rel=0.1)
+    assert run.estimates[-1].needle.curvature_per_mm == pytest.approx(1.3 * k, rel=0.1)
 
 
 @pytest.mark.slow
@@ -147,12 +261,12 @@ def test_no_noise_and_large_noise_behave(paper: Setup, noise: float) -> None:
         world_model=wmodel,
         plan=plan,
         observation=ObservationSettings(noise_mm=noise),
-        seed=4,
+        rng=np.random.default_rng(4),
     )
     assert len(run.replans) == plan.n_segments - 1  # no re-plan storm
     assert np.isfinite(run.target_error_mm)
     for e in run.estimates:
-        assert np.all(np.isfinite(e["tip_mm"])) and np.all(np.isfinite(e["params"]))
+        assert np.all(np.isfinite(e.tip_mm)) and e.needle.is_finite()
     assert run.commands[-1].kind == "stop"
     if noise == 0.0:
         assert run.target_error_mm < 0.3
@@ -177,7 +291,7 @@ def test_dropped_frames_latency_and_needle_errors_are_handled(paper: Setup) -> N
             plan=plan,
             errors=errors,
             observation=obs,
-            seed=5,
+            rng=np.random.default_rng(5),
         )
 
     run = once()

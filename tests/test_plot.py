@@ -27,7 +27,7 @@ from matplotlib.tri import Triangulation
 
 from needlesteer import plot
 from needlesteer.calibrate import PARAMETERS, Calibration, Prediction
-from needlesteer.closed_loop import ClosedLoopRun
+from needlesteer.closed_loop import ClosedLoopRun, FrameEstimate, NeedleEstimate
 from needlesteer.observations import load_observations
 from needlesteer.planning import plan_static
 from needlesteer.planning.result import PlanResult
@@ -113,8 +113,10 @@ def closed_loop_run(scenario: Scenario) -> ClosedLoopRun:
         commands=(),
         replans=(),
         estimates=tuple(
-            {"t_s": t, "tip_mm": tip + 0.01, "target_mm": m[0]}
-            for t, tip, m in zip(run.t_s, run.tip_mm, run.markers_mm, strict=True)
+            FrameEstimate(
+                t, b, tip + 0.01, m[0], NeedleEstimate(0.0005, 0.0, 0.0, 0.01, 1.0), 1.0, 0.0
+            )
+            for t, b, tip, m in zip(run.t_s, run.base_mm, run.tip_mm, run.markers_mm, strict=True)
         ),
         frame_seconds=np.zeros(len(run.t_s)),
         target_error_mm=float(np.linalg.norm(run.tip_mm[-1] - run.markers_mm[-1, 0])),

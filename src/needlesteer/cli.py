@@ -1388,10 +1388,10 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
             ],
             "frames": len(loop.estimates),
             "final_estimates": {
-                "tip_mm": loop.estimates[-1]["tip_mm"].round(4).tolist()
+                "tip_mm": loop.estimates[-1].tip_mm.round(4).tolist() if loop.estimates else None,
+                "params": loop.estimates[-1].needle.to_vector().tolist()
                 if loop.estimates
                 else None,
-                "params": loop.estimates[-1]["params"].tolist() if loop.estimates else None,
             },
         }
         write_summary(args.out / "closed_loop.json", replay)
@@ -1409,7 +1409,7 @@ def _cmd_closed_loop(args: argparse.Namespace) -> int:
         plan=plan,
         errors=errors,
         observation=observation,
-        seed=args.seed,
+        rng=np.random.default_rng(args.seed),
         on_command=_print_command,
     )
     open_loop = run_open_loop(

@@ -62,14 +62,14 @@ def write_estimates_csv(path: Path, run: ClosedLoopRun) -> None:
             ]
         )
         for e in run.estimates:
-            target = e["target_mm"] if e["target_mm"] is not None else [np.nan] * 3
-            values = [*e["tip_mm"], *target, *e["params"], e["alpha"]]
+            target = e.target_mm if e.target_mm is not None else [np.nan] * 3
+            values = [*e.tip_mm, *target, *e.needle.to_vector(), e.alpha]
             w.writerow(
                 [
-                    f"{e['t_s']:.6f}",
-                    f"{e['base_mm']:.6f}",
+                    f"{e.t_s:.6f}",
+                    f"{e.base_mm:.6f}",
                     *("" if not np.isfinite(v) else f"{v:.6g}" for v in values),
-                    f"{1e3 * e['seconds']:.3f}",
+                    f"{1e3 * e.seconds:.3f}",
                 ]
             )
 
@@ -138,11 +138,11 @@ def closed_loop_summary(
             dict(
                 zip(
                     NeedleFit.NAMES,
-                    (finite_or_none(float(v)) for v in run.estimates[-1]["params"]),
+                    (finite_or_none(float(v)) for v in run.estimates[-1].needle.to_vector()),
                     strict=True,
                 )
             )
-            | {"marker_scale_alpha": finite_or_none(run.estimates[-1]["alpha"])}
+            | {"marker_scale_alpha": finite_or_none(run.estimates[-1].alpha)}
             if run.estimates
             else None
         ),

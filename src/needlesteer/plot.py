@@ -878,9 +878,9 @@ def draw_closed_loop_figure(
     """
     fig = _new_figure(11.0, 6.5, 110)
     ax, ax_err = fig.subplots(1, 2)
-    est_tip = np.array([e["tip_mm"] for e in run.estimates])
+    est_tip = np.array([e.tip_mm for e in run.estimates])
     est_tgt = np.array(
-        [e["target_mm"] if e["target_mm"] is not None else [np.nan] * 3 for e in run.estimates]
+        [e.target_mm if e.target_mm is not None else [np.nan] * 3 for e in run.estimates]
     )
     if open_loop is not None:
         ax.plot(
@@ -967,7 +967,7 @@ def draw_closed_loop_figure(
     ax_err.plot(
         run.t_s, err, color="red", lw=1.0, zorder=3, label="closed loop: tip to target (truth)"
     )
-    t_est = np.array([e["t_s"] for e in run.estimates])
+    t_est = np.array([e.t_s for e in run.estimates])
     idx = np.searchsorted(run.t_s, t_est).clip(0, len(run.t_s) - 1)
     ax_err.plot(
         t_est,
