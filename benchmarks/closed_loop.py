@@ -22,6 +22,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy
@@ -29,6 +30,7 @@ from results_file import update_section
 
 from needlesteer import __version__
 from needlesteer.closed_loop import (
+    ClosedLoopRun,
     NeedleErrors,
     ObservationSettings,
     run_closed_loop,
@@ -48,7 +50,7 @@ def _stats(errors: np.ndarray, ok: np.ndarray, hits: int) -> str:
     )
 
 
-def main() -> None:
+def _arguments() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=200)
     parser.add_argument("--noise-mm", type=float, default=0.2)
@@ -56,19 +58,47 @@ def main() -> None:
     parser.add_argument("--pool", type=int, default=12)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--needle-errors", action="store_true")
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+@dataclass
+class _Tally:
+    """The outcomes of the draws: errors, successes, collisions, controller times."""
+
+    radius_mm: float
+    closed_err: list[float] = field(default_factory=list)
+    open_err: list[float] = field(default_factory=list)
+    closed_ok: list[bool] = field(default_factory=list)
+    open_ok: list[bool] = field(default_factory=list)
+    closed_hit: int = 0
+    open_hit: int = 0
+    frame_s: list[float] = field(default_factory=list)
+    replan_s: list[float] = field(default_factory=list)
+
+    def add(self, cl: ClosedLoopRun, ol: ClosedLoopRun) -> None:
+        for run, err, ok in (
+            (cl, self.closed_err, self.closed_ok),
+            (ol, self.open_err, self.open_ok),
+        ):
+            hit = min(run.clearance_mm.values(), default=np.inf) <= self.radius_mm
+            err.append(run.target_error_mm)
+            ok.append(run.target_error_mm <= 1.0 and not hit)
+            if run is cl:
+                self.closed_hit += int(hit)
+            else:
+                self.open_hit += int(hit)
+        self.frame_s += list(cl.frame_seconds)
+        self.replan_s += [r.seconds for r in cl.replans]
+
+
+def _run_draws(args: argparse.Namespace, tally: _Tally, t_all: float) -> None:
+    """Every draw: a scenario, a world of the pool, the plan, both loops in the world."""
     base = load_scenario("paper-phantom")
     rng = np.random.default_rng(args.seed)
     pool = [{k: float(rng.uniform(0.7, 1.3)) for k in PERTURBED} for _ in range(args.pool)]
     planner_model = TissueModel.from_scenario(base)
     pool_models = [TissueModel.from_scenario(scaled_world(base, w)) for w in pool]
     obs = ObservationSettings(rate_hz=args.rate_hz, noise_mm=args.noise_mm)
-    radius = base.needle.radius_mm
-    closed_err, open_err, closed_ok, open_ok = [], [], [], []
-    closed_hit = open_hit = 0
-    frame_s: list[float] = []
-    replan_s: list[float] = []
-    t_all = time.perf_counter()
     for i in range(args.draws):
         s = random_scenario(base, rng, name=f"draw-{i}")
         w = int(rng.integers(args.pool))
@@ -89,28 +119,23 @@ def main() -> None:
             plan=plan,
             errors=errors,
             observation=obs,
-            seed=args.seed * 100_000 + i,
+            rng=np.random.default_rng(args.seed * 100_000 + i),
         )
         ol = run_open_loop(
             plan, model, world, world_model=wmodel, errors=errors, rate_hz=args.rate_hz
         )
-        for run, err, ok in ((cl, closed_err, closed_ok), (ol, open_err, open_ok)):
-            hit = min(run.clearance_mm.values(), default=np.inf) <= radius
-            err.append(run.target_error_mm)
-            ok.append(run.target_error_mm <= 1.0 and not hit)
-            if run is cl:
-                closed_hit += int(hit)
-            else:
-                open_hit += int(hit)
-        frame_s += list(cl.frame_seconds)
-        replan_s += [r.seconds for r in cl.replans]
+        tally.add(cl, ol)
         print(
             f"{i + 1}/{args.draws} ({time.perf_counter() - t_all:.0f} s): closed "
             f"{cl.target_error_mm:.2f} mm, open {ol.target_error_mm:.2f} mm",
             file=sys.stderr,
         )
-    ce, oe = np.array(closed_err), np.array(open_err)
-    fs, rs = np.array(frame_s) * 1e3, np.array(replan_s) * 1e3
+
+
+def _report(args: argparse.Namespace, tally: _Tally, t_all: float) -> str:
+    """The RESULTS.md section."""
+    ce, oe = np.array(tally.closed_err), np.array(tally.open_err)
+    fs, rs = np.array(tally.frame_s) * 1e3, np.array(tally.replan_s) * 1e3
     lines = [
         "## Closed loop vs open loop",
         "",
@@ -131,8 +156,9 @@ def main() -> None:
         "",
         "| loop | target error median | p90 | success | collisions |",
         "|---|---|---|---|---|",
-        f"| open (the dynamic plan, no feedback) | {_stats(oe, np.array(open_ok), open_hit)} |",
-        f"| closed | {_stats(ce, np.array(closed_ok), closed_hit)} |",
+        "| open (the dynamic plan, no feedback) | "
+        f"{_stats(oe, np.array(tally.open_ok), tally.open_hit)} |",
+        f"| closed | {_stats(ce, np.array(tally.closed_ok), tally.closed_hit)} |",
         "",
         f"Median ratio open / closed: {np.median(oe) / np.median(ce):.1f}x.",
         "",
@@ -144,7 +170,15 @@ def main() -> None:
         f"is spread over) | {np.median(rs):.1f} ms | "
         f"{np.percentile(rs, 99):.1f} ms | {rs.max():.1f} ms |",
     ]
-    text = "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    args = _arguments()
+    tally = _Tally(load_scenario("paper-phantom").needle.radius_mm)
+    t_all = time.perf_counter()
+    _run_draws(args, tally, t_all)
+    text = _report(args, tally, t_all)
     update_section("closed-loop" + ("-needle-errors" if args.needle_errors else ""), text)
     print(text)
 
