@@ -157,7 +157,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         plan=plan,
         errors=errors,
         observation=observation,
-        seed=args.seed,
+        rng=np.random.default_rng(args.seed),
         on_command=print_command,
     )
     open_loop = run_open_loop(

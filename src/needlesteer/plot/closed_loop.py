@@ -68,9 +68,9 @@ def closed_loop_figure(
     """
     fig = new_figure(11.0, 6.5, 110)
     ax, ax_err = fig.subplots(1, 2)
-    est_tip = np.array([e["tip_mm"] for e in run.estimates])
+    est_tip = np.array([e.tip_mm for e in run.estimates])
     est_tgt = np.array(
-        [e["target_mm"] if e["target_mm"] is not None else [np.nan] * 3 for e in run.estimates]
+        [e.target_mm if e.target_mm is not None else [np.nan] * 3 for e in run.estimates]
     )
     _draw_tip_and_target(ax, run, open_loop, est_tip, est_tgt)
     _draw_obstacles_and_replans(ax, scenario, run)
@@ -202,7 +202,7 @@ def _draw_errors(
     ax_err.plot(
         run.t_s, err, color="red", lw=1.0, zorder=3, label="closed loop: tip to target (truth)"
     )
-    t_est = np.array([e["t_s"] for e in run.estimates])
+    t_est = np.array([e.t_s for e in run.estimates])
     idx = np.searchsorted(run.t_s, t_est).clip(0, len(run.t_s) - 1)
     ax_err.plot(
         t_est,
