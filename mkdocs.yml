@@ -87,7 +87,7 @@ nav:
           - needlesteer.tissue: reference/api/tissue.md
           - needlesteer.simulate: reference/api/simulate.md
           - needlesteer.closed_loop: reference/api/closed_loop.md
-          - needlesteer.calibrate: reference/api/calibrate.md
+          - needlesteer.calibration: reference/api/calibration.md
           - needlesteer.kinematics: reference/api/kinematics.md
           - needlesteer.cost: reference/api/cost.md
           - needlesteer.se3: reference/api/se3.md

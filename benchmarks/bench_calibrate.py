@@ -20,7 +20,7 @@ import scipy
 from results_file import update_section
 
 from needlesteer import __version__
-from needlesteer.calibrate import calibrate
+from needlesteer.calibration import calibrate
 from needlesteer.observations import load_observations
 from needlesteer.scenario import InteractionParameters, load_scenario
 

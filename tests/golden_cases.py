@@ -133,7 +133,7 @@ def _estimates_as_dicts(run: Any) -> Any:
 
 
 def _calibrate() -> Any:
-    from needlesteer.calibrate import calibrate
+    from needlesteer.calibration import calibrate
     from needlesteer.observations import load_observations
     from needlesteer.scenario import load_scenario
 

@@ -42,3 +42,22 @@ def test_the_issues_one_liner_plans_dynamically():
 
 def test_all_lists_exactly_the_lazy_names():
     assert set(ns.__all__) == {"__version__", *ns._API}
+
+
+def test_no_public_name_is_also_a_submodule():
+    """Importing ``needlesteer.X`` sets the attribute X to the module: a lazy name X would
+    then be the module, not the function (``ns.simulate`` was, once ``needlesteer.plot``
+    had been imported)."""
+    import importlib.util
+
+    shadowed = [n for n in ns._API if importlib.util.find_spec(f"needlesteer.{n}") is not None]
+    assert not shadowed
+
+
+def test_a_public_name_survives_the_import_of_every_module():
+    import needlesteer.calibration
+    import needlesteer.plot
+    import needlesteer.simulate  # noqa: F401
+
+    assert callable(ns.calibrate) and ns.calibrate.__name__ == "calibrate"
+    assert ns.simulate_in_tissue.__name__ == "simulate_in_tissue"

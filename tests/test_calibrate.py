@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needlesteer.calibrate import (
+from needlesteer.calibration import (
     PARAMETERS,
     calibrate,
     fit_statistics,
@@ -20,8 +20,8 @@ from needlesteer.calibrate import (
     recording_scenario,
     uncertainty_stated,
 )
-from needlesteer.calibration_parameters import with_values
-from needlesteer.calibration_prediction import measurement_sigmas
+from needlesteer.calibration.parameters import with_values
+from needlesteer.calibration.prediction import measurement_sigmas
 from needlesteer.observations import Observations, SummaryEntry, load_observations
 from needlesteer.scenario import Scenario, load_scenario
 from needlesteer.simulate import TissueRun, simulate_in_tissue

@@ -26,7 +26,7 @@ from matplotlib.transforms import Bbox
 from matplotlib.tri import Triangulation
 
 from needlesteer import plot
-from needlesteer.calibrate import PARAMETERS, Calibration, Prediction
+from needlesteer.calibration import PARAMETERS, Calibration, Prediction
 from needlesteer.closed_loop import ClosedLoopRun, FrameEstimate, NeedleEstimate
 from needlesteer.observations import load_observations
 from needlesteer.planning import plan_static

@@ -12,8 +12,10 @@ The handful of things a notebook needs, importable from here:
   :func:`builtin_scenarios`;
 - planning: :func:`plan_static` (the tissue held still), :func:`plan_dynamic` (aiming where
   the tissue model moves the target), :func:`evaluate_plan`, :class:`PlanResult`;
-- the tissue: :class:`TissueModel` (built once per tissue, reused), :func:`simulate` (a plan
-  inserted at the scenario's speed, with its pauses and hold);
+- the tissue: :class:`TissueModel` (built once per tissue, reused),
+  :func:`simulate_in_tissue` (a plan inserted at the scenario's speed, with its pauses and
+  hold), :func:`base_for_tip_arc` (the base travel that puts the tip at a given arc length:
+  a dynamic plan's depths are the tip's, the linear stage is commanded the base's);
 - calibration: :func:`load_observations`, :func:`calibrate`;
 - the closed loop: :func:`run_closed_loop`, :func:`run_open_loop`;
 - figures (matplotlib): :func:`plan_figure`, :func:`markers_figure`, each returning a
@@ -47,9 +49,10 @@ _API: dict[str, tuple[str, str]] = {
     "plan_static": ("needlesteer.planning", "plan_static"),
     "plan_dynamic": ("needlesteer.planning.rolling", "plan_dynamic"),
     "TissueModel": ("needlesteer.tissue.model", "TissueModel"),
-    "simulate": ("needlesteer.simulate", "simulate_in_tissue"),
+    "simulate_in_tissue": ("needlesteer.simulate", "simulate_in_tissue"),
+    "base_for_tip_arc": ("needlesteer.tissue.travel", "base_for_tip_arc"),
     "load_observations": ("needlesteer.observations", "load_observations"),
-    "calibrate": ("needlesteer.calibrate", "calibrate"),
+    "calibrate": ("needlesteer.calibration", "calibrate"),
     "run_closed_loop": ("needlesteer.closed_loop", "run_closed_loop"),
     "run_open_loop": ("needlesteer.closed_loop", "run_open_loop"),
     "plan_figure": ("needlesteer.plot", "plan_figure"),
@@ -62,6 +65,7 @@ __all__ = [
     "ScenarioError",
     "TissueModel",
     "__version__",
+    "base_for_tip_arc",
     "builtin_scenarios",
     "calibrate",
     "evaluate_plan",
@@ -74,11 +78,11 @@ __all__ = [
     "run_closed_loop",
     "run_open_loop",
     "save_scenario",
-    "simulate",
+    "simulate_in_tissue",
 ]
 
 if TYPE_CHECKING:  # the names as a type checker and an editor see them
-    from needlesteer.calibrate import calibrate
+    from needlesteer.calibration import calibrate
     from needlesteer.closed_loop import run_closed_loop, run_open_loop
     from needlesteer.observations import load_observations
     from needlesteer.planning import PlanResult, evaluate_plan, plan_static
@@ -91,8 +95,9 @@ if TYPE_CHECKING:  # the names as a type checker and an editor see them
         load_scenario,
         save_scenario,
     )
-    from needlesteer.simulate import simulate_in_tissue as simulate
+    from needlesteer.simulate import simulate_in_tissue
     from needlesteer.tissue.model import TissueModel
+    from needlesteer.tissue.travel import base_for_tip_arc
 
 
 def __getattr__(name: str) -> Any:

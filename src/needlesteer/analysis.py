@@ -10,7 +10,7 @@
 - :func:`calibration_warnings`: what a fit leaves undetermined or does not explain.
 
 The outcome's numbers are the ones the files hold (rounded to 1e-6 by
-:mod:`needlesteer.io.json_values`), so a verdict read from a file and one computed here
+:mod:`needlesteer.json_values`), so a verdict read from a file and one computed here
 agree. Cost: one pass over the run's samples; the clearance is
 :func:`needlesteer.cost.interval_clearance`, O(samples x obstacles).
 """
@@ -21,10 +21,10 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from needlesteer.io.json_values import finite_or_none, rounded
+from needlesteer.json_values import finite_or_none, rounded
 
 if TYPE_CHECKING:
-    from needlesteer.calibrate import Calibration
+    from needlesteer.calibration import Calibration
     from needlesteer.closed_loop import ClosedLoopRun
     from needlesteer.scenario import Scenario
     from needlesteer.simulate import TissueRun
@@ -131,7 +131,7 @@ def closed_loop_outcome(run: ClosedLoopRun, scenario: Scenario) -> tuple[ClosedL
 
 def calibration_warnings(cal: Calibration) -> list[str]:
     """What a user must know before trusting the fitted values."""
-    from needlesteer.calibrate import COLLINEARITY_LIMIT
+    from needlesteer.calibration import COLLINEARITY_LIMIT
 
     out = []
     for direction in cal.weak_directions:

@@ -2,7 +2,7 @@
 
 Every recording is read and checked against the scenario (markers, depths, the fit's
 ranges) before the fit, all problems together; the fit is
-:func:`needlesteer.calibrate.calibrate` (bounded least squares, one tissue simulation a
+:func:`needlesteer.calibration.calibrate` (bounded least squares, one tissue simulation a
 recording an evaluation, at most ``--max-evaluations``), written as calibrated.toml and
 calibration.json (:mod:`needlesteer.io.calibration_file`) and calibration.png.
 """
@@ -49,7 +49,7 @@ def _recordings(args: argparse.Namespace) -> list[Any]:
 
 def _fit_names(args: argparse.Namespace) -> list[str]:
     """The --fit parameters, each one the calibration knows."""
-    from needlesteer.calibrate import PARAMETERS
+    from needlesteer.calibration import PARAMETERS
 
     fit = [v.strip() for v in args.fit.split(",") if v.strip()]
     unknown = [v for v in fit if v not in PARAMETERS]
@@ -64,7 +64,7 @@ def _fit_names(args: argparse.Namespace) -> list[str]:
 def _check_fit(scenario: Scenario, recordings: list[Any], fit: list[str]) -> None:
     """The recordings against the scenario, their uncertainty, the data enough for the fit
     and its starting values inside the ranges; every problem together."""
-    from needlesteer.calibrate import PARAMETERS, missing_uncertainty, uncertainty_stated
+    from needlesteer.calibration import PARAMETERS, missing_uncertainty, uncertainty_stated
 
     problems: list[str] = []
     markers = (scenario.target.name, *(o.name for o in scenario.obstacles))
@@ -102,7 +102,7 @@ def _check_fit(scenario: Scenario, recordings: list[Any], fit: list[str]) -> Non
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Run ``needlesteer calibrate``; the exit code."""
-    from needlesteer.calibrate import calibrate
+    from needlesteer.calibration import calibrate
     from needlesteer.io.calibration_file import calibration_to_dict, write_calibration
     from needlesteer.scenario import save_scenario
     from needlesteer.tissue import MeshError

@@ -16,7 +16,7 @@ import numpy as np
 from needlesteer.io.simulation_file import WorldKind
 
 if TYPE_CHECKING:
-    from needlesteer.calibrate import Calibration
+    from needlesteer.calibration import Calibration
     from needlesteer.closed_loop import ClosedLoopRun, Command
     from needlesteer.observations import Observations
     from needlesteer.planning import PlanResult

@@ -20,7 +20,7 @@ __all__ = ["cmd_reproduce"]
 
 def _json_ready(v: Any) -> Any:
     """Nested dicts and lists with every float as the files hold it (None if not finite)."""
-    from needlesteer.io.json_values import finite_or_none
+    from needlesteer.json_values import finite_or_none
 
     if isinstance(v, dict):
         return {k: _json_ready(x) for k, x in v.items()}

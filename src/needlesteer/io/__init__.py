@@ -1,6 +1,6 @@
 """The file formats needlesteer reads and writes, one module a format.
 
-- :mod:`~needlesteer.io.json_values`: numbers as the files hold them (rounded to 1e-6,
+- :mod:`~needlesteer.json_values`: numbers as the files hold them (rounded to 1e-6,
   ``null`` for infinity and NaN); a leaf that imports only numpy, shared by every format.
 - :mod:`~needlesteer.io.plan_file`: ``plan.json``, written by ``plan`` and read back, as a
   contract, by ``simulate --plan``.

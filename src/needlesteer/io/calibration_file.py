@@ -18,8 +18,8 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.analysis import calibration_warnings
-from needlesteer.calibrate import COLLINEARITY_LIMIT, Calibration, Prediction
-from needlesteer.io.json_values import finite_or_none
+from needlesteer.calibration import COLLINEARITY_LIMIT, Calibration, Prediction
+from needlesteer.json_values import finite_or_none
 from needlesteer.output import write_json_atomic
 
 __all__ = [

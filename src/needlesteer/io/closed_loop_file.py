@@ -22,7 +22,7 @@ import numpy as np
 from needlesteer import __version__
 from needlesteer.analysis import closed_loop_outcome
 from needlesteer.closed_loop import ClosedLoop, ClosedLoopRun, NeedleFit
-from needlesteer.io.json_values import finite_or_none, rounded
+from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.output import open_atomic, write_json_atomic
 from needlesteer.scenario import Scenario
 

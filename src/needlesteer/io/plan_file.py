@@ -26,7 +26,7 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.errors import NeedlesteerInputError
-from needlesteer.io.json_values import finite_or_none, rounded
+from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.kinematics import wrap_angle
 from needlesteer.output import write_json_atomic
 from needlesteer.planning.result import PlanResult, Status

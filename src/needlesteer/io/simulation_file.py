@@ -21,7 +21,7 @@ import numpy as np
 
 from needlesteer import __version__
 from needlesteer.analysis import executed_outcome, judged_outcome, simulation_warnings
-from needlesteer.io.json_values import finite_or_none, rounded
+from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.output import atomic_write, open_atomic, write_json_atomic
 from needlesteer.scenario import Scenario, scenario_digest
 from needlesteer.simulate import TissueRun

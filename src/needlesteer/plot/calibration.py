@@ -5,7 +5,7 @@ starting parameters (dashed) and the fitted ones (solid); a recording's tracks a
 summary's final displacement as a diamond at the end and its maximal |dx|, |dy| as dotted
 levels. The tip's panel shows its final position in the plane. The title lists the fitted
 values with their standard errors, wrapped between parameters. Nothing is computed here:
-the predictions come with the :class:`~needlesteer.calibrate.Calibration`.
+the predictions come with the :class:`~needlesteer.calibration.Calibration`.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from needlesteer.plot.layout import layout_with_legend_below, wrap_clauses
 from needlesteer.plot.marks import PATH
 
 if TYPE_CHECKING:
-    from needlesteer.calibrate import Calibration, Prediction
+    from needlesteer.calibration import Calibration, Prediction
 
 __all__ = ["calibration_figure"]
 

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from needlesteer.calibration_parameters import FitParameter, with_values
-from needlesteer.calibration_prediction import (
+from needlesteer.calibration.parameters import FitParameter, with_values
+from needlesteer.calibration.prediction import (
     Prediction,
     predict,
     recording_scenario,

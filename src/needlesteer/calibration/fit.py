@@ -15,7 +15,7 @@ reflective), each parameter scaled by its starting value so that the finite-diff
 steps (1 % by default) and the trust region see numbers of order one. The Jacobian is
 computed by central differences with a limiter for the model's events (the puncture: a
 camera sample just before it sees the surface indented, one just after sees it released;
-see :func:`~needlesteer.calibration_forward.jacobian`). At the solution its columns are
+see :func:`~needlesteer.calibration.forward.jacobian`). At the solution its columns are
 scaled to unit length and its singular values tell whether the data fix every parameter:
 the collinearity index ``1 / s_min`` of Brun, Reichert and Kuensch (Water Resour. Res.
 37(4), 2001) over 15 means a combination of parameters the data hardly see (e.g. the
@@ -26,9 +26,9 @@ with events resolve the Jacobian to about a percent. Standard errors are the squ
 of the diagonal of ``(J^T J)^-1``, times the residual variance ``chi^2 / (n - p)`` when the
 recording states no uncertainty.
 
-The parts: the fittable parameters in :mod:`needlesteer.calibration_parameters`, the
-predicted quantities and their weights in :mod:`needlesteer.calibration_prediction`, the
-residual function and its Jacobian in :mod:`needlesteer.calibration_forward`; this module
+The parts: the fittable parameters in :mod:`needlesteer.calibration.parameters`, the
+predicted quantities and their weights in :mod:`needlesteer.calibration.prediction`, the
+residual function and its Jacobian in :mod:`needlesteer.calibration.forward`; this module
 holds the fit and its statistics, and names the public parts of the others.
 
 Cost: one tissue simulation per recording and residual evaluation (a few hundred
@@ -48,9 +48,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from needlesteer.calibration_forward import ForwardModel, jacobian
-from needlesteer.calibration_parameters import PARAMETERS, FitParameter, with_values
-from needlesteer.calibration_prediction import (
+from needlesteer.calibration.forward import ForwardModel, jacobian
+from needlesteer.calibration.parameters import PARAMETERS, FitParameter, with_values
+from needlesteer.calibration.prediction import (
     Prediction,
     measurement_sigmas,
     missing_uncertainty,

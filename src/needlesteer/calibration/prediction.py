@@ -9,7 +9,7 @@ for N track samples over T simulated instants.
 
 :func:`measurement_sigmas` gives each coordinate's uncertainty (its row's, else the
 recording's default, else unknown); :func:`weighted_residuals` is the vector that the
-least-squares fit (:func:`needlesteer.calibrate.calibrate`) minimises.
+least-squares fit (:func:`needlesteer.calibration.calibrate`) minimises.
 """
 
 from __future__ import annotations

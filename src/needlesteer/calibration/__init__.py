@@ -1,0 +1,43 @@
+"""Calibration: fit needle and tissue-interaction parameters to recorded insertions.
+
+:func:`calibrate` fits a chosen subset of :data:`PARAMETERS` by bounded least squares and
+returns a :class:`Calibration` (values, standard errors, identifiability, the predictions
+before and after). The parts: :mod:`~needlesteer.calibration.parameters` (what can be
+fitted), :mod:`~needlesteer.calibration.prediction` (the predicted quantities and their
+weights), :mod:`~needlesteer.calibration.forward` (the residual function and its
+Jacobian), :mod:`~needlesteer.calibration.fit` (the fit and its statistics).
+"""
+
+from needlesteer.calibration.fit import (
+    COLLINEARITY_LIMIT,
+    PARAMETERS,
+    Calibration,
+    FitParameter,
+    FitStatistics,
+    ForwardModel,
+    Prediction,
+    calibrate,
+    fit_statistics,
+    jacobian,
+    missing_uncertainty,
+    predict,
+    recording_scenario,
+    uncertainty_stated,
+)
+
+__all__ = [
+    "COLLINEARITY_LIMIT",
+    "PARAMETERS",
+    "Calibration",
+    "FitParameter",
+    "FitStatistics",
+    "ForwardModel",
+    "Prediction",
+    "calibrate",
+    "fit_statistics",
+    "jacobian",
+    "missing_uncertainty",
+    "predict",
+    "recording_scenario",
+    "uncertainty_stated",
+]
