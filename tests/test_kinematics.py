@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from needlesteer.kinematics import (
-    _segment_transforms,
     arc_transform,
     body_curve,
     forward_kinematics,
@@ -22,6 +21,7 @@ from needlesteer.kinematics import (
     segment_transform,
 )
 from needlesteer.se3 import hat6, is_se3
+from needlesteer.segment import segment_transforms
 
 ZHAT = hat6([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -56,7 +56,7 @@ def test_segment_equals_product_of_exponentials(phi: float, length: float, kappa
         atol=1e-9,
     )
     # the batched form the solvers use is the same transform
-    batch = _segment_transforms(np.array([phi, 0.0]), np.array([length, 0.0]), kappa)
+    batch = segment_transforms(np.array([phi, 0.0]), np.array([length, 0.0]), kappa)
     np.testing.assert_allclose(batch[0], segment_transform(phi, length, kappa), atol=1e-12)
     np.testing.assert_allclose(batch[1], np.eye(4), atol=1e-15)
 
