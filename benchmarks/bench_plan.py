@@ -94,7 +94,8 @@ def main() -> None:
     # one rolling step of paper-phantom-4seg from a given state (after segment 1 of the
     # plan): the tissue work (the prefix and the two basis simulations), then the fan
     from needlesteer.kinematics import forward_kinematics
-    from needlesteer.planning.fan import PlanningProblem, _refine, fan_step
+    from needlesteer.planning.fan import PlanningProblem, fan_step
+    from needlesteer.planning.refine import refine
     from needlesteer.planning.rolling import RollingTissuePredictor
 
     plan4 = plan_dynamic(s4, model=m4)
@@ -133,7 +134,7 @@ def main() -> None:
             problem4_cost, ready, T1, rot1, len1, rest, float(rest[-1]), plan4.target_final_mm
         )
         chosen = min((it for it in scored if it[0].feasible), key=lambda it: it[0].cost)
-        return _refine(problem4_cost, ready, T1, list(rot1), list(len1), float(rest[-1]), chosen)
+        return refine(problem4_cost, ready, T1, list(rot1), list(len1), float(rest[-1]), chosen)
 
     starts = np.zeros((21, 3))
     starts[:, 0] = np.linspace(-np.pi, np.pi, 21)

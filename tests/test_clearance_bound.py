@@ -340,7 +340,7 @@ def test_a_predictor_without_knots_is_taken_as_linear_between_the_samples() -> N
     s = load_scenario("paper-phantom")
     problem = PlanningProblem.from_scenario(s)
     drifting = _Drifting(s, (-0.02, 0.0, 0.0))  # 2 mm toward -x over 100 mm: O5 onto the line
-    result = plan_fan(problem, drifting, planner="drifting")
+    result = plan_fan(problem, drifting, planner="dynamic")
     assert result.clearance_method == "interval-linear-assumed"
     reported = np.array(list(result.clearance_mm.values()))
     rot, lens = result.rotations_rad, result.lengths_mm

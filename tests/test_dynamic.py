@@ -14,10 +14,10 @@ from needlesteer.planning import plan_static
 from needlesteer.planning.fan import (
     Evaluation,
     PlanningProblem,
-    _descend,
     evaluate_plan,
     fan_step,
 )
+from needlesteer.planning.refine import descend
 from needlesteer.planning.result import Candidate
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
 from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
@@ -191,7 +191,7 @@ def test_the_refinement_descent_finds_the_derivative_free_minimum(
     scored = fan_step(problem, predictor, T_k, prefix[0], prefix[1], nominal[1:], upper, aim)
     chosen = min((it for it in scored if it[0].feasible), key=lambda it: it[0].cost)
     bound = 0.5 * problem.tolerance_mm
-    [best] = _descend(problem, predictor, prefix, chosen, upper, bound)
+    [best] = descend(problem, predictor, prefix, chosen, upper, bound)
     start = chosen[0]
     reference = _cobyla(problem, predictor, prefix, start, upper, bound)
     assert best[0].residual_mm <= bound

@@ -16,7 +16,9 @@ from needlesteer.planning import (
     plan_fan,
     plan_static,
 )
-from needlesteer.planning.fan import _fan_angles, _segment_counts, evaluate_plans
+from needlesteer.planning.candidate_fan import fan_angles
+from needlesteer.planning.objective import evaluate_plans
+from needlesteer.planning.sizing import segment_counts
 from needlesteer.scenario import Marker, Scenario, load_scenario
 
 
@@ -58,10 +60,10 @@ def test_plan_is_deterministic() -> None:
 
 
 def test_fan_and_segment_counts_follow_the_paper() -> None:
-    np.testing.assert_allclose(np.degrees(np.diff(_fan_angles(21))), 18.0)
-    assert np.degrees(_fan_angles(21))[[0, -1]].tolist() == [-180.0, 180.0]
-    assert _segment_counts(3, 50) == [3, 6, 12, 18, 24, 30, 36, 42, 48]
-    assert _segment_counts(4, 50) == [4, 8, 16, 24, 32, 40, 48]
+    np.testing.assert_allclose(np.degrees(np.diff(fan_angles(21))), 18.0)
+    assert np.degrees(fan_angles(21))[[0, -1]].tolist() == [-180.0, 180.0]
+    assert segment_counts(3, 50) == [3, 6, 12, 18, 24, 30, 36, 42, 48]
+    assert segment_counts(4, 50) == [4, 8, 16, 24, 32, 40, 48]
 
 
 def _dead_zone_scenario() -> Scenario:
@@ -136,7 +138,7 @@ class _Moved:
 def test_planner_aims_where_the_predictor_says() -> None:
     s = load_scenario("paper-phantom")
     shifted = _Moved(s, target_shift_mm=(0.0, 1.0, 0.0))  # the target 1 mm deeper
-    r = plan_fan(PlanningProblem.from_scenario(s), shifted, planner="shifted")
+    r = plan_fan(PlanningProblem.from_scenario(s), shifted, planner="dynamic")
     assert r.status == "reached"
     np.testing.assert_allclose(r.target_final_mm, np.add(s.target.position_mm, [0, 1, 0]))
     assert r.insertion_depths_mm[-1] > plan_static(s).insertion_depths_mm[-1] + 0.9

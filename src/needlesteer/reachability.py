@@ -16,7 +16,8 @@ offset ``r`` in that frame.
   target (D = 97.64 mm) that is 631 kappa mm (SPEC.md). Adding segments removes it.
 - The decision itself is numerical: inverse kinematics from several starts; a point is
   reachable when one of them ends within the tolerance. The analytic bounds above give
-  the reason when it is not.
+  the reason when it is not. Cost: O(1) for a point the bounds rule out, else up to
+  ``n_starts`` inverse-kinematics solves (tens of O(n) evaluations each).
 
 :func:`insertion_points` is the search of the paper's eq. 14 over a face of the tissue;
 :func:`insertion_pose` is eq. 14 itself.
@@ -25,6 +26,7 @@ offset ``r`` in that frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -34,6 +36,7 @@ from needlesteer.se3 import FloatArray, inv
 
 __all__ = [
     "Reachability",
+    "ReachabilityKind",
     "dead_zone_offset_mm",
     "insertion_points",
     "insertion_pose",
@@ -41,6 +44,14 @@ __all__ = [
     "outer_offset_mm",
     "reachability",
 ]
+
+
+ReachabilityKind = Literal[
+    "reachable", "behind", "too_deep", "beyond_bend", "straight_offset", "dead_zone", "no_solution"
+]
+"""``reachable``; or why not: ``behind``, ``too_deep``, ``beyond_bend``,
+``straight_offset`` (no number of segments helps), ``dead_zone`` or ``no_solution`` (more
+segments may help)."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +69,7 @@ class Reachability:
         The best inverse-kinematics solution tried.
     axial_mm, radial_mm : float
         The point's depth along, and distance from, the start axis.
-    kind : str
+    kind : ReachabilityKind
         ``reachable``; or why not: ``behind``, ``too_deep``, ``beyond_bend``,
         ``straight_offset`` (no number of segments helps), ``dead_zone`` or ``no_solution``
         (more segments may help).
@@ -70,7 +81,7 @@ class Reachability:
     solution: IKSolution | None
     axial_mm: float
     radial_mm: float
-    kind: str = "reachable"
+    kind: ReachabilityKind = "reachable"
 
     @property
     def more_segments_may_help(self) -> bool:
@@ -179,13 +190,36 @@ def reachability(
     """
     T0 = np.asarray(T_world_start, dtype=np.float64)
     q = (inv(T0) @ np.append(np.asarray(point_mm, dtype=np.float64), 1.0))[:3]
-    axial, radial = float(q[2]), float(np.hypot(q[0], q[1]))
-    lengths = np.asarray(lengths_mm, dtype=np.float64)
+    out_of_bounds = _outside_bounds(T0, point_mm, q, kappa, max_depth_mm, tol_mm)
+    if out_of_bounds is not None:
+        return out_of_bounds
+    return _searched(
+        T0,
+        point_mm,
+        q,
+        kappa,
+        np.asarray(lengths_mm, dtype=np.float64),
+        max_depth_mm,
+        tol_mm,
+        n_starts,
+    )
 
-    def fail(
-        kind: str, reason: str, residual: float, sol: IKSolution | None = None
-    ) -> Reachability:
-        return Reachability(False, residual, reason, sol, axial, radial, kind)
+
+def _outside_bounds(
+    T0: FloatArray,
+    point_mm: ArrayLike,
+    q: FloatArray,
+    kappa: float,
+    max_depth_mm: float,
+    tol_mm: float,
+) -> Reachability | None:
+    """The analytic answer where there is one (the point ``q`` (3,) in the start frame):
+    behind the start, a straight needle, too deep, or beyond the bend; None where only the
+    numerical search can tell."""
+    axial, radial = float(q[2]), float(np.hypot(q[0], q[1]))
+
+    def fail(kind: ReachabilityKind, reason: str, residual: float) -> Reachability:
+        return Reachability(False, residual, reason, None, axial, radial, kind)
 
     if axial <= 0.0:
         return fail(
@@ -227,7 +261,22 @@ def reachability(
             f"of radius {1 / kappa:.4g} mm bends at most {r_out:.3g} mm there",
             radial - r_out,
         )
+    return None
 
+
+def _searched(
+    T0: FloatArray,
+    point_mm: ArrayLike,
+    q: FloatArray,
+    kappa: float,
+    lengths: FloatArray,
+    max_depth_mm: float,
+    tol_mm: float,
+    n_starts: int,
+) -> Reachability:
+    """The numerical answer: inverse kinematics from ``n_starts`` second turns; where none
+    reaches, the dead zone (or no solution) as the reason."""
+    axial, radial = float(q[2]), float(np.hypot(q[0], q[1]))
     # needle-free guess of the depth: the arc length of a single arc to the point
     depth_guess = min(max_depth_mm, axial + radial * radial / (2 * axial) if axial > 0 else axial)
     nominal = lengths_to_depth(lengths, max(depth_guess, 1e-3))
@@ -250,7 +299,7 @@ def reachability(
             return Reachability(True, sol.residual_mm, "", sol, axial, radial)
     assert best is not None
     dz = dead_zone_offset_mm(kappa, lengths, axial)
-    kind = "dead_zone" if radial < dz else "no_solution"
+    kind: ReachabilityKind = "dead_zone" if radial < dz else "no_solution"
     if kind == "dead_zone":
         reason = (
             f"the point lies in the dead zone near the straight line: {radial:.3g} mm off "
@@ -262,7 +311,7 @@ def reachability(
             f"no turn sequence of {len(nominal)} segments ends within {tol_mm:g} mm "
             f"(best {best.residual_mm:.3g} mm)"
         )
-    return fail(kind, reason, best.residual_mm, best)
+    return Reachability(False, best.residual_mm, reason, best, axial, radial, kind)
 
 
 def insertion_pose(

@@ -6,24 +6,45 @@ This is the seam through which the tissue model makes planning dynamic: the cand
 own insertion is what moves the markers. :class:`StaticPredictor` is the identity (the
 tissue held still, markers at their pre-operative positions): the "traditional" planner.
 
-A predictor may also say how its markers move between the depths it is asked about, with
-a method ``knots(rotations_rad, lengths_mm) -> MarkerKnots``: every state it knows along
-the insertion, linear in depth from one to the next (at a rest, where the depth stays,
-one state after the other). A plan's clearance is then bounded exactly between them
-(:func:`~needlesteer.planning.fan.plan_clearance`).
+The protocol is :class:`MarkerPredictor` (``predict``); a predictor may offer two
+optional hooks, each an explicit protocol that the planners check with ``isinstance``:
+
+- :class:`KnotPredictor`, ``knots(rotations_rad, lengths_mm) -> MarkerKnots``: how its
+  markers move between the depths it is asked about, every state it knows along the
+  insertion, linear in depth from one to the next (at a rest, where the depth stays, one
+  state after the other). A plan's clearance is then bounded exactly between them
+  (:func:`~needlesteer.planning.objective.plan_clearance`).
+- :class:`SteppingPredictor`, ``begin_step(prefix_rotations_rad, prefix_lengths_mm,
+  next_length_mm)``: the rolling loop tells it the executed prefix at the start of each
+  step (:func:`~needlesteer.planning.rolling_loop.roll`), so that it computes what the
+  step's candidates share once (the rolling tissue predictor caches the prefix's tissue
+  state).
+
+The planners see only these protocols; the tissue model's adapters are
+:mod:`needlesteer.planning.tissue_predictor` and :mod:`needlesteer.planning.rolling`.
+Cost: :func:`interpolate_rows` is one binary search of the m depths, O(m log n), for
+all the columns; :class:`StaticPredictor` is O(1) per call.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["MarkerKnots", "MarkerPredictor", "MarkerTrack", "StaticPredictor"]
+__all__ = [
+    "KnotPredictor",
+    "MarkerKnots",
+    "MarkerPredictor",
+    "MarkerTrack",
+    "StaticPredictor",
+    "SteppingPredictor",
+    "interpolate_rows",
+]
 
 
 def interpolate_rows(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
@@ -89,6 +110,7 @@ class MarkerKnots:
     obstacles_mm: FloatArray
 
 
+@runtime_checkable
 class MarkerPredictor(Protocol):
     """Predicts marker positions for a candidate plan executed from the entry."""
 
@@ -96,6 +118,30 @@ class MarkerPredictor(Protocol):
         self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
     ) -> MarkerTrack:
         """Marker positions at insertion depths ``depths_mm`` (N,) along the plan."""
+        ...
+
+
+@runtime_checkable
+class KnotPredictor(MarkerPredictor, Protocol):
+    """A predictor that also gives every marker state it knows along a plan's insertion."""
+
+    def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
+        """The obstacles at every state along the plan, in order of insertion."""
+        ...
+
+
+@runtime_checkable
+class SteppingPredictor(MarkerPredictor, Protocol):
+    """A predictor that is told the executed prefix at the start of each rolling step."""
+
+    def begin_step(
+        self,
+        prefix_rotations_rad: FloatArray,
+        prefix_lengths_mm: FloatArray,
+        next_length_mm: float = 0.0,
+    ) -> None:
+        """Step k begins with these k executed turns and arcs (mm); the candidates' next
+        segment is at most ``next_length_mm`` long."""
         ...
 
 

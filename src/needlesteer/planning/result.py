@@ -1,4 +1,9 @@
-"""What a planner returns: a plan with a status, never an exception for "no path"."""
+"""What a planner returns: a plan with a status, never an exception for "no path".
+
+:class:`PlanResult` is a frozen value (the plan, its status and reason, its cost and
+clearances, the first step's fan); :class:`Candidate` is one path of a fan. Their
+properties are O(n) in the plan's segments.
+"""
 
 from __future__ import annotations
 
@@ -10,19 +15,24 @@ import numpy as np
 from needlesteer.kinematics import wrap_angle
 from needlesteer.se3 import FloatArray
 
-__all__ = ["Candidate", "ClearanceMethod", "PlanResult", "Status"]
+__all__ = ["Candidate", "ClearanceMethod", "PlanResult", "Planner", "Status"]
 
 Status = Literal["reached", "infeasible", "collision"]
 """``reached``: the tip ends within the tolerance and touches no obstacle. ``infeasible``: no
 plan met the end constraint; the result is the closest plan found. ``collision``: plans met
 the end constraint but every one of them hits an obstacle; the result is the closest."""
 
+Planner = Literal["static", "dynamic"]
+"""Which planner made a plan: ``static``, the tissue held still
+(:func:`~needlesteer.planning.fan.plan_static`); ``dynamic``, the markers where the tissue
+model moves them (:func:`~needlesteer.planning.rolling.plan_dynamic`)."""
+
 ClearanceMethod = Literal["samples", "interval-bound", "interval-linear-assumed"]
 """How a plan's clearances were found. ``samples``: the minimum at the depth samples (the
 obstacles may come closer between them). ``interval-bound``: a lower bound of the true
 minimum over the insertion, the needle's exact arcs against the obstacles as the
 predictor moves them (linear between its knots; exact on the chords, less the chords'
-departure from the arcs: :func:`~needlesteer.planning.fan.plan_clearance`).
+departure from the arcs: :func:`~needlesteer.planning.objective.plan_clearance`).
 ``interval-linear-assumed``: the same, from a predictor that gave no knots, its markers
 taken as linear between the needle's depth samples (a bound only if they are)."""
 
@@ -56,8 +66,8 @@ class PlanResult:
 
     Attributes
     ----------
-    planner : str
-        Which planner produced it (``static``, ...).
+    planner : Planner
+        Which planner produced it.
     status : Status
     reason : str
         Why the status is not ``reached`` (empty when it is), or notes such as the segment
@@ -83,7 +93,7 @@ class PlanResult:
         bound), a result built without saying ``samples``.
     """
 
-    planner: str
+    planner: Planner
     status: Status
     reason: str
     rotations_rad: FloatArray

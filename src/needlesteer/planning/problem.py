@@ -1,0 +1,90 @@
+"""The planning problem: what the fan planner must reach and avoid, in the code's units.
+
+Built once from a (valid) scenario (:meth:`PlanningProblem.from_scenario`): the entry
+frame, the needle's curvature, length and radius, the target and the obstacles, the
+nominal segments, the tolerance, the weights of the general insertion error (eqs. 9-13)
+and the planner's settings (fan size M, segment cap, aim). A frozen value: O(K) to build
+for K obstacles; nothing is precomputed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from needlesteer.cost import CostParameters
+from needlesteer.scenario import Scenario
+from needlesteer.se3 import FloatArray
+
+__all__ = ["Aim", "PlanningProblem"]
+
+Aim = Literal["exact", "cost"]
+"""``exact``: inverse kinematics puts every candidate's tip on the predicted target (the
+paper's). ``cost``: the chosen plan may end off the predicted target, within half the
+tolerance (or the exact aim's own miss, if larger), where that lowers eq. 17's cost
+(:func:`~needlesteer.planning.refine.refine`)."""
+
+_AIMS: dict[str, Aim] = {"exact": "exact", "cost": "cost"}
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """What the fan planner needs from a scenario, in the code's units (mm, rad, 1/mm).
+
+    Attributes
+    ----------
+    T_world_start : ndarray, shape (4, 4)
+        The tip frame at the entry.
+    kappa : float
+        Needle curvature, 1/mm.
+    target_mm : ndarray, shape (3,)
+        The target before the insertion.
+    obstacle_names : tuple of str
+        The K obstacles, in order.
+    obstacle_radii_mm : ndarray, shape (K,)
+    nominal_lengths_mm : ndarray, shape (n_0,)
+        The scenario's nominal segments.
+    needle_length_mm, needle_radius_mm, tolerance_mm : float
+    cost : CostParameters
+        Weights of the general insertion error and its depth sample spacing.
+    candidates : int
+        Fan size M.
+    max_segments : int
+        The most segments the planner tries (paper 3.4.2).
+    aim : Aim
+    """
+
+    T_world_start: FloatArray
+    kappa: float
+    target_mm: FloatArray
+    obstacle_names: tuple[str, ...]
+    obstacle_radii_mm: FloatArray
+    nominal_lengths_mm: FloatArray
+    needle_length_mm: float
+    needle_radius_mm: float
+    tolerance_mm: float
+    cost: CostParameters
+    candidates: int
+    max_segments: int
+    aim: Aim = "exact"
+
+    @classmethod
+    def from_scenario(cls, s: Scenario, candidates: int | None = None) -> PlanningProblem:
+        """The problem of a (valid) scenario, optionally with another fan size M."""
+        return cls(
+            T_world_start=s.entry.pose(),
+            kappa=s.needle.curvature_per_mm,
+            target_mm=np.asarray(s.target.position_mm, dtype=np.float64),
+            obstacle_names=tuple(o.name for o in s.obstacles),
+            obstacle_radii_mm=s.obstacle_radii_mm,
+            nominal_lengths_mm=np.asarray(s.insertion.segment_lengths_mm, dtype=np.float64),
+            needle_length_mm=s.needle.length_mm,
+            needle_radius_mm=s.needle.radius_mm,
+            tolerance_mm=s.tolerance_mm,
+            cost=s.cost,
+            candidates=s.planner.candidates if candidates is None else candidates,
+            max_segments=s.planner.max_segments,
+            aim=_AIMS[s.planner.aim],
+        )
