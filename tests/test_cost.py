@@ -133,3 +133,11 @@ def test_needles_scored_together_are_each_their_own_clearance() -> None:
             np.testing.assert_allclose(
                 together[u], _direct_prefix_clearance(lines[u], moving[u]), atol=1e-9
             )
+
+
+def test_the_clearances_are_importable_from_the_cost_module() -> None:
+    import needlesteer.clearance as clearance
+    import needlesteer.cost as cost
+
+    for name in clearance.__all__:
+        assert getattr(cost, name) is getattr(clearance, name), name

@@ -288,3 +288,14 @@ def test_fast_solver_agrees_with_scipy(n: int) -> None:
 def test_unknown_solver_is_refused() -> None:
     with pytest.raises(ValueError, match="solver"):
         inverse_kinematics(np.eye(4), [0, 0, 10], [10.0], 0.0, [0.0], solver="newton")
+
+
+def test_the_kinematics_module_is_the_one_place_to_import_the_needle_from() -> None:
+    import needlesteer.inverse_kinematics as ik
+    import needlesteer.kinematics as kin
+    import needlesteer.segment as seg
+
+    for name in ("IKSolution", "inverse_kinematics", "inverse_kinematics_many"):
+        assert getattr(kin, name) is getattr(ik, name), name
+    for name in ("arc_transform", "segment_transform", "wrap_angle"):
+        assert getattr(kin, name) is getattr(seg, name), name

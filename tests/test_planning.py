@@ -9,10 +9,14 @@ import pytest
 
 from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning import (
+    KnotPredictor,
+    MarkerPredictor,
     MarkerTrack,
     PlanningProblem,
     StaticPredictor,
+    SteppingPredictor,
     evaluate_plan,
+    plan_clearance,
     plan_fan,
     plan_static,
 )
@@ -223,3 +227,60 @@ def test_a_target_just_past_a_segment_end_stretches_the_segments_before() -> Non
     assert r.n_segments == 2 and r.segment_counts_tried == (2,)
     assert np.all(np.diff(r.lengths_mm) <= 1e-9)
     assert r.insertion_depths_mm[-1] == pytest.approx(65.6, abs=0.5)
+
+
+class _Stepping(StaticPredictor):
+    """The still tissue, recording each rolling step's executed prefix (the
+    :class:`~needlesteer.planning.SteppingPredictor` hook)."""
+
+    def __init__(self, s: Scenario):
+        super().__init__(s.target.position_mm, s.obstacle_positions_mm)
+        self.steps: list[tuple[list[float], list[float], float]] = []
+
+    def begin_step(
+        self,
+        prefix_rotations_rad: np.ndarray,
+        prefix_lengths_mm: np.ndarray,
+        next_length_mm: float = 0.0,
+    ) -> None:
+        self.steps.append((list(prefix_rotations_rad), list(prefix_lengths_mm), next_length_mm))
+
+
+def test_the_predictor_hooks_are_protocols_the_planner_checks() -> None:
+    s = load_scenario("paper-phantom")
+    still = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
+    moved = _Moved(s)
+    assert isinstance(still, KnotPredictor) and not isinstance(still, SteppingPredictor)
+    assert not isinstance(moved, KnotPredictor) and not isinstance(moved, SteppingPredictor)
+    assert isinstance(moved, MarkerPredictor)
+    stepping = _Stepping(s)
+    assert isinstance(stepping, SteppingPredictor) and isinstance(stepping, KnotPredictor)
+    # a predictor without knots: its markers are taken as linear between the samples
+    problem = PlanningProblem.from_scenario(s)
+    plan = plan_static(s)
+    _, method = plan_clearance(problem, moved, plan.rotations_rad, plan.lengths_mm)
+    assert method == "interval-linear-assumed"
+    assert plan.clearance_method == "interval-bound"
+
+
+def test_the_rolling_loop_tells_a_stepping_predictor_each_prefix() -> None:
+    s = load_scenario("paper-phantom")
+    stepping = _Stepping(s)
+    r = plan_fan(PlanningProblem.from_scenario(s), stepping, planner="static")
+    static = plan_static(s)
+    np.testing.assert_array_equal(r.rotations_rad, static.rotations_rad)  # the hook only listens
+    np.testing.assert_array_equal(r.lengths_mm, static.lengths_mm)
+    assert r.segment_counts_tried == (3,)
+    # one call per step: the empty prefix, then the executed turns and arcs so far
+    assert [len(rot) for rot, _, _ in stepping.steps] == [0, 1, 2]
+    for k, (rot, lens, longest) in enumerate(stepping.steps):
+        np.testing.assert_array_equal(rot, r.rotations_rad[:k])
+        np.testing.assert_array_equal(lens, r.lengths_mm[:k])
+        assert longest > 0.0
+
+
+def test_the_problem_carries_the_scenarios_aim() -> None:
+    s = load_scenario("paper-phantom")
+    assert PlanningProblem.from_scenario(s).aim == "exact"
+    cost = replace(s, planner=replace(s.planner, aim="cost"))
+    assert PlanningProblem.from_scenario(cost).aim == "cost"

@@ -54,23 +54,14 @@ def refine(
 ) -> tuple[Candidate, Evaluation]:
     """The chosen plan, allowed to end off the predicted target where that lowers its cost.
 
-    Inverse kinematics aims every candidate at the predicted target exactly; but where an
-    obstacle lies within d0 the general insertion error (eq. 17) is often lower for a path
-    that passes it wider and ends a little off the target, within the end constraint.
-    With ``aim = "cost"`` the planner minimises eq. 17 under that constraint, the end
-    bound being ``_AIM_SHARE`` of the tolerance (the rest is left for execution), or the
-    exact aim's own residual where that is larger. First coarsely, for the side: from the
-    chosen plan it aims at ``_RING`` offsets at the bound around the target, across the
-    tip's final heading. Then from the cheapest of those and the exact plan, a local
-    descent over the remaining turns and the last arc (:func:`descend`). The earlier
-    steps' exact aims end on the target, so their bound is the share; the last step's may
-    not, and a plan left on the bound by the step before ends a little beyond it (0.29
-    and 0.31 mm on the paper scenarios, for 0.25). The cheapest plan wins, the exact
-    aim included, so a refined plan never costs more. Where no obstacle is within d0, or
-    with ``aim = "exact"`` (the paper's), the exact aim stays. Cost per rolling step:
-    ``_RING`` aimed plans and their evaluations, then one batch of n - k + 2 evaluations
-    for each point SLSQP visits (11-21 on the paper scenarios, at most
-    ``_DESCENT_ITERATIONS`` iterations).
+    See the module docstring. ``T_k``: the tip frame after the executed prefix
+    (``prefix_rot``, ``prefix_len``); ``upper``: the last arc's bound; ``chosen``: the
+    fan's cheapest feasible candidate. The ring's aims are taken from the chosen plan's
+    final heading; the descent (:func:`descend`) starts from the cheapest of them and
+    the exact plan. The earlier steps' exact aims end on the target, so their bound is
+    the share; the last step's may not, and a plan left on the bound by the step before
+    ends a little beyond it. Where no obstacle is within d0, or with ``aim = "exact"``
+    (the paper's), the exact aim stays.
     """
     cand, ev = chosen
     surface = ev.clearance_mm - problem.obstacle_radii_mm
