@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 from scipy.linalg import expm
 
 from needlesteer.kinematics import (
-    _segment_transforms,
     arc_transform,
     body_curve,
     forward_kinematics,
@@ -22,6 +21,7 @@ from needlesteer.kinematics import (
     segment_transform,
 )
 from needlesteer.se3 import hat6, is_se3
+from needlesteer.segment import segment_transforms
 
 ZHAT = hat6([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
@@ -56,7 +56,7 @@ def test_segment_equals_product_of_exponentials(phi: float, length: float, kappa
         atol=1e-9,
     )
     # the batched form the solvers use is the same transform
-    batch = _segment_transforms(np.array([phi, 0.0]), np.array([length, 0.0]), kappa)
+    batch = segment_transforms(np.array([phi, 0.0]), np.array([length, 0.0]), kappa)
     np.testing.assert_allclose(batch[0], segment_transform(phi, length, kappa), atol=1e-12)
     np.testing.assert_allclose(batch[1], np.eye(4), atol=1e-15)
 
@@ -288,3 +288,14 @@ def test_fast_solver_agrees_with_scipy(n: int) -> None:
 def test_unknown_solver_is_refused() -> None:
     with pytest.raises(ValueError, match="solver"):
         inverse_kinematics(np.eye(4), [0, 0, 10], [10.0], 0.0, [0.0], solver="newton")
+
+
+def test_the_kinematics_module_is_the_one_place_to_import_the_needle_from() -> None:
+    import needlesteer.inverse_kinematics as ik
+    import needlesteer.kinematics as kin
+    import needlesteer.segment as seg
+
+    for name in ("IKSolution", "inverse_kinematics", "inverse_kinematics_many"):
+        assert getattr(kin, name) is getattr(ik, name), name
+    for name in ("arc_transform", "segment_transform", "wrap_angle"):
+        assert getattr(kin, name) is getattr(seg, name), name

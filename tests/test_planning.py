@@ -9,14 +9,20 @@ import pytest
 
 from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning import (
+    KnotPredictor,
+    MarkerPredictor,
     MarkerTrack,
     PlanningProblem,
     StaticPredictor,
+    SteppingPredictor,
     evaluate_plan,
+    plan_clearance,
     plan_fan,
     plan_static,
 )
-from needlesteer.planning.fan import _fan_angles, _segment_counts, evaluate_plans
+from needlesteer.planning.candidate_fan import fan_angles
+from needlesteer.planning.objective import evaluate_plans
+from needlesteer.planning.sizing import segment_counts
 from needlesteer.scenario import Marker, Scenario, load_scenario
 
 
@@ -58,10 +64,10 @@ def test_plan_is_deterministic() -> None:
 
 
 def test_fan_and_segment_counts_follow_the_paper() -> None:
-    np.testing.assert_allclose(np.degrees(np.diff(_fan_angles(21))), 18.0)
-    assert np.degrees(_fan_angles(21))[[0, -1]].tolist() == [-180.0, 180.0]
-    assert _segment_counts(3, 50) == [3, 6, 12, 18, 24, 30, 36, 42, 48]
-    assert _segment_counts(4, 50) == [4, 8, 16, 24, 32, 40, 48]
+    np.testing.assert_allclose(np.degrees(np.diff(fan_angles(21))), 18.0)
+    assert np.degrees(fan_angles(21))[[0, -1]].tolist() == [-180.0, 180.0]
+    assert segment_counts(3, 50) == [3, 6, 12, 18, 24, 30, 36, 42, 48]
+    assert segment_counts(4, 50) == [4, 8, 16, 24, 32, 40, 48]
 
 
 def _dead_zone_scenario() -> Scenario:
@@ -136,7 +142,7 @@ class _Moved:
 def test_planner_aims_where_the_predictor_says() -> None:
     s = load_scenario("paper-phantom")
     shifted = _Moved(s, target_shift_mm=(0.0, 1.0, 0.0))  # the target 1 mm deeper
-    r = plan_fan(PlanningProblem.from_scenario(s), shifted, planner="shifted")
+    r = plan_fan(PlanningProblem.from_scenario(s), shifted, planner="dynamic")
     assert r.status == "reached"
     np.testing.assert_allclose(r.target_final_mm, np.add(s.target.position_mm, [0, 1, 0]))
     assert r.insertion_depths_mm[-1] > plan_static(s).insertion_depths_mm[-1] + 0.9
@@ -221,3 +227,60 @@ def test_a_target_just_past_a_segment_end_stretches_the_segments_before() -> Non
     assert r.n_segments == 2 and r.segment_counts_tried == (2,)
     assert np.all(np.diff(r.lengths_mm) <= 1e-9)
     assert r.insertion_depths_mm[-1] == pytest.approx(65.6, abs=0.5)
+
+
+class _Stepping(StaticPredictor):
+    """The still tissue, recording each rolling step's executed prefix (the
+    :class:`~needlesteer.planning.SteppingPredictor` hook)."""
+
+    def __init__(self, s: Scenario):
+        super().__init__(s.target.position_mm, s.obstacle_positions_mm)
+        self.steps: list[tuple[list[float], list[float], float]] = []
+
+    def begin_step(
+        self,
+        prefix_rotations_rad: np.ndarray,
+        prefix_lengths_mm: np.ndarray,
+        next_length_mm: float = 0.0,
+    ) -> None:
+        self.steps.append((list(prefix_rotations_rad), list(prefix_lengths_mm), next_length_mm))
+
+
+def test_the_predictor_hooks_are_protocols_the_planner_checks() -> None:
+    s = load_scenario("paper-phantom")
+    still = StaticPredictor(s.target.position_mm, s.obstacle_positions_mm)
+    moved = _Moved(s)
+    assert isinstance(still, KnotPredictor) and not isinstance(still, SteppingPredictor)
+    assert not isinstance(moved, KnotPredictor) and not isinstance(moved, SteppingPredictor)
+    assert isinstance(moved, MarkerPredictor)
+    stepping = _Stepping(s)
+    assert isinstance(stepping, SteppingPredictor) and isinstance(stepping, KnotPredictor)
+    # a predictor without knots: its markers are taken as linear between the samples
+    problem = PlanningProblem.from_scenario(s)
+    plan = plan_static(s)
+    _, method = plan_clearance(problem, moved, plan.rotations_rad, plan.lengths_mm)
+    assert method == "interval-linear-assumed"
+    assert plan.clearance_method == "interval-bound"
+
+
+def test_the_rolling_loop_tells_a_stepping_predictor_each_prefix() -> None:
+    s = load_scenario("paper-phantom")
+    stepping = _Stepping(s)
+    r = plan_fan(PlanningProblem.from_scenario(s), stepping, planner="static")
+    static = plan_static(s)
+    np.testing.assert_array_equal(r.rotations_rad, static.rotations_rad)  # the hook only listens
+    np.testing.assert_array_equal(r.lengths_mm, static.lengths_mm)
+    assert r.segment_counts_tried == (3,)
+    # one call per step: the empty prefix, then the executed turns and arcs so far
+    assert [len(rot) for rot, _, _ in stepping.steps] == [0, 1, 2]
+    for k, (rot, lens, longest) in enumerate(stepping.steps):
+        np.testing.assert_array_equal(rot, r.rotations_rad[:k])
+        np.testing.assert_array_equal(lens, r.lengths_mm[:k])
+        assert longest > 0.0
+
+
+def test_the_problem_carries_the_scenarios_aim() -> None:
+    s = load_scenario("paper-phantom")
+    assert PlanningProblem.from_scenario(s).aim == "exact"
+    cost = replace(s, planner=replace(s.planner, aim="cost"))
+    assert PlanningProblem.from_scenario(cost).aim == "cost"
