@@ -1,7 +1,8 @@
 """The common base of the errors that mean "your input is wrong", not "needlesteer is broken".
 
-A scenario file, an observation file or a plan file that cannot be used raises a subclass of
-:class:`NeedlesteerInputError`; each carries ``problems``, one line per problem, each naming
+A scenario file, an observation file, a mesh or a plan file that cannot be used raises a
+subclass of :class:`NeedlesteerInputError`; each carries ``problems`` (a mesh error: its
+message), one line per problem, each naming
 the field, the value and what is allowed. The command line prints those lines and exits with
 its input-error code; a library caller can catch the one base class.
 """
@@ -20,6 +21,10 @@ class NeedlesteerInputError(ValueError):
     Examples
     --------
     >>> from needlesteer.io.plan_file import PlanFileError
-    >>> issubclass(PlanFileError, NeedlesteerInputError)
+    >>> from needlesteer.observations import ObservationError
+    >>> from needlesteer.scenario import ScenarioError
+    >>> from needlesteer.tissue.mesh import MeshError
+    >>> all(issubclass(e, NeedlesteerInputError)
+    ...     for e in (PlanFileError, ObservationError, ScenarioError, MeshError))
     True
     """

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from needlesteer.errors import NeedlesteerInputError
 from needlesteer.observation_tracks import Tracks, read_tracks
 from needlesteer.se3 import FloatArray
 
@@ -67,7 +68,7 @@ __all__ = [
 OBSERVATIONS_FORMAT = "needlesteer-observations"
 
 
-class ObservationError(ValueError):
+class ObservationError(NeedlesteerInputError):
     """An observation file that cannot be used; ``problems`` has one line per problem."""
 
     def __init__(self, problems: list[str]):

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from needlesteer.cost import CostParameters
+from needlesteer.errors import NeedlesteerInputError
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region, Tissue
 
@@ -58,7 +59,7 @@ AIMS: dict[Aim, str] = {
 """``planner.aim``: its values, and what each does."""
 
 
-class ScenarioError(ValueError):
+class ScenarioError(NeedlesteerInputError):
     """A scenario that cannot be used; ``problems`` holds one line per problem."""
 
     def __init__(self, problems: list[str]):

@@ -18,12 +18,13 @@ from pathlib import Path
 import numpy as np
 from skfem import MeshTri
 
+from needlesteer.errors import NeedlesteerInputError
 from needlesteer.se3 import FloatArray
 
 __all__ = ["MeshError", "block_mesh", "graded_coordinates", "read_mesh"]
 
 
-class MeshError(ValueError):
+class MeshError(NeedlesteerInputError):
     """A mesh that cannot be used (unreadable, no triangles, degenerate elements)."""
 
 
