@@ -94,7 +94,8 @@ def main() -> None:
     # one rolling step of paper-phantom-4seg from a given state (after segment 1 of the
     # plan): the tissue work (the prefix and the two basis simulations), then the fan
     from needlesteer.kinematics import forward_kinematics
-    from needlesteer.planning.fan import PlanningProblem, fan_step
+    from needlesteer.planning.candidate_fan import fan_step
+    from needlesteer.planning.problem import PlanningProblem
     from needlesteer.planning.refine import refine
     from needlesteer.planning.rolling import RollingTissuePredictor
 

@@ -51,10 +51,10 @@ from needlesteer.analysis import executed_outcome
 from needlesteer.draws import random_scenario
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
-from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.travel import base_for_tip_arc
 from needlesteer.world import PERTURBED, scaled_world
 
 HERE = Path(__file__).resolve().parent

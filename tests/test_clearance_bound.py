@@ -31,10 +31,11 @@ from needlesteer.planning import (
     plan_static,
 )
 from needlesteer.planning.rolling import _SIZING_STEP_MM, RollingTissuePredictor, plan_dynamic
-from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+from needlesteer.planning.tissue_predictor import TissuePredictor
 from needlesteer.scenario import Marker, Scenario, load_scenario
 from needlesteer.tissue.model import TissueModel, Trajectory, run
 from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.travel import base_for_tip_arc
 
 FINE_MM = 0.01  # the references' sampling of the depth and of the needle's body
 NEAR_MM = 5.0  # obstacles within this are sampled at every instant, the others every 0.25 mm

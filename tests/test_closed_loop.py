@@ -29,9 +29,9 @@ from needlesteer.closed_loop.runners import _drive
 from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning import PlanResult
 from needlesteer.planning.rolling import plan_dynamic
-from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import Scenario, load_scenario
 from needlesteer.tissue.model import TissueModel, tip_arc_for_base
+from needlesteer.tissue.travel import base_for_tip_arc
 from needlesteer.world import scaled_world
 
 Setup = tuple[Scenario, TissueModel, PlanResult]

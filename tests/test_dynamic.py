@@ -12,16 +12,13 @@ from shared_models import shared_model
 from needlesteer.analysis import executed_outcome
 from needlesteer.kinematics import forward_kinematics, inverse_kinematics
 from needlesteer.planning import plan_static
-from needlesteer.planning.fan import (
-    Evaluation,
-    PlanningProblem,
-    evaluate_plan,
-    fan_step,
-)
+from needlesteer.planning.candidate_fan import fan_step
+from needlesteer.planning.objective import Evaluation, evaluate_plan
+from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.refine import descend
 from needlesteer.planning.result import Candidate
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
-from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+from needlesteer.planning.tissue_predictor import TissuePredictor
 from needlesteer.scenario import (
     InteractionParameters,
     Marker,
@@ -31,6 +28,7 @@ from needlesteer.scenario import (
 )
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.travel import base_for_tip_arc
 
 
 def _coarse(name: str = "paper-phantom") -> Scenario:

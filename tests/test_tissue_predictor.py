@@ -9,10 +9,11 @@ import pytest
 from shared_models import shared_model
 
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan
-from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+from needlesteer.planning.tissue_predictor import TissuePredictor
 from needlesteer.scenario import MeshSettings, Scenario, load_scenario
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.tissue.model import TissueModel, tip_arc_for_base
+from needlesteer.tissue.travel import base_for_tip_arc
 
 ROT = np.diff(np.radians([0.20, 178.86, -0.24]), prepend=0.0)
 BASE = np.array([20.0, 15.0, 15.0])

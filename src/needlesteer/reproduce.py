@@ -27,12 +27,12 @@ from needlesteer.analysis import executed_outcome
 from needlesteer.observations import load_observations
 from needlesteer.planning import PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
-from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import AIMS, Aim, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.travel import base_for_tip_arc
 from needlesteer.world import perturbed_world
 
 __all__ = ["PAPER", "Execution", "Reproduction", "reproduce_paper"]

@@ -64,7 +64,8 @@ def _plan(
     """Plan with the --planner, --segments and --candidates asked for."""
     if args.planner == "dynamic":
         from needlesteer.planning.rolling import bound_by_insertion, plan_dynamic
-        from needlesteer.planning.tissue_predictor import TissuePredictor, base_for_tip_arc
+        from needlesteer.planning.tissue_predictor import TissuePredictor
+        from needlesteer.tissue.travel import base_for_tip_arc
 
         bar.phase("building the tissue model")
         model = build_model(scenario, args)

@@ -20,7 +20,7 @@ from needlesteer.cli.report import print_evaluation, print_json, print_reach
 from needlesteer.entry_scan import dead_zone_or_none, scan_entry_face
 from needlesteer.kinematics import wrap_angle
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan
-from needlesteer.planning.fan import plan_clearance
+from needlesteer.planning.objective import plan_clearance
 from needlesteer.reachability import reachability
 from needlesteer.scenario import MAX_SEGMENTS
 

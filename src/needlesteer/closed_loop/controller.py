@@ -11,7 +11,7 @@
   steps of the next decision's work (the executed prefix and the two basis simulations of
   :class:`~needlesteer.planning.rolling.RollingTissuePredictor`).
 - **deciding** (the base rests at the segment's end): one step of the rolling planner
-  (:func:`~needlesteer.planning.fan.fan_step_steps`: M candidates, inverse kinematics,
+  (:func:`~needlesteer.planning.candidate_fan.fan_step_steps`: M candidates, inverse kinematics,
   eq. 17 cost) from the *estimated* tip frame, with the fitted curvature, aiming where the
   corrected tissue model puts the target
   (:class:`~needlesteer.closed_loop.estimated_predictor.EstimatedPredictor`), spread over
@@ -46,7 +46,8 @@ from needlesteer.closed_loop.estimated_predictor import EstimatedPredictor
 from needlesteer.closed_loop.estimators import MarkerFilter, NeedleFit
 from needlesteer.closed_loop.plant import Frame
 from needlesteer.closed_loop.records import Command, FrameEstimate, Replan
-from needlesteer.planning.fan import PlanningProblem, fan_step_steps
+from needlesteer.planning.candidate_fan import fan_step_steps
+from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
 from needlesteer.scenario import Scenario

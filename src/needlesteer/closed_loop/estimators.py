@@ -99,7 +99,7 @@ class NeedleEstimate:
     def base_for_tip_arc(self, arc_mm: float) -> float:
         """Base travel (mm) that puts the tip at arc ``arc_mm`` (mm): the inverse.
 
-        The formula of :func:`needlesteer.planning.tissue_predictor.base_for_tip_arc` with
+        The formula of :func:`needlesteer.tissue.travel.base_for_tip_arc` with
         the fitted puncture and axial loss (that function reads a tissue model's).
         """
         return float(self.puncture_mm + arc_mm / (1.0 - self.axial_loss))

@@ -3,7 +3,7 @@
 Versioned by ``format_version``. Degrees and mm; no NaN or Infinity anywhere: an infinite
 cost is written as ``null`` next to ``cost_status = "collision"``. Numbers are rounded to
 1e-6 (mm, deg) so that the same input gives the same file on any machine. The fields are
-documented in the README ("The plan file").
+documented in the docs (`docs/reference/plan-file.md`).
 
 A plan carries its world: ``scenario_content`` is the whole scenario it was planned in (the
 parsed table, as :func:`needlesteer.scenario.scenario_to_dict` writes it) and

@@ -26,24 +26,13 @@ pruned); with ``aim = "cost"``, ``_RING`` aimed and scored plans per step and a 
 descent of batches of n - k + 2 scored plans. The M candidates of a step are solved
 together and scored together (one batch of numpy calls each). The static plan of a
 scenario of n_0 segments that reaches at the first count is n_0 fans of M solves.
-
-The fan step, the objective and the problem are re-exported here (``fan_step``,
-``fan_step_steps``, ``PlanningProblem``, ``Evaluation``, ``evaluate_plan``,
-``evaluate_plans``, ``plan_clearance``), where callers imported them before the planner
-was split.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from needlesteer.planning.candidate_fan import fan_step, fan_step_steps
-from needlesteer.planning.objective import (
-    Evaluation,
-    evaluate_plan,
-    evaluate_plans,
-    plan_clearance,
-)
+from needlesteer.planning.objective import plan_clearance
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import Planner, PlanResult, Status
@@ -53,17 +42,7 @@ from needlesteer.reachability import Reachability, reachability
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
-__all__ = [
-    "Evaluation",
-    "PlanningProblem",
-    "evaluate_plan",
-    "evaluate_plans",
-    "fan_step",
-    "fan_step_steps",
-    "plan_clearance",
-    "plan_fan",
-    "plan_static",
-]
+__all__ = ["plan_fan", "plan_static"]
 
 _RANK: dict[Status, int] = {"reached": 0, "collision": 1, "infeasible": 2}
 

@@ -27,11 +27,11 @@ another caller) is simulated in full from the entry by
 The knots of a candidate's prediction (:meth:`RollingTissuePredictor.knots`) are all its
 states, those of the executed prefix's rests included (the markers when the base stops,
 when the rest begins and after it), so that the chosen plan's clearance is bounded
-between them (:func:`~needlesteer.planning.fan.plan_clearance`); :func:`plan_dynamic`
+between them (:func:`~needlesteer.planning.objective.plan_clearance`); :func:`plan_dynamic`
 bounds it over the plan inserted in full as well.
 
 Cost per rolling step: two simulations of one segment, each ``l / basis_step_mm`` model
-steps (about 1 ms each on the paper phantom), whatever M is, plus, once the turn is
+steps, whatever M is, plus, once the turn is
 chosen, the segment and its rest executed at ``step_mm`` (and the rest's start, one step
 for the knots). The tests check the two-turn, coarse-step prediction against a direct
 fine simulation of each candidate.
@@ -45,8 +45,10 @@ from dataclasses import replace
 import numpy as np
 
 from needlesteer.kinematics import forward_kinematics
-from needlesteer.planning.fan import PlanningProblem, plan_clearance, plan_fan
+from needlesteer.planning.fan import plan_fan
+from needlesteer.planning.objective import plan_clearance
 from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
+from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.tissue_predictor import TissuePredictor
 from needlesteer.scenario import Scenario
@@ -345,8 +347,9 @@ def plan_dynamic(
 ) -> PlanResult:
     """The dynamic planner: the fan planner aiming where the tissue model moves the markers.
 
-    The reported clearances are lower bounds (:func:`~needlesteer.planning.fan.plan_clearance`)
-    over the markers the planner predicted for the chosen plan, and, with
+    The reported clearances are lower bounds
+    (:func:`~needlesteer.planning.objective.plan_clearance`) over the markers the planner
+    predicted for the chosen plan, and, with
     ``full_insertion_clearance``, over the plan inserted in full in the model at
     :class:`~needlesteer.planning.tissue_predictor.TissuePredictor`'s default step (the
     timeline that ``needlesteer plan`` writes): the smaller of the two. The planner's own

@@ -152,7 +152,7 @@ class PlannerSettings:
 
     ``aim``: one of :data:`AIMS`, ``"exact"`` (the paper's: inverse kinematics puts every
     candidate's tip on the predicted target) or ``"cost"`` (see
-    :func:`needlesteer.planning.fan._refine`).
+    :func:`needlesteer.planning.refine.refine`).
     """
 
     candidates: int = 21
