@@ -88,6 +88,7 @@ nav:
           - needlesteer.simulate: reference/api/simulate.md
           - needlesteer.closed_loop: reference/api/closed_loop.md
           - needlesteer.calibration: reference/api/calibration.md
+          - needlesteer.io: reference/api/io.md
           - needlesteer.kinematics: reference/api/kinematics.md
           - needlesteer.cost: reference/api/cost.md
           - needlesteer.se3: reference/api/se3.md
