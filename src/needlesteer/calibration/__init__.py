@@ -10,15 +10,15 @@ Jacobian), :mod:`~needlesteer.calibration.fit` (the fit and its statistics).
 
 from needlesteer.calibration.fit import (
     COLLINEARITY_LIMIT,
-    PARAMETERS,
     Calibration,
-    FitParameter,
     FitStatistics,
-    ForwardModel,
-    Prediction,
     calibrate,
     fit_statistics,
-    jacobian,
+)
+from needlesteer.calibration.forward import ForwardModel, jacobian
+from needlesteer.calibration.parameters import PARAMETERS, FitParameter
+from needlesteer.calibration.prediction import (
+    Prediction,
     missing_uncertainty,
     predict,
     recording_scenario,

@@ -29,7 +29,7 @@ recording states no uncertainty.
 The parts: the fittable parameters in :mod:`needlesteer.calibration.parameters`, the
 predicted quantities and their weights in :mod:`needlesteer.calibration.prediction`, the
 residual function and its Jacobian in :mod:`needlesteer.calibration.forward`; this module
-holds the fit and its statistics, and names the public parts of the others.
+holds the fit and its statistics.
 
 Cost: one tissue simulation per recording and residual evaluation (a few hundred
 real-time steps), 2p + 1 evaluations per iteration (p the number of fitted parameters) and
@@ -54,9 +54,6 @@ from needlesteer.calibration.prediction import (
     Prediction,
     measurement_sigmas,
     missing_uncertainty,
-    predict,
-    recording_scenario,
-    uncertainty_stated,
     weighted_residuals,
 )
 from needlesteer.observations import Observations
@@ -66,22 +63,7 @@ from needlesteer.se3 import FloatArray
 if TYPE_CHECKING:
     from needlesteer.tissue.cache import ComplianceCache
 
-__all__ = [
-    "COLLINEARITY_LIMIT",
-    "PARAMETERS",
-    "Calibration",
-    "FitParameter",
-    "FitStatistics",
-    "ForwardModel",
-    "Prediction",
-    "calibrate",
-    "fit_statistics",
-    "jacobian",
-    "missing_uncertainty",
-    "predict",
-    "recording_scenario",
-    "uncertainty_stated",
-]
+__all__ = ["COLLINEARITY_LIMIT", "Calibration", "FitStatistics", "calibrate", "fit_statistics"]
 
 log = logging.getLogger(__name__)
 
