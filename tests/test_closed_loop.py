@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from needlesteer.planning import PlanResult
 from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import Scenario, load_scenario
+from needlesteer.tissue.clock import REST_SAMPLE_S, Frames, motion_frames, rest_frames
 from needlesteer.tissue.model import TissueModel, tip_arc_for_base
 from needlesteer.world import scaled_world
 
@@ -126,6 +128,71 @@ def test_drive_runs_the_insertion_protocol(coarse: Setup) -> None:
     assert rec.bs[-1] == 8.0 == world.base_mm  # and goes on to the stop
     assert rec.ts[-1] == pytest.approx(rec.ts[-2] + (8.0 - rec.bs[-2]) / speed, rel=1e-12)
     assert [i for i, _, _ in rec.snapshots] == list(range(0, len(rec.ts), round(rate)))
+
+
+class _LoggedWorld(World):
+    """A world that logs the tissue steps it takes: (base travel, dt) each."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.steps: list[tuple[float, float]] = []
+
+    def advance(self, base_mm: float, dt_s: float = 0.0) -> None:
+        self.steps.append((base_mm, dt_s))
+        super().advance(base_mm, dt_s)
+
+
+def test_the_plants_frames_are_the_protocols_pieces(coarse: Setup) -> None:
+    """Frame times, base travels and tissue steps of the plant under two segment commands
+    (the second arriving during the wait at the first's end) are the clock's pieces on the
+    accumulated clock, bit for bit."""
+    s, model, _ = coarse
+    world = _LoggedWorld(s, model)
+    rate, speed, pause = 12.0, s.insertion.speed_mm_s, s.insertion.pause_after_rotation_s
+    ahead = 4  # the second command comes at the wait's fourth frame
+    second = Command("segment", 0.0, -0.2, 3.0)
+    pieces = [rest_frames(0.0, 0.0, pause, REST_SAMPLE_S, "accumulated", rate)]
+    pieces.append(motion_frames(pieces[-1].end_s, 0.0, 12.0, speed, rate, "accumulated", 150.0))
+    wait = rest_frames(pieces[-1].end_s, pieces[-1].end_mm, 5.0, 1.0 / rate, "accumulated", rate)
+    n_first = len(pieces[0]) + len(pieces[1])
+    pieces.append(_first(wait, ahead))
+    t, b, rested = pieces[-1].end_s, pieces[-1].end_mm, float(wait.rest_s[ahead - 1])
+    pieces.append(rest_frames(t, b, pause, REST_SAMPLE_S, "accumulated", rate, rested))
+    pieces.append(motion_frames(pieces[-1].end_s, b, 3.0, speed, rate, "accumulated", 150.0))
+    frames: list[tuple[float, bool]] = []
+
+    def decide(t: float, moving: bool) -> Command | None:
+        frames.append((t, moving))
+        if len(frames) == n_first + ahead:
+            return second
+        if moving and world.base_mm >= b + 3.0 - 1e-9:
+            return Command("stop", t, at_base_mm=world.base_mm)
+        return None
+
+    expected = Frames.join(pieces)
+
+    rec, done = _drive(world, Command("segment", 0.0, 0.3, 12.0), decide, rate, 150.0)
+    assert [c.kind for c in done] == ["segment", "segment", "stop"] and done[1] is second
+    assert np.array_equal(rec.ts, expected.t_s)
+    assert np.array_equal(rec.bs, expected.base_mm)
+    assert [m for _, m in frames] == expected.moving.tolist()
+    steps = np.array(world.steps)
+    assert np.array_equal(steps[:, 0], expected.base_mm[expected.steps])
+    assert np.array_equal(steps[:, 1], expected.dt_s[expected.steps])
+    assert 0 < expected.steps[: len(pieces[0])].sum() < len(pieces[0])  # a pause: sparse steps
+
+
+def _first(frames: Frames, n: int) -> Frames:
+    """The first ``n`` frames of a piece."""
+    return Frames(
+        frames.t_s[:n],
+        frames.base_mm[:n],
+        frames.dt_s[:n],
+        frames.rest_s[:n],
+        frames.moving[:n],
+        float(frames.t_s[n - 1]),
+        float(frames.base_mm[n - 1]),
+    )
 
 
 def test_the_controller_goes_through_its_phases(coarse: Setup) -> None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from needlesteer.scenario import MeshSettings
+from needlesteer.tissue.clock import camera_samples, motion_frames, rest_frames
 from needlesteer.tissue.model import TissueModel, TissueState, initial_state, step
 from needlesteer.tissue.path import NeedlePath
 from needlesteer.tissue.protocol import TissueSimulator
@@ -13,7 +14,6 @@ from needlesteer.tissue.schedule import (
     REST_START_S,
     InsertionProtocol,
     Segments,
-    camera_samples,
     insertion_schedule,
     rest_schedule,
     run_schedule,
@@ -95,6 +95,43 @@ def test_camera_schedule_adds_the_hold_and_the_retraction() -> None:
     assert not sc.moving[n : n + 3].any()
     assert sc.base_mm[-1] == 0.0 and sc.moving[-1]
     np.testing.assert_array_equal(sc.dt_s, np.diff(sc.t_s, prepend=0.0))
+
+
+def test_the_camera_schedule_is_the_clocks_pieces() -> None:
+    """A pause and a motion per segment on the absolute clock, then the hold: the pieces'
+    samples, bit for bit; the plant's accumulated clock gives the same frames to rounding."""
+    lengths, speed, pause, rate = np.array([3.0, 2.0]), 5.0, 2.0, 12.0
+    protocol = InsertionProtocol("camera", speed, pause, rate, rest_sample_s=0.5, hold_s=1.2)
+    sc = insertion_schedule(Segments.from_lengths(lengths), protocol)
+    p1 = rest_frames(0.0, 0.0, pause, 0.5, with_start=True)
+    m1 = motion_frames(p1.end_s, 0.0, 3.0, speed, rate)
+    p2 = rest_frames(m1.end_s, m1.end_mm, pause, 0.5, with_start=True)
+    m2 = motion_frames(p2.end_s, m1.end_mm, 2.0, speed, rate)
+    hold = rest_frames(m2.end_s, m2.end_mm, 1.2, 0.5)
+    # the end of each pause is the start of its motion: one sample
+    t = np.concatenate([p1.t_s, m1.t_s[1:], p2.t_s, m2.t_s[1:], [m2.end_s], hold.t_s])
+    base = np.concatenate([p1.base_mm, m1.base_mm[1:], p2.base_mm, m2.base_mm[1:]])
+    np.testing.assert_array_equal(sc.t_s, t)
+    np.testing.assert_array_equal(sc.base_mm[: len(base)], base)
+    np.testing.assert_array_equal(sc.base_mm[len(base) :], m2.end_mm)
+    on_clock = motion_frames(0.0, 1.0, 3.0, speed, rate)
+    framed = motion_frames(0.0, 1.0, 3.0, speed, rate, "accumulated")
+    assert len(framed) == len(on_clock) and framed.end_mm == 4.0
+    np.testing.assert_allclose(framed.t_s[:-1], on_clock.t_s[1:], rtol=1e-12)
+    np.testing.assert_allclose(framed.base_mm[:-1], on_clock.base_mm[1:], rtol=1e-12)
+    assert not np.array_equal(framed.t_s[:-1], on_clock.t_s[1:])  # not bit for bit
+
+
+def test_an_accumulated_rest_steps_every_sample_and_at_its_end() -> None:
+    rate, dt = 12.0, 1.0 / 12.0
+    pause = rest_frames(1.0, 3.0, 2.0, 0.5, "accumulated", rate, rested_s=0.25)
+    assert len(pause) == round(1.75 * rate) and (pause.base_mm == 3.0).all()
+    np.testing.assert_allclose(np.diff(pause.t_s), dt, rtol=1e-9)
+    np.testing.assert_allclose(pause.dt_s[pause.steps], [0.5, 0.5, 0.5, 0.25], rtol=1e-9)
+    assert pause.rest_s[-1] == pytest.approx(2.0) and not pause.moving.any()
+    every = rest_frames(0.0, 3.0, 1.0, dt, "accumulated", rate)
+    assert every.steps.all() and (every.dt_s == dt).all()
+    assert len(rest_frames(0.0, 3.0, 2.0, 0.5, "accumulated", rate, rested_s=2.0)) == 0
 
 
 def test_rest_schedule_samples_the_pause() -> None:

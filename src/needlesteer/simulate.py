@@ -6,7 +6,7 @@ advances the segment's length at ``speed_mm_s``. Motion is sampled at the camera
 (12 Hz: about 250 samples for the paper's 20 s of motion); each pause is kept in the time
 axis but sampled sparsely (every ``pause_sample_s``, both ends included). Marker positions
 come from a :class:`~needlesteer.planning.MarkerPredictor` (the identity for a static plan).
-The sampling is the insertion protocol's camera clock (:mod:`needlesteer.tissue.schedule`).
+The sampling is the insertion protocol's camera clock (:mod:`needlesteer.tissue.clock`).
 
 The insertion error at a sample uses the needle inserted up to that sample's depth, with
 the body sampled on its exact arcs (every ``sample_spacing_mm`` and at every turning point),
@@ -34,12 +34,8 @@ from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.schedule import (
-    InsertionProtocol,
-    Segments,
-    camera_samples,
-    insertion_schedule,
-)
+from needlesteer.tissue.clock import REST_SAMPLE_S, camera_samples
+from needlesteer.tissue.schedule import InsertionProtocol, Segments, insertion_schedule
 
 if TYPE_CHECKING:  # the tissue model imports scikit-fem: only when a run needs it
     from needlesteer.tissue.model import TissueModel
@@ -90,7 +86,7 @@ def timeline_samples(
     pause_sample_s: float = 2.0,
 ) -> tuple[FloatArray, FloatArray, np.ndarray]:
     """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan: the insertion
-    protocol's camera clock (:func:`needlesteer.tissue.schedule.camera_samples`).
+    protocol's camera clock (:func:`needlesteer.tissue.clock.camera_samples`).
 
     >>> t, d, moving = timeline_samples(np.array([1.0, 0.7]), 1.0, 0.0, rate_hz=2.0)
     >>> t.tolist(), d.tolist()
@@ -180,15 +176,15 @@ class TissueRun:
 
 def protocol_of(scenario: Scenario, retract: bool = False) -> InsertionProtocol:
     """The scenario's insertion protocol as :func:`simulate_in_tissue` runs it: the camera
-    clock while the base moves, every 0.5 s at rest (the pauses, the hold at the end), and
-    the retraction with ``retract``."""
+    clock while the base moves, every ``REST_SAMPLE_S`` (0.5 s) at rest (the pauses, the
+    hold at the end), and the retraction with ``retract``."""
     ins = scenario.insertion
     return InsertionProtocol(
         "camera",
         speed_mm_s=ins.speed_mm_s,
         pause_s=ins.pause_after_rotation_s,
         rate_hz=ins.camera_rate_hz,
-        rest_sample_s=0.5,
+        rest_sample_s=REST_SAMPLE_S,
         hold_s=ins.hold_at_end_s,
         retract=retract,
     )

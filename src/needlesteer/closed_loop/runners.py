@@ -4,10 +4,14 @@
 commands of a :class:`~needlesteer.closed_loop.controller.ClosedLoop` that sees the world
 only through a :class:`~needlesteer.closed_loop.plant.Camera`; :func:`run_open_loop`
 executes a plan in the same world without feedback (the baseline). Both run the insertion
-protocol of :func:`_drive` (turn, pause, insert at speed, a frame every ``1 / rate`` s; one
-tissue-model step a frame while inserting, one per ``_PAUSE_SAMPLE_S`` during a pause) and
-measure the outcome against the world's truth: the target error when the tip stops and
-each obstacle's clearance over the insertion (exact between frames,
+protocol in :func:`_drive` (turn, pause, insert at speed, a frame every ``1 / rate`` s; one
+tissue-model step a frame while inserting, one per
+:data:`~needlesteer.tissue.clock.REST_SAMPLE_S` during a pause), timed by the protocol's
+pieces (:func:`~needlesteer.tissue.clock.rest_frames`,
+:func:`~needlesteer.tissue.clock.motion_frames`) on their ``"accumulated"`` clock and
+consumed a frame at a time, since a command may come at any frame. They measure the outcome
+against the world's truth: the target error when the tip stops and each obstacle's
+clearance over the insertion (exact between frames,
 :func:`needlesteer.cost.interval_clearance`). The cost is the world's tissue-model steps
 (one per frame while inserting) plus the controller's per frame
 (:mod:`needlesteer.closed_loop.controller`).
@@ -15,6 +19,7 @@ each obstacle's clearance over the insertion (exact between frames,
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,11 +34,17 @@ from needlesteer.planning.result import PlanResult
 from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
+from needlesteer.tissue.clock import (
+    REST_SAMPLE_S,
+    Frames,
+    arrival_frames,
+    motion_frames,
+    rest_frames,
+)
 from needlesteer.tissue.model import TissueModel
 
 __all__ = ["ClosedLoopRun", "run_closed_loop", "run_open_loop"]
 
-_PAUSE_SAMPLE_S = 0.5  # the world's tissue steps during a pause (frames in between hold)
 _WAIT_S = 5.0  # a world at a segment's end waits this long for a command, then stops
 
 _EXACT_NEEDLE = NeedleErrors()
@@ -129,44 +140,51 @@ class _Recorder:
         return self.decide(self.t, moving)
 
 
-def _pause(rec: _Recorder, dt: float, pause: float, rested: float) -> Command | None:
-    """The pause after a rotation (``rested`` s of it already spent), until a command."""
+def _follow(rec: _Recorder, frames: Frames) -> tuple[Command | None, float]:
+    """Step the world through ``frames`` (a tissue step where they take one), showing each
+    frame to ``decide``, until a command: it (None: the frames ran out) and the time into
+    the rest at its frame."""
     world = rec.world
-    nxt: Command | None = None
-    rest, acc = rested, 0.0
-    while rest < pause - 1e-9 and nxt is None:
-        rec.t += dt
-        rest += dt
-        acc += dt
-        if acc >= _PAUSE_SAMPLE_S - 1e-9 or rest >= pause - 1e-9:
-            world.advance(world.base_mm, acc)
-            acc = 0.0
-        nxt = rec.frame(False)
-    return nxt
+    rested = 0.0
+    for t, b, dt, rested, moving in zip(
+        frames.t_s.tolist(),
+        frames.base_mm.tolist(),
+        frames.dt_s.tolist(),
+        frames.rest_s.tolist(),
+        frames.moving.tolist(),
+        strict=True,
+    ):
+        rec.t = t
+        if not math.isnan(dt):
+            world.advance(b, dt)
+        nxt = rec.frame(moving)
+        if nxt is not None:
+            return nxt, rested
+    return None, rested
 
 
-def _insert(rec: _Recorder, dt: float, speed: float, target: float) -> Command | None:
-    """Insert at ``speed`` (mm/s) to base travel ``target`` (mm), until a command."""
-    world = rec.world
-    nxt: Command | None = None
-    while world.base_mm < target - 1e-9 and nxt is None:
-        rec.t += dt
-        world.advance(min(target, world.base_mm + speed * dt), dt)
-        nxt = rec.frame(True)
-    return nxt
-
-
-def _hold(rec: _Recorder, dt: float) -> tuple[Command | None, float]:
-    """At a segment's end, rest until a command (at most ``_WAIT_S``); it and the rest."""
-    world = rec.world
-    nxt: Command | None = None
-    waited = 0.0
-    while nxt is None and waited < _WAIT_S - 1e-9:
-        rec.t += dt
-        waited += dt
-        world.advance(world.base_mm, dt)
-        nxt = rec.frame(False)
-    return nxt, waited
+def _segment(
+    rec: _Recorder, cmd: Command, rested: float, max_base_mm: float
+) -> tuple[Command | None, float]:
+    """One segment command, frame by frame on the protocol's accumulated clock: the pause
+    after the rotation (``rested`` s of it already spent), the insertion at speed, the rest
+    at its end until a command (at most ``_WAIT_S``). The next command and the rest it
+    came after (0 unless it came during that last rest)."""
+    world, rate = rec.world, rec.rate_hz
+    ins = world.scenario.insertion
+    world.turn(cmd.rotate_rad)
+    pause = ins.pause_after_rotation_s
+    frames = rest_frames(rec.t, world.base_mm, pause, REST_SAMPLE_S, "accumulated", rate, rested)
+    nxt, _ = _follow(rec, frames)
+    if nxt is None:
+        motion = motion_frames(
+            rec.t, world.base_mm, cmd.insert_mm, ins.speed_mm_s, rate, "accumulated", max_base_mm
+        )
+        nxt, _ = _follow(rec, motion)
+    if nxt is not None:
+        return nxt, 0.0
+    # the wait for a command: a tissue step each frame
+    return _follow(rec, rest_frames(rec.t, world.base_mm, _WAIT_S, 1.0 / rate, "accumulated", rate))
 
 
 def _drive(
@@ -178,35 +196,23 @@ def _drive(
 ) -> tuple[_Recorder, list[Command]]:
     """Run the world under commands: turn, pause, insert at speed; a frame every 1/rate s.
 
-    The plant's stepping, in one place. ``decide(t, moving)`` sees each frame and may
-    return the next command; a world that reaches a segment's end before it does rests
-    there (at most ``_WAIT_S``). Returns the recording and the commands executed.
+    The plant's stepping: the protocol's pieces (:mod:`needlesteer.tissue.clock`) on its
+    ``"accumulated"`` clock, consumed frame by frame. ``decide(t, moving)`` sees each frame
+    and may return the next command; a world that reaches a segment's end before it does
+    rests there (at most ``_WAIT_S``). Returns the recording and the commands executed.
     """
-    ins = world.scenario.insertion
-    speed, pause = ins.speed_mm_s, ins.pause_after_rotation_s
-    dt = 1.0 / rate_hz
     rec = _Recorder(world, decide, rate_hz)
     done: list[Command] = []
     cmd: Command | None = first
-    waited = 0.0
+    waited = 0.0  # the rest while the command was decided counts toward the pause
     while cmd is not None and cmd.kind == "segment":
         done.append(cmd)
-        world.turn(cmd.rotate_rad)
-        target = min(world.base_mm + cmd.insert_mm, max_base_mm)
-        # the rest while the command was decided counts toward the pause
-        nxt = _pause(rec, dt, pause, waited)
-        if nxt is None:
-            nxt = _insert(rec, dt, speed, target)
-        waited = 0.0
-        if nxt is None:
-            nxt, waited = _hold(rec, dt)
-        cmd = nxt
+        cmd, waited = _segment(rec, cmd, waited, max_base_mm)
     if cmd is not None:
         done.append(cmd)
-        if cmd.at_base_mm > world.base_mm + 1e-9:  # the stop lies ahead: go there, then stop
-            rec.t += (cmd.at_base_mm - world.base_mm) / speed
-            world.advance(min(cmd.at_base_mm, max_base_mm), 0.0)
-            rec.frame(True)
+        # a stop ahead: go there, then stop
+        speed = world.scenario.insertion.speed_mm_s
+        _follow(rec, arrival_frames(rec.t, world.base_mm, cmd.at_base_mm, speed, max_base_mm))
     return rec, done
 
 

@@ -13,8 +13,10 @@ rest time a row adds, and whether the row is a look-ahead off the insertion), bu
 parameters say how motion is sampled (:data:`Travel`):
 
 - ``"camera"``: on the camera clock (frames at k / rate), the start and end of every
-  motion added; rests sampled every ``rest_sample_s`` (both ends), the hold likewise and
-  the retraction at the camera rate. This is the timeline of ``needlesteer simulate``.
+  motion added; rests sampled every ``rest_sample_s`` (both ends), the hold likewise
+  (:func:`~needlesteer.tissue.clock.camera_samples`,
+  :func:`~needlesteer.tissue.clock.rest_frames`) and the retraction at the camera rate.
+  This is the timeline of ``needlesteer simulate``.
 - ``"grid"``: base travel every ``step_mm`` from the entry, merged with the puncture and
   the rotation knots (the full-plan marker predictor).
 - ``"even"``: each segment in equal steps of at most ``step_mm`` (the rolling planner's
@@ -25,11 +27,11 @@ pause (``rest_sample_s=None``), optionally preceded by a look-ahead row
 ``rest_start_s`` into it (:data:`REST_START_S`: the interface held by static friction,
 its relaxation not yet begun), whose state is recorded and not carried on.
 
-The closed loop's plant can use it next: its commands arrive one segment at a time, so
-it builds the schedule of one command (``insertion_schedule(Segments.from_lengths([l],
-b0), InsertionProtocol("camera", ...))``) and feeds the rows of
-:func:`run_schedule` (a generator, one state per row) to its frames, stopping early when
-a new command arrives.
+The pieces of the ``"camera"`` travel, one motion and one rest on the camera clock, are
+:mod:`needlesteer.tissue.clock`'s; the closed loop's plant
+(:mod:`needlesteer.closed_loop.runners`) consumes the same pieces one frame at a time on
+their ``"accumulated"`` clock, since its commands arrive one segment at a time and may stop
+the insertion at any frame.
 
 Cost: building a schedule is O(S log S) for S rows (a sort of the knots), numpy only (no
 FE import: the kinematic timeline of :mod:`needlesteer.simulate` uses its camera clock);
@@ -47,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.se3 import FloatArray
+from needlesteer.tissue.clock import REST_SAMPLE_S, camera_samples, rest_frames
 
 if TYPE_CHECKING:  # the FE side (scikit-fem) only when a schedule is run
     from needlesteer.tissue.contact import Solver
@@ -62,7 +65,6 @@ __all__ = [
     "Segments",
     "Trajectory",
     "Travel",
-    "camera_samples",
     "insertion_schedule",
     "rest_schedule",
     "run",
@@ -154,54 +156,6 @@ class Schedule:
 
     def __len__(self) -> int:
         return len(self.base_mm)
-
-
-def camera_samples(
-    lengths_mm: FloatArray,
-    speed_mm_s: float,
-    pause_s: float,
-    rate_hz: float = 12.0,
-    pause_sample_s: float = 2.0,
-) -> tuple[FloatArray, FloatArray, np.ndarray]:
-    """Times (T,), travel (T,) and motion flags (T,) of segments driven on the camera clock.
-
-    Before each segment a pause (sampled every ``pause_sample_s``, both ends included);
-    motion is sampled on one camera clock (frames at k / rate_hz), with the start and end
-    of each motion added, so that no frame is skipped at a segment boundary.
-
-    >>> t, d, moving = camera_samples(np.array([1.0, 0.7]), 1.0, 0.0, rate_hz=2.0)
-    >>> t.tolist(), d.tolist()
-    ([0.0, 0.5, 1.0, 1.5, 1.7], [0.0, 0.5, 1.0, 1.5, 1.7])
-    """
-    times: list[FloatArray] = []
-    depths: list[FloatArray] = []
-    flags: list[np.ndarray] = []
-    t0, d0 = 0.0, 0.0
-    for length in lengths_mm:
-        if pause_s > 0.0:
-            tp = np.append(np.arange(0.0, pause_s, pause_sample_s), pause_s)
-            times.append(t0 + tp)
-            depths.append(np.full(len(tp), d0))
-            flags.append(np.zeros(len(tp), dtype=bool))
-            t0 += pause_s
-        duration = float(length) / speed_mm_s
-        # camera frames on one clock (k / rate from t = 0), plus the start of the motion
-        k0 = int(np.ceil(t0 * rate_hz - 1e-9))
-        frames = np.arange(k0, int(np.ceil((t0 + duration) * rate_hz - 1e-9))) / rate_hz
-        tm = np.unique(np.concatenate([[0.0], frames - t0]))
-        tm = tm[(tm >= 0.0) & (tm < duration - 1e-9)]
-        times.append(t0 + tm)
-        depths.append(d0 + speed_mm_s * tm)
-        flags.append(np.ones(len(tm), dtype=bool))
-        t0 += duration
-        d0 += float(length)
-    times.append(np.array([t0]))
-    depths.append(np.array([d0]))
-    flags.append(np.array([False]))
-    t, d, f = np.concatenate(times), np.concatenate(depths), np.concatenate(flags)
-    keep = np.ones(len(t), dtype=bool)
-    keep[1:] = np.diff(t) > 1e-9  # a pause's end and the motion's start are one sample
-    return t[keep], d[keep], f[keep]
 
 
 @dataclass(frozen=True)
@@ -378,17 +332,17 @@ def _even_travel(
 def _camera_schedule(segments: Segments, protocol: InsertionProtocol) -> Schedule:
     """The ``"camera"`` travel: :func:`camera_samples` of the segments' lengths (a rest
     before each: ``rest_at_start`` is implied), the hold, the retraction."""
-    rest_sample = 0.5 if protocol.rest_sample_s is None else protocol.rest_sample_s
+    rest_sample = REST_SAMPLE_S if protocol.rest_sample_s is None else protocol.rest_sample_s
     t, base, moving = camera_samples(
         segments.lengths_mm, protocol.speed_mm_s, protocol.pause_s, protocol.rate_hz, rest_sample
     )
     if segments.start_mm != 0.0:
         base = base + segments.start_mm
     if protocol.hold_s > 0:
-        hold = np.append(np.arange(rest_sample, protocol.hold_s, rest_sample), protocol.hold_s)
-        t = np.concatenate([t, t[-1] + hold])
-        base = np.concatenate([base, np.full(len(hold), base[-1])])
-        moving = np.concatenate([moving, np.zeros(len(hold), dtype=bool)])
+        hold = rest_frames(float(t[-1]), float(base[-1]), protocol.hold_s, rest_sample)
+        t = np.concatenate([t, hold.t_s])
+        base = np.concatenate([base, hold.base_mm])
+        moving = np.concatenate([moving, hold.moving])
     if protocol.retract:
         total = float(base[-1])
         rate, speed = protocol.rate_hz, protocol.speed_mm_s
