@@ -22,6 +22,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -54,10 +55,67 @@ def median_of(fn: Callable[[], float], repeats: int) -> tuple[float, float, floa
     return statistics.median(times), min(times), max(times)
 
 
+def dynamic_plan_seconds(repeats: int) -> dict[str, float]:
+    """Median wall time of ``plan_dynamic`` on both paper scenarios, the model built and its
+    compliance columns cached, on one BLAS thread: names only old and new code both have."""
+    from needlesteer.planning.rolling import plan_dynamic
+    from needlesteer.tissue.model import TissueModel
+
+    out = {}
+    for name in ("paper-phantom", "paper-phantom-4seg"):
+        s = load_scenario(name)
+        model = TissueModel.from_scenario(s)
+        plan_dynamic(s, model=model)  # the compliance columns of the region, once
+        with threadpool_limits(1, "blas"):
+            plan = partial(plan_dynamic, s, model=model)
+            out[f"plan_dynamic({name}) s"] = median_s(plan, repeats)[0]
+    return out
+
+
+def against(rev: str, repeats: int) -> None:
+    """The dynamic plan, this tree against ``rev`` in turns; a RESULTS.md section."""
+    import json
+
+    from against import old_against_new, table
+
+    keys = [f"plan_dynamic({n}) s" for n in ("paper-phantom", "paper-phantom-4seg")]
+    rows = old_against_new(__file__, ["--one-dynamic", "3"], rev, repeats, keys)
+    text = "\n".join(
+        [
+            "## The dynamic plan, this code against an earlier revision",
+            "",
+            f"Command: `python benchmarks/bench_plan.py --against {rev} --repeats {repeats}`  ",
+            f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+            f"{platform.release()}, Python {platform.python_version()}; "
+            f"{time.strftime('%Y-%m-%d')}",
+            "",
+            f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process timing "
+            "`plan_dynamic` 3 times (the model built and warmed, one BLAS thread); the "
+            f"versions take turns, {repeats} processes each; medians of the processes' "
+            "medians.",
+            "",
+            *table(rows, "s"),
+        ]
+    )
+    update_section("planner-against", text)
+    print(text)
+    print(json.dumps({k: r for k, _, _, r in rows}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--against", metavar="REV", help="time the dynamic plan against REV")
+    parser.add_argument("--one-dynamic", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.one_dynamic:
+        import json
+
+        print(json.dumps(dynamic_plan_seconds(args.one_dynamic)))
+        return
+    if args.against:
+        against(args.against, args.repeats)
+        return
     s3 = load_scenario("paper-phantom")
     s4 = load_scenario("paper-phantom-4seg")
     T0 = s3.entry.pose()

@@ -112,6 +112,36 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     }
 
 
+def against(rev: str, nodes: int, repeats: int) -> None:
+    """The real-time step on one mesh, this tree against ``rev`` in turns; a RESULTS.md
+    section."""
+    from against import old_against_new, table
+
+    keys = ["step_median_ms", "warm_step_median_ms"]
+    args = ["--one", str(nodes), "--reference-steps", "0"]
+    rows = old_against_new(__file__, args, rev, repeats, keys)
+    text = "\n".join(
+        [
+            "## The tissue step, this code against an earlier revision",
+            "",
+            f"Command: `python benchmarks/tissue.py --against {rev} --sizes {nodes} "
+            f"--repeats {repeats}`  ",
+            f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+            f"{platform.release()}, Python {platform.python_version()}; "
+            f"{time.strftime('%Y-%m-%d')}",
+            "",
+            f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process inserting "
+            f"the paper's 3-rotation plan into a mesh of about {nodes} nodes (the step median "
+            "the first time through, and cached), one BLAS thread; the versions take turns, "
+            f"{repeats} processes each; medians of the processes' medians.",
+            "",
+            *table(rows, "ms"),
+        ]
+    )
+    update_section("tissue-against", text)
+    print(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", default="5000,20000,100000,400000")
@@ -123,7 +153,12 @@ def main() -> None:
         help="skip the (slow, memory-hungry) full re-solve above this size",
     )
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--against", metavar="REV", help="time the step against REV")
+    parser.add_argument("--repeats", type=int, default=5, help="processes per version")
     args = parser.parse_args()
+    if args.against:
+        against(args.against, int(args.sizes.split(",")[0]), args.repeats)
+        return
     if args.one:
         print(json.dumps(one(args.one, args.reference_steps)))
         return

@@ -31,7 +31,6 @@ from needlesteer.closed_loop.controller import ClosedLoop
 from needlesteer.closed_loop.plant import Camera, NeedleErrors, ObservationSettings, World
 from needlesteer.closed_loop.records import Command, FrameEstimate, Replan
 from needlesteer.planning.result import PlanResult
-from needlesteer.planning.tissue_predictor import base_for_tip_arc
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.clock import (
@@ -42,6 +41,7 @@ from needlesteer.tissue.clock import (
     rest_frames,
 )
 from needlesteer.tissue.model import TissueModel
+from needlesteer.tissue.travel import base_for_tip_arc
 
 __all__ = ["ClosedLoopRun", "run_closed_loop", "run_open_loop"]
 

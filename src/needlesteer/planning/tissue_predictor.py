@@ -17,9 +17,6 @@ Cost: one model step per ``step_mm`` (timed in ``benchmarks/RESULTS.md``), plus 
 rotation (the rest, and its start for the knots), after the compliance columns of the
 path's elements are cached (the first candidates through a region pay for them). The
 last plan's states are kept: its knots and its prediction cost one insertion.
-:data:`REST_START_S` and :func:`base_for_tip_arc` live in the tissue package
-(:mod:`needlesteer.tissue.schedule`, :mod:`needlesteer.tissue.travel`) and are
-re-exported here.
 """
 
 from __future__ import annotations
@@ -37,9 +34,8 @@ from needlesteer.tissue.schedule import (
     insertion_schedule,
     run_schedule,
 )
-from needlesteer.tissue.travel import base_for_tip_arc
 
-__all__ = ["REST_START_S", "TissuePredictor", "base_for_tip_arc"]
+__all__ = ["TissuePredictor"]
 
 
 class TissuePredictor:
