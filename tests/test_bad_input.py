@@ -261,6 +261,11 @@ FILE_CASES = [
         id="unknown-aim",
     ),
     pytest.param(
+        _table(lambda data: data["planner"].update(aim=["exact"])),
+        ("planner.aim", "['exact']", "exact, cost"),
+        id="aim-a-list",
+    ),
+    pytest.param(
         _set("planner", "candidates", 99999999999),
         ("planner.candidates", "99999999999", "<= 3600"),
         id="huge-candidate-count",

@@ -307,7 +307,7 @@ def _read_cost(data: Any, problems: list[str]) -> CostParameters:
 def _read_planner(data: Any, problems: list[str]) -> PlannerSettings:
     sec = TableReader(data, "planner", problems, ["candidates", "max_segments", "aim"])
     aim = sec.data.get("aim", "exact")
-    if aim not in AIMS:
+    if not isinstance(aim, str) or aim not in AIMS:  # a list or a table is not hashable
         sec.problem("planner.aim", aim, f"must be one of {', '.join(AIMS)}")
         aim = "exact"
     candidates = sec.number(
