@@ -52,8 +52,10 @@ def measure(script: str, args: Sequence[str], src: Path) -> dict[str, float]:
 
 def old_against_new(
     script: str, args: Sequence[str], rev: str, repeats: int, keys: Sequence[str]
-) -> list[tuple[str, float, float, float]]:
-    """``(key, old median, new median, new / old)`` of each key, the versions taking turns."""
+) -> list[tuple[str, float, float, float, float]]:
+    """``(key, old median, new median, their ratio new / old, the median of the ratios of
+    the pairs run back to back)`` of each key, the versions taking turns. The paired ratio
+    cancels the machine's slow drifts (another job starting, the clock changing)."""
     trees = {"old": export_src(rev), "new": ROOT / "src"}
     runs: dict[str, list[dict[str, float]]] = {"old": [], "new": []}
     for _ in range(repeats):
@@ -64,12 +66,18 @@ def old_against_new(
     for key in keys:
         old = statistics.median(r[key] for r in runs["old"])
         new = statistics.median(r[key] for r in runs["new"])
-        rows.append((key, old, new, new / old))
+        paired = statistics.median(
+            n[key] / o[key] for o, n in zip(runs["old"], runs["new"], strict=True)
+        )
+        rows.append((key, old, new, new / old, paired))
     return rows
 
 
-def table(rows: Sequence[tuple[str, float, float, float]], unit: str) -> list[str]:
+def table(rows: Sequence[tuple[str, float, float, float, float]], unit: str) -> list[str]:
     """A Markdown table of :func:`old_against_new`'s rows."""
-    lines = [f"| measurement | old ({unit}) | new ({unit}) | new / old |", "|---|---|---|---|"]
-    lines += [f"| {k} | {o:.3f} | {n:.3f} | {r:.3f} |" for k, o, n, r in rows]
+    lines = [
+        f"| measurement | old ({unit}) | new ({unit}) | new / old | new / old, paired |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [f"| {k} | {o:.3f} | {n:.3f} | {r:.3f} | {p:.3f} |" for k, o, n, r, p in rows]
     return lines

@@ -92,14 +92,14 @@ def against(rev: str, repeats: int) -> None:
             f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process timing "
             "`plan_dynamic` 3 times (the model built and warmed, one BLAS thread); the "
             f"versions take turns, {repeats} processes each; medians of the processes' "
-            "medians.",
+            "medians, and the median of the ratios of the pairs run back to back.",
             "",
             *table(rows, "s"),
         ]
     )
     update_section("planner-against", text)
     print(text)
-    print(json.dumps({k: r for k, _, _, r in rows}))
+    print(json.dumps({k: r for k, _, _, r, _ in rows}))
 
 
 def main() -> None:

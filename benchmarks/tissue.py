@@ -133,7 +133,8 @@ def against(rev: str, nodes: int, repeats: int) -> None:
             f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process inserting "
             f"the paper's 3-rotation plan into a mesh of about {nodes} nodes (the step median "
             "the first time through, and cached), one BLAS thread; the versions take turns, "
-            f"{repeats} processes each; medians of the processes' medians.",
+            f"{repeats} processes each; medians of the processes' medians, and the median of "
+            "the ratios of the pairs run back to back.",
             "",
             *table(rows, "ms"),
         ]
