@@ -131,7 +131,6 @@ def test_the_site_builds_strictly(tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=900,
     )
     assert out.returncode == 0, f"mkdocs build --strict failed:\n{out.stdout}\n{out.stderr}"
     scenario_page = (site / "reference" / "scenario-file" / "index.html").read_text()

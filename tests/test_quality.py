@@ -37,7 +37,8 @@ def test_mypy_strict_is_clean() -> None:
 
 def test_no_test_depends_on_the_machines_speed() -> None:
     """Hypothesis's per-example deadline failed a test on a loaded machine (236 ms > 200 ms):
-    no test may judge the machine, so no deadline, in either profile."""
+    no test may judge the machine, so no deadline, in either profile, no clock, and no
+    subprocess timeout (a slow machine would fail it)."""
     from hypothesis import settings
 
     assert settings().deadline is None
@@ -48,7 +49,9 @@ def test_no_test_depends_on_the_machines_speed() -> None:
         for p in sorted((ROOT / "tests").glob("test_*.py"))
         if p.name != "test_quality.py"  # this test names what it looks for
         for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
-        if "perf_counter" in line or "time.time(" in line or "time.monotonic(" in line
+        if any(
+            clock in line for clock in ("perf_counter", "time.time(", "time.monotonic(", "timeout=")
+        )
     ]
     assert not timed, timed
 

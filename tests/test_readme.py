@@ -70,7 +70,6 @@ def test_the_python_quickstart_runs_and_prints_what_the_readme_says(tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=600,
     )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
