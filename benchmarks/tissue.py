@@ -33,7 +33,11 @@ HERE = Path(__file__).resolve().parent
 
 def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     from needlesteer.scenario import MeshSettings, load_scenario
-    from needlesteer.simulate import timeline_samples
+
+    try:
+        from needlesteer.tissue.clock import camera_samples
+    except ImportError:  # a revision before the insertion clock (tissue.py --against)
+        from needlesteer.simulate import timeline_samples as camera_samples
     from needlesteer.tissue.model import TissueModel, initial_state, step, tip_arc_for_base
     from needlesteer.tissue.path import NeedlePath
 
@@ -46,7 +50,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     build = time.perf_counter() - t0
     rot = np.diff(np.radians([0.20, 178.86, -0.24]), prepend=0.0)
     base_len = np.array([34.0, 33.0, 33.0])
-    t, base, _ = timeline_samples(base_len, 5.0, 10.0, 12.0, pause_sample_s=0.5)
+    t, base, _ = camera_samples(base_len, 5.0, 10.0, 12.0, pause_sample_s=0.5)
     t = np.concatenate([t, t[-1] + np.arange(0.5, 10.01, 0.5)])
     base = np.concatenate([base, np.full(20, base[-1])])
     ends = np.array([tip_arc_for_base(model, float(b)) for b in np.cumsum(base_len)])

@@ -7,12 +7,13 @@ import pytest
 
 from needlesteer.planning import StaticPredictor, plan_static
 from needlesteer.scenario import load_scenario
-from needlesteer.simulate import timeline, timeline_samples
+from needlesteer.simulate import timeline
+from needlesteer.tissue.clock import camera_samples
 
 
 def test_samples_follow_speed_pauses_and_rate() -> None:
     lengths = np.array([34.0, 33.0, 33.0])
-    t, d, moving = timeline_samples(lengths, 5.0, 10.0, rate_hz=12.0)
+    t, d, moving = camera_samples(lengths, 5.0, 10.0, rate_hz=12.0)
     assert np.all(np.diff(t) > 0) and np.all(np.diff(d) >= 0)
     assert t[-1] == pytest.approx(3 * 10.0 + 100.0 / 5.0)
     assert d[-1] == pytest.approx(100.0)

@@ -20,7 +20,7 @@ import numpy as np
 
 from needlesteer.closed_loop import Frame
 from needlesteer.errors import NeedlesteerInputError
-from needlesteer.simulate import timeline_samples
+from needlesteer.tissue.clock import camera_samples
 
 if TYPE_CHECKING:
     from needlesteer.observations import Observations
@@ -55,7 +55,7 @@ def replay_frames(rec: Observations, scenario: Scenario) -> list[Frame]:
         )
     names = (scenario.target.name, *(o.name for o in scenario.obstacles))
     ins = scenario.insertion
-    t_plan, base_plan, moving_plan = timeline_samples(
+    t_plan, base_plan, moving_plan = camera_samples(
         np.asarray(rec.base_lengths_mm),
         rec.speed_mm_s or ins.speed_mm_s,
         ins.pause_after_rotation_s

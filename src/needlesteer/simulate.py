@@ -47,7 +47,6 @@ __all__ = [
     "protocol_of",
     "simulate_in_tissue",
     "timeline",
-    "timeline_samples",
 ]
 
 
@@ -78,23 +77,6 @@ class Timeline:
     epsilon: FloatArray
 
 
-def timeline_samples(
-    lengths_mm: FloatArray,
-    speed_mm_s: float,
-    pause_s: float,
-    rate_hz: float = 12.0,
-    pause_sample_s: float = 2.0,
-) -> tuple[FloatArray, FloatArray, np.ndarray]:
-    """Times (T,), depths (T,) and motion flags (T,) of the timeline of a plan: the insertion
-    protocol's camera clock (:func:`needlesteer.tissue.clock.camera_samples`).
-
-    >>> t, d, moving = timeline_samples(np.array([1.0, 0.7]), 1.0, 0.0, rate_hz=2.0)
-    >>> t.tolist(), d.tolist()
-    ([0.0, 0.5, 1.0, 1.5, 1.7], [0.0, 0.5, 1.0, 1.5, 1.7])
-    """
-    return camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
-
-
 def timeline(
     T_world_start: FloatArray,
     rotations_rad: FloatArray,
@@ -111,7 +93,7 @@ def timeline(
     pause_sample_s: float = 2.0,
 ) -> Timeline:
     """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation."""
-    t, depth, moving = timeline_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
+    t, depth, moving = camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
     total = float(lengths_mm.sum())
     dense = np.unique(
         np.concatenate(
