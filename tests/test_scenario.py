@@ -46,6 +46,7 @@ from needlesteer.scenario.checks import (
 from needlesteer.scenario.table import TableReader, nan_to, show_value
 from needlesteer.se3 import is_se3
 from needlesteer.tissue import params
+from needlesteer.tissue.params import Mesher
 
 
 def test_builtins_load_with_the_paper_values() -> None:
@@ -101,7 +102,18 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
     assert get_args(Plane) == ("strain", "stress")
     assert get_args(RegionShape) == ("circle", "box")
     assert get_args(Aim) == tuple(AIMS) == ("exact", "cost")
-    assert get_args(MeshEdge) == ("x_min", "x_max", "y_min", "y_max")
+    assert get_args(MeshEdge) == ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+    assert get_args(Mesher) == ("gmsh", "structured")
+    for mesher in get_args(Mesher):
+        data = _paper_table()
+        data["mesh"]["mesher"] = mesher
+        assert scenario_from_dict(data).mesh.mesher == mesher
+    data = _paper_table()
+    data["mesh"]["fixed_edges"] = ["x_min", "z_max"]
+    with pytest.raises(ScenarioError, match=r"mesh.fixed_edges .* 2D block's edges x_min"):
+        scenario_from_dict(data)
+    data["mesh"]["dimension"] = 3
+    assert scenario_from_dict(data).mesh.fixed_edges == ("x_min", "z_max")
     for plane in get_args(Plane):
         data = _paper_table()
         data["tissue"]["plane"] = plane

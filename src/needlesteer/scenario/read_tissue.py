@@ -18,6 +18,7 @@ from needlesteer.scenario.table import TableReader, nan_to, tuple3
 from needlesteer.tissue.params import (
     InteractionParameters,
     MeshEdge,
+    Mesher,
     MeshSettings,
     Plane,
     Region,
@@ -164,6 +165,8 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         "order",
         "fixed_edges",
         "file",
+        "dimension",
+        "mesher",
     ]
     sec = TableReader(data, "mesh", problems, keys)
     d = MeshSettings()
@@ -182,14 +185,30 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         integer=True,
         default=d.order,
     )
+    dimension = sec.number(
+        "dimension",
+        "2 (the plane model of the XOY plane) or 3 (the solid block, tetrahedra)",
+        ge=2,
+        le=3,
+        integer=True,
+        default=d.dimension,
+    )
+    dim = int(nan_to(dimension, d.dimension))
     edges = sec.data.get("fixed_edges", list(d.fixed_edges))
-    allowed_edges = get_args(MeshEdge)
+    allowed_edges = get_args(MeshEdge)[: 4 if dim == 2 else 6]
     if not isinstance(edges, list) or any(e not in allowed_edges for e in edges) or not edges:
+        what = "edges" if dim == 2 else "faces"
         sec.problem(
-            "mesh.fixed_edges", edges, f"must be a non-empty list of {', '.join(allowed_edges)}"
+            "mesh.fixed_edges",
+            edges,
+            f"must be a non-empty list of the {dim}D block's {what} {', '.join(allowed_edges)}",
         )
         edges = list(d.fixed_edges)
     file = sec.string("file", "a mesh file path, relative to the scenario", default="")
+    mesher = (
+        sec.string("mesher", "the 3D block's mesher", default=d.mesher, choices=get_args(Mesher))
+        or d.mesher
+    )
     sec.finish()
     return MeshSettings(
         element_size_mm=nan_to(size, d.element_size_mm),
@@ -198,4 +217,6 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         order=int(nan_to(order, d.order)),
         fixed_edges=cast(tuple[MeshEdge, ...], tuple(dict.fromkeys(edges))),
         file=file,
+        dimension=dim,
+        mesher=cast(Mesher, mesher),
     )

@@ -165,6 +165,13 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "order": s.mesh.order,
             "fixed_edges": list(s.mesh.fixed_edges),
             "file": s.mesh.file,
+            # the 3D fields only for a 3D scenario: a 2D scenario's table (and its digest,
+            # which plan files carry) is the one it had before the 3D model existed
+            **(
+                {"dimension": s.mesh.dimension, "mesher": s.mesh.mesher}
+                if s.mesh.dimension == 3
+                else {}
+            ),
         },
     }
 

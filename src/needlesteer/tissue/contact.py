@@ -1,8 +1,10 @@
 """The contact algebra: one quasi-static equilibrium of the tissue under needle constraints.
 
 Each constraint point (a material point X, barycentric in its element) is held by rows: a
-normal row for every point (it stays on the path) and a tangential row where it sticks (it
-stays at its needle station); a point that slips carries a known tangential force instead.
+normal row for every point and normal direction (it stays on the path: one direction in 2D,
+two in 3D) and a tangential row where it sticks (it stays at its needle station); a point
+that slips carries a known tangential force instead. Nothing here is 2D or 3D only: the
+dimension d is the model's, and point vectors are interleaved x0, y0, (z0,) x1, ...
 A cutting force on the material point ahead of the tip is a known force too. The
 constraint forces lambda solve
 
@@ -45,8 +47,11 @@ __all__ = [
     "Solved",
     "Solver",
     "delassus_equilibrium",
+    "directional_block",
     "equilibrium",
+    "normal_frames",
     "normals",
+    "point_rows",
     "reference_equilibrium",
     "response",
 ]
@@ -65,10 +70,10 @@ class Solved:
     ----------
     lam : ndarray, shape (m,)
         Constraint forces of the rows, N/mm.
-    u_points : ndarray, shape (M, 2)
+    u_points : ndarray, shape (M, d)
         Displacement of the constraint points, mm.
-    u_markers : ndarray, shape (K, 2)
-        Displacement of the markers in the plane, mm.
+    u_markers : ndarray, shape (K, d)
+        Displacement of the markers (in the plane, in 2D), mm.
     load_dofs, load : ndarray
         The load on the tissue (applied plus constraint forces), dofs and N/mm.
     """
@@ -82,10 +87,11 @@ class Solved:
 
 @dataclass(frozen=True)
 class Delassus:
-    """The Delassus operator of the current points, in interleaved xy rows.
+    """The Delassus operator of the current points, in interleaved rows.
 
-    B = P K^-1 P^T (2M, 2M) over the points, Q = P_m K^-1 P^T (2K, 2M) for the markers
-    (rows x0, y0, x1, ...), and the same against the cutting point (Bc (2M, 2), Qc (2K, 2)).
+    B = P K^-1 P^T (dM, dM) over the points, Q = P_m K^-1 P^T (dK, dM) for the markers
+    (rows x0, y0, (z0,) x1, ...), and the same against the cutting point (Bc (dM, d),
+    Qc (dK, d)).
     With them a solve is O(M^2): no sparse algebra and no gather of the compliance block
     per iteration.
     """
@@ -95,7 +101,7 @@ class Delassus:
     Bc: FloatArray
     Qc: FloatArray
     Bcc: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
-    """The cutting point against itself (2, 2)."""
+    """The cutting point against itself (d, d)."""
 
 
 def normals(t: FloatArray) -> FloatArray:
@@ -107,12 +113,32 @@ def normals(t: FloatArray) -> FloatArray:
     return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
+def normal_frames(t: FloatArray) -> FloatArray:
+    """Orthonormal bases (M, d - 1, d) of the planes normal to unit tangents (M, d).
+
+    2D: the one normal of :func:`normals`. 3D: ``n1`` the coordinate axis least aligned
+    with the tangent, made normal to it, and ``n2 = t x n1``. The basis may turn from one
+    point to the next; the normal rows are equalities, so the equilibrium does not depend
+    on it (their compliance is isotropic too).
+
+    >>> f = normal_frames(np.array([[0.0, 1.0, 0.0]]))
+    >>> f.round(12).tolist()
+    [[[1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]]
+    """
+    if t.shape[1] == 2:
+        return normals(t)[:, None, :]
+    helper = np.zeros_like(t)
+    helper[np.arange(len(t)), np.argmin(np.abs(t), axis=1)] = 1.0
+    n1 = helper - np.einsum("ij,ij->i", helper, t)[:, None] * t
+    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
+    return np.stack([n1, np.cross(t, n1)], axis=1)
+
+
 def reference_equilibrium(
     model: TissueModel,
     path: NeedlePath,
     X: FloatArray,
-    Px: sp.csr_matrix,
-    Py: sp.csr_matrix,
+    P: tuple[sp.csr_matrix, ...],
     s: FloatArray,
     tangential_fixed: np.ndarray,
     tangential_force_n: FloatArray,
@@ -124,13 +150,16 @@ def reference_equilibrium(
 ) -> Solved:
     """One linear solve with sparse rows: normal rows for every point, tangential where fixed.
 
-    A fixed point's tangential row holds it at ``tangential_offset`` (mm, default 0) along
-    the path from ``s``: its needle station. ``indent_mm``: the entry point pushed in by
-    that much (the indentation before the puncture). The rows are solved by the condensed
-    operator of the dofs they touch, or with ``solver="reference"`` the full KKT system.
+    ``P``: the points' interpolation rows, one sparse (M, N) matrix per component (x, y
+    and, in 3D, z). A fixed point's tangential row holds it at ``tangential_offset`` (mm,
+    default 0) along the path from ``s``: its needle station. ``indent_mm``: the entry
+    point pushed in by that much (the indentation before the puncture). The rows are
+    solved by the condensed operator of the dofs they touch, or with
+    ``solver="reference"`` the full KKT system.
     """
-    thick = model.interaction.thickness_mm
+    thick = model.load_scale
     n_dofs = model.elastic.n_dofs
+    d = model.elastic.dim
     M = len(X)
     f = np.zeros(n_dofs)
     rows: list[sp.csr_matrix] = []
@@ -140,36 +169,38 @@ def reference_equilibrium(
     compliance: list[FloatArray] = []
     if M:
         p, t = path.at(s)
-        nrm = normals(t)
+        frames = normal_frames(t)
         gap = p - X
-        Gn = sp.diags(nrm[:, 0]) @ Px + sp.diags(nrm[:, 1]) @ Py
-        rows.append(Gn)
-        g.extend(np.einsum("ij,ij->i", nrm, gap))
-        compliance.append(c_pts)
+        for k in range(d - 1):
+            nrm = frames[:, k]
+            rows.append(_along(P, nrm))
+            g.extend(np.einsum("ij,ij->i", nrm, gap))
+            compliance.append(c_pts)
         fixed = np.flatnonzero(tangential_fixed)
         if len(fixed):
-            Gt = sp.diags(t[fixed, 0]) @ Px[fixed] + sp.diags(t[fixed, 1]) @ Py[fixed]
-            rows.append(Gt)
+            rows.append(_along(tuple(Pc[fixed] for Pc in P), t[fixed]))
             offset = np.zeros(M) if tangential_offset is None else tangential_offset
             g.extend(np.einsum("ij,ij->i", t[fixed], gap[fixed]) + offset[fixed])
             compliance.append(c_pts[fixed])
         free = np.flatnonzero(~tangential_fixed)
         if len(free):
             F = tangential_force_n[free] / thick
-            f += Px[free].T @ (F * t[free, 0]) + Py[free].T @ (F * t[free, 1])
+            for c in range(d):
+                f += P[c][free].T @ (F * t[free, c])
     if indent_mm is not None:
         Pe = model.entry_probe
-        rows.append(sp.vstack([Pe[0], Pe[1]]).tocsr())
-        g.extend(indent_mm * model.direction_xy)
-        compliance.append(np.full(2, c0))
+        rows.append(sp.vstack([Pe[c] for c in range(d)]).tocsr())
+        g.extend(indent_mm * model.entry_direction)
+        compliance.append(np.full(d, c0))
     if extra_force is not None:
         xy, force_n = extra_force
         Pc = model.probe(xy)
-        f += (Pc[0].T * (force_n[0] / thick) + Pc[1].T * (force_n[1] / thick)).toarray().ravel()
+        for c in range(d):
+            f += (Pc[c].T * (force_n[c] / thick)).toarray().ravel()
     G = sp.vstack(rows).tocsr() if rows else sp.csr_matrix((0, n_dofs))
     cs = ConstraintSet(G, np.asarray(g, dtype=np.float64), f)
     point_dofs = (
-        np.unique(np.concatenate([Px.indices, Py.indices])) if M else np.zeros(0, dtype=np.int64)
+        np.unique(np.concatenate([Pc.indices for Pc in P])) if M else np.zeros(0, dtype=np.int64)
     )
     watch = np.concatenate([model.marker_dofs, point_dofs])
     c_rows = np.concatenate(compliance) if compliance else np.zeros(0)
@@ -178,36 +209,51 @@ def reference_equilibrium(
         u_watch = u_full[watch]
     else:
         lam, u_watch = solve_condensed(model.compliance, cs, watch, c_rows)
-    u_markers, u_points = _watched(model, u_watch, Px, Py, point_dofs, M)
+    u_markers, u_points = _watched(model, u_watch, P, point_dofs, M)
     # the load on the tissue: applied forces plus constraint forces G^T lambda
     load_vec = f + (G.T @ lam if G.shape[0] else 0.0)
     load_dofs = np.flatnonzero(load_vec)
     return Solved(lam, u_points, u_markers, load_dofs, load_vec[load_dofs])
 
 
+def _along(P: tuple[sp.csr_matrix, ...], direction: FloatArray) -> sp.csr_matrix:
+    """The rows ``sum_c diag(direction[:, c]) P[c]``: each point's displacement along its
+    direction (M, d)."""
+    out = sp.diags(direction[:, 0]) @ P[0]
+    for c in range(1, len(P)):
+        out = out + sp.diags(direction[:, c]) @ P[c]
+    return sp.csr_matrix(out)
+
+
 def _watched(
     model: TissueModel,
     u_watch: FloatArray,
-    Px: sp.csr_matrix,
-    Py: sp.csr_matrix,
+    P: tuple[sp.csr_matrix, ...],
     point_dofs: np.ndarray,
     M: int,
 ) -> tuple[FloatArray, FloatArray]:
-    """The markers' (K, 2) and the M points' (M, 2) displacements from the watched dofs'
+    """The markers' (K, d) and the M points' (M, d) displacements from the watched dofs'
     (the markers' dofs, then ``point_dofs``)."""
     n_dofs = model.elastic.n_dofs
+    d = model.elastic.dim
     k = len(model.marker_dofs)
     u_m_dofs = np.zeros(n_dofs)
     u_m_dofs[model.marker_dofs] = u_watch[:k]
     um = model.marker_probes @ u_m_dofs
-    K = len(model.markers_mm)
-    u_markers = np.stack([um[:K], um[K:]], axis=1)
-    u_points = np.zeros((M, 2))
+    u_markers = np.ascontiguousarray(um.reshape(d, -1).T)
+    u_points = np.zeros((M, d))
     if M:
         u_p = np.zeros(n_dofs)
         u_p[point_dofs] = u_watch[k:]
-        u_points = np.stack([Px @ u_p, Py @ u_p], axis=1)
+        u_points = np.stack([Pc @ u_p for Pc in P], axis=1)
     return u_markers, u_points
+
+
+def point_rows(points: PointProbes) -> tuple[sp.csr_matrix, ...]:
+    """The points' sparse interpolation rows, one (M, N) matrix per component."""
+    P = points.csr()
+    M = len(points)
+    return tuple(P[c * M : (c + 1) * M] for c in range(points.dim))
 
 
 def equilibrium(
@@ -227,14 +273,11 @@ def equilibrium(
     """The equilibrium by the Delassus operator, or by sparse rows when there is none (no
     points yet) or the reference ``solver`` is asked for."""
     if solver == "reference" or contact is None or not len(X):
-        P = points.csr()
-        Px, Py = P[: len(X)], P[len(X) :]
         return reference_equilibrium(
             model,
             path,
             X,
-            Px,
-            Py,
+            point_rows(points),
             s,
             tangential_fixed,
             tangential_force_n,
@@ -270,29 +313,27 @@ def delassus_equilibrium(
 ) -> Solved:
     """The same equilibrium as :func:`reference_equilibrium`, through the Delassus operator.
 
-    ``frame``: the path's positions and unit tangents (M, 2) at the points' arc lengths.
+    ``frame``: the path's positions and unit tangents (M, d) at the points' arc lengths.
     """
-    thick = model.interaction.thickness_mm
+    thick = model.load_scale
     M = len(X)
     p, t = frame
-    nrm = normals(t)
+    d = t.shape[1]
+    frames = normal_frames(t)
     gap = p - X
     fixed = np.flatnonzero(tangential_fixed)
     free = np.flatnonzero(~tangential_fixed)
-    # constraint rows: (point, direction), normal for every point, tangential where fixed
-    pts = np.concatenate([np.arange(M), fixed])
-    dirs = np.vstack([nrm, t[fixed]])
+    # constraint rows: (point, direction), the normals of every point, tangential where fixed
+    pts = np.concatenate([*(np.arange(M) for _ in range(d - 1)), fixed])
+    dirs = np.vstack([*(frames[:, k] for k in range(d - 1)), t[fixed]])
     g = np.einsum("ij,ij->i", dirs, gap[pts])
     # the known forces: slip friction on the free points, the cut on its point
-    F0 = np.zeros((M, 2))
+    F0 = np.zeros((M, d))
     F0[free] = (tangential_force_n[free] / thick)[:, None] * t[free]
-    fc = np.zeros(2) if cut_force_n is None else cut_force_n / thick
+    fc = np.zeros(d) if cut_force_n is None else cut_force_n / thick
     B, Bc = contact.B, contact.Bc
-    u0 = (B @ F0.ravel() + Bc @ fc).reshape(M, 2)
-    # A = D^T B D with D the (2M, m) directions
-    cols = np.stack([2 * pts, 2 * pts + 1])  # (2, m)
-    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]  # (2M, m)
-    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
+    u0 = (B @ F0.ravel() + Bc @ fc).reshape(M, d)
+    A = directional_block(B, pts, dirs)
     rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
     c_pts = (
         np.full(M, model.constraint_compliance) if point_compliance is None else point_compliance
@@ -300,9 +341,24 @@ def delassus_equilibrium(
     A.flat[:: len(A) + 1] += c_pts[pts]
     mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
     F = F0.copy()
-    F += mu[:M, None] * nrm  # the fixed points are distinct: no repeated index below
-    F[fixed] += mu[M:, None] * t[fixed]
+    for k in range(d - 1):  # the points of one normal are distinct: no repeated index
+        F += mu[k * M : (k + 1) * M, None] * frames[:, k]
+    F[fixed] += mu[(d - 1) * M :, None] * t[fixed]
     return response(contact, points, cut_probe if cut_force_n is not None else None, F, fc, mu)
+
+
+def directional_block(B: FloatArray, pts: np.ndarray, dirs: FloatArray) -> FloatArray:
+    """``A = D^T B D`` (m, m): the operator B (dM, dM) between rows that each take one
+    point's displacement along one direction (``pts`` (m,), ``dirs`` (m, d)). O(m^2 d)."""
+    d = dirs.shape[1]
+    cols = [d * pts + c for c in range(d)]
+    BD = B[:, cols[0]] * dirs[:, 0]
+    for c in range(1, d):
+        BD = BD + B[:, cols[c]] * dirs[:, c]  # (dM, m)
+    A = BD[cols[0]] * dirs[:, 0:1]
+    for c in range(1, d):
+        A = A + BD[cols[c]] * dirs[:, c : c + 1]
+    return np.asarray(A)
 
 
 def response(
@@ -313,11 +369,11 @@ def response(
     fc: FloatArray,
     lam: FloatArray,
 ) -> Solved:
-    """Displacements and the load from the point forces (M, 2) and the cut (2,), N/mm."""
-    M = len(F)
+    """Displacements and the load from the point forces (M, d) and the cut (d,), N/mm."""
+    M, d = F.shape
     Ff = F.ravel()
-    u_points = (contact.B @ Ff + contact.Bc @ fc).reshape(M, 2)
-    u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, 2)
+    u_points = (contact.B @ Ff + contact.Bc @ fc).reshape(M, d)
+    u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, d)
     # the load on the tissue (N/mm), for the capture of new points and the full field
     if cut_probe is not None:
         load_dofs, load = points.concat(cut_probe).spread(np.vstack([F, fc[None, :]]))

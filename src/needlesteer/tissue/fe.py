@@ -1,10 +1,12 @@
-"""The finite element core: linear elasticity in 2D, factored once, and its condensation.
+"""The finite element core: linear elasticity in 2D or 3D, factored once, and its condensation.
 
 Model (built once per scenario, after pinocchio's model/data split):
 
-1. Assemble the stiffness K of ``div sigma(u) + b = 0`` with scikit-fem, P2 triangles by
-   default (P1 locks as nu -> 0.5), plane strain or plane stress, an optional modulus factor
-   per element (inclusions, layers). Cost: O(N) for N dofs.
+1. Assemble the stiffness K of ``div sigma(u) + b = 0`` with scikit-fem: P2 triangles (2D:
+   plane strain or plane stress, by the Lame parameters given) or P2 tetrahedra (3D) by
+   default (P1 locks as nu -> 0.5), an optional modulus factor per element (inclusions,
+   layers). Cost: O(N) for N dofs. The dimension is the mesh's: nothing below it is 2D or
+   3D only.
 2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky
    (cholespy: K_ff is symmetric positive definite): its batched column solves are several
    times cheaper than scipy's SuperLU (``splu``), whose LU of this matrix fills in far more
@@ -37,14 +39,27 @@ import scipy.sparse as sp
 from cholespy import CholeskySolverD, MatrixType
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
-from skfem import Basis, BilinearForm, ElementTriP1, ElementTriP2, ElementVector, MeshTri, asm
+from skfem import (
+    Basis,
+    BilinearForm,
+    ElementTetP1,
+    ElementTetP2,
+    ElementTriP1,
+    ElementTriP2,
+    ElementVector,
+    Mesh,
+    MeshTet,
+    asm,
+)
 from skfem.helpers import ddot, sym_grad, trace
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.probes import PointProbes
+from needlesteer.tissue.simplex import inverse_maps, lagrange_weights, shape_count
 
 __all__ = [
     "EDGES",
+    "FACES",
     "Compliance",
     "ConstraintSet",
     "ElasticModel",
@@ -54,6 +69,9 @@ __all__ = [
 ]
 
 EDGES = ("x_min", "x_max", "y_min", "y_max")
+"""The 2D block's edges, by the coordinate that is extreme on them."""
+FACES = (*EDGES, "z_min", "z_max")
+"""The 3D block's faces."""
 _BATCH_BYTES = 64 * 2**20
 _CANDIDATES = 6  # elements tried per point by the locator, nearest centroids first
 
@@ -65,9 +83,9 @@ def _elasticity(u, v, w):  # type: ignore[no-untyped-def]
     return lam * trace(eps_u) * trace(eps_v) + 2.0 * mu * ddot(eps_u, eps_v)
 
 
-def _edge_selector(mesh: MeshTri, edge: str) -> Callable[[FloatArray], np.ndarray]:
+def _edge_selector(mesh: Mesh, edge: str) -> Callable[[FloatArray], np.ndarray]:
     lo, hi = mesh.p.min(axis=1), mesh.p.max(axis=1)
-    axis = 0 if edge.startswith("x") else 1
+    axis = "xyz".index(edge[0])
     value = lo[axis] if edge.endswith("min") else hi[axis]
     tol = 1e-9 * float(np.ptp(mesh.p, axis=1).max())
     return lambda x: np.abs(x[axis] - value) < tol
@@ -78,12 +96,13 @@ class ElasticModel:
 
     Parameters
     ----------
-    mesh : skfem.MeshTri
-        Coordinates in mm.
+    mesh : skfem.MeshTri or skfem.MeshTet
+        Coordinates in mm: triangles (2D) or tetrahedra (3D).
     lam_mpa, mu_mpa : float
         Lame parameters, MPa (see :func:`needlesteer.tissue.material.lame_parameters_mpa`).
     fixed_edges : sequence of str
-        Edges of the bounding box held at u = 0: any of ``x_min, x_max, y_min, y_max``.
+        Edges (2D) or faces (3D) of the bounding box held at u = 0: any of ``x_min, x_max,
+        y_min, y_max`` (and ``z_min, z_max`` in 3D).
     order : {1, 2}
         Lagrange element order.
     modulus_factor : ndarray, shape (n_elements,), optional
@@ -92,14 +111,21 @@ class ElasticModel:
 
     def __init__(
         self,
-        mesh: MeshTri,
+        mesh: Mesh,
         lam_mpa: float,
         mu_mpa: float,
         fixed_edges: Sequence[str] = ("x_min", "x_max", "y_max"),
         order: int = 2,
         modulus_factor: FloatArray | None = None,
     ):
-        element = ElementVector(ElementTriP2() if order == 2 else ElementTriP1())
+        self.dim = 3 if isinstance(mesh, MeshTet) else 2
+        scalar = {
+            (2, 1): ElementTriP1,
+            (2, 2): ElementTriP2,
+            (3, 1): ElementTetP1,
+            (3, 2): ElementTetP2,
+        }[(self.dim, order)]
+        element = ElementVector(scalar())
         self.mesh = mesh
         self.order = order
         self.basis = Basis(mesh, element, intorder=2 * order)
@@ -112,7 +138,7 @@ class ElasticModel:
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
         self._tree: cKDTree | None = None
-        self._dofs_by_point = np.zeros((0, 2, 0), dtype=np.int64)
+        self._dofs_by_point = np.zeros((0, self.dim, 0), dtype=np.int64)
         self._inv_a = self._origin = np.zeros(0)
         self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
@@ -151,7 +177,7 @@ class ElasticModel:
 
     @property
     def n_dofs(self) -> int:
-        """Number of displacement degrees of freedom (2 per node of the element)."""
+        """Number of displacement degrees of freedom (2 or 3 per node of the element)."""
         return int(self.basis.N)
 
     def solve(self, f: FloatArray, u_fixed: FloatArray | None = None) -> FloatArray:
@@ -165,7 +191,8 @@ class ElasticModel:
         return u
 
     def probes(self, points_mm: FloatArray) -> sp.csr_matrix:
-        """Interpolation (2P, N) at points (P, 2): rows x-components of all points, then y.
+        """Interpolation (dP, N) at points (P, d): rows x-components of all points, then y
+        (then z).
 
         The sparse form of :meth:`locate` (scikit-fem's ``Basis.probes``, which the tests
         compare it with).
@@ -173,78 +200,73 @@ class ElasticModel:
         return self.locate(points_mm).csr()
 
     def locate(self, points_mm: FloatArray) -> PointProbes:
-        """Each point's element and shape-function weights, (P, 2) points in the mesh.
+        """Each point's element and shape-function weights, (P, d) points in the mesh.
 
         The element is found among the ``_CANDIDATES`` elements with the nearest centroids
         (a k-d tree built once), by its barycentric coordinates; a point none of them holds
         (a badly graded mesh) is searched in every element. The weights are the Lagrange
-        shape functions written out, so a marker's displacement is interpolated inside its
-        element, not snapped to a node. Cost: O(P log n_elements).
+        shape functions written out in scikit-fem's local order (vertices, then the edges'
+        midpoints), so a marker's displacement is interpolated inside its element, not
+        snapped to a node. Cost: O(P log n_elements).
 
         Raises
         ------
         ValueError
             A point lies outside the mesh.
         """
-        pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 2)
-        nb = 6 if self.order == 2 else 3
+        d = self.dim
+        pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, d)
+        nb = shape_count(d, self.order)
         if len(pts) == 0:
-            return PointProbes.empty(self.n_dofs, nb)
-        cells, l1, l2 = self._find(pts)
-        l0 = 1.0 - l1 - l2
-        w = np.empty((len(pts), nb))
-        if self.order == 2:
-            w[:, 0] = l0 * (2 * l0 - 1)
-            w[:, 1] = l1 * (2 * l1 - 1)
-            w[:, 2] = l2 * (2 * l2 - 1)
-            w[:, 3] = 4 * l0 * l1
-            w[:, 4] = 4 * l1 * l2
-            w[:, 5] = 4 * l0 * l2
-        else:
-            w[:, 0], w[:, 1], w[:, 2] = l0, l1, l2
-        # the vector element interleaves the components: dof 2i + c is function i, part c
+            return PointProbes.empty(self.n_dofs, nb, d)
+        cells, xi = self._find(pts)
+        w = lagrange_weights(xi, self.order)
+        # the vector element interleaves the components: dof d i + c is function i, part c
         dofs = self._dofs_by_point[cells]
         return PointProbes(dofs, w, self.n_dofs)
 
-    def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray, FloatArray]:
-        """Elements holding the points (P,) and the points' reference coordinates."""
+    def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray]:
+        """Elements holding the points (P,) and the points' reference coordinates (d, P)."""
+        d = self.dim
         if self._tree is None:
             p, t = self.mesh.p, self.mesh.t
-            nb = self.basis.element_dofs.shape[0] // 2
+            nb = self.basis.element_dofs.shape[0] // d
             self._dofs_by_point = np.ascontiguousarray(
-                self.basis.element_dofs.reshape(nb, 2, -1).transpose(2, 1, 0)
-            )  # (E, 2, nb)
+                self.basis.element_dofs.reshape(nb, d, -1).transpose(2, 1, 0)
+            )  # (E, d, nb)
             self._tree = cKDTree(p[:, t].mean(axis=1).T)
             # affine maps x = A xi + b, inverted once: xi = invA (x - b)
-            e1, e2 = p[:, t[1]] - p[:, t[0]], p[:, t[2]] - p[:, t[0]]
-            det = e1[0] * e2[1] - e1[1] * e2[0]
-            self._inv_a = np.stack([[e2[1], -e2[0]], [-e1[1], e1[0]]]) / det  # (2, 2, E)
+            self._inv_a = inverse_maps(p, t)  # (d, d, E)
             self._origin = p[:, t[0]]
         k = min(_CANDIDATES, self.mesh.t.shape[1])
         cand = self._tree.query(pts, k)[1].reshape(len(pts), k)
-        xi = self._reference(pts, cand)  # (2, P, k)
-        worst = np.minimum(np.minimum(xi[0], xi[1]), 1.0 - xi[0] - xi[1])  # (P, k)
+        xi = self._reference(pts, cand)  # (d, P, k)
+        worst = np.minimum(xi.min(axis=0), 1.0 - xi.sum(axis=0))  # (P, k)
         best = np.argmax(worst, axis=1)
         rows = np.arange(len(pts))
         tol = -1e-12
         lost = np.flatnonzero(worst[rows, best] < tol)
         cells = cand[rows, best]
-        found = xi[:, rows, best]  # (2, P)
+        found = xi[:, rows, best]  # (d, P)
         for i in lost:  # not among the nearest: every element
             every = np.arange(self.mesh.t.shape[1])[None, :]
             xe = self._reference(pts[i : i + 1], every)
-            we = np.minimum(np.minimum(xe[0], xe[1]), 1.0 - xe[0] - xe[1])[0]
+            we = np.minimum(xe.min(axis=0), 1.0 - xe.sum(axis=0))[0]
             if we.max() < -1e-9:
-                raise ValueError(f"point ({pts[i, 0]:g}, {pts[i, 1]:g}) mm is outside the mesh")
+                where = ", ".join(f"{c:g}" for c in pts[i])
+                raise ValueError(f"point ({where}) mm is outside the mesh")
             cells[i] = int(np.argmax(we))
             found[:, i] = xe[:, 0, cells[i]]
-        return cells, found[0], found[1]
+        return cells, found
 
     def _reference(self, pts: FloatArray, cells: np.ndarray) -> FloatArray:
-        """Reference coordinates (2, P, k) of points (P, 2) in elements ``cells`` (P, k)."""
-        d = pts.T[:, :, None] - self._origin[:, cells]  # (2, P, k)
-        inv = self._inv_a[:, :, cells]  # (2, 2, P, k)
-        return np.asarray(inv[:, 0] * d[0] + inv[:, 1] * d[1])
+        """Reference coordinates (d, P, k) of points (P, d) in elements ``cells`` (P, k)."""
+        dx = pts.T[:, :, None] - self._origin[:, cells]  # (d, P, k)
+        inv = self._inv_a[:, :, cells]  # (d, d, P, k)
+        out = inv[:, 0] * dx[0]
+        for j in range(1, self.dim):
+            out = out + inv[:, j] * dx[j]
+        return np.asarray(out)
 
     def free_solve_columns(self, dofs: np.ndarray) -> FloatArray:
         """Columns (N, k) of K^-1 for the given dofs (zero for fixed dofs), in batches."""
@@ -334,34 +356,36 @@ class Compliance:
         self._pos[self._dofs] = np.arange(len(self._dofs))
 
     def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
-        """``P_a K^-1`` at the block's columns ``cols`` (places), (2 Pa, len(cols)), rows
-        x0, y0, x1, ...: only those columns are gathered, so the cost does not grow with
-        the cache (a model shared by many plans caches many dofs)."""
+        """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows
+        x0, y0, (z0,) x1, ...: only those columns are gathered, so the cost does not grow
+        with the cache (a model shared by many plans caches many dofs)."""
         self.ensure(a.dofs.ravel())
         n, nb = a.weights.shape
+        d = a.dim
         # rows, then columns: two takes cost a third of one np.ix_ gather
         rows = np.take(np.take(self._buf, self._pos[a.dofs.ravel()], axis=0), cols, axis=1)
-        rows = rows.reshape(n, 2, nb, -1)
-        return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(2 * n, -1)
+        rows = rows.reshape(n, d, nb, -1)
+        return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(d * n, -1)
 
     def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:
-        """Dense ``P_a K^-1 P_b^T`` (2 Pa, 2 Pb), rows and columns x0, y0, x1, y1, ...
+        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb), rows and columns x0, y0, (z0,) x1, ...
 
         Cost: O(Pa nb Pb nb): the block entries the two sets of points touch, weighted.
         """
+        d = a.dim
         if not len(a) or not len(b):
-            return np.zeros((2 * len(a), 2 * len(b)))
+            return np.zeros((d * len(a), d * len(b)))
         self.ensure(b.dofs.ravel())
         n, nb = b.weights.shape
-        cols = self._rows(a, self._pos[b.dofs.ravel()]).reshape(-1, n, 2, nb)
-        return np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(2 * len(a), 2 * n)
+        cols = self._rows(a, self._pos[b.dofs.ravel()]).reshape(-1, n, d, nb)
+        return np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(d * len(a), d * n)
 
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
-        """Displacement (Pa, 2) at points under a load (dofs, values) on cached dofs."""
+        """Displacement (Pa, d) at points under a load (dofs, values) on cached dofs."""
         if not len(dofs):
-            return np.zeros((len(a), 2))
+            return np.zeros((len(a), a.dim))
         self.ensure(dofs)
-        return (self._rows(a, self._pos[dofs]) @ load).reshape(-1, 2)
+        return (self._rows(a, self._pos[dofs]) @ load).reshape(-1, a.dim)
 
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (fixed dofs give zeros)."""

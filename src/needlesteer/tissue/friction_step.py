@@ -7,7 +7,7 @@ friction limit, aimed at the point's needle station; while the base rests, one m
 holds the tissue ahead of the tip (a force from 0 up to the cutting force). The QP is
 warm-started from the last step's stick/slip state.
 
-Cost: the 2M x 2M QP matrix is gathered from the operator in O(M^2), and the QP itself
+Cost: the dM x dM QP matrix (d = 2 or 3) is gathered from the operator in O(M^2), and the QP itself
 is usually one or two dense Cholesky solves, O(M^3).
 """
 
@@ -22,7 +22,9 @@ from needlesteer.tissue.contact import (
     Delassus,
     Solved,
     Solver,
-    normals,
+    directional_block,
+    normal_frames,
+    point_rows,
     reference_equilibrium,
     response,
 )
@@ -55,11 +57,12 @@ def friction_step(
 ) -> tuple[FloatArray, np.ndarray, Solved, float]:
     """Coulomb friction over a step as a box QP (:mod:`needlesteer.tissue.friction`).
 
-    Rows: the normal of every point (free), then its tangential row, within plus or minus
-    its friction limit, whose target is the point's needle station. While the base rests,
-    one more row: the tissue ahead of the tip (``tip_contact``: material point, where it
-    is, tip direction) cannot pass through the tip, so the tip holds it where it is with a
-    force from 0 up to the cutting force. Warm-started from the last stick/slip state.
+    Rows: the normals of every point (free; one in 2D, two in 3D), then its tangential
+    row, within plus or minus its friction limit, whose target is the point's needle
+    station. While the base rests, one more row: the tissue ahead of the tip
+    (``tip_contact``: material point, where it is, tip direction) cannot pass through the
+    tip, so the tip holds it where it is with a force from 0 up to the cutting force.
+    Warm-started from the last stick/slip state.
 
     Returns
     -------
@@ -72,32 +75,31 @@ def friction_step(
     tip_n : float
         The tip's contact force, N.
     """
-    ip = model.interaction
-    thick = ip.thickness_mm
+    thick = model.load_scale
     M = len(X)
     p, t = path.at(s)
-    nrm = normals(t)
-    fc = np.zeros(2) if cut is None else cut[1] / thick
+    d = t.shape[1]
+    frames = normal_frames(t)
+    fc = np.zeros(d) if cut is None else cut[1] / thick
     A, r, lo, hi, warm = _qp_rows(
-        model, contact, p - X, nrm, t, fc, s, station, stick, tangential_n, limit_n,
+        model, contact, p - X, frames, t, fc, s, station, stick, tangential_n, limit_n,
         point_compliance, tip_contact,
     )  # fmt: skip
     lam, state = box_qp(A, r, lo, hi, warm.astype(np.int8))
-    stuck = state[M : 2 * M] == 0
-    lam_t = lam[M : 2 * M] * thick
+    nn = (d - 1) * M  # the normal rows come first
+    stuck = state[nn : nn + M] == 0
+    lam_t = lam[nn : nn + M] * thick
     tip_n = 0.0
     if tip_contact is not None:
         tip_n = float(lam[-1]) * thick
         fc = lam[-1] * tip_contact[2]
         cut = (tip_contact[0], tip_n * tip_contact[2])
     if solver == "reference":
-        P = points.csr()
         sol = reference_equilibrium(
             model,
             path,
             X,
-            P[:M],
-            P[M:],
+            point_rows(points),
             s,
             stuck,
             lam_t,
@@ -107,7 +109,10 @@ def friction_step(
             solver=solver,
         )
     else:
-        F = nrm * lam[:M, None] + t * lam[M : 2 * M, None]
+        F = frames[:, 0] * lam[:M, None]
+        for k in range(1, d - 1):
+            F += frames[:, k] * lam[k * M : (k + 1) * M, None]
+        F = F + t * lam[nn : nn + M, None]
         sol = response(contact, points, cut_probe if cut is not None else None, F, fc, lam)
     return lam_t, stuck, sol, tip_n
 
@@ -116,7 +121,7 @@ def _qp_rows(
     model: TissueModel,
     contact: Delassus,
     gap: FloatArray,
-    nrm: FloatArray,
+    frames: FloatArray,
     t: FloatArray,
     fc: FloatArray,
     s: FloatArray,
@@ -130,19 +135,23 @@ def _qp_rows(
     """The box QP of the step: its matrix A (m, m), target r (m,), bounds lo, hi (m,) and
     warm start (m,) over the normal rows, the tangential rows and the tip's hold."""
     ip = model.interaction
-    thick = ip.thickness_mm
-    M = len(gap)
-    u0 = (contact.Bc @ fc).reshape(M, 2)
-    pts = np.concatenate([np.arange(M), np.arange(M)])
-    dirs = np.vstack([nrm, t])
+    thick = model.load_scale
+    M, d = gap.shape
+    nn = (d - 1) * M
+    u0 = (contact.Bc @ fc).reshape(M, d)
+    pts = np.concatenate([np.arange(M) for _ in range(d)])
+    dirs = np.vstack([*(frames[:, k] for k in range(d - 1)), t])
     g = np.concatenate(
-        [np.einsum("ij,ij->i", nrm, gap), np.einsum("ij,ij->i", t, gap) + (station - s)]
+        [
+            *(np.einsum("ij,ij->i", frames[:, k], gap) for k in range(d - 1)),
+            np.einsum("ij,ij->i", t, gap) + (station - s),
+        ]
     )
-    compliance = np.concatenate([point_compliance, point_compliance])
+    compliance = np.concatenate([point_compliance for _ in range(d)])
     bound = limit_n / thick
-    lo = np.concatenate([np.full(M, -np.inf), -bound])
-    hi = np.concatenate([np.full(M, np.inf), bound])
-    warm = np.concatenate([np.zeros(M), np.where(stick, 0.0, np.sign(tangential_n))])
+    lo = np.concatenate([np.full(nn, -np.inf), -bound])
+    hi = np.concatenate([np.full(nn, np.inf), bound])
+    warm = np.concatenate([np.zeros(nn), np.where(stick, 0.0, np.sign(tangential_n))])
     B = contact.B
     if tip_contact is not None:
         # the cutting point is body M: its rows of the operator are Bc and Bcc
@@ -151,13 +160,11 @@ def _qp_rows(
         pts = np.append(pts, M)
         dirs = np.vstack([dirs, t_c])
         g = np.append(g, t_c @ (p_c - x_c))
-        u0 = np.vstack([u0, np.zeros(2)])
+        u0 = np.vstack([u0, np.zeros(d)])
         compliance = np.append(compliance, model.constraint_compliance)
         lo, hi = np.append(lo, 0.0), np.append(hi, ip.cutting_force_n / thick)
         warm = np.append(warm, 1.0)
-    cols = np.stack([2 * pts, 2 * pts + 1])
-    BD = B[:, cols[0]] * dirs[:, 0] + B[:, cols[1]] * dirs[:, 1]
-    A = BD[cols[0]] * dirs[:, 0:1] + BD[cols[1]] * dirs[:, 1:2]
+    A = directional_block(B, pts, dirs)
     A.flat[:: len(A) + 1] += compliance
     r = g - np.einsum("ij,ij->i", dirs, u0[pts])
     return A, r, lo, hi, warm

@@ -5,8 +5,9 @@ finer in an optional needle corridor. Each grid cell is split into two triangles
 the diagonal that mirrors about the corridor's centre line, so that a mesh of a symmetric
 problem is itself symmetric (scikit-fem's ``init_tensor`` splits every cell the same way).
 
-:func:`read_mesh` takes any 2D triangle mesh meshio reads (gmsh ``.msh``, VTK, ...),
-and refuses one whose triangles are degenerate.
+:func:`read_mesh` takes any triangle (2D) or tetrahedron (3D) mesh meshio reads (gmsh
+``.msh``, VTK ``.vtu``, ...), and refuses one whose elements are degenerate. The 3D
+block's own meshers are in :mod:`needlesteer.tissue.mesh3d`.
 """
 
 from __future__ import annotations
@@ -16,12 +17,19 @@ import io
 from pathlib import Path
 
 import numpy as np
-from skfem import MeshTri
+from skfem import Mesh, MeshTet, MeshTri
 
 from needlesteer.errors import NeedlesteerInputError
 from needlesteer.se3 import FloatArray
 
-__all__ = ["MeshError", "block_mesh", "graded_coordinates", "read_mesh"]
+__all__ = [
+    "MeshError",
+    "block_mesh",
+    "check_covers",
+    "element_measures",
+    "graded_coordinates",
+    "read_mesh",
+]
 
 
 class MeshError(NeedlesteerInputError):
@@ -112,13 +120,14 @@ def block_mesh(
     return MeshTri(p, np.hstack([t1, t2]))
 
 
-def read_mesh(path: str | Path) -> MeshTri:
-    """Read a 2D triangle mesh with meshio (gmsh ``.msh``, VTK, ...); z is dropped.
+def read_mesh(path: str | Path, dim: int = 2) -> Mesh:
+    """Read a triangle mesh (``dim`` 2; z is dropped) or a tetrahedral one (``dim`` 3) with
+    meshio (gmsh ``.msh``, VTK ``.vtu``, ...).
 
     Raises
     ------
     MeshError
-        The file cannot be read, holds no triangles, or has degenerate triangles.
+        The file cannot be read, holds no elements of the kind, or has degenerate ones.
     """
     import meshio
 
@@ -129,31 +138,53 @@ def read_mesh(path: str | Path) -> MeshTri:
     except (Exception, SystemExit) as exc:  # meshio raises many types, and its XML reader exits
         why = str(exc) if not isinstance(exc, SystemExit) else "not a mesh meshio can read"
         raise MeshError(f"mesh file {str(path)!r} cannot be read: {why}") from None
-    tris = [c.data for c in m.cells if c.type == "triangle"]
-    if not tris:
-        raise MeshError(f"mesh file {str(path)!r} holds no triangles (a 2D triangle mesh)")
-    t = np.vstack(tris).T.astype(np.int64)
+    kind, what = ("triangle", "triangles (a 2D triangle mesh)") if dim == 2 else (
+        "tetra", "tetrahedra (a 3D tetrahedral mesh)")  # fmt: skip
+    cells = [c.data for c in m.cells if c.type == kind]
+    if not cells:
+        raise MeshError(f"mesh file {str(path)!r} holds no {what}")
+    t = np.vstack(cells).T.astype(np.int64)
     used = np.unique(t)
     remap = np.full(len(m.points), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
-    p = np.asarray(m.points, dtype=np.float64)[used, :2].T
+    pts = np.asarray(m.points, dtype=np.float64)
+    if pts.shape[1] < dim:
+        raise MeshError(f"mesh file {str(path)!r} has {pts.shape[1]}D points, not {dim}D")
+    p = np.ascontiguousarray(pts[used, :dim].T)
     t = remap[t]
-    area = 0.5 * np.abs(
-        (p[0, t[1]] - p[0, t[0]]) * (p[1, t[2]] - p[1, t[0]])
-        - (p[0, t[2]] - p[0, t[0]]) * (p[1, t[1]] - p[1, t[0]])
-    )
-    scale = float(np.ptp(p, axis=1).max()) ** 2
-    if np.any(area <= 1e-12 * scale):
-        bad = int(np.argmin(area))
+    size = element_measures(p, t)
+    scale = float(np.ptp(p, axis=1).max()) ** dim
+    if np.any(size <= 1e-12 * scale):
+        bad = int(np.argmin(size))
+        unit = "mm^2" if dim == 2 else "mm^3"
+        name = "triangle" if dim == 2 else "tetrahedron"
         raise MeshError(
-            f"mesh file {str(path)!r}: triangle {bad} is degenerate (area {area[bad]:.3g} mm^2)"
+            f"mesh file {str(path)!r}: {name} {bad} is degenerate ({size[bad]:.3g} {unit})"
         )
-    return MeshTri(p, t)
+    if dim == 2:
+        return MeshTri(p, t)
+    from needlesteer.tissue.mesh3d import oriented
+
+    return MeshTet(p, oriented(p, t))
 
 
-def check_covers(mesh: MeshTri, size_mm: tuple[float, float], source: str) -> None:
-    """A mesh read from a file must be the tissue block ``[0, sx] x [0, sy]``: its bounding
-    box the block's (to 0.1 % of its size) and its area the block's (no holes, no overlap).
+def element_measures(p: FloatArray, t: np.ndarray) -> FloatArray:
+    """Areas of triangles or volumes of tetrahedra (E,), from points (d, V) and elements
+    (d + 1, E).
+
+    >>> element_measures(np.array([[0.0, 1, 0], [0, 0, 1]]), np.array([[0], [1], [2]]))
+    array([0.5])
+    """
+    e = [p[:, t[k]] - p[:, t[0]] for k in range(1, p.shape[0] + 1)]
+    if p.shape[0] == 2:
+        return np.asarray(0.5 * np.abs(e[0][0] * e[1][1] - e[0][1] * e[1][0]))
+    return np.asarray(np.abs(np.einsum("ij,ij->j", e[0], np.cross(e[1], e[2], axis=0))) / 6.0)
+
+
+def check_covers(mesh: Mesh, size_mm: tuple[float, ...], source: str) -> None:
+    """A mesh read from a file must be the tissue block ``[0, sx] x [0, sy] (x [0, sz])``:
+    its bounding box the block's (to 0.1 % of its size) and its area or volume the
+    block's (no holes, no overlap).
 
     Raises
     ------
@@ -163,18 +194,13 @@ def check_covers(mesh: MeshTri, size_mm: tuple[float, float], source: str) -> No
     size = np.asarray(size_mm, dtype=np.float64)
     lo, hi = mesh.p.min(axis=1), mesh.p.max(axis=1)
     tol = 1e-3 * float(size.max())
-    p, t = mesh.p, mesh.t
-    area = (
-        0.5
-        * np.abs(
-            (p[0, t[1]] - p[0, t[0]]) * (p[1, t[2]] - p[1, t[0]])
-            - (p[0, t[2]] - p[0, t[0]]) * (p[1, t[1]] - p[1, t[0]])
-        ).sum()
-    )
+    measure = float(element_measures(mesh.p, mesh.t).sum())
     box = np.all(np.abs(lo) <= tol) and np.all(np.abs(hi - size) <= tol)
-    if not box or abs(area - size.prod()) > 1e-3 * size.prod():
+    if not box or abs(measure - size.prod()) > 1e-3 * size.prod():
+        extent = ", ".join(f"{c} {a:g}..{b:g}" for c, a, b in zip("xyz", lo, hi, strict=False))
+        block = " x ".join(f"0..{v:g}" for v in size)
+        unit = "mm^2" if len(size) == 2 else "mm^3"
         raise MeshError(
-            f"mesh file {source!r} covers x {lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g} mm "
-            f"({area:.6g} mm^2), not the tissue block 0..{size[0]:g} x 0..{size[1]:g} mm "
-            "of tissue.size_mm: mesh the whole block, in mm"
+            f"mesh file {source!r} covers {extent} mm ({measure:.6g} {unit}), not the tissue "
+            f"block {block} mm of tissue.size_mm: mesh the whole block, in mm"
         )

@@ -79,7 +79,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
-from skfem import MeshTri
+from skfem import Mesh
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.cache import ComplianceCache
@@ -93,6 +93,7 @@ from needlesteer.tissue.fe import (
 )
 from needlesteer.tissue.material import lame_parameters_mpa
 from needlesteer.tissue.mesh import block_mesh, check_covers, read_mesh
+from needlesteer.tissue.mesh3d import block_mesh_3d, corridor_mesh_3d
 from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region
 from needlesteer.tissue.path import NeedlePath
 from needlesteer.tissue.schedule import Trajectory, run
@@ -124,21 +125,24 @@ class TissueModel:
 
     Parameters
     ----------
-    size_mm : (float, float)
-        Block extents in x and y, mm.
+    size_mm : (float, float) or (float, float, float)
+        Block extents in x and y (the 2D plane model) or x, y and z (the 3D solid), mm:
+        the number of extents is the model's dimension d.
     youngs_modulus_kpa, poisson_ratio : float
     plane : {"strain", "stress"}
+        The 2D model's plane state (not used in 3D).
     marker_names : sequence of str
     markers_mm : array_like, shape (K, 3)
-        Marker positions at rest; the model moves their x, y and keeps their z.
-    entry_xy_mm, direction_xy : array_like, shape (2,)
-        Entry point and insertion direction in the plane.
+        Marker positions at rest; the 2D model moves their x, y and keeps their z, the 3D
+        model moves all three.
+    entry_xy_mm, direction_xy : array_like, shape (d,)
+        Entry point and insertion direction (in the plane, in 2D).
     interaction : InteractionParameters
     mesh : MeshSettings
     corridor_x_mm : float, optional
         Centre of the refined corridor (default: the entry's x).
-    mesh_override : skfem.MeshTri, optional
-        A mesh to use instead of the structured block (read from a file).
+    mesh_override : skfem.MeshTri or skfem.MeshTet, optional
+        A mesh to use instead of the block's own (read from a file).
     regions : sequence of Region
         Parts of the tissue with another Young's modulus (by element centroid).
     share : TissueModel, optional
@@ -167,7 +171,7 @@ class TissueModel:
 
     def __init__(
         self,
-        size_mm: tuple[float, float],
+        size_mm: tuple[float, ...],
         youngs_modulus_kpa: float,
         poisson_ratio: float,
         plane: str,
@@ -178,7 +182,7 @@ class TissueModel:
         interaction: InteractionParameters | None = None,
         mesh: MeshSettings | None = None,
         corridor_x_mm: float | None = None,
-        mesh_override: MeshTri | None = None,
+        mesh_override: Mesh | None = None,
         regions: tuple[Region, ...] = (),
         share: TissueModel | None = None,
         cache: ComplianceCache | None = None,
@@ -186,25 +190,23 @@ class TissueModel:
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
         ms = self.mesh_settings
-        self.entry_xy = np.asarray(entry_xy_mm, dtype=np.float64)
+        self.dim = len(size_mm)
+        self.entry_mm = np.asarray(entry_xy_mm, dtype=np.float64)
         d = np.asarray(direction_xy, dtype=np.float64)
-        self.direction_xy = d / np.linalg.norm(d)
-        cx = float(self.entry_xy[0]) if corridor_x_mm is None else corridor_x_mm
-        corridor = (cx, ms.corridor_half_width_mm, ms.corridor_element_size_mm)
+        self.entry_direction = d / np.linalg.norm(d)
+        cx = float(self.entry_mm[0]) if corridor_x_mm is None else corridor_x_mm
         self.mesh = (
             mesh_override
             if mesh_override is not None
-            else block_mesh(
-                size_mm[0],
-                size_mm[1],
-                ms.element_size_mm,
-                corridor if ms.corridor_half_width_mm > 0 else None,
-            )
+            else tissue_mesh(size_mm, ms, self.entry_mm, self.entry_direction, cx)
         )
-        lam, mu = lame_parameters_mpa(youngs_modulus_kpa, poisson_ratio, plane)
+        # 3D: the Lame parameters of plane strain are those of the solid
+        lam, mu = lame_parameters_mpa(
+            youngs_modulus_kpa, poisson_ratio, plane if self.dim == 2 else "strain"
+        )
         self._material = (poisson_ratio, plane)
         self.youngs_modulus_kpa = youngs_modulus_kpa
-        centroids = self.mesh.p[:, self.mesh.t].mean(axis=1).T
+        centroids = self.mesh.p[:2, self.mesh.t].mean(axis=1).T  # regions are prisms in 3D
         factor = np.ones(self.mesh.t.shape[1])
         for r in regions:  # later regions win where they overlap
             factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
@@ -221,7 +223,7 @@ class TissueModel:
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
         self._lo, self._hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
-        self.marker_points = self.elastic.locate(self.markers_mm[:, :2])
+        self.marker_points = self.elastic.locate(self.markers_mm[:, : self.dim])
         self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
         if source is not None:
@@ -231,14 +233,17 @@ class TissueModel:
             if cache is not None:
                 cache.restore(self.fingerprint, self.compliance)
         self.compliance.ensure(self.marker_dofs)
-        self.entry_probe = self.elastic.probes(self.entry_xy[None, :])
-        # a tiny compliance of every constraint (mm^2/N: 1e-7 of a point's own scale 1/mu):
-        # it keeps the contact solve regular when constraints nearly repeat one another
-        self.constraint_compliance = 1e-7 / mu
+        self.entry_probe = self.elastic.probes(self.entry_mm[None, :])
+        # a point's own compliance scale: 1/mu per mm of thickness in 2D (mm^2/N); in 3D
+        # (mm/N) 1/mu over the length of shaft the point stands for, its spacing
+        scale = 1.0 / mu if self.dim == 2 else 1.0 / (mu * self.interaction.constraint_spacing_mm)
+        # a tiny compliance of every constraint (1e-7 of that scale): it keeps the contact
+        # solve regular when constraints nearly repeat one another
+        self.constraint_compliance = 1e-7 * scale
         # a contact the tip has just made grows over one constraint spacing: its compliance
-        # is this times (1 - w) / w, w the tip's advance past it over the spacing (0..1),
-        # so a new point holds the tissue (and drags it) gradually, not all at once
-        self.new_contact_compliance = 1.0 / mu
+        # is the scale times (1 - w) / w, w the tip's advance past it over the spacing
+        # (0..1), so a new point holds the tissue (and drags it) gradually, not all at once
+        self.new_contact_compliance = scale
 
     @classmethod
     def from_scenario(
@@ -260,18 +265,20 @@ class TissueModel:
         """
         names = (s.target.name, *(o.name for o in s.obstacles))
         pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm])
-        mesh_obj = read_mesh(s.mesh.file) if s.mesh.file else None
+        d = s.mesh.dimension
+        size = tuple(float(v) for v in s.tissue.size_mm[:d])
+        mesh_obj = read_mesh(s.mesh.file, d) if s.mesh.file else None
         if mesh_obj is not None:
-            check_covers(mesh_obj, (s.tissue.size_mm[0], s.tissue.size_mm[1]), s.mesh.file)
+            check_covers(mesh_obj, size, s.mesh.file)
         return cls(
-            (s.tissue.size_mm[0], s.tissue.size_mm[1]),
+            size,
             s.tissue.youngs_modulus_kpa,
             s.tissue.poisson_ratio,
             s.tissue.plane,
             names,
             pts,
-            np.asarray(s.entry.start_mm[:2]),
-            np.asarray(s.entry.direction[:2]),
+            np.asarray(s.entry.start_mm[:d]),
+            np.asarray(s.entry.direction[:d]),
             s.interaction,
             s.mesh,
             mesh_override=mesh_obj,
@@ -281,20 +288,20 @@ class TissueModel:
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
-        """Interpolation rows (2M, N) at points (M, 2): x components first, then y."""
-        return self.elastic.probes(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
+        """Interpolation rows (dM, N) at points (M, d): x components first, then y (then z)."""
+        return self.elastic.probes(np.asarray(xy_mm, dtype=np.float64).reshape(-1, self.dim))
 
     def locate(self, xy_mm: FloatArray) -> PointProbes:
-        """Interpolation at points (M, 2) in dense form (element dofs and weights)."""
-        return self.elastic.locate(np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2))
+        """Interpolation at points (M, d) in dense form (element dofs and weights)."""
+        return self.elastic.locate(np.asarray(xy_mm, dtype=np.float64).reshape(-1, self.dim))
 
     def inside(self, xy_mm: FloatArray) -> np.ndarray:
-        """Which points (M, 2) lie in the tissue block, (M,) bool."""
-        xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
+        """Which points (M, d) lie in the tissue block, (M,) bool."""
+        xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, self.dim)
         return np.asarray(np.all((xy >= self._lo) & (xy <= self._hi), axis=1))
 
     def clamp(self, xy_mm: FloatArray) -> FloatArray:
-        """Points moved inside the block (by at most a rounding distance), (M, 2)."""
+        """Points moved inside the block (by at most a rounding distance), (M, d)."""
         lo, hi = self._lo, self._hi
         eps = 1e-9 * float((hi - lo).max())
         return np.minimum(np.maximum(xy_mm, lo + eps), hi - eps)
@@ -302,7 +309,8 @@ class TissueModel:
     def displacement_at(
         self, xy_mm: FloatArray, load_dofs: np.ndarray, load: FloatArray
     ) -> FloatArray:
-        """Displacement (M, 2) at points under a load (dofs, values) in N/mm."""
+        """Displacement (M, d) at points under a load (dofs, values), in the FE model's units
+        (N/mm in 2D, N in 3D)."""
         return self.compliance.displacement(self.locate(xy_mm), load_dofs, load)
 
     @property
@@ -339,7 +347,7 @@ class TissueModel:
         return self.elastic.solve(f)
 
     def vertex_displacements(self, u: FloatArray) -> FloatArray:
-        """Displacement at the mesh vertices, (n_vertices, 2), from a full dof vector."""
+        """Displacement at the mesh vertices, (n_vertices, d), from a full dof vector."""
         return np.asarray(u[self.elastic.basis.nodal_dofs].T, dtype=np.float64)
 
     def prefetch(self, path: NeedlePath, spacing_mm: float = 0.25) -> None:
@@ -356,11 +364,17 @@ class TissueModel:
         One condensed solve, the first time it is asked for (then kept).
         """
         P = self.entry_probe
-        d = self.direction_xy
-        G = sp.vstack([P[0], P[1]]).tocsr()
+        d = self.entry_direction
+        G = sp.vstack([P[c] for c in range(self.dim)]).tocsr()
         cs = ConstraintSet(G, d.copy(), np.zeros(self.elastic.n_dofs))
         lam, _ = solve_condensed(self.compliance, cs, self.marker_dofs)
-        return float(np.linalg.norm(lam)) * self.interaction.thickness_mm
+        return float(np.linalg.norm(lam)) * self.load_scale
+
+    @property
+    def load_scale(self) -> float:
+        """What a force (N) is divided by to load the FE model: the 2D model is per mm of
+        thickness, so the phantom's thickness (mm); the 3D model takes forces whole (1)."""
+        return self.interaction.thickness_mm if self.dim == 2 else 1.0
 
     @property
     def puncture_base_mm(self) -> float:
@@ -377,12 +391,13 @@ class TissueModel:
         kappa: float,
     ) -> NeedlePath:
         """The needle of a plan in world coordinates, as this model sees it: the path's
-        projection onto the model's plane (:meth:`NeedlePath.from_plan`).
+        projection onto the model's plane in 2D, the 3D curve in 3D
+        (:meth:`NeedlePath.from_plan`).
 
         ``T_world_start`` (4, 4): the entry pose; ``rotations_rad``, ``lengths_mm`` (n,):
         the plan's turns and arc lengths (mm); ``kappa``: the needle's curvature, 1/mm.
         """
-        return NeedlePath.from_plan(T_world_start, rotations_rad, lengths_mm, kappa)
+        return NeedlePath.from_plan(T_world_start, rotations_rad, lengths_mm, kappa, dim=self.dim)
 
     def initial_state(self) -> TissueState:
         """The tissue at rest, the needle touching the entry (:func:`initial_state`)."""
@@ -406,3 +421,33 @@ class TissueModel:
     def base_for_tip_arc(self, arc_mm: FloatArray) -> FloatArray:
         """Base travel (mm) for tip arc lengths (N,) in mm (:func:`base_for_tip_arc`)."""
         return base_for_tip_arc(self, arc_mm)
+
+
+def tissue_mesh(
+    size_mm: tuple[float, ...],
+    settings: MeshSettings,
+    entry_mm: FloatArray,
+    direction: FloatArray,
+    corridor_x_mm: float,
+) -> Mesh:
+    """The block's mesh by the settings: 2D triangles, or 3D tetrahedra by gmsh's corridor
+    mesher or the structured grid, fine around the straight insertion line."""
+    ms = settings
+    fine = ms.corridor_half_width_mm > 0
+    if len(size_mm) == 2:
+        corridor = (corridor_x_mm, ms.corridor_half_width_mm, ms.corridor_element_size_mm)
+        return block_mesh(size_mm[0], size_mm[1], ms.element_size_mm, corridor if fine else None)
+    size3 = (float(size_mm[0]), float(size_mm[1]), float(size_mm[2]))
+    if ms.mesher == "structured" or not fine:
+        c3 = (corridor_x_mm, float(entry_mm[2]), ms.corridor_half_width_mm,
+              ms.corridor_element_size_mm)  # fmt: skip
+        return block_mesh_3d(size3, ms.element_size_mm, c3 if fine else None)
+    # the straight line from the entry to where it leaves the block
+    hi = np.asarray(size3)
+    with np.errstate(divide="ignore"):
+        exits = np.where(direction > 0, (hi - entry_mm) / direction,
+                         np.where(direction < 0, -entry_mm / direction, np.inf))  # fmt: skip
+    line = np.array([entry_mm, entry_mm + float(exits.min()) * direction])
+    return corridor_mesh_3d(
+        size3, line, ms.element_size_mm, ms.corridor_element_size_mm, ms.corridor_half_width_mm
+    )

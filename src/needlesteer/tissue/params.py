@@ -23,6 +23,7 @@ __all__ = [
     "InteractionParameters",
     "MeshEdge",
     "MeshSettings",
+    "Mesher",
     "Plane",
     "Region",
     "RegionShape",
@@ -35,8 +36,12 @@ Plane = Literal["strain", "stress"]
 RegionShape = Literal["circle", "box"]
 """The outline of a :class:`Region` in the XOY plane."""
 
-MeshEdge = Literal["x_min", "x_max", "y_min", "y_max"]
-"""An edge of the 2D tissue block, by the coordinate that is extreme on it."""
+MeshEdge = Literal["x_min", "x_max", "y_min", "y_max", "z_min", "z_max"]
+"""An edge of the 2D tissue block (a face of the 3D one), by the coordinate that is extreme
+on it (z only in 3D)."""
+
+Mesher = Literal["gmsh", "structured"]
+"""How the 3D block is meshed (:class:`MeshSettings`)."""
 
 
 @dataclass(frozen=True)
@@ -159,9 +164,16 @@ class MeshSettings:
     order : int
         Polynomial order of the elements, 1 or 2.
     fixed_edges : tuple of MeshEdge
-        The block's edges held fixed.
+        The block's edges (2D) or faces (3D) held fixed.
     file : str
         A mesh file (gmsh ``.msh``, VTK, ...) instead of the structured block; "" for none.
+    dimension : int
+        2, the plane model of the XOY plane (the paper's), or 3, the solid block meshed
+        with tetrahedra.
+    mesher : Mesher
+        3D only: ``"gmsh"`` (a tube of fine elements of radius ``corridor_half_width_mm``
+        around the insertion line) or ``"structured"`` (a graded tensor grid, symmetric
+        about the needle's planes).
     """
 
     element_size_mm: float = 2.0
@@ -170,3 +182,5 @@ class MeshSettings:
     order: int = 2
     fixed_edges: tuple[MeshEdge, ...] = ("x_min", "x_max", "y_max")
     file: str = ""
+    dimension: int = 2
+    mesher: Mesher = "gmsh"

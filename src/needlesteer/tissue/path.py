@@ -1,9 +1,10 @@
-"""The needle's path projected onto the tissue model's plane, as a function of arc length.
+"""The needle's path as the tissue model sees it, as a function of arc length.
 
 The needle follows its own path (the kinematics of :mod:`needlesteer.kinematics`): a point of
 the shaft that is at arc length s from the entry stays on the path as the needle advances.
-The 2D tissue model sees the path's projection onto its XOY plane, sampled every 0.1 mm of
-arc length and interpolated linearly (chord error under 1e-6 mm for radii over 1 m).
+The 2D tissue model sees the path's projection onto its XOY plane, the 3D model the 3D
+curve itself (out-of-plane bends included); both sample it every 0.1 mm of arc length and
+interpolate linearly (chord error under 1e-6 mm for radii over 1 m).
 """
 
 from __future__ import annotations
@@ -21,11 +22,17 @@ __all__ = ["NeedlePath"]
 
 @dataclass(frozen=True)
 class NeedlePath:
-    """Path samples: arc length (n,), XY positions (n, 2) and unit XY tangents (n, 2)."""
+    """Path samples: arc length (n,), positions (n, d) and unit tangents (n, d), d = 2 (the
+    XOY projection) or 3."""
 
     s_mm: FloatArray
-    xy_mm: FloatArray
+    points_mm: FloatArray
     tangent: FloatArray
+
+    @property
+    def dim(self) -> int:
+        """The number of coordinates of the path's points (2 or 3)."""
+        return int(self.points_mm.shape[1])
 
     @classmethod
     def from_plan(
@@ -36,8 +43,10 @@ class NeedlePath:
         kappa: float,
         extra_mm: float = 5.0,
         spacing_mm: float = 0.1,
+        dim: int = 2,
     ) -> NeedlePath:
-        """The path of a plan, continued straight for ``extra_mm`` past its end.
+        """The path of a plan, continued straight for ``extra_mm`` past its end; its first
+        ``dim`` world coordinates (2: the projection onto XOY, 3: the curve itself).
 
         Examples
         --------
@@ -52,7 +61,7 @@ class NeedlePath:
         s = np.arange(0.0, total + 1e-9, spacing_mm)
         if s[-1] < total:
             s = np.append(s, total)
-        pts = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, s)[:, :2]
+        pts = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, s)[:, :dim]
         d = np.gradient(pts, s, axis=0)
         end_dir = d[-1] / max(float(np.linalg.norm(d[-1])), 1e-12)
         ext = total + np.arange(spacing_mm, extra_mm + 1e-9, spacing_mm)
@@ -61,32 +70,38 @@ class NeedlePath:
         d = np.gradient(pts, s, axis=0)
         norm = np.linalg.norm(d, axis=1, keepdims=True)
         tangent = d / np.where(norm > 1e-12, norm, 1.0)
-        return cls(s_mm=s, xy_mm=pts, tangent=tangent)
+        return cls(s_mm=s, points_mm=pts, tangent=tangent)
 
     @cached_property
     def _table(self) -> tuple[FloatArray, FloatArray]:
-        """Positions and tangents side by side (n, 4), and their slopes per mm (n - 1, 4)."""
-        v = np.hstack([self.xy_mm, self.tangent])
+        """Positions and tangents side by side (n, 2d), and their slopes per mm (n - 1, 2d)."""
+        v = np.hstack([self.points_mm, self.tangent])
         return v, np.diff(v, axis=0) / np.diff(self.s_mm)[:, None]
 
     def at(self, s_mm: FloatArray | float) -> tuple[FloatArray, FloatArray]:
-        """XY positions and unit tangents at arc lengths ``s_mm`` (clamped to the samples).
+        """Positions and unit tangents at arc lengths ``s_mm`` (clamped to the samples),
+        each of shape ``s_mm.shape + (d,)``.
 
-        Linear interpolation (what ``np.interp`` does), with one search for all four
+        Linear interpolation (what ``np.interp`` does), with one search for all the
         columns: the real-time step calls this a few times per step.
         """
+        d = self.dim
         s = np.asarray(s_mm, dtype=np.float64)
         # (np.minimum/np.maximum: np.clip's overhead is most of the cost at a few points)
         sv = np.minimum(np.maximum(s.reshape(-1), self.s_mm[0]), self.s_mm[-1])
         i = np.minimum(np.searchsorted(self.s_mm, sv, side="right") - 1, len(self.s_mm) - 2)
         v, slope = self._table
         out = v[i] + slope[i] * (sv - self.s_mm[i])[:, None]
-        norm = np.sqrt(out[:, 2] ** 2 + out[:, 3] ** 2)
-        t = out[:, 2:] / np.maximum(norm, 1e-12)[:, None]
-        return out[:, :2].reshape(*s.shape, 2), t.reshape(*s.shape, 2)
+        norm = (
+            np.sqrt(out[:, 2] ** 2 + out[:, 3] ** 2)
+            if d == 2
+            else np.sqrt(np.einsum("ij,ij->i", out[:, d:], out[:, d:]))
+        )
+        t = out[:, d:] / np.maximum(norm, 1e-12)[:, None]
+        return out[:, :d].reshape(*s.shape, d), t.reshape(*s.shape, d)
 
     def project(self, xy_mm: FloatArray, s_guess: FloatArray) -> FloatArray:
-        """Arc lengths of the path points nearest to points (M, 2), near ``s_guess`` (M,).
+        """Arc lengths of the path points nearest to points (M, d), near ``s_guess`` (M,).
 
         One Newton step from the guess, kept within the sampled path.
         """

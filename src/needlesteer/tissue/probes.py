@@ -24,14 +24,15 @@ __all__ = ["PointProbes"]
 class PointProbes:
     """Interpolation at points, stored densely: each point's element dofs and weights.
 
-    A point's displacement is ``u[dofs[p, c]] @ weights[p]`` for component c (0: x, 1: y):
-    the element's shape functions at the point (barycentric for P1). The same rows as a
+    A point's displacement is ``u[dofs[p, c]] @ weights[p]`` for component c (0: x, 1: y,
+    2: z in 3D): the element's shape functions at the point (barycentric for P1). The same rows as a
     sparse matrix, for the direct solves, come from :meth:`csr`. Dense arrays cost no
     sparse bookkeeping, which dominates at the few points a real-time step adds.
 
     Attributes
     ----------
-    dofs : ndarray of int, shape (P, 2, nb)
+    dofs : ndarray of int, shape (P, d, nb)
+        d the dimension (2 or 3), nb the element's shape functions.
     weights : ndarray, shape (P, nb)
     n_dofs : int
     """
@@ -43,10 +44,15 @@ class PointProbes:
     def __len__(self) -> int:
         return int(self.weights.shape[0])
 
+    @property
+    def dim(self) -> int:
+        """The number of displacement components per point (2 or 3)."""
+        return int(self.dofs.shape[1])
+
     @classmethod
-    def empty(cls, n_dofs: int, nb: int) -> PointProbes:
+    def empty(cls, n_dofs: int, nb: int, dim: int = 2) -> PointProbes:
         """No points."""
-        return cls(np.zeros((0, 2, nb), dtype=np.int64), np.zeros((0, nb)), n_dofs)
+        return cls(np.zeros((0, dim, nb), dtype=np.int64), np.zeros((0, nb)), n_dofs)
 
     def take(self, index: np.ndarray) -> PointProbes:
         """The probes of some of the points (an index or a mask)."""
@@ -61,16 +67,18 @@ class PointProbes:
         )
 
     def csr(self) -> sp.csr_matrix:
-        """The sparse rows (2P, N): x components of every point, then the y components."""
+        """The sparse rows (dP, N): x components of every point, then the y components
+        (then z)."""
         n, nb = self.weights.shape
-        rows = np.repeat(np.arange(2 * n).reshape(2, n).T[:, :, None], nb, axis=2)
-        w = np.repeat(self.weights[:, None, :], 2, axis=1)
+        d = self.dim
+        rows = np.repeat(np.arange(d * n).reshape(d, n).T[:, :, None], nb, axis=2)
+        w = np.repeat(self.weights[:, None, :], d, axis=1)
         return sp.csr_matrix(
-            (w.ravel(), (rows.ravel(), self.dofs.ravel())), shape=(2 * n, self.n_dofs)
+            (w.ravel(), (rows.ravel(), self.dofs.ravel())), shape=(d * n, self.n_dofs)
         )
 
     def spread(self, forces: FloatArray) -> tuple[np.ndarray, FloatArray]:
-        """Point forces (P, 2) as a load on the dofs: (sorted dofs, values)."""
+        """Point forces (P, d) as a load on the dofs: (sorted dofs, values)."""
         if not len(self):
             return np.zeros(0, dtype=np.int64), np.zeros(0)
         values = self.weights[:, None, :] * np.asarray(forces, dtype=np.float64)[:, :, None]
@@ -79,5 +87,5 @@ class PointProbes:
         return dofs, np.asarray(summed, dtype=np.float64)
 
     def interpolate(self, u: FloatArray) -> FloatArray:
-        """Displacement (P, 2) at the points from a full dof vector (N,)."""
+        """Displacement (P, d) at the points from a full dof vector (N,)."""
         return np.asarray(np.einsum("pcj,pj->pc", u[self.dofs], self.weights))

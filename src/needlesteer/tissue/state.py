@@ -32,8 +32,8 @@ class TissueState:
         Base travel from the first contact, mm.
     tip_arc_mm : float
         Arc length of the tip inside the tissue, mm.
-    points_xy0 : ndarray, shape (M, 2)
-        Constraint points' material (rest) positions.
+    points_xy0 : ndarray, shape (M, d)
+        Constraint points' material (rest) positions (xy in 2D, xyz in 3D).
     points_s : ndarray, shape (M,)
         Their arc-length coordinates on the path.
     stick : ndarray of bool, shape (M,)
@@ -91,7 +91,7 @@ def initial_state(model: TissueModel) -> TissueState:
     return TissueState(
         base_mm=0.0,
         tip_arc_mm=0.0,
-        points_xy0=np.zeros((0, 2)),
+        points_xy0=np.zeros((0, model.elastic.dim)),
         points_s=np.zeros(0),
         stick=np.zeros(0, dtype=bool),
         tangential_n=np.zeros(0),

@@ -47,10 +47,10 @@ __all__ = ["step"]
 class _Shaft:
     """The constraint points on the shaft for this step, before the equilibrium.
 
-    ``X`` (M, 2) are the kept points' material positions (the new ones are appended by
+    ``X`` (M, d) are the kept points' material positions (the new ones are appended by
     :func:`_captured_points`); ``s``, ``born``, ``station``, ``stick``, ``tang`` (M',)
     include the new points already; ``kept_old`` indexes the last step's points kept;
-    ``p_new`` (P, 2) is where the new points are now.
+    ``p_new`` (P, d) is where the new points are now.
     """
 
     X: FloatArray
@@ -72,7 +72,7 @@ class _Shaft:
 class _Cutting:
     """The material point ahead of the tip: the cut while it advances, the hold at rest."""
 
-    cut: tuple[FloatArray, FloatArray] | None  # (X (1, 2), force (2,) N) while advancing
+    cut: tuple[FloatArray, FloatArray] | None  # (X (1, d), force (d,) N) while advancing
     tip_contact: tuple[FloatArray, FloatArray, FloatArray] | None  # (X, p, t) at rest
     probe: PointProbes | None
 
@@ -166,12 +166,12 @@ def _indented(
     model: TissueModel, path: NeedlePath, state: TissueState, base_mm: float, solver: Solver
 ) -> TissueState:
     """Phase 1: the surface is indented by the base travel, the tip has not cut in."""
-    empty = sp.csr_matrix((0, model.elastic.n_dofs))
+    d = model.elastic.dim
+    empty = tuple(sp.csr_matrix((0, model.elastic.n_dofs)) for _ in range(d))
     sol = reference_equilibrium(
         model,
         path,
-        np.zeros((0, 2)),
-        empty,
+        np.zeros((0, d)),
         empty,
         np.zeros(0),
         np.zeros(0, bool),
@@ -190,8 +190,10 @@ def _indented(
 
 
 def _probes_of(model: TissueModel, state: TissueState) -> PointProbes:
-    nb = 6 if model.elastic.order == 2 else 3
-    return state.probes if state.probes is not None else PointProbes.empty(model.elastic.n_dofs, nb)
+    if state.probes is not None:
+        return state.probes
+    e = model.elastic
+    return PointProbes.empty(e.n_dofs, e.basis.element_dofs.shape[0] // e.dim, e.dim)
 
 
 def _advanced(model: TissueModel, path: NeedlePath, state: TissueState, s_tip: float) -> _Shaft:
@@ -222,7 +224,7 @@ def _advanced(model: TissueModel, path: NeedlePath, state: TissueState, s_tip: f
     new_s: FloatArray = ((np.arange(k0, k1 + 1) + 0.5) * h if d_tip > 0 else np.zeros(0)).astype(
         np.float64
     )
-    p_new = np.zeros((0, 2))
+    p_new = np.zeros((0, model.elastic.dim))
     if len(new_s):
         p_new, _ = path.at(new_s)
         inside = model.inside(p_new)
@@ -252,7 +254,7 @@ def _rested(model: TissueModel, state: TissueState, pause_s: float) -> _Shaft:
         state.tangential_n.copy(),
         _probes_of(model, state),
         np.arange(len(X)),
-        np.zeros((0, 2)),
+        np.zeros((0, model.elastic.dim)),
         model.interaction.friction_static_n_per_mm,
         pause_s,
         state.pause_forces_n,
@@ -317,34 +319,36 @@ def _delassus(
     """Phase 4: the Delassus operator, the kept rows of the last one and new rows for the
     new points and the cutting point (one product with the cached compliance)."""
     X, pp, kept_old = shaft.X, shaft.probes, shaft.kept_old
+    d = model.elastic.dim
     B_old, Q_old = state.delassus_points, state.delassus_markers
     n_old = 0 if B_old is None else len(kept_old)
-    K2 = 2 * len(model.markers_mm)
-    B = np.zeros((2 * len(X), 2 * len(X)))
-    Q = np.zeros((K2, 2 * len(X)))
+    K2 = d * len(model.markers_mm)
+    B = np.zeros((d * len(X), d * len(X)))
+    Q = np.zeros((K2, d * len(X)))
+    o = d * n_old
     if n_old and B_old is not None and Q_old is not None:
-        if 2 * n_old == len(B_old):  # every point kept (kept_old is 0, 1, ...): no gather
-            B[: 2 * n_old, : 2 * n_old] = B_old
-            Q[:, : 2 * n_old] = Q_old
+        if o == len(B_old):  # every point kept (kept_old is 0, 1, ...): no gather
+            B[:o, :o] = B_old
+            Q[:, :o] = Q_old
         else:
-            k2 = np.ravel(np.column_stack([2 * kept_old, 2 * kept_old + 1]))
-            B[: 2 * n_old, : 2 * n_old] = B_old[np.ix_(k2, k2)]
-            Q[:, : 2 * n_old] = Q_old[:, k2]
+            k2 = np.ravel(np.column_stack([d * kept_old + c for c in range(d)]))
+            B[:o, :o] = B_old[np.ix_(k2, k2)]
+            Q[:, :o] = Q_old[:, k2]
     # the new rows (new points, the cutting point) against everything, in one product
-    n_new = 2 * (len(X) - n_old)
-    Bc, Qc, Bcc = np.zeros((2 * len(X), 2)), np.zeros((K2, 2)), np.zeros((2, 2))
+    n_new = d * (len(X) - n_old)
+    Bc, Qc, Bcc = np.zeros((d * len(X), d)), np.zeros((K2, d)), np.zeros((d, d))
     if n_new or cut_probe is not None:
         rows = pp.take(np.arange(n_old, len(X)))
         if cut_probe is not None:
             rows = rows.concat(cut_probe)
         columns = pp.concat(*(() if cut_probe is None else (cut_probe,)), model.marker_points)
         W = model.compliance.cross_points(rows, columns)
-        m2 = 2 * len(X)
-        mc = m2 + (0 if cut_probe is None else 2)
+        m2 = d * len(X)
+        mc = m2 + (0 if cut_probe is None else d)
         if n_new:
-            B[2 * n_old :, :] = W[:n_new, :m2]
-            B[: 2 * n_old, 2 * n_old :] = B[2 * n_old :, : 2 * n_old].T
-            Q[:, 2 * n_old :] = W[:n_new, mc:].T
+            B[o:, :] = W[:n_new, :m2]
+            B[:o, o:] = B[o:, :o].T
+            Q[:, o:] = W[:n_new, mc:].T
         if cut_probe is not None:
             Bc, Qc, Bcc = W[n_new:, :m2].T, W[n_new:, mc:].T, W[n_new:, m2:mc]
     return Delassus(B, Q, Bc, Qc, Bcc)
@@ -411,7 +415,7 @@ def _captured(
     load_dofs: np.ndarray,
     load: FloatArray,
 ) -> tuple[FloatArray, PointProbes]:
-    """Material points X (P, 2) now displaced to ``p`` (P, 2) under the load, and their probes.
+    """Material points X (P, d) now displaced to ``p`` (P, d) under the load, and their probes.
 
     X = p - u(X), by ``iterations`` (P,) fixed-point iterations per point (0: X = p), all
     points of an iteration located and interpolated together.
@@ -425,7 +429,7 @@ def _captured(
 
 
 def _moved(model: TissueModel, u_markers: FloatArray) -> FloatArray:
-    """The markers (K, 3) displaced in the plane by ``u_markers`` (K, 2), mm."""
+    """The markers (K, 3) displaced by ``u_markers`` (K, d), mm (in the plane, in 2D)."""
     out = model.markers_mm.copy()
-    out[:, :2] += u_markers
+    out[:, : u_markers.shape[1]] += u_markers
     return out
