@@ -4,8 +4,12 @@ the needle's plane that the 2D model cannot show."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
+import tomli_w
 
 from needlesteer.tissue.model import TissueModel
 from needlesteer.tissue.params import InteractionParameters, MeshSettings
@@ -17,11 +21,15 @@ ENTRY = np.array([10.0, 0.0, 8.0])
 T_ENTRY = np.array([[1.0, 0, 0, 10], [0, 0, 1, 0], [0, -1, 0, 8], [0, 0, 0, 1]])
 
 
-def _model(markers: np.ndarray, **interaction: float) -> TissueModel:
+def _model(
+    markers: np.ndarray, size: tuple[float, float, float] = SIZE, fine: float = 1.0
+) -> TissueModel:
+    """A coarse 3D model of the block ``size`` (x and z centred on the entry), fine near
+    the needle; a weak interaction, so that the tissue's response stays small."""
     ms = MeshSettings(
         element_size_mm=4.0,
         corridor_half_width_mm=2.0,
-        corridor_element_size_mm=1.0,
+        corridor_element_size_mm=fine,
         mesher="structured",
         dimension=3,
     )
@@ -30,24 +38,29 @@ def _model(markers: np.ndarray, **interaction: float) -> TissueModel:
         friction_kinetic_n_per_mm=0.004,
         cutting_force_n=0.004,
         puncture_force_n=0.01,
-        **interaction,
     )
     names = tuple(f"m{i}" for i in range(len(markers)))
     return TissueModel(
-        SIZE, 30.0, 0.45, "strain", names, markers, ENTRY, np.array([0.0, 1.0, 0.0]), ip, ms
+        size, 30.0, 0.45, "strain", names, markers, ENTRY, np.array([0.0, 1.0, 0.0]), ip, ms
     )
 
 
 def _insert(
-    model: TissueModel, rotations: np.ndarray, lengths: np.ndarray, kappa: float, **kw: str
+    model: TissueModel,
+    rotations: np.ndarray,
+    lengths: np.ndarray,
+    kappa: float,
+    depth: float = 12.0,
+    **kw: str,
 ) -> list[TissueState]:
-    """Insert 12 mm, rest 2 s, retract 3 mm: every kind of step."""
+    """Indent, insert ``depth`` mm, rest 2 s, retract 3 mm: every kind of step."""
     path = model.needle_path(T_ENTRY, rotations, lengths, kappa)
     state = model.initial_state()
     states = []
     b0 = model.puncture_base_mm
-    schedule = [(b0 * 0.5, 0.0), *((b0 + b, 0.0) for b in np.arange(1.0, 12.5, 1.0))]
-    schedule += [(b0 + 12.0, 1.0), (b0 + 12.0, 1.0), (b0 + 10.5, 0.0), (b0 + 9.0, 0.0)]
+    schedule = [(b0 * 0.5, 0.0), *((b0 + b, 0.0) for b in np.arange(1.0, depth + 0.5, 1.0))]
+    schedule += [(b0 + depth, 1.0), (b0 + depth, 1.0), (b0 + depth - 1.5, 0.0)]
+    schedule += [(b0 + depth - 3.0, 0.0)]
     for base, dt in schedule:
         state = model.step(path, state, base, dt, **kw)  # type: ignore[arg-type]
         states.append(state)
@@ -55,19 +68,20 @@ def _insert(
 
 
 def test_the_3d_real_time_step_equals_the_full_sparse_solve_on_an_out_of_plane_plan() -> None:
-    markers = np.array([[11.0, 8.0, 9.0], [9.0, 14.0, 6.5], [12.0, 20.0, 8.0]])
-    model = _model(markers)
-    # bevel turned a quarter at 6 mm: the needle bends toward -z, then toward +x
-    args = (np.array([0.0, np.pi / 2]), np.array([6.0, 10.0]), 0.02)
-    fast = _insert(model, *args)
-    reference = _insert(model, *args, solver="reference")
+    markers = np.array([[11.0, 5.0, 9.0], [9.0, 8.0, 6.5], [10.5, 10.0, 8.0]])
+    model = _model(markers, (20.0, 12.0, 16.0), 1.5)
+    # bevel turned a quarter at 4 mm: the needle bends toward -z, then toward +x
+    args = (np.array([0.0, np.pi / 2]), np.array([4.0, 6.0]), 0.03)
+    fast = _insert(model, *args, depth=8.0)
+    reference = _insert(model, *args, depth=8.0, solver="reference")
     scale = max(np.abs(s.markers_mm - markers).max() for s in fast)
     assert scale > 1e-3  # the tissue really moves
     for a, b in zip(fast, reference, strict=True):
         np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-8 * scale)
         np.testing.assert_allclose(a.tangential_n, b.tangential_n, atol=1e-8)
         np.testing.assert_array_equal(a.stick, b.stick)
-    assert len(fast[-5].points_s) >= 10 and fast[-1].tip_arc_mm < fast[-5].tip_arc_mm
+    assert len(fast[-5].points_s) >= 7 and fast[-1].tip_arc_mm < fast[-5].tip_arc_mm
+    assert not fast[-5].stick.all()  # friction slips somewhere: the QP's both branches
 
 
 def test_a_straight_insertion_on_the_symmetry_planes_gives_a_mirror_symmetric_field() -> None:
@@ -97,3 +111,45 @@ def test_the_tissue_moves_out_of_the_needle_plane_in_3d() -> None:
     # ... a needle bending toward -z carries both toward -z: motion out of the plane z = 8
     assert u_bent[0, 2] - u_straight[0, 2] < -1e-3
     assert u_bent[1, 2] - u_straight[1, 2] < -1e-3
+
+
+def test_simulate_runs_a_3d_scenario_and_writes_its_tetrahedra_and_a_section(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import meshio
+
+    from needlesteer.cli import main
+    from needlesteer.scenario import load_scenario, scenario_to_dict
+
+    table = scenario_to_dict(load_scenario("paper-phantom"))
+    table["mesh"] = {
+        **table["mesh"],
+        "dimension": 3,
+        "mesher": "structured",
+        "element_size_mm": 20.0,
+        "corridor_half_width_mm": 2.0,
+        "corridor_element_size_mm": 2.0,
+    }
+    # the 2D phantom's forces on single points of a coarse 3D mesh tear it (the loads are
+    # not yet spread over the needle's size): a weak interaction, as in the tests above
+    table["interaction"] = {
+        **table["interaction"],
+        "friction_static_n_per_mm": 0.004,
+        "friction_kinetic_n_per_mm": 0.004,
+        "cutting_force_n": 0.004,
+        "puncture_force_n": 0.01,
+    }
+    table["target"]["position_mm"] = [53.0, 12.0, 6.0]  # off the needle's plane z = 5
+    source = tmp_path / "phantom3d.toml"
+    source.write_text(tomli_w.dumps(table))
+    out = tmp_path / "out"
+    args = ["simulate", str(source), "--bevel-deg", "0,90", "--lengths-mm", "5,5"]
+    code = main([*args, "--no-cache", "--out", str(out), "--format", "json"])
+    assert code == 0
+    content = json.loads(capsys.readouterr().out)
+    field = meshio.read(out / "field.vtu")
+    assert [c.type for c in field.cells] == ["tetra"]
+    u = field.point_data["displacement_mm"]
+    assert np.isfinite(u).all() and np.abs(u[:, 2]).max() > 1e-4  # motion in z
+    assert (out / "field.png").stat().st_size > 10_000
+    assert content["tip_arc_mm"] > 8.0 and content["tip_final_mm"][2] != 5.0  # bent out of z = 5

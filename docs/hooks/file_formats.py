@@ -145,8 +145,20 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
     "mesh.corridor_element_size_mm": ("element size in the corridor", "0.05..100, default 1"),
     "mesh.order": ("element order (P2 avoids locking near nu = 0.5)", "1 or 2, default 2"),
     "mesh.fixed_edges": (
-        "the block's supported edges",
-        "a non-empty list of `x_min`, `x_max`, `y_min`, `y_max`",
+        "the block's supported edges (2D) or faces (3D)",
+        "a non-empty list of `x_min`, `x_max`, `y_min`, `y_max` (and `z_min`, `z_max` in 3D)",
+    ),
+    "mesh.dimension": (
+        "the tissue model: 2, the plane model of the XOY plane (the paper's), or 3, the solid "
+        "block meshed with P1/P2 tetrahedra, the needle as its 3D curve; the interaction's "
+        "forces are totals in both (`thickness_mm` is the 2D model's only)",
+        "2 or 3, default 2 (written for 3D only)",
+    ),
+    "mesh.mesher": (
+        "how the 3D block is meshed: `gmsh`, a tube of corridor-size elements of radius "
+        "`corridor_half_width_mm` around the insertion line, growing away from it; "
+        "`structured`, a graded tensor grid of tetrahedra, symmetric about the needle's planes",
+        "`gmsh` or `structured`, default `gmsh` (3D only)",
     ),
     "mesh.file": (
         "a mesh file (gmsh, VTK, ... through meshio) instead of the block, relative to the "
@@ -264,8 +276,10 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
     from needlesteer.scenario import load_scenario, scenario_from_dict, scenario_to_dict
 
     builtin = scenario_to_dict(load_scenario("paper-phantom"))
+    # the regions, and the 3D model's keys (written for a 3D scenario only)
+    mesh3d = {**builtin["mesh"], "dimension": 3, "mesher": "gmsh"}
     with_regions = scenario_to_dict(
-        scenario_from_dict({**builtin, "regions": DOC_REGIONS}, source="docs")
+        scenario_from_dict({**builtin, "regions": DOC_REGIONS, "mesh": mesh3d}, source="docs")
     )
     return builtin, with_regions
 

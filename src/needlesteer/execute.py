@@ -128,6 +128,23 @@ def relocations(differences: list[str]) -> list[str]:
 
 
 def vertex_field(model: TissueModel, run: TissueRun) -> FloatArray:
-    """The displacement (V, 2) in mm at the mesh vertices under the run's final load."""
+    """The displacement (V, d) in mm at the mesh vertices under the run's final load."""
     u = model.field(run.load_dofs, run.load)
     return model.vertex_displacements(u)
+
+
+def section_field(
+    model: TissueModel, run: TissueRun, z_mm: float, spacing_mm: float
+) -> tuple[FloatArray, np.ndarray, FloatArray]:
+    """The 3D model's final field on the section z = ``z_mm`` (the needle's plane): a
+    triangle grid of the section (vertices (V, 2), triangles (E, 3), ``spacing_mm``
+    apart) and the in-plane displacement (V, 2) there, interpolated in the tetrahedra.
+    One full solve, then O(V log E)."""
+    from needlesteer.tissue.mesh import block_mesh
+
+    lo, hi = model.mesh.p.min(axis=1), model.mesh.p.max(axis=1)
+    grid = block_mesh(float(hi[0] - lo[0]), float(hi[1] - lo[1]), spacing_mm)
+    xy = grid.p.T + lo[:2]
+    u = model.field(run.load_dofs, run.load)
+    pts = np.column_stack([xy, np.full(len(xy), min(max(z_mm, lo[2]), hi[2]))])
+    return xy, grid.t.T, model.elastic.locate(pts).interpolate(u)[:, :2]

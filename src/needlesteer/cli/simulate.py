@@ -184,7 +184,7 @@ def execute_and_write(
     world_info: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Insert a plan (turns, base travel per segment) into a scenario's tissue; write files."""
-    from needlesteer.execute import vertex_field
+    from needlesteer.execute import section_field, vertex_field
     from needlesteer.io.simulation_file import (
         simulation_to_dict,
         write_markers_csv,
@@ -224,14 +224,22 @@ def execute_and_write(
         from needlesteer.plot import field_figure, markers_figure
 
         markers_figure(run, out / "markers.png")
+        points, cells, shown, title = model.mesh.p.T, model.mesh.t.T, vertex_u, None
+        if model.dim == 3:  # the section through the needle's plane
+            z = float(scenario.entry.start_mm[2])
+            points, cells, shown = section_field(
+                model, run, z, scenario.mesh.corridor_element_size_mm
+            )
+            title = f"final displacement in the section z = {z:g} mm (in-plane part, deformed)"
         field_figure(
-            model.mesh.p.T,
-            model.mesh.t.T,
-            vertex_u,
+            points,
+            cells,
+            shown,
             run.markers_mm[-1],
             run.marker_names,
             run.tip_mm,
             out / "field.png",
+            title=title,
         )
         written += [str(out / "markers.png"), str(out / "field.png")]
     if args.format == "json":

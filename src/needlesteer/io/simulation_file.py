@@ -127,10 +127,17 @@ def write_simulation(path: Path, content: dict[str, Any]) -> None:
 def write_vtu(
     path: Path, points_xy: np.ndarray, triangles: np.ndarray, displacement_xy: np.ndarray
 ) -> None:
-    """The mesh (vertices (V, 2), triangles (E, 3)) with the displacement at its vertices."""
+    """The mesh (vertices (V, d), triangles (E, 3) in 2D or tetrahedra (E, 4) in 3D) with
+    the displacement (V, d) at its vertices, for ParaView (z = 0 in 2D)."""
     import meshio
 
-    pts = np.column_stack([points_xy, np.zeros(len(points_xy))])
-    disp = np.column_stack([displacement_xy, np.zeros(len(displacement_xy))])
-    mesh = meshio.Mesh(pts, [("triangle", triangles)], point_data={"displacement_mm": disp})
+    def padded(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([a, np.zeros((len(a), 3 - a.shape[1]))])
+
+    kind = "triangle" if triangles.shape[1] == 3 else "tetra"
+    mesh = meshio.Mesh(
+        padded(points_xy),
+        [(kind, triangles)],
+        point_data={"displacement_mm": padded(displacement_xy)},
+    )
     atomic_write(path, lambda tmp: meshio.write(str(tmp), mesh))

@@ -99,6 +99,7 @@ def field_figure(
     names: tuple[str, ...],
     tip_mm: np.ndarray,
     path: Path | None = None,
+    title: str | None = None,
 ) -> Figure:
     """The deformed mesh coloured by |u|, with the markers and the needle tip's track;
     written to ``path`` if given.
@@ -117,6 +118,8 @@ def field_figure(
         The needle tip's track, mm.
     path : Path, optional
         A file to write the figure to (PNG by its suffix), atomically.
+    title : str, optional
+        The figure's title (default: the final field on the deformed mesh).
 
     Returns
     -------
@@ -139,7 +142,7 @@ def field_figure(
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
-    title = "final displacement field (deformed mesh)"
+    title = title or "final displacement field (deformed mesh)"
     if len(names) > LABEL_LIMIT:
         title += f"\nnamed: at most {LABEL_LIMIT} of {len(names)} markers, nearest the needle first"
     ax.set_title(title, fontsize=9)

@@ -129,9 +129,8 @@ class ElasticModel:
         self.mesh = mesh
         self.order = order
         self.basis = Basis(mesh, element, intorder=2 * order)
-        nqp = self.basis.X.shape[1]
         factor = np.ones(mesh.t.shape[1]) if modulus_factor is None else modulus_factor
-        self._lame = (lam_mpa, mu_mpa, np.asarray(factor, dtype=np.float64), nqp)
+        self._lame = (lam_mpa, mu_mpa, np.asarray(factor, dtype=np.float64))
         fixed: list[np.ndarray] = [
             self.basis.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
         ]
@@ -145,10 +144,17 @@ class ElasticModel:
 
     @cached_property
     def K(self) -> sp.csr_matrix:  # noqa: N802 (the stiffness is K in every text)
-        """The stiffness matrix (N, N), N/mm per unit thickness: assembled when first used."""
-        lam, mu, factor, nqp = self._lame
-        field = np.repeat(factor[:, None], nqp, axis=1)
-        return asm(_elasticity, self.basis, lam=lam * field, mu=mu * field).tocsr()
+        """The stiffness matrix (N, N), N/mm per unit thickness in 2D, N/mm in 3D: assembled
+        when first used.
+
+        On straight-sided simplices with an element-wise constant modulus the integrand is
+        a polynomial of degree 2 (order - 1), so a rule of that degree integrates it
+        exactly: a third of the points of the basis's own rule for P2 tetrahedra.
+        """
+        lam, mu, factor = self._lame
+        basis = Basis(self.mesh, self.basis.elem, intorder=max(1, 2 * (self.order - 1)))
+        field = np.repeat(factor[:, None], basis.X.shape[1], axis=1)
+        return asm(_elasticity, basis, lam=lam * field, mu=mu * field).tocsr()
 
     @cached_property
     def _chol(self) -> CholeskySolverD:

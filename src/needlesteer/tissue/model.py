@@ -2,8 +2,11 @@
 
 After DiMaio and Salcudean (IEEE TBME 2005) and the paper's reference [33] (Gao et al. 2016),
 with SOFA-style constraint points placed by barycentric mapping inside elements (no
-re-meshing). 2D, in the insertion (XOY) plane; forces are per unit thickness inside the FE
-model (N/mm) and totals through the phantom's thickness outside it (N).
+re-meshing). In 2D (the paper's model) the insertion (XOY) plane: forces are per unit
+thickness inside the FE model (N/mm) and totals through the phantom's thickness outside it
+(N). In 3D the solid block, meshed with tetrahedra, the needle its 3D curve: forces are
+totals inside and out (:attr:`TissueModel.load_scale`). The dimension is the number of the
+block's extents; every phase below is the same in both.
 
 The model/data split: :class:`TissueModel` here is the unchanging description built once
 (mesh, material, factorised stiffness, the markers' probes, and the compliance block it

@@ -3,11 +3,11 @@
 It speaks world coordinates: markers are 3D points (K, 3) in mm, the needle is given as a
 plan in the world (entry pose (4, 4), turns, arc lengths, curvature) and the simulator
 turns it into its own needle representation (:meth:`TissueSimulator.needle_path`). The
-insertion advances by base travel (mm) and rests by time (s). The 2D plane model
-(:class:`needlesteer.tissue.model.TissueModel`, whose needle is the path's projection
-onto its plane) is one implementation; a 3D tetrahedral model is meant to be a second,
-with its own state and needle types, and the callers (:mod:`needlesteer.simulate`, the
-marker predictors, :func:`needlesteer.tissue.schedule.run_schedule`) need not change.
+insertion advances by base travel (mm) and rests by time (s).
+:class:`needlesteer.tissue.model.TissueModel` implements it in 2D (the needle is the
+path's projection onto the model's plane) and in 3D (tetrahedra, the needle its 3D
+curve); the callers (:mod:`needlesteer.simulate`, the marker predictors,
+:func:`needlesteer.tissue.schedule.run_schedule`) do not know which.
 
 A structural interface (:class:`typing.Protocol`), checked statically by mypy and at run
 time by ``isinstance`` (the members' presence only). No cost of its own.
