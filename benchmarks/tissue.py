@@ -31,7 +31,25 @@ from threadpoolctl import threadpool_limits
 HERE = Path(__file__).resolve().parent
 
 
-def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
+def mesh_for(target: float, dimension: int) -> tuple[object, float]:
+    """The scenario's mesh settings: 2D, a uniform P2 grid of about ``target`` nodes; 3D,
+    gmsh's corridor mesh with corridor elements of ``target`` mm (10 mm far away)."""
+    from needlesteer.scenario import MeshSettings
+
+    if dimension == 3:
+        settings = MeshSettings(
+            element_size_mm=10.0,
+            corridor_half_width_mm=3.0,
+            corridor_element_size_mm=target,
+            dimension=3,
+        )
+        return settings, target
+    # P2 on a uniform grid: about 4 nodes per vertex, 80 x 150 / h^2 vertices
+    h = float(np.sqrt(4 * 80 * 150 / target))
+    return MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0), h
+
+
+def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[str, float]:
     from needlesteer.scenario import MeshSettings, load_scenario
 
     try:
@@ -42,9 +60,11 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     from needlesteer.tissue.path import NeedlePath
 
     s = load_scenario("paper-phantom")
-    # P2 on a uniform grid: about 4 nodes per vertex, 80 x 150 / h^2 vertices
-    h = float(np.sqrt(4 * 80 * 150 / target_nodes))
-    s = replace(s, mesh=MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0))
+    settings, h = mesh_for(target_nodes, dimension) if dimension == 3 else (None, 0.0)
+    if settings is None:  # (a revision before the 3D model has no mesh_for's fields)
+        h = float(np.sqrt(4 * 80 * 150 / target_nodes))
+        settings = MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0)
+    s = replace(s, mesh=settings)
     t0 = time.perf_counter()
     model = TissueModel.from_scenario(s)
     build = time.perf_counter() - t0
@@ -54,9 +74,10 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     t = np.concatenate([t, t[-1] + np.arange(0.5, 10.01, 0.5)])
     base = np.concatenate([base, np.full(20, base[-1])])
     ends = np.array([tip_arc_for_base(model, float(b)) for b in np.cumsum(base_len)])
-    path = NeedlePath.from_plan(
-        s.entry.pose(), rot, np.diff(ends, prepend=0.0), s.needle.curvature_per_mm
-    )
+    plan = (s.entry.pose(), rot, np.diff(ends, prepend=0.0), s.needle.curvature_per_mm)
+    # the model's own view of the needle (3D: the curve itself); older revisions had none
+    make_path = getattr(model, "needle_path", NeedlePath.from_plan)
+    path = make_path(*plan)
     t0 = time.perf_counter()
     model.prefetch(path)
     prefetch = time.perf_counter() - t0
@@ -100,7 +121,7 @@ def one(target_nodes: int, reference_steps: int) -> dict[str, float]:
     fast_same = times[mid_i + 1 : mid_i + 1 + max(1, reference_steps)]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {
-        "nodes": int(model.elastic.basis.N // 2),
+        "nodes": int(model.elastic.n_dofs // getattr(model, "dim", 2)),
         "dofs": int(model.elastic.n_dofs),
         "element_mm": h,
         "build_s": build,
@@ -157,7 +178,15 @@ def main() -> None:
         default=150_000,
         help="skip the (slow, memory-hungry) full re-solve above this size",
     )
-    parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--dimension",
+        type=int,
+        default=2,
+        choices=(2, 3),
+        help="3: the 3D model on gmsh corridor meshes; --sizes are then corridor element "
+        "sizes in mm (default 2.5,1.5)",
+    )
+    parser.add_argument("--one", type=float, help=argparse.SUPPRESS)
     parser.add_argument("--against", metavar="REV", help="time the step against REV")
     parser.add_argument("--repeats", type=int, default=5, help="processes per version")
     args = parser.parse_args()
@@ -165,7 +194,10 @@ def main() -> None:
         against(args.against, int(args.sizes.split(",")[0]), args.repeats)
         return
     if args.one:
-        print(json.dumps(one(args.one, args.reference_steps)))
+        print(json.dumps(one(args.one, args.reference_steps, args.dimension)))
+        return
+    if args.dimension == 3:
+        three_d(args)
         return
     rows = []
     for n in [int(v) for v in args.sizes.split(",")]:
@@ -220,6 +252,56 @@ def main() -> None:
             f"{r['peak_rss_mb']:.0f} MB |"
         )
     update_section("tissue", "\n".join(lines))
+    print("\n".join(lines))
+
+
+def three_d(args: argparse.Namespace) -> None:
+    """The 3D rows: one fresh process per corridor size; a RESULTS.md section."""
+    sizes = "2.5,1.5" if args.sizes == "5000,20000,100000,400000" else args.sizes
+    rows = []
+    for h in [float(v) for v in sizes.split(",")]:
+        cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3"]
+        out = subprocess.run(
+            [*cmd, "--reference-steps", str(args.reference_steps)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if out.returncode != 0:
+            print(f"corridor {h} mm: failed\n{out.stderr[-2000:]}", file=sys.stderr)
+            continue
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(rows[-1], flush=True)
+    lines = [
+        "## Tissue model in 3D (the paper's 3-rotation insertion)",
+        "",
+        f"Command: `python benchmarks/tissue.py --dimension 3 --sizes {sizes} "
+        f"--reference-steps {args.reference_steps}`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        "",
+        "P2 tetrahedra, gmsh's corridor mesh: elements of the corridor size within 3 mm of the "
+        "straight insertion line, 10 mm far from it. The paper's phantom with its 2D-calibrated "
+        "interaction (not calibrated in 3D: the timing, not the physics). Columns as in the 2D "
+        "table: the prefetch along the path, then those the steps add. Step and reference as in "
+        "the 2D table, the reference a full sparse KKT re-solve (scipy SuperLU) from "
+        "mid-insertion.",
+        "",
+        "| corridor | nodes | dofs | build | prefetch (columns) | step median / worst | "
+        "step median, cached | reference step | ratio | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
+        ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
+        lines.append(
+            f"| {r['element_mm']:g} mm | {r['nodes']} | {r['dofs']} | {r['build_s']:.1f} s | "
+            f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
+            f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "
+            f"{r['warm_step_median_ms']:.2f} ms | {ref} | "
+            f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | {r['peak_rss_mb']:.0f} MB |"
+        )
+    update_section("tissue-3d", "\n".join(lines))
     print("\n".join(lines))
 
 

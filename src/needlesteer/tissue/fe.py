@@ -55,7 +55,12 @@ from skfem.helpers import ddot, sym_grad, trace
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.probes import PointProbes
-from needlesteer.tissue.simplex import inverse_maps, lagrange_weights, shape_count
+from needlesteer.tissue.simplex import (
+    first_barycentric,
+    inverse_maps,
+    lagrange_weights,
+    shape_count,
+)
 
 __all__ = [
     "EDGES",
@@ -149,10 +154,13 @@ class ElasticModel:
 
         On straight-sided simplices with an element-wise constant modulus the integrand is
         a polynomial of degree 2 (order - 1), so a rule of that degree integrates it
-        exactly: a third of the points of the basis's own rule for P2 tetrahedra.
+        exactly: in 3D a third of the points of the basis's own rule for P2 tetrahedra,
+        six times faster. (2D keeps the basis's rule: the same matrix to a rounding, and
+        the 2D results stay those of the golden files to the last digit.)
         """
         lam, mu, factor = self._lame
-        basis = Basis(self.mesh, self.basis.elem, intorder=max(1, 2 * (self.order - 1)))
+        exact = max(1, 2 * (self.order - 1))
+        basis = self.basis if self.dim == 2 else Basis(self.mesh, self.basis.elem, intorder=exact)
         field = np.repeat(factor[:, None], basis.X.shape[1], axis=1)
         return asm(_elasticity, basis, lam=lam * field, mu=mu * field).tocsr()
 
@@ -247,7 +255,7 @@ class ElasticModel:
         k = min(_CANDIDATES, self.mesh.t.shape[1])
         cand = self._tree.query(pts, k)[1].reshape(len(pts), k)
         xi = self._reference(pts, cand)  # (d, P, k)
-        worst = np.minimum(xi.min(axis=0), 1.0 - xi.sum(axis=0))  # (P, k)
+        worst = np.minimum(xi.min(axis=0), first_barycentric(xi))  # (P, k)
         best = np.argmax(worst, axis=1)
         rows = np.arange(len(pts))
         tol = -1e-12
@@ -257,7 +265,7 @@ class ElasticModel:
         for i in lost:  # not among the nearest: every element
             every = np.arange(self.mesh.t.shape[1])[None, :]
             xe = self._reference(pts[i : i + 1], every)
-            we = np.minimum(xe.min(axis=0), 1.0 - xe.sum(axis=0))[0]
+            we = np.minimum(xe.min(axis=0), first_barycentric(xe))[0]
             if we.max() < -1e-9:
                 where = ", ".join(f"{c:g}" for c in pts[i])
                 raise ValueError(f"point ({where}) mm is outside the mesh")

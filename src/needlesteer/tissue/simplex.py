@@ -12,7 +12,7 @@ import numpy as np
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["EDGE_PAIRS", "inverse_maps", "lagrange_weights", "shape_count"]
+__all__ = ["EDGE_PAIRS", "first_barycentric", "inverse_maps", "lagrange_weights", "shape_count"]
 
 EDGE_PAIRS = {
     2: ((0, 1), (1, 2), (0, 2)),
@@ -30,6 +30,20 @@ def shape_count(dim: int, order: int) -> int:
     return dim + 1 + (len(EDGE_PAIRS[dim]) if order == 2 else 0)
 
 
+def first_barycentric(xi: FloatArray) -> FloatArray:
+    """The first barycentric coordinate ``1 - xi_0 - xi_1 (- xi_2)`` of reference
+    coordinates ``xi`` (d, ...), subtracted in that order (the order the 2D model always
+    used, so that its results do not move by a rounding).
+
+    >>> first_barycentric(np.array([0.25, 0.5]))
+    np.float64(0.25)
+    """
+    out = 1.0 - xi[0]
+    for k in range(1, xi.shape[0]):
+        out = out - xi[k]
+    return np.asarray(out)
+
+
 def lagrange_weights(xi: FloatArray, order: int) -> FloatArray:
     """The P1 or P2 shape functions (P, nb) at reference coordinates ``xi`` (d, P).
 
@@ -40,7 +54,7 @@ def lagrange_weights(xi: FloatArray, order: int) -> FloatArray:
     [[0.0, 0.0, 0.0, 0.0, 1.0, 0.0]]
     """
     d = xi.shape[0]
-    lam = np.vstack([1.0 - xi.sum(axis=0), xi])  # (d + 1, P)
+    lam = np.vstack([first_barycentric(xi), xi])  # (d + 1, P)
     if order == 1:
         return np.ascontiguousarray(lam.T)
     w = np.empty((xi.shape[1], shape_count(d, 2)))
