@@ -261,8 +261,10 @@ def three_d(args: argparse.Namespace) -> None:
     rows = []
     for h in [float(v) for v in sizes.split(",")]:
         cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3"]
+        # the full KKT re-solve (SuperLU) of a finer mesh does not finish in minutes
+        reference = args.reference_steps if h >= 2.0 else 0
         out = subprocess.run(
-            [*cmd, "--reference-steps", str(args.reference_steps)],
+            [*cmd, "--reference-steps", str(reference)],
             capture_output=True,
             text=True,
             check=False,
@@ -285,7 +287,9 @@ def three_d(args: argparse.Namespace) -> None:
         "interaction (not calibrated in 3D: the timing, not the physics). Columns as in the 2D "
         "table: the prefetch along the path, then those the steps add. Step and reference as in "
         "the 2D table, the reference a full sparse KKT re-solve (scipy SuperLU) from "
-        "mid-insertion.",
+        "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "
+        "factorisation alone takes over 5 minutes: the solver table below). Measured while "
+        "other jobs ran on the machine.",
         "",
         "| corridor | nodes | dofs | build | prefetch (columns) | step median / worst | "
         "step median, cached | reference step | ratio | peak RSS |",
