@@ -132,10 +132,12 @@ def main() -> None:
     except subprocess.TimeoutExpired:
         rows.append(("scipy SuperLU", float("inf"), float("nan"), float("nan")))
 
-    def cell(v: float, fmt: str) -> str:
+    def cell(v: float, fmt: str, unit: str = "") -> str:
         if v != v:
             return "-"
-        return f"over {args.superlu_timeout:.0f} s" if v == float("inf") else format(v, fmt)
+        if v == float("inf"):
+            return f"over {args.superlu_timeout:.0f} s"
+        return f"{format(v, fmt)}{unit}"
 
     lines = [
         "## Sparse solvers for the 3D stiffness",
@@ -155,7 +157,8 @@ def main() -> None:
     ]
     for name, factor, column, err in rows:
         lines.append(
-            f"| {name} | {cell(factor, '.1f')} s | {cell(column, '.1f')} ms | {cell(err, '.1e')} |"
+            f"| {name} | {cell(factor, '.1f', ' s')} | {cell(column, '.1f', ' ms')} | "
+            f"{cell(err, '.1e')} |"
         )
     update_section("solvers-3d", "\n".join(lines))
     print("\n".join(lines))

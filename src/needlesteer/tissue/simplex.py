@@ -35,8 +35,8 @@ def first_barycentric(xi: FloatArray) -> FloatArray:
     coordinates ``xi`` (d, ...), subtracted in that order (the order the 2D model always
     used, so that its results do not move by a rounding).
 
-    >>> first_barycentric(np.array([0.25, 0.5]))
-    np.float64(0.25)
+    >>> first_barycentric(np.array([[0.25], [0.5]]))
+    array([0.25])
     """
     out = 1.0 - xi[0]
     for k in range(1, xi.shape[0]):
