@@ -112,8 +112,20 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
     data["mesh"]["fixed_edges"] = ["x_min", "z_max"]
     with pytest.raises(ScenarioError, match=r"mesh.fixed_edges .* 2D block's edges x_min"):
         scenario_from_dict(data)
-    data["mesh"]["dimension"] = 3
+    # 3D, on a mesh a 3D model can factor (the 2D phantom's sizes would be refused)
+    data["mesh"].update(
+        dimension=3, element_size_mm=10.0, corridor_half_width_mm=3.0, corridor_element_size_mm=2.0
+    )
     assert scenario_from_dict(data).mesh.fixed_edges == ("x_min", "z_max")
+    # the 3D checks: the entry face (z_min holds the face z = 0), the tetrahedra's count
+    data["entry"]["start_mm"] = [53.0, 0.0, 0.0]
+    data["mesh"]["fixed_edges"] = ["x_min", "z_min"]
+    with pytest.raises(ScenarioError, match=r"fixed_edges holds 'z_min', the edge the needle"):
+        scenario_from_dict(data)
+    data = _paper_table()
+    data["mesh"].update(dimension=3, corridor_element_size_mm=0.3)
+    with pytest.raises(ScenarioError, match=r"3D tissue mesh would have about .* tetrahedra"):
+        scenario_from_dict(data)
     for plane in get_args(Plane):
         data = _paper_table()
         data["tissue"]["plane"] = plane

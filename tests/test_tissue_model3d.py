@@ -113,25 +113,21 @@ def test_the_tissue_moves_out_of_the_needle_plane_in_3d() -> None:
     assert u_bent[1, 2] - u_straight[1, 2] < -1e-3
 
 
-def test_simulate_runs_a_3d_scenario_and_writes_its_tetrahedra_and_a_section(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    import meshio
-
-    from needlesteer.cli import main
+def _phantom_3d(folder: Path, mesher: str, corridor_mm: float, **changes: object) -> Path:
+    """The paper's phantom as a coarse 3D scenario file, with a weak interaction: the 2D
+    phantom's forces on single points of a coarse 3D mesh tear it (the loads are not yet
+    spread over the needle's size)."""
     from needlesteer.scenario import load_scenario, scenario_to_dict
 
     table = scenario_to_dict(load_scenario("paper-phantom"))
     table["mesh"] = {
         **table["mesh"],
         "dimension": 3,
-        "mesher": "structured",
-        "element_size_mm": 20.0,
-        "corridor_half_width_mm": 2.0,
-        "corridor_element_size_mm": 2.0,
+        "mesher": mesher,
+        "element_size_mm": 20.0 if mesher == "structured" else 12.0,
+        "corridor_half_width_mm": 2.0 if mesher == "structured" else 3.0,
+        "corridor_element_size_mm": corridor_mm,
     }
-    # the 2D phantom's forces on single points of a coarse 3D mesh tear it (the loads are
-    # not yet spread over the needle's size): a weak interaction, as in the tests above
     table["interaction"] = {
         **table["interaction"],
         "friction_static_n_per_mm": 0.004,
@@ -139,9 +135,23 @@ def test_simulate_runs_a_3d_scenario_and_writes_its_tetrahedra_and_a_section(
         "cutting_force_n": 0.004,
         "puncture_force_n": 0.01,
     }
-    table["target"]["position_mm"] = [53.0, 12.0, 6.0]  # off the needle's plane z = 5
-    source = tmp_path / "phantom3d.toml"
+    for key, value in changes.items():
+        section, field = key.split("__")
+        table[section][field] = value
+    source = folder / "phantom3d.toml"
     source.write_text(tomli_w.dumps(table))
+    return source
+
+
+def test_simulate_runs_a_3d_scenario_and_writes_its_tetrahedra_and_a_section(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import meshio
+
+    from needlesteer.cli import main
+
+    # the target off the needle's plane z = 5
+    source = _phantom_3d(tmp_path, "structured", 2.0, target__position_mm=[53.0, 12.0, 6.0])
     out = tmp_path / "out"
     args = ["simulate", str(source), "--bevel-deg", "0,90", "--lengths-mm", "5,5"]
     code = main([*args, "--no-cache", "--out", str(out), "--format", "json"])
@@ -153,3 +163,23 @@ def test_simulate_runs_a_3d_scenario_and_writes_its_tetrahedra_and_a_section(
     assert np.isfinite(u).all() and np.abs(u[:, 2]).max() > 1e-4  # motion in z
     assert (out / "field.png").stat().st_size > 10_000
     assert content["tip_arc_mm"] > 8.0 and content["tip_final_mm"][2] != 5.0  # bent out of z = 5
+
+
+def test_the_dynamic_planner_plans_in_the_3d_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from needlesteer.cli import main
+
+    source = _phantom_3d(tmp_path, "gmsh", 3.0)
+    out = tmp_path / "plan"
+    code = main(["plan", str(source), "--no-figure", "--no-cache", "--out", str(out)])
+    assert code == 0
+    capsys.readouterr()
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["status"] == "reached"
+    assert plan["target_error_mm"] < 0.5
+    # the planner aimed at where the 3D model moves the target, z included (the 2D model
+    # keeps the target's z at rest, 5.08 mm); the tip ends there, within the tolerance
+    target, tip = np.asarray(plan["target_final_mm"]), np.asarray(plan["tip_final_mm"])
+    assert abs(target[2] - 5.08) > 1e-3
+    assert np.linalg.norm(tip - target) == pytest.approx(plan["target_error_mm"], abs=1e-5)

@@ -277,7 +277,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
 
     builtin = scenario_to_dict(load_scenario("paper-phantom"))
     # the regions, and the 3D model's keys (written for a 3D scenario only)
-    mesh3d = {**builtin["mesh"], "dimension": 3, "mesher": "gmsh"}
+    mesh3d = {**builtin["mesh"], "dimension": 3, "mesher": "gmsh", "element_size_mm": 10.0}
     with_regions = scenario_to_dict(
         scenario_from_dict({**builtin, "regions": DOC_REGIONS, "mesh": mesh3d}, source="docs")
     )

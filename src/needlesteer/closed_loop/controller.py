@@ -53,7 +53,6 @@ from needlesteer.planning.rolling import RollingTissuePredictor, plan_dynamic
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel, tip_arc_for_base
-from needlesteer.tissue.path import NeedlePath
 
 __all__ = ["ClosedLoop", "Phase"]
 
@@ -195,7 +194,7 @@ class ClosedLoop:
         arcs = self._arcs.copy()
         arcs[-1] += 5.0
         self.model.prefetch(
-            NeedlePath.from_plan(
+            self.model.needle_path(
                 self.s.entry.pose(), self._turns, arcs, self.s.needle.curvature_per_mm
             )
         )

@@ -129,7 +129,7 @@ class World:
         """The needle's path: executed segments, the current one open to the needle's end."""
         if self._path is None:
             turns, arcs = self._segments()
-            self._path = NeedlePath.from_plan(self.T0, turns, arcs, self.kappa)
+            self._path = self.model.needle_path(self.T0, turns, arcs, self.kappa)
         return self._path
 
     def advance(self, base_mm: float, dt_s: float = 0.0) -> None:

@@ -193,7 +193,8 @@ class RollingTissuePredictor:
         return 0.0 if self._basis is None else float(self._basis[0])
 
     def _path(self, rotations: FloatArray, lengths: FloatArray) -> NeedlePath:
-        return NeedlePath.from_plan(
+        # the model's own view of the needle: its plane's projection in 2D, the curve in 3D
+        return self.model.needle_path(
             self.scenario.entry.pose(), rotations, lengths, self.scenario.needle.curvature_per_mm
         )
 

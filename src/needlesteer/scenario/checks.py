@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from needlesteer.scenario.values import MAX_ELEMENTS, Scenario
+from needlesteer.scenario.values import MAX_ELEMENTS, MAX_ELEMENTS_3D, Scenario
 
 __all__ = [
     "check_constraint_spacing",
@@ -168,10 +168,8 @@ def check_entry_face_free(s: Scenario) -> list[str]:
     tol_surface = _surface_tolerance(s)
     out: list[str] = []
     for edge in s.mesh.fixed_edges:
-        axis, value = (
-            (0 if edge[0] == "x" else 1),
-            (0.0 if edge.endswith("min") else size[0 if edge[0] == "x" else 1]),
-        )
+        axis = "xyz".index(edge[0])
+        value = 0.0 if edge.endswith("min") else size[axis]
         if not s.mesh.file and abs(start[axis] - value) <= tol_surface:
             out.append(
                 f"mesh.fixed_edges holds {edge!r}, the edge the needle enters through "
@@ -181,9 +179,11 @@ def check_entry_face_free(s: Scenario) -> list[str]:
 
 
 def check_mesh_size(s: Scenario) -> list[str]:
-    """The structured block's element count, bounded before a mesh is built."""
+    """The block's element count, bounded before a mesh is built."""
     size = np.asarray(s.tissue.size_mm)
     ms = s.mesh
+    if ms.dimension == 3:
+        return _check_mesh_size_3d(s)
     fine = ms.corridor_element_size_mm if ms.corridor_half_width_mm > 0 else ms.element_size_mm
     width = min(2.0 * ms.corridor_half_width_mm, float(size[0]))
     columns = width / fine + max(float(size[0]) - width, 0.0) / ms.element_size_mm
@@ -194,6 +194,32 @@ def check_mesh_size(s: Scenario) -> list[str]:
             f"{size[:2].tolist()} mm, mesh.element_size_mm {ms.element_size_mm:g}, "
             f"corridor {ms.corridor_element_size_mm:g} mm), more than {MAX_ELEMENTS:g}: "
             "coarsen the mesh or shrink the tissue"
+        ]
+    return []
+
+
+def _check_mesh_size_3d(s: Scenario) -> list[str]:
+    """The 3D block's tetrahedra, estimated: six per cell of the tensor grid, or for gmsh's
+    tube about six per cube of the local size, doubled for the growth between the sizes."""
+    size = np.asarray(s.tissue.size_mm, dtype=np.float64)
+    ms = s.mesh
+    h, fine, r = ms.element_size_mm, ms.corridor_element_size_mm, ms.corridor_half_width_mm
+    if r <= 0:
+        fine = h
+    if ms.mesher == "structured":
+        band = min(2.0 * r, float(size[0])), min(2.0 * r, float(size[2]))
+        nx = band[0] / fine + (size[0] - band[0]) / h
+        nz = band[1] / fine + (size[2] - band[1]) / h
+        elements = 6.0 * nx * nz * size[1] / min(h, 2.0 * fine)
+    else:
+        tube = np.pi * r**2 * size[1]
+        elements = 12.0 * (tube / fine**3 + float(size.prod()) / h**3)
+    if elements > MAX_ELEMENTS_3D:
+        return [
+            f"the 3D tissue mesh would have about {elements:.3g} tetrahedra (tissue.size_mm "
+            f"{size.tolist()} mm, mesh.element_size_mm {h:g}, corridor {fine:g} mm of radius "
+            f"{r:g} mm), more than {MAX_ELEMENTS_3D:g}, whose factorisation would not fit: "
+            "coarsen the mesh, narrow the corridor or shrink the tissue"
         ]
     return []
 
@@ -210,6 +236,8 @@ def check_constraint_spacing(s: Scenario) -> list[str]:
         if ms.corridor_half_width_mm > 0
         else ms.element_size_mm
     )
+    if ms.dimension == 3 and ms.mesher == "gmsh":
+        along = corr  # gmsh's tube is graded in every direction
     nodes = along / ms.order
     if s.interaction.constraint_spacing_mm < 0.5 * nodes - 1e-12:
         return [

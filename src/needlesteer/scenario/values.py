@@ -27,6 +27,7 @@ __all__ = [
     "AIMS",
     "FORMAT_VERSION",
     "MAX_ELEMENTS",
+    "MAX_ELEMENTS_3D",
     "MAX_SEGMENTS",
     "Aim",
     "Entry",
@@ -46,6 +47,10 @@ MAX_SEGMENTS = 50
 
 MAX_ELEMENTS = 2e6
 """The structured tissue mesh: larger ones do not fit a workstation's memory."""
+MAX_ELEMENTS_3D = 3e5
+"""The 3D tissue mesh's tetrahedra: P2 on more (about 1.3M dofs) is past what a sparse
+Cholesky factorisation does on a workstation (85k dofs take about 70 s, ``benchmarks/
+RESULTS.md``)."""
 
 Aim = Literal["exact", "cost"]
 """What the planner aims at (see :class:`PlannerSettings`)."""
