@@ -183,3 +183,27 @@ def test_the_dynamic_planner_plans_in_the_3d_model(
     target, tip = np.asarray(plan["target_final_mm"]), np.asarray(plan["tip_final_mm"])
     assert abs(target[2] - 5.08) > 1e-3
     assert np.linalg.norm(tip - target) == pytest.approx(plan["target_error_mm"], abs=1e-5)
+
+
+def test_a_3d_model_reloaded_from_the_persisted_cache_steps_without_factorising(
+    tmp_path: Path,
+) -> None:
+    from needlesteer.tissue.cache import ComplianceCache
+
+    markers = np.array([[11.0, 8.0, 9.0], [9.0, 12.0, 6.5]])
+    first = _model(markers, (20.0, 16.0, 16.0), 1.5)
+    plan = (np.zeros(1), np.array([10.0]), 0.02)
+    first.prefetch(first.needle_path(T_ENTRY, *plan))
+    states = _insert(first, *plan, depth=8.0)
+    first.save(tmp_path)
+    again = TissueModel(
+        (20.0, 16.0, 16.0), 30.0, 0.45, "strain", first.marker_names, markers, ENTRY,
+        np.array([0.0, 1.0, 0.0]), first.interaction, first.mesh_settings,
+        cache=ComplianceCache(tmp_path),
+    )  # fmt: skip
+    assert again.fingerprint == first.fingerprint
+    assert again.compliance.size == first.compliance.size
+    repeat = _insert(again, *plan, depth=8.0)
+    assert not again.elastic.factorised  # every column came from the file
+    for a, b in zip(states, repeat, strict=True):
+        np.testing.assert_array_equal(a.markers_mm, b.markers_mm)

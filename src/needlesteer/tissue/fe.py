@@ -112,6 +112,9 @@ class ElasticModel:
         Lagrange element order.
     modulus_factor : ndarray, shape (n_elements,), optional
         Multiplies both Lame parameters element by element (a stiffer inclusion, a layer).
+    roller_faces : sequence of str
+        Edges or faces where only the displacement normal to them is held (they slide:
+        ``z_min`` and ``z_max`` of a slab make it plane strain).
     """
 
     def __init__(
@@ -122,6 +125,7 @@ class ElasticModel:
         fixed_edges: Sequence[str] = ("x_min", "x_max", "y_max"),
         order: int = 2,
         modulus_factor: FloatArray | None = None,
+        roller_faces: Sequence[str] = (),
     ):
         self.dim = 3 if isinstance(mesh, MeshTet) else 2
         scalar = {
@@ -138,6 +142,11 @@ class ElasticModel:
         self._lame = (lam_mpa, mu_mpa, np.asarray(factor, dtype=np.float64))
         fixed: list[np.ndarray] = [
             self.basis.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
+        ]
+        # a roller holds only the displacement normal to its face (the face slides)
+        fixed += [
+            self.basis.get_dofs(_edge_selector(mesh, e)).all([f"u^{'xyz'.index(e[0]) + 1}"])
+            for e in roller_faces
         ]
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
         self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
