@@ -120,6 +120,7 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         ref.append(time.perf_counter() - t1)
     fast_same = times[mid_i + 1 : mid_i + 1 + max(1, reference_steps)]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    reload = reload_seconds(model, s) if dimension == 3 else float("nan")
     return {
         "nodes": int(model.elastic.n_dofs // getattr(model, "dim", 2)),
         "dofs": int(model.elastic.n_dofs),
@@ -134,7 +135,25 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         "reference_step_median_ms": 1e3 * statistics.median(ref) if ref else float("nan"),
         "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
         "peak_rss_mb": peak_mb,
+        "reload_s": reload,
     }
+
+
+def reload_seconds(model: object, s: object) -> float:
+    """The model saved to a persisted cache, then rebuilt from the scenario reading it: the
+    seconds to a model that steps the same insertion without factorising."""
+    import tempfile
+
+    from needlesteer.tissue.cache import ComplianceCache
+    from needlesteer.tissue.model import TissueModel
+
+    with tempfile.TemporaryDirectory() as folder:
+        model.save(Path(folder))  # type: ignore[attr-defined]
+        t0 = time.perf_counter()
+        again = TissueModel.from_scenario(s, cache=ComplianceCache(Path(folder)))  # type: ignore[arg-type]
+        seconds = time.perf_counter() - t0
+    assert again.compliance.size == model.compliance.size  # type: ignore[attr-defined]
+    return seconds
 
 
 def against(rev: str, nodes: int, repeats: int) -> None:
@@ -288,19 +307,20 @@ def three_d(args: argparse.Namespace) -> None:
         "table: the prefetch along the path, then those the steps add. Step and reference as in "
         "the 2D table, the reference a full sparse KKT re-solve (scipy SuperLU) from "
         "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "
-        "factorisation alone takes over 5 minutes: the solver table below). Measured while "
-        "other jobs ran on the machine.",
+        "factorisation alone takes over 5 minutes: the solver table below). Reload: the model "
+        "rebuilt from the scenario (mesh, markers) with every column read from a persisted "
+        "cache, so that it steps without factorising. Measured while other jobs ran.",
         "",
-        "| corridor | nodes | dofs | build | prefetch (columns) | step median / worst | "
-        "step median, cached | reference step | ratio | peak RSS |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| corridor | nodes | dofs | build | prefetch (columns) | reload from the cache | "
+        "step median / worst | step median, cached | reference step | ratio | peak RSS |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
         ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
         lines.append(
             f"| {r['element_mm']:g} mm | {r['nodes']} | {r['dofs']} | {r['build_s']:.1f} s | "
-            f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
+            f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | {r['reload_s']:.1f} s | "
             f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "
             f"{r['warm_step_median_ms']:.2f} ms | {ref} | "
             f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | {r['peak_rss_mb']:.0f} MB |"

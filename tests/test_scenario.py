@@ -122,6 +122,12 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
     data["mesh"]["fixed_edges"] = ["x_min", "z_min"]
     with pytest.raises(ScenarioError, match=r"fixed_edges holds 'z_min', the edge the needle"):
         scenario_from_dict(data)
+    data["mesh"].update(fixed_edges=["x_min"], roller_faces=["z_min"])
+    with pytest.raises(ScenarioError, match=r"roller_faces holds 'z_min', the edge the needle"):
+        scenario_from_dict(data)
+    data["mesh"]["roller_faces"] = ["z_max", "w_min"]
+    with pytest.raises(ScenarioError, match=r"mesh.roller_faces .* list \(maybe empty\)"):
+        scenario_from_dict(data)
     data = _paper_table()
     data["mesh"].update(dimension=3, corridor_element_size_mm=0.3)
     with pytest.raises(ScenarioError, match=r"3D tissue mesh would have about .* tetrahedra"):

@@ -207,3 +207,23 @@ def test_a_3d_model_reloaded_from_the_persisted_cache_steps_without_factorising(
     assert not again.elastic.factorised  # every column came from the file
     for a, b in zip(states, repeat, strict=True):
         np.testing.assert_array_equal(a.markers_mm, b.markers_mm)
+
+
+def test_a_roller_face_holds_only_its_normal_displacement(tmp_path: Path) -> None:
+    from needlesteer.scenario import load_scenario, scenario_to_dict
+    from needlesteer.scenario.read import scenario_from_dict
+
+    source = _phantom_3d(tmp_path, "structured", 2.0, mesh__roller_faces=["z_min", "z_max"])
+    s = load_scenario(source)
+    assert s.mesh.roller_faces == ("z_min", "z_max")
+    assert scenario_to_dict(s)["mesh"]["roller_faces"] == ["z_min", "z_max"]
+    model = TissueModel.from_scenario(s)
+    basis = model.elastic.basis
+    floor = basis.get_dofs(lambda x: np.abs(x[2]) < 1e-9)
+    fixed = set(model.elastic.fixed.tolist())
+    assert set(floor.all(["u^3"]).tolist()) <= fixed  # held normal to the face ...
+    inner = floor.all(["u^1"])[np.isin(floor.all(["u^1"]), model.elastic.free)]
+    assert len(inner) > 0  # ... and free to slide along it (off the held sides)
+    plain = TissueModel.from_scenario(scenario_from_dict({**scenario_to_dict(s), "mesh": {
+        **scenario_to_dict(s)["mesh"], "roller_faces": []}}))  # fmt: skip
+    assert plain.fingerprint != model.fingerprint

@@ -148,6 +148,11 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "the block's supported edges (2D) or faces (3D)",
         "a non-empty list of `x_min`, `x_max`, `y_min`, `y_max` (and `z_min`, `z_max` in 3D)",
     ),
+    "mesh.roller_faces": (
+        "edges or faces held only normal to themselves, so that they slide (a phantom on a "
+        "slippery floor; `z_min` and `z_max` make a 3D slab plane strain)",
+        "a list of the block's edges or faces, default none (written when there are some)",
+    ),
     "mesh.dimension": (
         "the tissue model: 2, the plane model of the XOY plane (the paper's), or 3, the solid "
         "block meshed with P1/P2 tetrahedra, the needle as its 3D curve; the interaction's "
@@ -277,7 +282,13 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
 
     builtin = scenario_to_dict(load_scenario("paper-phantom"))
     # the regions, and the 3D model's keys (written for a 3D scenario only)
-    mesh3d = {**builtin["mesh"], "dimension": 3, "mesher": "gmsh", "element_size_mm": 10.0}
+    mesh3d = {
+        **builtin["mesh"],
+        "dimension": 3,
+        "mesher": "gmsh",
+        "element_size_mm": 10.0,
+        "roller_faces": ["z_max"],
+    }
     with_regions = scenario_to_dict(
         scenario_from_dict({**builtin, "regions": DOC_REGIONS, "mesh": mesh3d}, source="docs")
     )

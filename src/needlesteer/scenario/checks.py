@@ -167,12 +167,14 @@ def check_entry_face_free(s: Scenario) -> list[str]:
     start = np.asarray(s.entry.start_mm)
     tol_surface = _surface_tolerance(s)
     out: list[str] = []
-    for edge in s.mesh.fixed_edges:
+    held = [("fixed_edges", e) for e in s.mesh.fixed_edges]
+    held += [("roller_faces", e) for e in s.mesh.roller_faces]
+    for field, edge in held:
         axis = "xyz".index(edge[0])
         value = 0.0 if edge.endswith("min") else size[axis]
         if not s.mesh.file and abs(start[axis] - value) <= tol_surface:
             out.append(
-                f"mesh.fixed_edges holds {edge!r}, the edge the needle enters through "
+                f"mesh.{field} holds {edge!r}, the edge the needle enters through "
                 f"(entry.start_mm = {list(s.entry.start_mm)}): the entry face must be free"
             )
     return out

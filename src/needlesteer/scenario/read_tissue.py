@@ -167,6 +167,7 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         "file",
         "dimension",
         "mesher",
+        "roller_faces",
     ]
     sec = TableReader(data, "mesh", problems, keys)
     d = MeshSettings()
@@ -204,6 +205,15 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
             f"must be a non-empty list of the {dim}D block's {what} {', '.join(allowed_edges)}",
         )
         edges = list(d.fixed_edges)
+    rollers = sec.data.get("roller_faces", [])
+    if not isinstance(rollers, list) or any(e not in allowed_edges for e in rollers):
+        sec.problem(
+            "mesh.roller_faces",
+            rollers,
+            f"must be a list (maybe empty) of the {dim}D block's edges or faces "
+            f"{', '.join(allowed_edges)}",
+        )
+        rollers = []
     file = sec.string("file", "a mesh file path, relative to the scenario", default="")
     mesher = (
         sec.string("mesher", "the 3D block's mesher", default=d.mesher, choices=get_args(Mesher))
@@ -219,4 +229,5 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         file=file,
         dimension=dim,
         mesher=cast(Mesher, mesher),
+        roller_faces=cast(tuple[MeshEdge, ...], tuple(dict.fromkeys(rollers))),
     )

@@ -172,6 +172,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
                 if s.mesh.dimension == 3
                 else {}
             ),
+            **({"roller_faces": list(s.mesh.roller_faces)} if s.mesh.roller_faces else {}),
         },
     }
 

@@ -222,7 +222,9 @@ class TissueModel:
             self.mesh = source.mesh
             self.elastic = source.elastic
         else:
-            self.elastic = ElasticModel(self.mesh, lam, mu, ms.fixed_edges, ms.order, factor)
+            self.elastic = ElasticModel(
+                self.mesh, lam, mu, ms.fixed_edges, ms.order, factor, ms.roller_faces
+            )
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
         self._lo, self._hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
@@ -332,6 +334,8 @@ class TissueModel:
                 )
             ).encode()
         )
+        if self.mesh_settings.roller_faces:  # (so that a model without rollers keeps its key)
+            h.update(repr(("rollers", *self.mesh_settings.roller_faces)).encode())
         return h.hexdigest()
 
     def save(self, folder: Path) -> None:

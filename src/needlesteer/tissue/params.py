@@ -165,6 +165,9 @@ class MeshSettings:
         Polynomial order of the elements, 1 or 2.
     fixed_edges : tuple of MeshEdge
         The block's edges (2D) or faces (3D) held fixed.
+    roller_faces : tuple of MeshEdge
+        Edges or faces held only normal to themselves: they slide (a phantom on a
+        slippery floor; ``z_min`` and ``z_max`` make a 3D slab plane strain).
     file : str
         A mesh file (gmsh ``.msh``, VTK, ...) instead of the structured block; "" for none.
     dimension : int
@@ -181,6 +184,7 @@ class MeshSettings:
     corridor_element_size_mm: float = 1.0
     order: int = 2
     fixed_edges: tuple[MeshEdge, ...] = ("x_min", "x_max", "y_max")
+    roller_faces: tuple[MeshEdge, ...] = ()
     file: str = ""
     dimension: int = 2
     mesher: Mesher = "gmsh"
