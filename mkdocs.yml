@@ -72,6 +72,7 @@ nav:
       - Steering in closed loop: how-to/closed-loop.md
       - Reproducing the paper's experiment: how-to/reproduction.md
       - Outputs a robot can trust: how-to/outputs.md
+      - Simulating and planning in 3D: how-to/three-d.md
   - Explanation:
       - How the planner works: explanation/planner.md
       - The tissue model: explanation/tissue-model.md
