@@ -86,7 +86,7 @@ from skfem import Mesh
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.cache import ComplianceCache
-from needlesteer.tissue.contact import Solver
+from needlesteer.tissue.contact import Solver, normal_frames
 from needlesteer.tissue.fe import (
     Compliance,
     ConstraintSet,
@@ -357,12 +357,29 @@ class TissueModel:
         """Displacement at the mesh vertices, (n_vertices, d), from a full dof vector."""
         return np.asarray(u[self.elastic.basis.nodal_dofs].T, dtype=np.float64)
 
-    def prefetch(self, path: NeedlePath, spacing_mm: float = 0.25) -> None:
-        """Compute, in one batch, the compliance of every dof the path's elements hold."""
+    def prefetch(
+        self, path: NeedlePath, spacing_mm: float = 0.25, radius_mm: float | None = None
+    ) -> None:
+        """Compute, in one batch, the compliance of every dof the path's elements hold, and
+        those of the elements within ``radius_mm`` of it (six points around the path every
+        ``spacing_mm``: the material points the tip captures sit off the path by the
+        tissue's motion). Default radius: 0 in 2D, 1 mm in 3D, where it takes the
+        paper's 3-rotation insertion from about 120 columns computed by the steps (steps
+        of up to 0.4 s, at 12k nodes) to none, for 1.9 times the columns ahead."""
+        radius = (0.0 if self.dim == 2 else 1.0) if radius_mm is None else radius_mm
         s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
-        xy, _ = path.at(s)
-        inside = np.all((xy > self._lo) & (xy < self._hi), axis=1)
-        self.compliance.ensure(np.unique(self.locate(xy[inside]).dofs))
+        xy, t = path.at(s)
+        points = [xy]
+        if radius > 0:
+            frames = normal_frames(t)
+            for angle in np.linspace(0.0, 2.0 * np.pi, 7)[:-1] if self.dim == 3 else (0.0, np.pi):
+                offset = np.cos(angle) * frames[:, 0]
+                if self.dim == 3:
+                    offset = offset + np.sin(angle) * frames[:, 1]
+                points.append(xy + radius * offset)
+        pts = np.vstack(points)
+        inside = np.all((pts > self._lo) & (pts < self._hi), axis=1)
+        self.compliance.ensure(np.unique(self.locate(pts[inside]).dofs))
 
     @cached_property
     def indent_stiffness_n_per_mm(self) -> float:
