@@ -152,7 +152,8 @@ def reload_seconds(model: object, s: object) -> float:
         t0 = time.perf_counter()
         again = TissueModel.from_scenario(s, cache=ComplianceCache(Path(folder)))  # type: ignore[arg-type]
         seconds = time.perf_counter() - t0
-    assert again.compliance.size == model.compliance.size  # type: ignore[attr-defined]
+    if again.compliance.size != model.compliance.size:  # type: ignore[attr-defined]
+        return float("nan")  # the cache did not keep it (tissue.cache.MAX_CACHED_DOFS)
     return seconds
 
 
@@ -318,9 +319,11 @@ def three_d(args: argparse.Namespace) -> None:
     for r in rows:
         ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
         ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
+        reload = f"{r['reload_s']:.1f} s" if r["reload_s"] == r["reload_s"] else "not cached"
         lines.append(
             f"| {r['element_mm']:g} mm | {r['nodes']} | {r['dofs']} | {r['build_s']:.1f} s | "
-            f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | {r['reload_s']:.1f} s | "
+            f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
+            f"{reload} | "
             f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "
             f"{r['warm_step_median_ms']:.2f} ms | {ref} | "
             f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | {r['peak_rss_mb']:.0f} MB |"

@@ -43,7 +43,9 @@ log = logging.getLogger(__name__)
 
 CACHE_FORMAT = 2  # 2: a checksum of the arrays
 CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
-MAX_CACHED_DOFS = 6000  # an entry of 6000 dofs is 288 MB: larger ones are not written
+# an entry of 11000 dofs is 968 MB: larger ones are not written (a 3D model at a 1.5 mm
+# corridor holds about 6000 along the paper's path)
+MAX_CACHED_DOFS = 11000
 
 
 def default_cache_dir() -> Path:
