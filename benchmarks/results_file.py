@@ -22,3 +22,15 @@ def update_section(name: str, text: str) -> None:
     else:
         new = old.rstrip() + "\n\n" + block + "\n"
     RESULTS.write_text(new, encoding="utf-8")
+
+
+def machine_line() -> str:
+    """The machine a section was measured on, and the day."""
+    import os
+    import platform
+    import time
+
+    return (
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
+        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}"
+    )

@@ -68,17 +68,23 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
         {"shape": "box", "youngs_modulus_kpa": 45.0, "min_mm": [0.0, 120.0], "max_mm": [80, 150]},
     ]
     mesh3d = {**builtin["mesh"], "dimension": 3, "element_size_mm": 10.0, "roller_faces": ["z_max"]}
+    interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(
-        scenario_from_dict({**builtin, "regions": regions, "mesh": mesh3d})
+        scenario_from_dict(
+            {**builtin, "regions": regions, "mesh": mesh3d, "interaction": interaction}
+        )
     )
     documented = _table_keys(_hook().scenario_table())
     assert len(documented) == len(set(documented))
     assert _dotted(builtin) <= set(documented)  # the built-in scenario's keys
     # and those of regions and of the 3D model, nothing else
     assert set(documented) == _dotted(with_regions)
-    assert {"mesh.dimension", "mesh.mesher", "mesh.roller_faces"} <= set(documented) - _dotted(
-        builtin
-    )
+    assert {
+        "mesh.dimension",
+        "mesh.mesher",
+        "mesh.roller_faces",
+        "interaction.loads",
+    } <= set(documented) - _dotted(builtin)
     assert "tissue.youngs_modulus_kpa" in documented
 
 

@@ -28,6 +28,7 @@ from needlesteer.scenario import (
     interaction_range,
     load_scenario,
     save_scenario,
+    scenario_digest,
     scenario_from_dict,
     scenario_to_dict,
 )
@@ -46,7 +47,7 @@ from needlesteer.scenario.checks import (
 from needlesteer.scenario.table import TableReader, nan_to, show_value
 from needlesteer.se3 import is_se3
 from needlesteer.tissue import params
-from needlesteer.tissue.params import Mesher
+from needlesteer.tissue.params import Loads, Mesher
 
 
 def test_builtins_load_with_the_paper_values() -> None:
@@ -104,6 +105,18 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
     assert get_args(Aim) == tuple(AIMS) == ("exact", "cost")
     assert get_args(MeshEdge) == ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
     assert get_args(Mesher) == ("gmsh", "structured")
+    assert get_args(Loads) == ("point", "distributed")
+    data = _paper_table()
+    before = scenario_digest(scenario_from_dict(data))
+    assert "loads" not in scenario_to_dict(scenario_from_dict(data))["interaction"]
+    data["interaction"]["loads"] = "distributed"
+    spread = scenario_from_dict(data)
+    assert spread.interaction.loads == "distributed"
+    assert scenario_to_dict(spread)["interaction"]["loads"] == "distributed"
+    assert scenario_digest(spread) != before
+    data["interaction"]["loads"] = "spread"
+    with pytest.raises(ScenarioError, match=r"interaction.loads = 'spread' .* point, distributed"):
+        scenario_from_dict(data)
     for mesher in get_args(Mesher):
         data = _paper_table()
         data["mesh"]["mesher"] = mesher
@@ -220,7 +233,7 @@ def test_cross_checks_each_name_their_problem() -> None:
 
 def test_interaction_fields_are_the_parameters_fields() -> None:
     names = {f.name for f in fields(InteractionParameters)}
-    assert set(INTERACTION_FIELDS) == names - {"capture_deformed"}
+    assert set(INTERACTION_FIELDS) == names - {"capture_deformed", "loads"}
     for key in INTERACTION_FIELDS:
         lo, hi = interaction_range(key)
         assert lo <= getattr(InteractionParameters(), key) <= hi

@@ -130,6 +130,13 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "(`true`), or at rest",
         "`true` or `false`",
     ),
+    "interaction.loads": (
+        "where the needle's loads act: on single material points (`point`, the paper's "
+        "model, whose values hold for one mesh), or spread over the needle's size with the "
+        "near field the mesh cannot resolve added in closed form (`distributed`, converged "
+        "under refinement; see the tissue model's explanation)",
+        "`point` or `distributed`, default `point` (written when `distributed`)",
+    ),
     "regions[].name": ("a part of the tissue with another modulus", "defaults to `regionN`"),
     "regions[].shape": ("its outline, in the insertion plane", "`circle` or `box`"),
     "regions[].youngs_modulus_kpa": ("its Young's modulus (elements by centroid)", "> 0"),
@@ -289,8 +296,12 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
         "element_size_mm": 10.0,
         "roller_faces": ["z_max"],
     }
+    interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(
-        scenario_from_dict({**builtin, "regions": DOC_REGIONS, "mesh": mesh3d}, source="docs")
+        scenario_from_dict(
+            {**builtin, "regions": DOC_REGIONS, "mesh": mesh3d, "interaction": interaction},
+            source="docs",
+        )
     )
     return builtin, with_regions
 

@@ -17,6 +17,7 @@ import numpy as np
 from needlesteer.scenario.table import TableReader, nan_to, tuple3
 from needlesteer.tissue.params import (
     InteractionParameters,
+    Loads,
     MeshEdge,
     Mesher,
     MeshSettings,
@@ -84,7 +85,9 @@ def read_tissue(data: Any, problems: list[str]) -> Tissue:
 
 
 def read_interaction(data: Any, problems: list[str], tissue: Tissue) -> InteractionParameters:
-    sec = TableReader(data, "interaction", problems, [*INTERACTION_FIELDS, "capture_deformed"])
+    sec = TableReader(
+        data, "interaction", problems, [*INTERACTION_FIELDS, "capture_deformed", "loads"]
+    )
     defaults = InteractionParameters(thickness_mm=tissue.size_mm[2])
     values: dict[str, Any] = {}
     invalid = set()
@@ -97,8 +100,17 @@ def read_interaction(data: Any, problems: list[str], tissue: Tissue) -> Interact
     if not isinstance(capture, bool):
         sec.problem("interaction.capture_deformed", capture, "must be true or false")
         capture = True
+    loads = sec.string(
+        "loads",
+        "where the needle's loads act: on points (the paper's model) or spread over the "
+        "needle's size",
+        default=defaults.loads,
+        choices=get_args(Loads),
+    )
     sec.finish()
-    out = InteractionParameters(**values, capture_deformed=capture)
+    out = InteractionParameters(
+        **values, capture_deformed=capture, loads=cast(Loads, loads or defaults.loads)
+    )
     frictions = {"friction_static_n_per_mm", "friction_kinetic_n_per_mm"}
     # a friction already refused is not compared again (its stand-in is the class default)
     if not invalid & frictions and out.friction_kinetic_n_per_mm > out.friction_static_n_per_mm > 0:

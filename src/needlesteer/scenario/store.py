@@ -156,6 +156,9 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "interaction": {
             **{k: getattr(s.interaction, k) for k in INTERACTION_FIELDS},
             "capture_deformed": s.interaction.capture_deformed,
+            # written only when not the paper's point loads, so that older scenarios keep
+            # their tables and digests
+            **({"loads": s.interaction.loads} if s.interaction.loads != "point" else {}),
         },
         "regions": [_region_table(r) for r in s.regions],
         "mesh": {

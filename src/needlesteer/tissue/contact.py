@@ -147,16 +147,16 @@ def reference_equilibrium(
     point_compliance: FloatArray | None = None,
     tangential_offset: FloatArray | None = None,
     solver: Solver = "fast",
+    extra_probe: PointProbes | None = None,
 ) -> Solved:
     """One linear solve with sparse rows: normal rows for every point, tangential where fixed.
 
-    ``P``: the points' interpolation rows, one sparse (M, N) matrix per component (x, y
-    and, in 3D, z). A fixed point's tangential row holds it at ``tangential_offset`` (mm,
-    default 0) along the path from ``s``: its needle station. ``indent_mm``: the entry
-    point pushed in by that much (the indentation before the puncture). The rows are
-    solved by the condensed operator of the dofs they touch, or with
-    ``solver="reference"`` the full KKT system.
-    """
+    ``P``: the points' interpolation rows, one sparse (M, N) matrix per component (x, y,
+    in 3D z). A fixed point's tangential row holds it at ``tangential_offset`` (mm, default
+    0) along the path from ``s``, its needle station. ``indent_mm``: the entry pushed in by
+    that much. ``extra_force`` (material point, force) acts through ``extra_probe`` if
+    given (the cut's patch), else at the point. Solved by the condensed operator of the
+    dofs the rows touch, or (``solver="reference"``) the full KKT system."""
     thick = model.load_scale
     n_dofs = model.elastic.n_dofs
     d = model.elastic.dim
@@ -164,8 +164,8 @@ def reference_equilibrium(
     f = np.zeros(n_dofs)
     rows: list[sp.csr_matrix] = []
     g: list[float] = []
-    c0 = model.constraint_compliance
-    c_pts = np.full(M, c0) if point_compliance is None else point_compliance
+    c_pts = np.full(M, model.constraint_compliance)
+    c_pts = c_pts if point_compliance is None else point_compliance
     compliance: list[FloatArray] = []
     if M:
         p, t = path.at(s)
@@ -175,26 +175,26 @@ def reference_equilibrium(
             nrm = frames[:, k]
             rows.append(_along(P, nrm))
             g.extend(np.einsum("ij,ij->i", nrm, gap))
-            compliance.append(c_pts)
+            compliance.append(c_pts + model.needle_loads.subgrid.shaft_normal)
         fixed = np.flatnonzero(tangential_fixed)
         if len(fixed):
             rows.append(_along(tuple(Pc[fixed] for Pc in P), t[fixed]))
             offset = np.zeros(M) if tangential_offset is None else tangential_offset
             g.extend(np.einsum("ij,ij->i", t[fixed], gap[fixed]) + offset[fixed])
-            compliance.append(c_pts[fixed])
+            compliance.append(c_pts[fixed] + model.needle_loads.subgrid.shaft_tangential)
         free = np.flatnonzero(~tangential_fixed)
         if len(free):
             F = tangential_force_n[free] / thick
             for c in range(d):
                 f += P[c][free].T @ (F * t[free, c])
     if indent_mm is not None:
-        Pe = model.entry_probe
-        rows.append(sp.vstack([Pe[c] for c in range(d)]).tocsr())
-        g.extend(indent_mm * model.entry_direction)
-        compliance.append(np.full(d, c0))
+        G_entry, g_entry, c_entry = model.needle_loads.entry_rows
+        rows.append(G_entry)
+        g.extend(indent_mm * g_entry)
+        compliance.append(c_entry)
     if extra_force is not None:
         xy, force_n = extra_force
-        Pc = model.probe(xy)
+        Pc = model.probe(xy) if extra_probe is None else extra_probe.csr()
         for c in range(d):
             f += (Pc[c].T * (force_n[c] / thick)).toarray().ravel()
     G = sp.vstack(rows).tocsr() if rows else sp.csr_matrix((0, n_dofs))
@@ -284,6 +284,7 @@ def equilibrium(
             cut,
             point_compliance=point_compliance,
             solver=solver,
+            extra_probe=cut_probe,
         )
     return delassus_equilibrium(
         model,
@@ -338,7 +339,12 @@ def delassus_equilibrium(
     c_pts = (
         np.full(M, model.constraint_compliance) if point_compliance is None else point_compliance
     )
-    A.flat[:: len(A) + 1] += c_pts[pts]
+    sub = (
+        model.needle_loads.subgrid
+    )  # the needle's near field the mesh cannot see (zero: point loads)
+    A.flat[:: len(A) + 1] += c_pts[pts] + np.concatenate(
+        [np.full((d - 1) * M, sub.shaft_normal), np.full(len(fixed), sub.shaft_tangential)]
+    )
     mu = np.linalg.solve(A, rhs) if len(rhs) else np.zeros(0)
     F = F0.copy()
     for k in range(d - 1):  # the points of one normal are distinct: no repeated index

@@ -248,6 +248,10 @@ class ElasticModel:
         dofs = self._dofs_by_point[cells]
         return PointProbes(dofs, w, self.n_dofs)
 
+    def cells(self, points_mm: FloatArray) -> np.ndarray:
+        """The elements (P,) holding points (P, d), P >= 1 (see :meth:`locate`)."""
+        return self._find(np.asarray(points_mm, dtype=np.float64).reshape(-1, self.dim))[0]
+
     def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray]:
         """Elements holding the points (P,) and the points' reference coordinates (d, P)."""
         d = self.dim

@@ -107,6 +107,7 @@ def friction_step(
             point_compliance=point_compliance,
             tangential_offset=station - s,
             solver=solver,
+            extra_probe=cut_probe,
         )
     else:
         F = frames[:, 0] * lam[:M, None]
@@ -147,7 +148,15 @@ def _qp_rows(
             np.einsum("ij,ij->i", t, gap) + (station - s),
         ]
     )
-    compliance = np.concatenate([point_compliance for _ in range(d)])
+    sub = (
+        model.needle_loads.subgrid
+    )  # the needle's near field the mesh cannot see (zero: point loads)
+    compliance = np.concatenate(
+        [
+            *(point_compliance + sub.shaft_normal for _ in range(d - 1)),
+            point_compliance + sub.shaft_tangential,
+        ]
+    )
     bound = limit_n / thick
     lo = np.concatenate([np.full(nn, -np.inf), -bound])
     hi = np.concatenate([np.full(nn, np.inf), bound])
@@ -161,7 +170,7 @@ def _qp_rows(
         dirs = np.vstack([dirs, t_c])
         g = np.append(g, t_c @ (p_c - x_c))
         u0 = np.vstack([u0, np.zeros(d)])
-        compliance = np.append(compliance, model.constraint_compliance)
+        compliance = np.append(compliance, model.constraint_compliance + sub.cut)
         lo, hi = np.append(lo, 0.0), np.append(hi, ip.cutting_force_n / thick)
         warm = np.append(warm, 1.0)
     A = directional_block(B, pts, dirs)

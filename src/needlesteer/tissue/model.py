@@ -97,6 +97,7 @@ from needlesteer.tissue.fe import (
 from needlesteer.tissue.material import lame_parameters_mpa
 from needlesteer.tissue.mesh import block_mesh, check_covers, read_mesh
 from needlesteer.tissue.mesh3d import block_mesh_3d, corridor_mesh_3d
+from needlesteer.tissue.needle_loads import NeedleLoads
 from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region
 from needlesteer.tissue.path import NeedlePath
 from needlesteer.tissue.schedule import Trajectory, run
@@ -148,6 +149,9 @@ class TissueModel:
         A mesh to use instead of the block's own (read from a file).
     regions : sequence of Region
         Parts of the tissue with another Young's modulus (by element centroid).
+    needle_radius_mm : float
+        The needle's radius, mm: the size of its loads when ``interaction.loads`` is
+        ``"distributed"`` (:mod:`needlesteer.tissue.patches`).
     share : TissueModel, optional
         A model of the same tissue (same :attr:`fingerprint`: mesh, material, supports):
         its factored stiffness and compliance cache are shared, not rebuilt, so a new
@@ -189,6 +193,7 @@ class TissueModel:
         regions: tuple[Region, ...] = (),
         share: TissueModel | None = None,
         cache: ComplianceCache | None = None,
+        needle_radius_mm: float = 0.29,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -238,12 +243,14 @@ class TissueModel:
             if cache is not None:
                 cache.restore(self.fingerprint, self.compliance)
         self.compliance.ensure(self.marker_dofs)
-        self.entry_probe = self.elastic.probes(self.entry_mm[None, :])
+        self.poisson_ratio, self.plane = poisson_ratio, plane
+        self.needle_loads = loads = NeedleLoads(self, needle_radius_mm)
+        entry = loads.probes(self.entry_mm[None], self.entry_direction[None], "section")
+        self.entry_probe = entry.csr()
         # a point's own compliance scale: 1/mu per mm of thickness in 2D (mm^2/N); in 3D
         # (mm/N) 1/mu over the length of shaft the point stands for, its spacing
         scale = 1.0 / mu if self.dim == 2 else 1.0 / (mu * self.interaction.constraint_spacing_mm)
-        # a tiny compliance of every constraint (1e-7 of that scale): it keeps the contact
-        # solve regular when constraints nearly repeat one another
+        # a tiny compliance of every constraint (1e-7 of it) keeps the contact solve regular
         self.constraint_compliance = 1e-7 * scale
         # a contact the tip has just made grows over one constraint spacing: its compliance
         # is the scale times (1 - w) / w, w the tip's advance past it over the spacing
@@ -290,6 +297,7 @@ class TissueModel:
             regions=s.regions,
             share=share,
             cache=cache,
+            needle_radius_mm=s.needle.radius_mm,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
@@ -365,8 +373,12 @@ class TissueModel:
         ``spacing_mm``: the material points the tip captures sit off the path by the
         tissue's motion). Default radius: 0 in 2D, 1 mm in 3D, where it takes the
         paper's 3-rotation insertion from about 120 columns computed by the steps (steps
-        of up to 0.4 s, at 12k nodes) to none, for 1.9 times the columns ahead."""
-        radius = (0.0 if self.dim == 2 else 1.0) if radius_mm is None else radius_mm
+        of up to 0.4 s, at 12k nodes) to none, for 1.9 times the columns ahead; with
+        distributed loads the 2D default is the needle's radius, the patches' width."""
+        if radius_mm is None:  # (and in 2D the needle's cross-section, its loads spread)
+            spread = self.needle_loads.radius_mm if self.needle_loads.distributed else 0.0
+            radius_mm = spread if self.dim == 2 else 1.0
+        radius = radius_mm
         s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
         xy, t = path.at(s)
         points = [xy]
@@ -387,11 +399,12 @@ class TissueModel:
 
         One condensed solve, the first time it is asked for (then kept).
         """
-        P = self.entry_probe
-        d = self.entry_direction
-        G = sp.vstack([P[c] for c in range(self.dim)]).tocsr()
-        cs = ConstraintSet(G, d.copy(), np.zeros(self.elastic.n_dofs))
-        lam, _ = solve_condensed(self.compliance, cs, self.marker_dofs)
+        G, g, c = self.needle_loads.entry_rows
+        cs = ConstraintSet(G, g, np.zeros(self.elastic.n_dofs))
+        # (point loads: the rows' own tiny compliance left out, as it always was)
+        lam, _ = solve_condensed(
+            self.compliance, cs, self.marker_dofs, 0.0 if self.interaction.loads == "point" else c
+        )
         return float(np.linalg.norm(lam)) * self.load_scale
 
     @property

@@ -21,6 +21,7 @@ from needlesteer.se3 import FloatArray
 
 __all__ = [
     "InteractionParameters",
+    "Loads",
     "MeshEdge",
     "MeshSettings",
     "Mesher",
@@ -42,6 +43,11 @@ on it (z only in 3D)."""
 
 Mesher = Literal["gmsh", "structured"]
 """How the 3D block is meshed (:class:`MeshSettings`)."""
+
+Loads = Literal["point", "distributed"]
+"""Where the needle's loads act on the tissue (:class:`InteractionParameters`): on single
+material points (the paper's model), or spread over the needle's own size
+(:mod:`needlesteer.tissue.patches`), which converges as the mesh is refined."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +141,12 @@ class InteractionParameters:
         loads when no point sticks, which the tests use).
     thickness_mm : float
         Phantom thickness the 2D model stands for, mm: FE forces are totals / thickness.
+    loads : Loads
+        ``"point"``: the indentation, the cut and each constraint point act on one
+        material point (the paper's model; its values hold for one mesh only, since a
+        point load softens without bound as the mesh is refined). ``"distributed"``: each
+        is the mean over a patch of the needle's size (its cross-section; one spacing of
+        its shaft), which converges under refinement (:mod:`needlesteer.tissue.patches`).
     """
 
     friction_static_n_per_mm: float = 0.026
@@ -147,6 +159,7 @@ class InteractionParameters:
     constraint_spacing_mm: float = 1.0
     thickness_mm: float = 20.0
     capture_deformed: bool = True
+    loads: Loads = "point"
 
 
 @dataclass(frozen=True)

@@ -59,10 +59,27 @@ class PointProbes:
         return PointProbes(self.dofs[index], self.weights[index], self.n_dofs)
 
     def concat(self, *others: PointProbes) -> PointProbes:
-        """These points followed by the others'."""
+        """These points followed by the others'. Probes of different widths (a point's
+        element against a patch's dofs, :mod:`needlesteer.tissue.patches`) are padded to
+        the widest with their first dof at weight 0."""
+        parts = (self, *others)
+        width = max(p.weights.shape[1] for p in parts)
         return PointProbes(
-            np.concatenate([self.dofs, *(o.dofs for o in others)]),
-            np.concatenate([self.weights, *(o.weights for o in others)]),
+            np.concatenate([p.widened(width).dofs for p in parts]),
+            np.concatenate([p.widened(width).weights for p in parts]),
+            self.n_dofs,
+        )
+
+    def widened(self, width: int) -> PointProbes:
+        """The same probes on ``width`` >= nb dofs each: padded with the first dof at 0."""
+        n, nb = self.weights.shape
+        if width == nb:
+            return self
+        pad = width - nb
+        first = self.dofs[:, :, :1] if nb else np.zeros((n, self.dim, 1), dtype=np.int64)
+        return PointProbes(
+            np.concatenate([self.dofs, np.repeat(first, pad, axis=2)], axis=2),
+            np.concatenate([self.weights, np.zeros((n, pad))], axis=1),
             self.n_dofs,
         )
 

@@ -297,6 +297,13 @@ def _captured_points(
         model, np.vstack(at_mm), np.concatenate(iterations), load_dofs, load
     )
     n_new_points = len(p_new)
+    if ip.loads != "point":  # the loads over the needle's size: each point's patch
+        _, t_new = path.at(shaft.s[len(shaft.s) - n_new_points :])
+        touched = model.needle_loads.probes(X_touched[:n_new_points], t_new, "shaft")
+        if cut_point:
+            touched = touched.concat(
+                model.needle_loads.probes(X_touched[n_new_points:], t_tip, "section")
+            )
     if n_new_points:
         shaft = replace(
             shaft,
