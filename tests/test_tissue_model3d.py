@@ -227,3 +227,83 @@ def test_a_roller_face_holds_only_its_normal_displacement(tmp_path: Path) -> Non
     plain = TissueModel.from_scenario(scenario_from_dict({**scenario_to_dict(s), "mesh": {
         **scenario_to_dict(s)["mesh"], "roller_faces": []}}))  # fmt: skip
     assert plain.fingerprint != model.fingerprint
+
+
+#: a 10 mm thick block, the needle 3 mm above its face z = 0; markers beside the shaft
+#: (between the needle and that face, on the other side, to the side) and ahead of the tip
+SLAB_MARKERS = np.array(
+    [[10.0, 8.0, 1.0], [10.0, 8.0, 5.0], [12.0, 8.0, 3.0], [10.0, 20.0, 3.0], [10.0, 26.0, 3.0]]
+)
+
+
+def _slab_insertion(
+    fixed: tuple[str, ...], rollers: tuple[str, ...], loads: str
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Insert 21.5 mm straight: the tip's arcs (T,), the markers' motion (T, K, 3) and how
+    far any constraint point ever got ahead of the tip, mm."""
+    ms = MeshSettings(
+        element_size_mm=3.0,
+        corridor_half_width_mm=2.0,
+        corridor_element_size_mm=1.5,
+        mesher="structured",
+        dimension=3,
+        fixed_edges=fixed,  # type: ignore[arg-type]
+        roller_faces=rollers,  # type: ignore[arg-type]
+    )
+    ip = InteractionParameters(
+        friction_static_n_per_mm=0.02,
+        friction_kinetic_n_per_mm=0.02,
+        cutting_force_n=0.2,
+        puncture_force_n=0.01,
+        loads=loads,  # type: ignore[arg-type]
+    )
+    names = tuple(f"m{i}" for i in range(len(SLAB_MARKERS)))
+    entry, direction = np.array([10.0, 0.0, 3.0]), np.array([0.0, 1.0, 0.0])
+    model = TissueModel(
+        (20.0, 30.0, 10.0), 30.0, 0.45, "strain", names, SLAB_MARKERS, entry, direction, ip, ms
+    )
+    T = T_ENTRY.copy()
+    T[2, 3] = 3.0
+    path = model.needle_path(T, np.zeros(1), np.array([25.0]), 0.0)
+    state, b0 = model.initial_state(), model.puncture_base_mm
+    tips, motion, ahead = [], [], -np.inf
+    for b in np.arange(0.5, 22.0, 0.5):
+        state = model.step(path, state, b0 + b)
+        tips.append(state.tip_arc_mm)
+        motion.append(state.markers_mm - SLAB_MARKERS)
+        ahead = max(ahead, float(state.points_s.max(initial=0.0)) - state.tip_arc_mm)
+    return np.array(tips), np.array(motion), ahead
+
+
+@pytest.fixture(scope="module")
+def slab_runs() -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    held = ("x_min", "x_max", "y_max")
+    return {
+        "rollers": _slab_insertion(held, ("z_min", "z_max"), "distributed"),
+        "free": _slab_insertion((*held, "z_max"), (), "distributed"),
+        "free, point loads": _slab_insertion((*held, "z_max"), (), "point"),
+    }
+
+
+@pytest.mark.slow
+def test_markers_near_a_free_face_move_more_than_in_plane_strain(slab_runs: dict) -> None:
+    # rollers on both z faces hold the slab in plane strain; freeing the near face lets
+    # the tissue between the needle and it follow the shaft further (measured: +4.5 %)
+    strain, free = slab_runs["rollers"][1][-1], slab_runs["free"][1][-1]
+    assert free[0, 1] > 1.02 * strain[0, 1] > 0.1  # 1 mm under the free face
+    # the face's freedom matters most next to it
+    assert free[0, 1] / strain[0, 1] > free[1, 1] / strain[1, 1]
+
+
+@pytest.mark.slow
+def test_nothing_is_pushed_ahead_of_the_tip_with_distributed_loads(slab_runs: dict) -> None:
+    tips, motion, ahead = slab_runs["free"]
+    assert ahead <= 0.0  # no constraint point ever leaves the shaft ahead of the tip
+    # the marker 20 mm in moves little while the tip is more than 6 mm short of it
+    u = np.linalg.norm(motion[:, 3], axis=1)
+    assert u[tips <= 14.0].max() < 0.35 * u.max()  # measured 0.24
+    # point loads do not resolve the cut: the tip's point load throws points ahead of it
+    # (measured 5.8 mm) and drags the marker 2.4 times as far
+    _, motion_p, ahead_p = slab_runs["free, point loads"]
+    assert ahead_p > 1.0
+    assert np.linalg.norm(motion_p[:, 3], axis=1).max() > 2.0 * u.max()
