@@ -130,6 +130,11 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
         dimension=3, element_size_mm=10.0, corridor_half_width_mm=3.0, corridor_element_size_mm=2.0
     )
     assert scenario_from_dict(data).mesh.fixed_edges == ("x_min", "z_max")
+    # a 3D scenario spreads the needle's loads unless it says otherwise
+    assert scenario_from_dict(data).interaction.loads == "distributed"
+    data["interaction"]["loads"] = "point"
+    assert scenario_from_dict(data).interaction.loads == "point"
+    del data["interaction"]["loads"]
     # the 3D checks: the entry face (z_min holds the face z = 0), the tetrahedra's count
     data["entry"]["start_mm"] = [53.0, 0.0, 0.0]
     data["mesh"]["fixed_edges"] = ["x_min", "z_min"]

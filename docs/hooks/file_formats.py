@@ -135,7 +135,8 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "model, whose values hold for one mesh), or spread over the needle's size with the "
         "near field the mesh cannot resolve added in closed form (`distributed`, converged "
         "under refinement; see the tissue model's explanation)",
-        "`point` or `distributed`, default `point` (written when `distributed`)",
+        "`point` or `distributed`, default `point` in 2D and `distributed` in 3D (written "
+        "when `distributed`)",
     ),
     "regions[].name": ("a part of the tissue with another modulus", "defaults to `regionN`"),
     "regions[].shape": ("its outline, in the insertion plane", "`circle` or `box`"),

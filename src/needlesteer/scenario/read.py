@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,10 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     interaction = read_interaction(data.get("interaction", {}), problems, tissue)
     regions = read_regions(data.get("regions", []), problems, top)
     mesh = read_mesh_settings(data.get("mesh", {}), problems)
+    raw_interaction = data.get("interaction", {})
+    if mesh.dimension == 3 and isinstance(raw_interaction, dict) and "loads" not in raw_interaction:
+        # a point load is no needle in 3D (its response grows like 1/h): spread by default
+        interaction = replace(interaction, loads="distributed")
     top.finish()
     scenario = Scenario(
         name=name,
