@@ -348,8 +348,14 @@ def _delassus(
         rows = pp.take(np.arange(n_old, len(X)))
         if cut_probe is not None:
             rows = rows.concat(cut_probe)
-        columns = pp.concat(*(() if cut_probe is None else (cut_probe,)), model.marker_points)
-        W = model.compliance.cross_points(rows, columns)
+        columns = pp.concat(*(() if cut_probe is None else (cut_probe,)))
+        # the markers apart: patches (distributed loads) would pad their probes to theirs
+        W = np.hstack(
+            [
+                model.compliance.cross_points(rows, columns),
+                model.compliance.cross_points(rows, model.marker_points),
+            ]
+        )
         m2 = d * len(X)
         mc = m2 + (0 if cut_probe is None else d)
         if n_new:
