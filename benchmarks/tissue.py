@@ -21,11 +21,11 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
-from results_file import update_section
+from results_file import machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 HERE = Path(__file__).resolve().parent
@@ -65,6 +65,9 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         h = float(np.sqrt(4 * 80 * 150 / target_nodes))
         settings = MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0)
     s = replace(s, mesh=settings)
+    if dimension == 3 and "loads" in {f.name for f in fields(s.interaction)}:
+        # in 3D the needle's loads are spread over its size (a 3D scenario's default)
+        s = replace(s, interaction=replace(s.interaction, loads="distributed"))
     t0 = time.perf_counter()
     model = TissueModel.from_scenario(s)
     build = time.perf_counter() - t0
@@ -299,12 +302,12 @@ def three_d(args: argparse.Namespace) -> None:
         "",
         f"Command: `python benchmarks/tissue.py --dimension 3 --sizes {sizes} "
         f"--reference-steps {args.reference_steps}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        machine_line(),
         "",
         "P2 tetrahedra, gmsh's corridor mesh: elements of the corridor size within 3 mm of the "
         "straight insertion line, 10 mm far from it. The paper's phantom with its 2D-calibrated "
-        "interaction (not calibrated in 3D: the timing, not the physics). Columns as in the 2D "
+        "interaction, the needle's loads distributed (the timing, not the physics: "
+        "`paper-phantom-3d` is the phantom calibrated in 3D). Columns as in the 2D "
         "table: the prefetch along the path, then those the steps add. Step and reference as in "
         "the 2D table, the reference a full sparse KKT re-solve (scipy SuperLU) from "
         "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "

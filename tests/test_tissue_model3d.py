@@ -307,3 +307,19 @@ def test_nothing_is_pushed_ahead_of_the_tip_with_distributed_loads(slab_runs: di
     _, motion_p, ahead_p = slab_runs["free, point loads"]
     assert ahead_p > 1.0
     assert np.linalg.norm(motion_p[:, 3], axis=1).max() > 2.0 * u.max()
+
+
+@pytest.mark.slow
+def test_the_built_in_3d_phantom_fits_the_3_rotation_data_it_was_calibrated_on() -> None:
+    from needlesteer.calibration.prediction import predict, recording_scenario
+    from needlesteer.observations import load_observations
+    from needlesteer.scenario import load_scenario
+
+    obs = load_observations("paper-3rotation")
+    s = load_scenario("paper-phantom-3d")
+    assert s.mesh.dimension == 3 and s.interaction.loads == "distributed"
+    p = predict(recording_scenario(s, obs), obs)
+    r = p.values - p.observed
+    assert float(r @ r) < 1.0  # 0.80 at the calibration (the 2D phantom: 0.47)
+    final = {(m, a): v for (m, q, a), v in zip(p.labels, r, strict=True) if q == "final"}
+    assert abs(final[("O2", "y")]) < 0.2 and abs(final[("G", "y")]) < 0.5

@@ -35,7 +35,7 @@ from needlesteer.tissue.model import TissueModel
 from needlesteer.tissue.travel import base_for_tip_arc
 from needlesteer.world import perturbed_world
 
-__all__ = ["PAPER", "Execution", "Reproduction", "reproduce_paper"]
+__all__ = ["PAPER", "Execution", "Reproduction", "in_dimension", "reproduce_paper"]
 
 PAPER: dict[str, dict[str, Any]] = {
     "paper-phantom": {
@@ -155,6 +155,20 @@ def _markers_3rotation(paper_run: TissueRun) -> dict[str, Any]:
     return markers
 
 
+def in_dimension(s: Scenario, dimension: int) -> Scenario:
+    """One of the paper's scenarios in the 2D model (as it is) or in the 3D one: with the
+    mesh, the needle-tissue interaction and the needle of the built-in
+    ``paper-phantom-3d``, the phantom calibrated in 3D.
+
+    >>> in_dimension(load_scenario("paper-phantom-4seg"), 3).mesh.dimension
+    3
+    """
+    if dimension == 2:
+        return s
+    ref = load_scenario("paper-phantom-3d")
+    return replace(s, mesh=ref.mesh, interaction=ref.interaction, needle=ref.needle)
+
+
 def reproduce_paper(
     draws: int = 50,
     seed: int = 0,
@@ -162,18 +176,22 @@ def reproduce_paper(
     aim: Aim = "exact",
     progress: Callable[[str], None] | None = None,
     cache: ComplianceCache | None = None,
+    dimension: int = 2,
 ) -> Reproduction:
     """Plan, execute and compare the paper's two experiments; see the module docstring.
 
     ``aim``: the planner's aim (``planner.aim``): ``exact``, as the paper, or ``cost``.
     ``cache``: where the two phantoms' compliance is read from and written to.
+    ``dimension``: the tissue model, 2D or 3D (:func:`in_dimension`).
     """
     say = progress or (lambda _: None)
     rng = np.random.default_rng(seed)
     scenarios, plans, statics, own, perturbed, factors, paper_plans = {}, {}, {}, {}, {}, {}, {}
     summary: dict[str, Any] = {"draws": draws, "seed": seed, "fraction": fraction, "aim": aim}
+    if dimension == 3:  # (a 2D reproduction's file is as it was)
+        summary["dimension"] = 3
     for name, ref in PAPER.items():
-        s = load_scenario(name)
+        s = in_dimension(load_scenario(name), dimension)
         s = replace(s, planner=replace(s.planner, aim=aim))
         scenarios[name] = s
         model = TissueModel.from_scenario(s, cache=cache)
@@ -275,10 +293,12 @@ def _experiment_lines(name: str, s: dict[str, Any]) -> list[str]:
 
 def reproduction_markdown(rep: Reproduction) -> str:
     """``reproduction.md``: the tables, with what each number means."""
+    model = "3D" if rep.summary.get("dimension") == 3 else "2D"
     lines = [
         "# The paper's experiment, reproduced",
         "",
-        "The seed paper's section 4 on the calibrated phantom: our dynamic plans, executed in "
+        f"The seed paper's section 4 on the calibrated phantom ({model} tissue model): our "
+        "dynamic plans, executed in "
         "the planner's own tissue model (that shows consistency only) and in "
         f"{rep.summary['draws']} perturbed worlds (curvature, modulus, friction and axial "
         f"loss each within +-{100 * rep.summary['fraction']:.0f} %, seed "

@@ -360,6 +360,15 @@ def _add_reproduce_parser(sub: Any) -> None:
         default=0,
         help="seed of the worlds (default 0)",
     )
+    rp.add_argument(
+        "--dimension",
+        type=int,
+        choices=(2, 3),
+        default=2,
+        help="the tissue model: 2, the plane model (the paper's), or 3, the solid phantom "
+        "calibrated in 3D (paper-phantom-3d; each perturbed world builds a 3D model of its "
+        "own, about a minute each: use a few --draws) (default 2)",
+    )
     _add_aim_argument(rp, "exact, as the paper")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     _add_cache_arguments(rp)

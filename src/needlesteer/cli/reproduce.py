@@ -71,6 +71,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             aim=args.aim or "exact",
             progress=bar.phase,
             cache=cache(args),
+            dimension=args.dimension,
         )
     warn_cache(cache(args))
     out = args.out
