@@ -394,18 +394,27 @@ class Compliance:
         rows = rows.reshape(n, d, nb, -1)
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(d * n, -1)
 
-    def cross_points(self, a: PointProbes, b: PointProbes) -> FloatArray:
-        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb), rows and columns x0, y0, (z0,) x1, ...
+    def cross_points(self, a: PointProbes, *bs: PointProbes) -> FloatArray:
+        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb) for each b, side by side; rows and columns
+        x0, y0, (z0,) x1, ...
 
-        Cost: O(Pa nb Pb nb): the block entries the two sets of points touch, weighted.
+        Cost: O(Pa nb Pb nb): the block entries the sets of points touch, weighted; a's rows
+        are gathered once for all the b's (with patches, their gather is the expensive one).
         """
         d = a.dim
-        if not len(a) or not len(b):
-            return np.zeros((d * len(a), d * len(b)))
-        self.ensure(b.dofs.ravel())
-        n, nb = b.weights.shape
-        cols = self._rows(a, self._pos[b.dofs.ravel()]).reshape(-1, n, d, nb)
-        return np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(d * len(a), d * n)
+        width = sum(d * len(b) for b in bs)
+        flat = np.concatenate([b.dofs.ravel() for b in bs]) if bs else np.zeros(0, np.int64)
+        if not len(a) or not len(flat):
+            return np.zeros((d * len(a), width))
+        self.ensure(flat)
+        rows = self._rows(a, self._pos[flat])
+        out, start = [], 0
+        for b in bs:
+            n, nb = b.weights.shape
+            cols = rows[:, start : start + n * d * nb].reshape(d * len(a), n, d, nb)
+            start += n * d * nb
+            out.append(np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(d * len(a), d * n))
+        return np.hstack(out)
 
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """Displacement (Pa, d) at points under a load (dofs, values) on cached dofs."""

@@ -350,12 +350,7 @@ def _delassus(
             rows = rows.concat(cut_probe)
         columns = pp.concat(*(() if cut_probe is None else (cut_probe,)))
         # the markers apart: patches (distributed loads) would pad their probes to theirs
-        W = np.hstack(
-            [
-                model.compliance.cross_points(rows, columns),
-                model.compliance.cross_points(rows, model.marker_points),
-            ]
-        )
+        W = model.compliance.cross_points(rows, columns, model.marker_points)
         m2 = d * len(X)
         mc = m2 + (0 if cut_probe is None else d)
         if n_new:
