@@ -8,14 +8,12 @@ Model (built once per scenario, after pinocchio's model/data split):
    layers). Cost: O(N) for N dofs. The dimension is the mesh's: nothing below it is 2D or
    3D only.
 2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky
-   (cholespy: K_ff is symmetric positive definite): its batched column solves are several
-   times cheaper than scipy's SuperLU (``splu``), whose LU of this matrix fills in far more
-   (the figures: ``benchmarks/RESULTS.md``).
+   (cholespy: K_ff is symmetric positive definite), several times cheaper per batched
+   column solve than scipy's SuperLU, whose LU fills in far more (``benchmarks/RESULTS.md``).
 3. Compliance, lazily: the columns ``K^-1 e_j`` for the dofs j that constraints or forces
-   touch, each one sparse triangular solve pair, computed in batches and cached. Only the
-   rows at the dofs of interest are kept (the touched dofs and the markers' dofs), so memory
-   grows with the needle, not with the mesh. K^-1 is symmetric: a column computed for a new
-   dof also gives its row against every cached column.
+   touch, computed in batches of triangular solves and cached, keeping only the rows at the
+   touched and the markers' dofs: memory grows with the needle, not with the mesh. K^-1 is
+   symmetric: a new dof's column also gives its row against every cached column.
 
 Step (the real-time part): constraints ``G u = g`` (m rows, each a combination of the few
 dofs of one element, through barycentric weights) and point forces f. With the compliance
@@ -24,8 +22,7 @@ block C over the touched dofs D,
     (G_D C_DD G_D^T) lambda = g - G_D C_DD f_D,    u_W = C_WD (f_D + G_D^T lambda),
 
 an m x m dense solve plus small products: its cost depends on the needle, not on the mesh.
-:func:`solve_direct` solves the same problem with the full saddle-point (KKT) system and
-Lagrange multipliers; the tests check that the two agree.
+:func:`solve_direct` solves it by the full saddle-point (KKT) system; the tests compare.
 """
 
 from __future__ import annotations
@@ -383,9 +380,8 @@ class Compliance:
         self._pos[self._dofs] = np.arange(len(self._dofs))
 
     def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
-        """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows
-        x0, y0, (z0,) x1, ...: only those columns are gathered, so the cost does not grow
-        with the cache (a model shared by many plans caches many dofs)."""
+        """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows x0,
+        y0, (z0,) x1, ...: only those columns are gathered, whatever the cache holds."""
         self.ensure(a.dofs.ravel())
         n, nb = a.weights.shape
         d = a.dim
@@ -395,26 +391,21 @@ class Compliance:
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(d * n, -1)
 
     def cross_points(self, a: PointProbes, *bs: PointProbes) -> FloatArray:
-        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb) for each b, side by side; rows and columns
-        x0, y0, (z0,) x1, ...
-
-        Cost: O(Pa nb Pb nb): the block entries the sets of points touch, weighted; a's rows
-        are gathered once for all the b's (with patches, their gather is the expensive one).
-        """
-        d = a.dim
-        width = sum(d * len(b) for b in bs)
+        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb) for each b, side by side, rows and columns
+        x0, y0, (z0,) x1, ...; a's rows gathered once for all. Cost: O(Pa nb Pb nb)."""
+        r = a.dim * len(a)
         flat = np.concatenate([b.dofs.ravel() for b in bs]) if bs else np.zeros(0, np.int64)
-        if not len(a) or not len(flat):
-            return np.zeros((d * len(a), width))
+        if not r or not len(flat):
+            return np.zeros((r, sum(a.dim * len(b) for b in bs)))
         self.ensure(flat)
-        rows = self._rows(a, self._pos[flat])
-        out, start = [], 0
-        for b in bs:
-            n, nb = b.weights.shape
-            cols = rows[:, start : start + n * d * nb].reshape(d * len(a), n, d, nb)
-            start += n * d * nb
-            out.append(np.einsum("rqcj,qj->rqc", cols, b.weights).reshape(d * len(a), d * n))
-        return np.hstack(out)
+        at = np.cumsum([b.dofs.size for b in bs])[:-1]
+        rows = np.split(self._rows(a, self._pos[flat]), at, axis=1)
+        return np.hstack(
+            [
+                np.einsum("rqcj,qj->rqc", g.reshape(r, *b.dofs.shape), b.weights).reshape(r, -1)
+                for g, b in zip(rows, bs, strict=True)
+            ]
+        )
 
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """Displacement (Pa, d) at points under a load (dofs, values) on cached dofs."""
