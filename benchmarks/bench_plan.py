@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
-from results_file import update_section
+from results_file import machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 from needlesteer import __version__
@@ -85,9 +85,7 @@ def against(rev: str, repeats: int) -> None:
             "## The dynamic plan, this code against an earlier revision",
             "",
             f"Command: `python benchmarks/bench_plan.py --against {rev} --repeats {repeats}`  ",
-            f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-            f"{platform.release()}, Python {platform.python_version()}; "
-            f"{time.strftime('%Y-%m-%d')}",
+            machine_line(),
             "",
             f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process timing "
             "`plan_dynamic` 3 times (the model built and warmed, one BLAS thread); the "

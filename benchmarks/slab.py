@@ -10,11 +10,8 @@ Run: ``python benchmarks/slab.py [--sizes 4,2,1,0.5]``
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import time
 
-from results_file import update_section
+from results_file import machine_line, update_section
 
 from needlesteer.tissue.slab import slab_differences
 
@@ -29,8 +26,7 @@ def main() -> None:
         "## The 3D model against the 2D one on slabs",
         "",
         f"Command: `python benchmarks/slab.py --sizes {args.sizes}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        machine_line(),
         "",
         "A 20 x 30 mm block held on its sides and far edge under a uniform in-plane body force, "
         "P2 everywhere, E 30 kPa, nu 0.45. Difference: the largest in-plane displacement "

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -28,7 +26,7 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from results_file import update_section
+from results_file import machine_line, update_section
 
 
 def stiffness(corridor_mm: float) -> sp.csr_matrix:
@@ -144,8 +142,7 @@ def main() -> None:
         "",
         f"Command: `python benchmarks/solvers3d.py --corridor-mm {args.corridor_mm:g} "
         f"--superlu-timeout {args.superlu_timeout:g}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        machine_line(),
         "",
         f"P2 tetrahedra of the phantom, gmsh corridor {args.corridor_mm:g} mm: {n} free dofs. "
         "Column: one of 64 unit right-hand sides solved in one batch (2 for the iteration); "

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -174,9 +172,7 @@ def against(rev: str, nodes: int, repeats: int) -> None:
             "",
             f"Command: `python benchmarks/tissue.py --against {rev} --sizes {nodes} "
             f"--repeats {repeats}`  ",
-            f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-            f"{platform.release()}, Python {platform.python_version()}; "
-            f"{time.strftime('%Y-%m-%d')}",
+            machine_line(),
             "",
             f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process inserting "
             f"the paper's 3-rotation plan into a mesh of about {nodes} nodes (the step median "
@@ -248,8 +244,7 @@ def main() -> None:
         "",
         f"Command: `python benchmarks/tissue.py --sizes {args.sizes} --reference-steps "
         f"{args.reference_steps} --reference-max-nodes {args.reference_max_nodes}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
-        f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}",
+        machine_line(),
         "",
         "P2 triangles on a uniform grid. Step: one real-time step (condensed, friction QP "
         "included) over the whole insertion (12 Hz motion, pauses, hold), the first time "
