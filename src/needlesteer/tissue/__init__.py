@@ -12,9 +12,9 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from needlesteer.tissue.compliance import Compliance
     from needlesteer.tissue.fe import (
         EDGES,
-        Compliance,
         ConstraintSet,
         ElasticModel,
         solve_condensed,
@@ -39,7 +39,7 @@ __all__ = [
 
 _HOME = {
     "EDGES": "fe",
-    "Compliance": "fe",
+    "Compliance": "compliance",
     "ConstraintSet": "fe",
     "ElasticModel": "fe",
     "solve_condensed": "fe",

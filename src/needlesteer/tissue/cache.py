@@ -35,7 +35,7 @@ from needlesteer import __version__
 from needlesteer.output import atomic_write
 
 if TYPE_CHECKING:
-    from needlesteer.tissue.fe import Compliance
+    from needlesteer.tissue.compliance import Compliance
 
 __all__ = ["CACHE_ENV", "MAX_CACHED_DOFS", "ComplianceCache", "default_cache_dir"]
 

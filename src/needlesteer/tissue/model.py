@@ -10,7 +10,7 @@ block's extents; every phase below is the same in both.
 
 The model/data split: :class:`TissueModel` here is the unchanging description built once
 (mesh, material, factorised stiffness, the markers' probes, and the compliance block it
-holds as an explicit :class:`~needlesteer.tissue.fe.Compliance` object, shared with models
+holds as an explicit :class:`~needlesteer.tissue.compliance.Compliance` object, shared with models
 of the same tissue and filled column by column as points reach new elements);
 :class:`~needlesteer.tissue.state.TissueState` is the cheap state each step writes. The
 rest lives in rooms of its own: the contact algebra (:mod:`needlesteer.tissue.contact`),
@@ -86,9 +86,9 @@ from skfem import Mesh
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.cache import ComplianceCache
+from needlesteer.tissue.compliance import Compliance
 from needlesteer.tissue.contact import Solver, normal_frames
 from needlesteer.tissue.fe import (
-    Compliance,
     ConstraintSet,
     ElasticModel,
     PointProbes,
