@@ -13,7 +13,13 @@ import pytest
 from needlesteer.scenario import load_scenario
 from needlesteer.tissue.model import TissueModel
 from needlesteer.tissue.params import InteractionParameters, MeshSettings
-from needlesteer.tissue.patches import merged, patch_samples, subgrid_compliance
+from needlesteer.tissue.patches import (
+    _merged_alike,
+    _merged_each,
+    merged,
+    patch_samples,
+    subgrid_compliance,
+)
 from needlesteer.tissue.probes import PointProbes
 
 
@@ -92,6 +98,19 @@ def test_merged_pads_patches_of_fewer_dofs_with_zero_weights() -> None:
     assert out.weights.shape == (2, 4)
     u = np.arange(6.0)
     np.testing.assert_allclose(out.interpolate(u)[:, 0], [0.5 * 0.5 + 0.5 * 2.0, 4.0])
+
+
+@pytest.mark.parametrize(("d", "nb"), [(2, 6), (3, 10)])
+def test_merged_patches_of_equal_rules_match_the_loop_bit_for_bit(d: int, nb: int) -> None:
+    rng = np.random.default_rng(d)
+    M, Q = 9, 12
+    dofs = d * rng.integers(0, 30, (M * Q, 1, nb)) + np.arange(d)[None, :, None]
+    samples = PointProbes(dofs, rng.random((M * Q, nb)), 90 * d)
+    weights = [rng.random(Q) for _ in range(M)]
+    fast, loop = _merged_alike(samples, np.stack(weights)), _merged_each(samples, weights)
+    np.testing.assert_array_equal(fast.dofs, loop.dofs)
+    np.testing.assert_array_equal(fast.weights, loop.weights)  # the same sums, in order
+    assert len({fast.dofs.shape[2], *(np.count_nonzero(w) for w in loop.weights)}) > 2
 
 
 def _insert(model: TissueModel, solver: str) -> list:

@@ -27,7 +27,7 @@ from needlesteer.tissue.patches import (
     SubgridCompliance,
     element_sizes_mm,
     merged,
-    patch_samples,
+    patch_offsets,
     subgrid_compliance,
 )
 from needlesteer.tissue.probes import PointProbes
@@ -119,9 +119,7 @@ class NeedleLoads:
             return m.locate(X)
         h, r = self.needle_element_mm, self.patch_radius_mm
         spacing = m.interaction.constraint_spacing_mm
-        patches = [
-            patch_samples(kind, tk, r, spacing, h)
-            for tk in np.asarray(t, dtype=np.float64).reshape(-1, m.dim)
-        ]
-        samples = np.vstack([X[k] + o for k, (o, _) in enumerate(patches)])
-        return merged(m.locate(m.clamp(samples)), [w for _, w in patches])
+        t = np.asarray(t, dtype=np.float64).reshape(-1, m.dim)
+        offsets, w = patch_offsets(kind, t, r, spacing, h)
+        samples = (X[:, None, :] + offsets).reshape(-1, m.dim)
+        return merged(m.locate(m.clamp(samples)), [w] * len(X))

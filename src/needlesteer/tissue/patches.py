@@ -56,6 +56,7 @@ Cost: one point location per sample (O(Q log n_elements) for Q samples, Q at mos
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -69,6 +70,7 @@ __all__ = [
     "SubgridCompliance",
     "element_sizes_mm",
     "merged",
+    "patch_offsets",
     "patch_samples",
     "subgrid_compliance",
 ]
@@ -126,31 +128,55 @@ def patch_samples(
     ((28, 3), 1.0, 0.394)
     """
     t = np.asarray(t, dtype=np.float64)
-    d = len(t)
-    frames = normal_frames(t[None, :])[0]  # (d-1, d): unit normals of t
+    offsets, w = patch_offsets(kind, t[None, :], radius_mm, length_mm, h_mm)
+    return offsets[0], w
+
+
+def patch_offsets(
+    kind: PatchKind,
+    t: FloatArray,
+    radius_mm: float,
+    length_mm: float,
+    h_mm: float,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`patch_samples` for M tangents ``t`` (M, d) at once: offsets (M, Q, d) and
+    the weights (Q,) they share (a patch's rule depends on the tangent only through its
+    frame, so it is made once per kind and sizes and turned into each point's frame)."""
+    d = t.shape[1]
+    coefs, w = _rule(kind, d, float(radius_mm), float(length_mm), float(h_mm))
+    frames = np.concatenate([t[:, None, :], normal_frames(t)], axis=1)  # (M, d, d): t, n...
+    return np.einsum("qk,mkc->mqc", coefs, frames), w
+
+
+@lru_cache(maxsize=64)
+def _rule(
+    kind: PatchKind, d: int, radius_mm: float, length_mm: float, h_mm: float
+) -> tuple[FloatArray, FloatArray]:
+    """A patch's samples (Q, d) in the needle's frame (along t, then the normals of
+    :func:`~needlesteer.tissue.contact.normal_frames`) and their weights (Q,)."""
     if kind == "shaft":
         x, w = _line(_counts(length_mm, h_mm, 2, 8 if d == 3 else 16))
-        along = x[:, None] * length_mm * t
+        along = np.zeros((len(x), d))
+        along[:, 0] = x * length_mm
         if d == 2:  # the axis over the spacing
             return along, w
         angles = _circle(_counts(2.0 * np.pi * radius_mm, h_mm, 6, 8))
-        ring = radius_mm * (
-            np.cos(angles)[:, None] * frames[0] + np.sin(angles)[:, None] * frames[1]
-        )
-        offsets = (along[:, None, :] + ring[None, :, :]).reshape(-1, d)
-        return offsets, np.repeat(w, len(angles)) / len(angles)
+        ring = np.zeros((len(angles), d))
+        ring[:, 1], ring[:, 2] = radius_mm * np.cos(angles), radius_mm * np.sin(angles)
+        coefs = (along[:, None, :] + ring[None, :, :]).reshape(-1, d)
+        return coefs, np.repeat(w, len(angles)) / len(angles)
     if d == 2:  # the diameter across the needle
         x, w = _line(_counts(2.0 * radius_mm, h_mm, 2, 12))
-        return x[:, None] * (2.0 * radius_mm) * frames[0], w
+        return np.stack([np.zeros_like(x), x * (2.0 * radius_mm)], axis=1), w
     # the disc: Gauss-Legendre in the radius (weight rho), equal steps round it
     n_r = _counts(radius_mm, h_mm, 2, 4)
     x, w = _line(n_r)
     rho = (x + 0.5) * radius_mm
     w_rho = w * rho / float(np.sum(w * rho))
     angles = _circle(_counts(2.0 * np.pi * radius_mm, h_mm, 6, 16))
-    dirs = np.cos(angles)[:, None] * frames[0] + np.sin(angles)[:, None] * frames[1]
-    offsets = (rho[:, None, None] * dirs[None, :, :]).reshape(-1, d)
-    return offsets, np.repeat(w_rho, len(angles)) / len(angles)
+    ring = np.stack([np.zeros_like(angles), np.cos(angles), np.sin(angles)], axis=1)
+    coefs = (rho[:, None, None] * ring[None, :, :]).reshape(-1, d)
+    return coefs, np.repeat(w_rho, len(angles)) / len(angles)
 
 
 def merged(samples: PointProbes, weights: list[FloatArray]) -> PointProbes:
@@ -160,6 +186,13 @@ def merged(samples: PointProbes, weights: list[FloatArray]) -> PointProbes:
 
     Patches touching fewer dofs than the most are padded with their first dof at weight 0.
     """
+    if weights and all(len(w) == len(weights[0]) for w in weights):
+        return _merged_alike(samples, np.stack(weights))
+    return _merged_each(samples, weights)
+
+
+def _merged_each(samples: PointProbes, weights: list[FloatArray]) -> PointProbes:
+    """:func:`merged`, one patch at a time."""
     d = samples.dim
     rows_d, rows_w = [], []
     start = 0
@@ -182,6 +215,33 @@ def merged(samples: PointProbes, weights: list[FloatArray]) -> PointProbes:
         out_d[k, :, : len(rw)] = rd
         out_d[k, :, len(rw) :] = rd[:, :1]
         out_w[k, : len(rw)] = rw
+    return PointProbes(out_d, out_w, samples.n_dofs)
+
+
+def _merged_alike(samples: PointProbes, w: FloatArray) -> PointProbes:
+    """:func:`merged` for M patches of Q samples each, ``w`` (M, Q), without a loop: the
+    same dofs, order and sums (each row's dofs sorted, the sums in the samples' order)."""
+    d, (M, Q) = samples.dim, w.shape
+    nb = samples.weights.shape[1]
+    dofs = samples.dofs.reshape(M, Q, d, nb).transpose(0, 2, 1, 3).reshape(M, d, Q * nb)
+    vals = (samples.weights.reshape(M, Q, nb) * w[:, :, None]).reshape(M, Q * nb)
+    order = np.argsort(dofs[:, 0], axis=1, kind="stable")
+    keys = np.take_along_axis(dofs[:, 0], order, axis=1)
+    first = np.ones(keys.shape, dtype=bool)
+    first[:, 1:] = keys[:, 1:] != keys[:, :-1]
+    rank = np.cumsum(first, axis=1) - 1  # each sorted sample's place among its row's dofs
+    place = np.empty_like(rank)
+    np.put_along_axis(place, order, rank, axis=1)
+    counts = first.sum(axis=1)
+    width = int(counts.max())
+    rows = np.arange(M)[:, None]
+    bins = (rows * width + place).ravel()
+    sums = np.bincount(bins, weights=vals.ravel(), minlength=M * width)
+    out_w = np.asarray(sums, dtype=np.float64).reshape(M, width)
+    m, j = np.nonzero(first)
+    out_d = np.empty((M, d, width), dtype=np.int64)
+    out_d[:] = dofs[rows, :, order[:, :1]].reshape(M, d, 1)  # padding: the first dof
+    out_d[m, :, rank[m, j]] = dofs[m, :, order[m, j]]
     return PointProbes(out_d, out_w, samples.n_dofs)
 
 
