@@ -63,8 +63,9 @@ def _plan(
 ) -> _Planned:
     """Plan with the --planner, --segments and --candidates asked for."""
     if args.planner == "dynamic":
-        from needlesteer.planning.rolling import bound_by_insertion, plan_dynamic
+        from needlesteer.planning.rolling import plan_dynamic
         from needlesteer.planning.tissue_predictor import TissuePredictor
+        from needlesteer.planning.verify import verified_by_insertion
         from needlesteer.tissue.travel import base_for_tip_arc
 
         bar.phase("building the tissue model")
@@ -78,9 +79,9 @@ def _plan(
             full_insertion_clearance=False,
         )
         # the timeline: the chosen plan inserted in full in the tissue model, finely; the
-        # same insertion bounds the clearances the plan reports
+        # same insertion is what the plan reports (re-aimed where it moves the target)
         predictor = TissuePredictor(scenario, model)
-        result = bound_by_insertion(result, problem, predictor)
+        result = verified_by_insertion(result, problem, predictor)
         base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
         return _Planned(result, predictor, base_depths, model)
     bar.phase("planning")

@@ -40,17 +40,16 @@ fine simulation of each candidate.
 from __future__ import annotations
 
 from collections.abc import Generator, Iterator
-from dataclasses import replace
 
 import numpy as np
 
 from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning.fan import plan_fan
-from needlesteer.planning.objective import plan_clearance
 from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.tissue_predictor import TissuePredictor
+from needlesteer.planning.verify import verified_by_insertion
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel, TissueState, initial_state
@@ -65,7 +64,7 @@ from needlesteer.tissue.schedule import (
 )
 from needlesteer.tissue.travel import base_for_tip_arc
 
-__all__ = ["RollingTissuePredictor", "bound_by_insertion", "plan_dynamic"]
+__all__ = ["RollingTissuePredictor", "plan_dynamic"]
 
 _SIZING_STEP_MM = 5.0
 
@@ -348,14 +347,16 @@ def plan_dynamic(
 ) -> PlanResult:
     """The dynamic planner: the fan planner aiming where the tissue model moves the markers.
 
-    The reported clearances are lower bounds
-    (:func:`~needlesteer.planning.objective.plan_clearance`) over the markers the planner
-    predicted for the chosen plan, and, with
-    ``full_insertion_clearance``, over the plan inserted in full in the model at
+    With ``full_insertion_clearance`` the chosen plan is inserted in full in the model at
     :class:`~needlesteer.planning.tissue_predictor.TissuePredictor`'s default step (the
-    timeline that ``needlesteer plan`` writes): the smaller of the two. The planner's own
-    prediction (a fit of two turns, coarser steps) differs from that by some hundredths
-    of a mm; the full insertion costs one simulation of the plan.
+    timeline that ``needlesteer plan`` writes), and the result is what that insertion does:
+    its final tip and target, cost and status, re-aimed where it moves the target from the
+    planner's prediction (:func:`~needlesteer.planning.verify.verified_by_insertion`); the
+    clearances are lower bounds
+    (:func:`~needlesteer.planning.objective.plan_clearance`), the smaller of the planner's
+    and the full insertion's. Without it, the result is the planner's own prediction (a fit
+    of two turns, coarser steps), some hundredths of a mm from the full insertion on the
+    paper's phantom.
 
     Examples
     --------
@@ -381,21 +382,4 @@ def plan_dynamic(
     )
     if not full_insertion_clearance:
         return result
-    return bound_by_insertion(result, problem, TissuePredictor(scenario, predictor.model))
-
-
-def bound_by_insertion(
-    result: PlanResult, problem: PlanningProblem, full: TissuePredictor
-) -> PlanResult:
-    """``result`` with each clearance the smaller of its own and the lower bound over the
-    plan inserted in full by ``full`` (a :class:`TissuePredictor` of the planner's model:
-    the insertion a plan file's timeline is read from, so that one simulation serves both).
-    """
-    inserted, _ = plan_clearance(problem, full, result.rotations_rad, result.lengths_mm)
-    return replace(
-        result,
-        clearance_mm={
-            name: min(c, float(d))
-            for (name, c), d in zip(result.clearance_mm.items(), inserted, strict=True)
-        },
-    )
+    return verified_by_insertion(result, problem, TissuePredictor(scenario, predictor.model))

@@ -1,0 +1,139 @@
+"""The dynamic plan checked by its full insertion, and re-aimed where that moves the target.
+
+The rolling planner predicts the markers by a fit of two turns stepped coarsely, one
+segment ahead (:mod:`~needlesteer.planning.rolling`). That is the planner's speed, and it is
+close where the tissue answers the needle smoothly (a few hundredths of a mm on the paper's
+phantom with point loads). It is not always: a target on the needle's line is pushed
+ahead of the cutting tip, and with the needle's loads spread over its size
+(``loads = "distributed"``, the 3D default) the coarse steps under-predict that push by
+about a millimetre on a coarse phantom with the target at 80 mm. A plan must not report
+what it does not do, so the chosen plan is inserted in full, at the step ``needlesteer
+plan`` writes its timeline at (:class:`~needlesteer.planning.tissue_predictor.TissuePredictor`),
+and what the result reports (final tip and target, the cost of eq. 17, the clearances'
+bounds, the status) is that insertion's.
+
+Where the full insertion leaves the target more than ``_REAIM_SHARE`` of the tolerance from
+where the planner predicted it, the whole plan is re-aimed from the entry
+(:func:`~needlesteer.planning.aiming.aimed_plans`: inverse kinematics at the target where
+the plan's own full insertion moves it, the planned miss of ``aim = "cost"`` kept as an
+offset, until the aim settles) and the re-aimed plan is kept if its full insertion ends
+nearer the target without a collision. A plan that still ends beyond the tolerance is
+``infeasible``, with both numbers in its reason.
+
+Cost: one full insertion of the plan (which the plan file's timeline needs anyway); where
+it re-aims, at most four more (one per aiming round and one to score the result).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from needlesteer.inverse_kinematics import inverse_kinematics_many
+from needlesteer.kinematics import forward_kinematics
+from needlesteer.planning.objective import Evaluation, evaluate_plan, plan_clearance
+from needlesteer.planning.problem import PlanningProblem
+from needlesteer.planning.result import PlanResult
+from needlesteer.planning.sizing import MIN_LAST_MM
+from needlesteer.planning.predictor import MarkerPredictor
+
+__all__ = ["REAIM_SHARE", "verified_by_insertion"]
+
+REAIM_SHARE = 0.1
+"""Re-aim where the full insertion moves the target this share of the tolerance from the
+planner's prediction."""
+_REAIM_ROUNDS = 5  # full insertions the re-aim may take
+_SETTLED_SHARE = 0.05  # it stops when the plan ends within this share of the tolerance
+
+
+def verified_by_insertion(
+    result: PlanResult, problem: PlanningProblem, full: MarkerPredictor
+) -> PlanResult:
+    """``result`` as its full insertion in ``full`` does it, re-aimed where needed (see the
+    module); each clearance is the smaller of the planner's bound and the full insertion's
+    (the full insertion's alone for a re-aimed plan)."""
+    rot, lens = result.rotations_rad, result.lengths_mm
+    ev = evaluate_plan(problem, full, rot, lens)
+    moved = float(np.linalg.norm(ev.target_mm - result.target_final_mm))
+    notes = [result.reason] if result.reason else []
+    planner_clearance = result.clearance_mm
+    if result.status == "reached" and moved > REAIM_SHARE * problem.tolerance_mm:
+        # the miss the cost aim chose is kept; the exact aim's is a residual, not a choice
+        miss = result.tip_final_mm - result.target_final_mm
+        miss = miss if problem.aim == "cost" else np.zeros(3)
+        new_rot, new_lens = _reaimed(problem, full, rot, lens, ev.target_mm, miss)
+        new = evaluate_plan(problem, full, new_rot, new_lens)
+        better = np.isfinite(new.cost) and _off(new, miss) < _off(ev, miss)
+        notes.append(
+            f"the full insertion moved the target {moved:.3g} mm from the planner's "
+            f"prediction; "
+            + (
+                f"re-aimed there, the plan ends {new.residual_mm:.3g} mm from it"
+                if better
+                else f"re-aiming did not help (it ended {new.residual_mm:.3g} mm away)"
+            )
+        )
+        if better:
+            rot, lens, ev = new_rot, new_lens, new
+            planner_clearance = {name: float("inf") for name in result.clearance_mm}
+    status = result.status
+    if status == "reached" and ev.residual_mm > problem.tolerance_mm:
+        status = "infeasible"
+        notes.append(
+            f"inserted in full, the plan ends {ev.residual_mm:.3g} mm from the target, beyond "
+            f"its {problem.tolerance_mm:g} mm tolerance"
+        )
+    inserted, _ = plan_clearance(problem, full, rot, lens)
+    return replace(
+        result,
+        status=status,
+        reason="; ".join(notes),
+        rotations_rad=rot,
+        lengths_mm=lens,
+        cost=ev.cost if result.status == "reached" else result.cost,
+        tip_final_mm=ev.tip_mm,
+        target_final_mm=ev.target_mm,
+        clearance_mm={
+            name: min(c, float(d))
+            for (name, c), d in zip(planner_clearance.items(), inserted, strict=True)
+        },
+    )
+
+
+def _off(ev: Evaluation, miss: np.ndarray) -> float:
+    """How far a plan's end is from where it meant to end (the target, plus the planned miss)."""
+    return float(np.linalg.norm(ev.tip_mm - ev.target_mm - miss))
+
+
+def _reaimed(
+    problem: PlanningProblem,
+    full: MarkerPredictor,
+    rot: np.ndarray,
+    lens: np.ndarray,
+    moved_to: np.ndarray,
+    miss: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The whole plan re-aimed from the entry, its turns and last arc free within the
+    needle, at where the full insertion leaves the target (plus ``miss``), round after
+    round as the re-aimed plan's own insertion moves it; the plan that ends nearest to
+    where it means to is returned. (The aim's response is not smooth where inverse
+    kinematics has many turns to choose from: a quasi-Newton update of the aim, tried,
+    diverged on the plans of 10 and 15 segments the tests use.)"""
+    room = problem.needle_length_mm - float(lens[:-1].sum())
+    aim = moved_to
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    for _ in range(_REAIM_ROUNDS):
+        sol = inverse_kinematics_many(
+            problem.T_world_start, aim + miss, lens, problem.kappa, rot[None, :],
+            last_length_bounds_mm=(MIN_LAST_MM, room), tol_mm=problem.tolerance_mm,
+        )[0]  # fmt: skip
+        rot, lens = sol.rotations_rad, sol.lengths_mm
+        aim = full.predict(rot, lens, np.array([lens.sum()])).final_target_mm
+        tip = forward_kinematics(problem.T_world_start, rot, lens, problem.kappa)[-1][:3, 3]
+        off = float(np.linalg.norm(tip - aim - miss))
+        if best is None or off < best[0]:
+            best = (off, rot, lens)
+        if off <= _SETTLED_SHARE * problem.tolerance_mm:
+            break
+    return (rot, lens) if best is None else (best[1], best[2])
