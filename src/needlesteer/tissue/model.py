@@ -374,10 +374,11 @@ class TissueModel:
         tissue's motion). Default radius: 0 in 2D, 1 mm in 3D, where it takes the
         paper's 3-rotation insertion from about 120 columns computed by the steps (steps
         of up to 0.4 s, at 12k nodes) to none, for 1.9 times the columns ahead; with
-        distributed loads the 2D default is the needle's radius, the patches' width."""
-        if radius_mm is None:  # (and in 2D the needle's cross-section, its loads spread)
-            spread = self.needle_loads.radius_mm if self.needle_loads.distributed else 0.0
-            radius_mm = spread if self.dim == 2 else 1.0
+        distributed loads the patches' radius is added (their samples lie that far off
+        the path)."""
+        if radius_mm is None:
+            spread = self.needle_loads.patch_radius_mm if self.needle_loads.distributed else 0.0
+            radius_mm = spread + (0.0 if self.dim == 2 else 1.0)
         radius = radius_mm
         s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
         xy, t = path.at(s)
