@@ -106,7 +106,15 @@ class ClosedLoop:
     ):
         self.s = scenario
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
-        self.plan = plan if plan is not None else plan_dynamic(scenario, model=self.model)
+        # the planner's own plan, not re-aimed by its full insertion: the loop re-plans each
+        # segment from what it sees, its last arc bounded by the plan's, and a re-aim that
+        # shortens that arc left the docstring example of run_closed_loop 0.67-1.01 mm off
+        # (seeds 0-3) against 0.33-0.53 mm from the planner's plan
+        self.plan = (
+            plan
+            if plan is not None
+            else plan_dynamic(scenario, model=self.model, full_insertion_clearance=False)
+        )
         self.rate_hz = rate_hz
         self.latency_s = latency_frames / rate_hz
         self.fit_every = fit_every

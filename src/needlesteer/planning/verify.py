@@ -33,10 +33,10 @@ import numpy as np
 from needlesteer.inverse_kinematics import inverse_kinematics_many
 from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning.objective import Evaluation, evaluate_plan, plan_clearance
+from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult
 from needlesteer.planning.sizing import MIN_LAST_MM
-from needlesteer.planning.predictor import MarkerPredictor
 
 __all__ = ["REAIM_SHARE", "verified_by_insertion"]
 
