@@ -379,17 +379,15 @@ class TissueModel:
         if radius_mm is None:
             spread = self.needle_loads.patch_radius_mm if self.needle_loads.distributed else 0.0
             radius_mm = spread + (0.0 if self.dim == 2 else 1.0)
-        radius = radius_mm
         s = np.arange(0.0, float(path.s_mm[-1]), spacing_mm)
         xy, t = path.at(s)
         points = [xy]
-        if radius > 0:
-            frames = normal_frames(t)
-            for angle in np.linspace(0.0, 2.0 * np.pi, 7)[:-1] if self.dim == 3 else (0.0, np.pi):
-                offset = np.cos(angle) * frames[:, 0]
-                if self.dim == 3:
-                    offset = offset + np.sin(angle) * frames[:, 1]
-                points.append(xy + radius * offset)
+        frames = normal_frames(t)
+        for radius, angle in self.needle_loads.prefetch_rings(radius_mm):
+            offset = np.cos(angle) * frames[:, 0]
+            if self.dim == 3:
+                offset = offset + np.sin(angle) * frames[:, 1]
+            points.append(xy + radius * offset)
         pts = np.vstack(points)
         inside = np.all((pts > self._lo) & (pts < self._hi), axis=1)
         self.compliance.ensure(np.unique(self.locate(pts[inside]).dofs))

@@ -66,6 +66,28 @@ class NeedleLoads:
         sizes = element_sizes_mm(m.mesh.p, m.mesh.t)
         return float(np.median(sizes[m.elastic.cells(m.clamp(line))]))
 
+    def prefetch_rings(self, radius_mm: float) -> list[tuple[float, float]]:
+        """(radius, angle) of the points round the path that the model's ``prefetch``
+        locates: in 2D the two sides at ``radius_mm``; in 3D six rays, and with distributed
+        loads rings every half element out to ``radius_mm``, points every half element
+        round each (a tube wider than the elements, sampled at its rim only, skips some:
+        on ``paper-phantom-3d`` 102 columns were left to the steps, now none)."""
+        if radius_mm <= 0:
+            return []
+        if self._model.dim == 2:
+            return [(radius_mm, 0.0), (radius_mm, np.pi)]
+        if not self.distributed:
+            return [(radius_mm, a) for a in np.linspace(0.0, 2.0 * np.pi, 7)[:-1]]
+        half = 0.5 * self.needle_element_mm
+        radii = np.linspace(0.0, radius_mm, int(np.ceil(radius_mm / half)) + 1)[1:]
+        return [
+            (float(r), float(a))
+            for r in radii
+            for a in np.linspace(0.0, 2.0 * np.pi, max(6, int(np.ceil(2 * np.pi * r / half))) + 1)[
+                :-1
+            ]
+        ]
+
     @cached_property
     def patch_radius_mm(self) -> float:
         """The radius of the needle's load patches (half their width across the needle in
