@@ -190,7 +190,8 @@ def test_format_json_prints_valid_json(tmp_path: Path, capsys: pytest.CaptureFix
     summary = _load_strict(out)
     assert summary["status"] == "reached"
     assert summary["scenario"] == "paper-phantom"
-    assert summary["files"] == [str(tmp_path / "plan.json")]
+    written = ["plan.json", "plan.mrk.json", "needle.vtp"]
+    assert summary["files"] == [str(tmp_path / name) for name in written]
 
 
 def test_scenarios_lists_the_built_ins(capsys: pytest.CaptureFixture[str]) -> None:

@@ -275,7 +275,7 @@ def test_every_output_file_is_renamed_into_place(
     )
     assert rc == 0, err
     written = sorted(p.name for p in out.iterdir())
-    plan_files = ["plan.json", "plan.png"]
+    plan_files = ["plan.json", "plan.png", "plan.mrk.json", "needle.vtp"]
     simulation_files = ["markers.csv", "simulation.json", "field.vtu", "markers.png", "field.png"]
     assert written == sorted(plan_files + simulation_files)
     assert set(written) <= set(renamed)

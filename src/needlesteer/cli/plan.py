@@ -1,9 +1,11 @@
 """``needlesteer plan``: plan an insertion, write plan.json (and plan.png), and with
 ``--execute`` insert it into the tissue model or a ``--world`` / ``--perturb`` world.
+It also writes the plan for 3D Slicer (``plan.mrk.json``, ``needle.vtp``:
+:mod:`needlesteer.io.slicer_files`).
 
 Phases: the world is chosen first (a bad world fails before the planning); the plan is
-made by :func:`needlesteer.planning.rolling.plan_dynamic` (in the tissue model, its
-clearances bounded over the full insertion) or :func:`needlesteer.planning.plan_static`;
+made by :func:`needlesteer.planning.rolling.plan_dynamic` (in the tissue model, checked
+by its full insertion) or :func:`needlesteer.planning.plan_static`;
 its timeline (:func:`needlesteer.simulate.timeline`) is sampled at the camera rate and
 written with it by :mod:`needlesteer.io.plan_file`. Cost: the planner's (a model
 factorisation or cache read, and the fan's simulations, for the dynamic planner), then one
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,7 +44,10 @@ from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import Timeline, timeline
 
-__all__ = ["cmd_plan"]
+__all__ = ["SLICER_FILES", "cmd_plan"]
+
+SLICER_FILES = ("plan.mrk.json", "needle.vtp")
+"""What ``plan`` writes for 3D Slicer and ParaView besides plan.json."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +114,33 @@ def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -
     )
 
 
+def _write_for_slicer(
+    out: Path, scenario: Scenario, problem: PlanningProblem, result: PlanResult, tl: Timeline
+) -> list[str]:
+    """``plan.mrk.json`` and ``needle.vtp`` (:mod:`needlesteer.io.slicer_files`): the
+    planned axis, and the markers before the insertion and where its timeline ends."""
+    from needlesteer.io.slicer_files import (
+        needle_axis,
+        plan_markups,
+        write_needle_vtp,
+        write_plan_markups,
+    )
+
+    arc, axis = needle_axis(
+        problem.T_world_start, result.rotations_rad, result.lengths_mm, problem.kappa
+    )
+    names = [scenario.target.name, *problem.obstacle_names]
+    before = [scenario.target.position_mm, *scenario.obstacle_positions_mm]
+    after = [tl.target_mm[-1], *tl.obstacles_mm[-1]]
+    markers = {
+        "markers before": dict(zip(names, before, strict=True)),
+        "markers after": dict(zip(names, after, strict=True)),
+    }
+    write_plan_markups(out / "plan.mrk.json", plan_markups(arc, axis, result.lengths_mm, markers))
+    write_needle_vtp(out / "needle.vtp", arc, axis)
+    return [str(out / name) for name in SLICER_FILES]
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     """Run ``needlesteer plan``; the exit code."""
     scenario = load(args.scenario)
@@ -116,7 +149,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
-    names = ["plan.json", *figures(args, "plan.png")]
+    names = ["plan.json", *SLICER_FILES, *figures(args, "plan.png")]
     if args.execute:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
@@ -129,7 +162,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     content = plan_to_dict(scenario, result, tl, base_depths)
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
-    written = [str(plan_path)]
+    written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
     if not args.no_figure:
         from needlesteer.plot import plan_figure
 

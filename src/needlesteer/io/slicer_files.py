@@ -1,0 +1,191 @@
+"""The plan for 3D Slicer: a markups file and a VTK model, loaded by drag and drop.
+
+- ``plan.mrk.json``: a Slicer markups file (schema 1.0.3). Its first node is a ``Curve``,
+  "needle", of the needle's axis as planned. It has a control point every ``spacing_mm``
+  of arc and at each segment's end, and each point's description gives its arc length
+  and segment. Then come ``Fiducial`` lists of the target and the obstacles, each point
+  labelled by its name: ``needlesteer plan`` writes "markers before", where the scenario
+  puts them, and "markers after", where the plan's insertion leaves them.
+- ``needle.vtp``: the same axis as a VTK XML PolyData polyline, with the arc length as
+  point data (``arc_mm``), for ParaView and Slicer's Models module. meshio, which writes
+  the project's ``.vtu``, has no PolyData writer, and the format is a short XML file.
+
+Coordinates are the scenario's world frame in mm, written as Slicer's RAS. needlesteer's
+scenarios do not declare a frame yet: a scenario whose coordinates are LPS (DICOM, ITK)
+shows mirrored in x and y. :func:`read_markups` reads either system back into RAS.
+
+Cost: O(N) in the curve's N points.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from needlesteer.json_values import rounded
+from needlesteer.kinematics import positions_at_depths
+from needlesteer.output import write_json_atomic, write_text_atomic
+from needlesteer.se3 import FloatArray
+
+__all__ = [
+    "MARKUPS_SCHEMA",
+    "needle_axis",
+    "plan_markups",
+    "read_markups",
+    "write_needle_vtp",
+    "write_plan_markups",
+]
+
+MARKUPS_SCHEMA = (
+    "https://raw.githubusercontent.com/slicer/slicer/master/Modules/Loadable/Markups/"
+    "Resources/Schema/markups-schema-v1.0.3.json#"
+)
+"""The schema Slicer's markups files name (Slicer 5 reads and writes it)."""
+
+_LPS_TO_RAS = np.array([-1.0, -1.0, 1.0])
+
+
+def needle_axis(
+    T_world_start: ArrayLike,
+    rotations_rad: ArrayLike,
+    lengths_mm: ArrayLike,
+    kappa: float,
+    spacing_mm: float = 1.0,
+) -> tuple[FloatArray, FloatArray]:
+    """The planned needle's axis: arc lengths (N,) every ``spacing_mm`` and at each
+    segment's end, and the points there (N, 3), world frame, mm.
+
+    >>> arc, p = needle_axis(np.eye(4), [0.0], [2.5], 0.0)
+    >>> arc.tolist(), p[:, 2].tolist()
+    ([0.0, 1.0, 2.0, 2.5], [0.0, 1.0, 2.0, 2.5])
+    """
+    lens = np.asarray(lengths_mm, dtype=np.float64)
+    ends = np.cumsum(lens)
+    arc = np.unique(np.concatenate([np.arange(0.0, float(ends[-1]), spacing_mm), ends]))
+    return arc, positions_at_depths(T_world_start, rotations_rad, lens, kappa, arc)
+
+
+def plan_markups(
+    arc_mm: FloatArray,
+    axis_mm: FloatArray,
+    lengths_mm: ArrayLike,
+    markers: dict[str, dict[str, ArrayLike]],
+) -> dict[str, Any]:
+    """The content of ``plan.mrk.json`` (see the module): the axis (N, 3) at arc lengths
+    (N,), the plan's segment lengths, and a point list per entry of ``markers`` (its name:
+    {label: position (3,)}), such as the markers before the insertion and after it."""
+    ends = np.cumsum(np.asarray(lengths_mm, dtype=np.float64))
+    segment = np.minimum(np.searchsorted(ends, arc_mm - 1e-9), len(ends) - 1) + 1
+    curve = [
+        _point(
+            f"needle-{i + 1}",
+            p,
+            f"arc {a:.3f} mm, segment {s}",
+        )
+        for i, (a, p, s) in enumerate(zip(arc_mm, axis_mm, segment, strict=True))
+    ]
+    return {
+        "@schema": MARKUPS_SCHEMA,
+        "markups": [
+            _node("Curve", "needle", curve, (1.0, 0.9, 0.1)),
+            *(
+                _node("Fiducial", name, [_point(k, p, "") for k, p in points.items()], color)
+                for (name, points), color in zip(
+                    markers.items(), [(0.4, 1.0, 1.0), (1.0, 0.4, 0.4)], strict=False
+                )
+            ),
+        ],
+    }
+
+
+def write_plan_markups(path: Path, content: dict[str, Any]) -> None:
+    """Write :func:`plan_markups`' content atomically."""
+    write_json_atomic(path, content)
+
+
+def read_markups(path: Path) -> dict[str, list[tuple[str, FloatArray]]]:
+    """The control points of every node of a Slicer markups file: ``{node name: [(label,
+    position (3,) RAS mm), ...]}``, LPS positions turned into RAS. A node without a name
+    is keyed by its type and place (``"Fiducial-1"``).
+
+    Raises
+    ------
+    ValueError
+        The file is not a markups file, or names a coordinate system other than RAS
+        and LPS.
+    """
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    nodes = data.get("markups") if isinstance(data, dict) else None
+    if not isinstance(nodes, list):
+        raise ValueError(f"{path}: not a markups file (no 'markups' list)")
+    out: dict[str, list[tuple[str, FloatArray]]] = {}
+    for k, node in enumerate(nodes):
+        system = node.get("coordinateSystem", "LPS")
+        if system not in ("RAS", "LPS"):
+            raise ValueError(
+                f"{path}: markups[{k}].coordinateSystem = {system!r} is not allowed: RAS or LPS"
+            )
+        flip = _LPS_TO_RAS if system == "LPS" else np.ones(3)
+        name = node.get("name") or f"{node.get('type', 'node')}-{k + 1}"
+        out[name] = [
+            (str(p.get("label", "")), np.asarray(p["position"], dtype=np.float64) * flip)
+            for p in node.get("controlPoints", [])
+        ]
+    return out
+
+
+def write_needle_vtp(path: Path, arc_mm: FloatArray, axis_mm: FloatArray) -> None:
+    """The axis (N, 3) as one VTK XML PolyData polyline, ``arc_mm`` (N,) as point data,
+    written atomically."""
+    n = len(axis_mm)
+    pts = " ".join(f"{v:.6f}" for v in np.asarray(axis_mm, dtype=np.float64).ravel())
+    arcs = " ".join(f"{v:.6f}" for v in np.asarray(arc_mm, dtype=np.float64))
+    text = f"""<?xml version="1.0"?>
+<VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">
+  <PolyData>
+    <Piece NumberOfPoints="{n}" NumberOfVerts="0" NumberOfLines="1" NumberOfStrips="0" NumberOfPolys="0">
+      <PointData Scalars="arc_mm">
+        <DataArray type="Float64" Name="arc_mm" format="ascii">{arcs}</DataArray>
+      </PointData>
+      <Points>
+        <DataArray type="Float64" NumberOfComponents="3" format="ascii">{pts}</DataArray>
+      </Points>
+      <Lines>
+        <DataArray type="Int64" Name="connectivity" format="ascii">{" ".join(map(str, range(n)))}</DataArray>
+        <DataArray type="Int64" Name="offsets" format="ascii">{n}</DataArray>
+      </Lines>
+    </Piece>
+  </PolyData>
+</VTKFile>
+"""  # noqa: E501
+    write_text_atomic(path, text)
+
+
+def _point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:
+    return {
+        "label": label,
+        "description": description,
+        "position": rounded(np.asarray(position, dtype=np.float64)),
+        "selected": True,
+        "locked": True,
+        "visibility": True,
+        "positionStatus": "defined",
+    }
+
+
+def _node(
+    kind: str, name: str, points: list[dict[str, Any]], color: tuple[float, ...]
+) -> dict[str, Any]:
+    return {
+        "type": kind,
+        "name": name,
+        "coordinateSystem": "RAS",
+        "coordinateUnits": "mm",
+        "locked": True,
+        "controlPoints": points,
+        "display": {"visibility": True, "color": list(color), "selectedColor": list(color)},
+    }
