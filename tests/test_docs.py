@@ -71,7 +71,13 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
     interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(
         scenario_from_dict(
-            {**builtin, "regions": regions, "mesh": mesh3d, "interaction": interaction}
+            {
+                **builtin,
+                "frame": "LPS",
+                "regions": regions,
+                "mesh": mesh3d,
+                "interaction": interaction,
+            }
         )
     )
     documented = _table_keys(_hook().scenario_table())

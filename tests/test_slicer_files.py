@@ -19,6 +19,12 @@ from needlesteer.io.slicer_files import (
     write_plan_markups,
 )
 from needlesteer.kinematics import positions_at_depths
+from needlesteer.scenario import (
+    ScenarioError,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 T0 = np.array([[0.0, -1, 0, 53], [0, 0, 1, 0], [-1, 0, 0, 5], [0, 0, 0, 1]])
 ROT, LENS, KAPPA = np.array([0.2, 2.9, -0.3]), np.array([33.3, 33.3, 32.4]), 2e-3
@@ -98,3 +104,20 @@ def test_plan_writes_the_files_for_slicer_where_plan_json_says(tmp_path: Path) -
     np.testing.assert_allclose(after["O5"], plan["timeline"]["obstacles_mm"]["O5"][-1], atol=2e-6)
     assert sorted(dict(back["markers before"])) == ["G", "O1", "O2", "O3", "O4", "O5"]
     assert (out / "needle.vtp").read_text().startswith("<?xml")
+
+
+def test_a_scenario_says_its_frame_and_the_markups_carry_it(tmp_path: Path) -> None:
+    data = scenario_to_dict(load_scenario("paper-phantom"))
+    assert "frame" not in data  # the default, RAS, is not written (older digests stay)
+    lps = scenario_from_dict({**data, "frame": "LPS"})
+    assert lps.frame == "LPS" and scenario_to_dict(lps)["frame"] == "LPS"
+    with pytest.raises(ScenarioError, match=r"frame = 'XYZ' is not allowed: .*RAS, LPS"):
+        scenario_from_dict({**data, "frame": "XYZ"}, "s.toml")
+    arc, axis = needle_axis(T0, ROT, LENS, KAPPA)
+    write_plan_markups(tmp_path / "l.mrk.json", plan_markups(arc, axis, LENS, {}, lps.frame))
+    nodes = json.loads((tmp_path / "l.mrk.json").read_text())["markups"]
+    assert [n["coordinateSystem"] for n in nodes] == ["LPS"]
+    as_lps = np.array([p for _, p in read_markups(tmp_path / "l.mrk.json", "LPS")["needle"]])
+    as_ras = np.array([p for _, p in read_markups(tmp_path / "l.mrk.json")["needle"]])
+    np.testing.assert_allclose(as_lps, axis, atol=1e-6)
+    np.testing.assert_allclose(as_ras, axis * [-1.0, -1.0, 1.0], atol=1e-6)

@@ -46,6 +46,11 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
     "format_version": ("scenario format", "1"),
     "name": ("label", "a string; defaults to the file name"),
     "description": ("label", "a string"),
+    "frame": (
+        "the anatomical frame of the coordinates: `RAS` (3D Slicer) or `LPS` (DICOM, ITK); "
+        "the files for Slicer say it",
+        "default `RAS`, written when `LPS`",
+    ),
     "tissue.size_mm": ("block `[0, x] x [0, y] x [0, z]`, world frame", "3 numbers > 0"),
     "tissue.youngs_modulus_kpa": ("Young's modulus, kPa", "> 0"),
     "tissue.poisson_ratio": ("Poisson ratio", "0 <= nu < 0.5"),
@@ -300,7 +305,13 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
     interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(
         scenario_from_dict(
-            {**builtin, "regions": DOC_REGIONS, "mesh": mesh3d, "interaction": interaction},
+            {
+                **builtin,
+                "frame": "LPS",
+                "regions": DOC_REGIONS,
+                "mesh": mesh3d,
+                "interaction": interaction,
+            },
             source="docs",
         )
     )

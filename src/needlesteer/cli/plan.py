@@ -136,7 +136,8 @@ def _write_for_slicer(
         "markers before": dict(zip(names, before, strict=True)),
         "markers after": dict(zip(names, after, strict=True)),
     }
-    write_plan_markups(out / "plan.mrk.json", plan_markups(arc, axis, result.lengths_mm, markers))
+    content = plan_markups(arc, axis, result.lengths_mm, markers, scenario.frame)
+    write_plan_markups(out / "plan.mrk.json", content)
     write_needle_vtp(out / "needle.vtp", arc, axis)
     return [str(out / name) for name in SLICER_FILES]
 

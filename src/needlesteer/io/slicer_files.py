@@ -10,9 +10,10 @@
   point data (``arc_mm``), for ParaView and Slicer's Models module. meshio, which writes
   the project's ``.vtu``, has no PolyData writer, and the format is a short XML file.
 
-Coordinates are the scenario's world frame in mm, written as Slicer's RAS. needlesteer's
-scenarios do not declare a frame yet: a scenario whose coordinates are LPS (DICOM, ITK)
-shows mirrored in x and y. :func:`read_markups` reads either system back into RAS.
+Coordinates are the scenario's world coordinates in mm, and each node names the frame they
+are in: the scenario's ``frame``, RAS (3D Slicer's) unless it says LPS (DICOM's and ITK's).
+Slicer places either correctly. :func:`read_markups` reads a file of either system into
+the frame asked for.
 
 Cost: O(N) in the curve's N points.
 """
@@ -46,7 +47,7 @@ MARKUPS_SCHEMA = (
 )
 """The schema Slicer's markups files name (Slicer 5 reads and writes it)."""
 
-_LPS_TO_RAS = np.array([-1.0, -1.0, 1.0])
+_LPS_TO_RAS = np.array([-1.0, -1.0, 1.0])  # and back
 
 
 def needle_axis(
@@ -74,10 +75,12 @@ def plan_markups(
     axis_mm: FloatArray,
     lengths_mm: ArrayLike,
     markers: dict[str, dict[str, ArrayLike]],
+    frame: str = "RAS",
 ) -> dict[str, Any]:
     """The content of ``plan.mrk.json`` (see the module): the axis (N, 3) at arc lengths
     (N,), the plan's segment lengths, and a point list per entry of ``markers`` (its name:
-    {label: position (3,)}), such as the markers before the insertion and after it."""
+    {label: position (3,)}), such as the markers before the insertion and after it; the
+    coordinates are in ``frame`` ("RAS" or "LPS"), which each node names."""
     ends = np.cumsum(np.asarray(lengths_mm, dtype=np.float64))
     segment = np.minimum(np.searchsorted(ends, arc_mm - 1e-9), len(ends) - 1) + 1
     curve = [
@@ -91,9 +94,9 @@ def plan_markups(
     return {
         "@schema": MARKUPS_SCHEMA,
         "markups": [
-            _node("Curve", "needle", curve, (1.0, 0.9, 0.1)),
+            _node("Curve", "needle", curve, (1.0, 0.9, 0.1), frame),
             *(
-                _node("Fiducial", name, [_point(k, p, "") for k, p in points.items()], color)
+                _node("Fiducial", name, [_point(k, p, "") for k, p in points.items()], color, frame)
                 for (name, points), color in zip(
                     markers.items(), [(0.4, 1.0, 1.0), (1.0, 0.4, 0.4)], strict=False
                 )
@@ -107,10 +110,11 @@ def write_plan_markups(path: Path, content: dict[str, Any]) -> None:
     write_json_atomic(path, content)
 
 
-def read_markups(path: Path) -> dict[str, list[tuple[str, FloatArray]]]:
+def read_markups(path: Path, frame: str = "RAS") -> dict[str, list[tuple[str, FloatArray]]]:
     """The control points of every node of a Slicer markups file: ``{node name: [(label,
-    position (3,) RAS mm), ...]}``, LPS positions turned into RAS. A node without a name
-    is keyed by its type and place (``"Fiducial-1"``).
+    position (3,) mm), ...]}``, in ``frame`` ("RAS" or "LPS": a node in the other has x
+    and y negated; a node that names none is LPS, the schema's default). A node without a
+    name is keyed by its type and place (``"Fiducial-1"``).
 
     Raises
     ------
@@ -129,7 +133,7 @@ def read_markups(path: Path) -> dict[str, list[tuple[str, FloatArray]]]:
             raise ValueError(
                 f"{path}: markups[{k}].coordinateSystem = {system!r} is not allowed: RAS or LPS"
             )
-        flip = _LPS_TO_RAS if system == "LPS" else np.ones(3)
+        flip = _LPS_TO_RAS if system != frame else np.ones(3)
         name = node.get("name") or f"{node.get('type', 'node')}-{k + 1}"
         out[name] = [
             (str(p.get("label", "")), np.asarray(p["position"], dtype=np.float64) * flip)
@@ -178,12 +182,12 @@ def _point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:
 
 
 def _node(
-    kind: str, name: str, points: list[dict[str, Any]], color: tuple[float, ...]
+    kind: str, name: str, points: list[dict[str, Any]], color: tuple[float, ...], frame: str
 ) -> dict[str, Any]:
     return {
         "type": kind,
         "name": name,
-        "coordinateSystem": "RAS",
+        "coordinateSystem": frame,
         "coordinateUnits": "mm",
         "locked": True,
         "controlPoints": points,

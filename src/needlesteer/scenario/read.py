@@ -16,7 +16,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast, get_args
 
 import numpy as np
 
@@ -34,6 +34,7 @@ from needlesteer.scenario.values import (
     FORMAT_VERSION,
     MAX_SEGMENTS,
     Entry,
+    Frame,
     Insertion,
     Marker,
     Needle,
@@ -49,6 +50,7 @@ TOP_KEYS = [
     "format_version",
     "name",
     "description",
+    "frame",
     "tissue",
     "needle",
     "entry",
@@ -82,6 +84,10 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
     problems: list[str] = []
     top = TableReader(data, "", problems, TOP_KEYS)
     name, description = _read_header(top, source)
+    frame = cast(
+        Frame,
+        top.string("frame", "the frame of the coordinates", default="RAS", choices=get_args(Frame)),
+    )
     tissue = read_tissue(data.get("tissue", {}), problems)
     needle = _read_needle(data.get("needle", {}), problems)
     entry = _read_entry(data.get("entry", {}), problems)
@@ -116,6 +122,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         interaction=interaction,
         mesh=mesh,
         regions=regions,
+        frame=frame,
     )
     if not problems:
         problems.extend(cross_check(scenario))

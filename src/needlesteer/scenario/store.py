@@ -116,6 +116,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "format_version": FORMAT_VERSION,
         "name": s.name,
         "description": s.description,
+        # written only when it is not the default, so that older files keep their digests
+        **({"frame": s.frame} if s.frame != "RAS" else {}),
         "tissue": {
             "size_mm": list(s.tissue.size_mm),
             "youngs_modulus_kpa": s.tissue.youngs_modulus_kpa,

@@ -31,6 +31,7 @@ __all__ = [
     "MAX_SEGMENTS",
     "Aim",
     "Entry",
+    "Frame",
     "Insertion",
     "Marker",
     "Needle",
@@ -53,6 +54,9 @@ Cholesky factorisation does on a workstation (85k dofs take about 70 s, ``benchm
 RESULTS.md``)."""
 
 Aim = Literal["exact", "cost"]
+Frame = Literal["RAS", "LPS"]
+"""The anatomical frame a scenario's coordinates are in: RAS as 3D Slicer shows, LPS as
+DICOM and ITK use (x and y negated). It says how the files for Slicer are written."""
 """What the planner aims at (see :class:`PlannerSettings`)."""
 
 AIMS: dict[Aim, str] = {
@@ -183,6 +187,7 @@ class Scenario:
     interaction: InteractionParameters = field(default_factory=InteractionParameters)
     mesh: MeshSettings = field(default_factory=MeshSettings)
     regions: tuple[Region, ...] = ()
+    frame: Frame = "RAS"
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
