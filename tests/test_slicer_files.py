@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -121,3 +122,50 @@ def test_a_scenario_says_its_frame_and_the_markups_carry_it(tmp_path: Path) -> N
     as_ras = np.array([p for _, p in read_markups(tmp_path / "l.mrk.json")["needle"]])
     np.testing.assert_allclose(as_lps, axis, atol=1e-6)
     np.testing.assert_allclose(as_ras, axis * [-1.0, -1.0, 1.0], atol=1e-6)
+
+
+def _case(tmp_path: Path, system: str, extra: str = "") -> Path:
+    """The paper phantom with its target, O5 and entry given by the labels of a markups file
+    in ``system`` (the same points: LPS ones negated in x and y)."""
+    sign = np.array([-1.0, -1.0, 1.0]) if system == "LPS" else np.ones(3)
+    pts = {"T-1": [52.66, 97.64, 5.08], "V-1": [53.6, 70.11, 5.15], "E-1": [53.0, 0.0, 5.0]}
+    node = {"type": "Fiducial", "coordinateSystem": system, "controlPoints": [
+        {"label": k, "position": list(np.array(v) * sign)} for k, v in pts.items()]}  # fmt: skip
+    (tmp_path / "case.mrk.json").write_text(
+        json.dumps({"@schema": MARKUPS_SCHEMA, "markups": [node]})
+    )
+    text = (resources.files("needlesteer") / "data/scenarios/paper-phantom.toml").read_text()
+    text = text.replace("position_mm = [52.66, 97.64, 5.08]", 'markup = "T-1"')
+    text = text.replace("position_mm = [53.60, 70.11, 5.15]", 'markup = "V-1"')
+    text = text.replace("start_mm = [53.0, 0.0, 5.0]", 'start_markup = "E-1"')
+    path = tmp_path / "case.toml"
+    path.write_text('markups = "case.mrk.json"\n' + extra + text)
+    return path
+
+
+@pytest.mark.parametrize("system", ["RAS", "LPS"])
+def test_a_scenario_takes_its_markers_from_a_markups_file(tmp_path: Path, system: str) -> None:
+    s = load_scenario(_case(tmp_path, system))
+    builtin = load_scenario("paper-phantom")
+    np.testing.assert_allclose(s.target.position_mm, builtin.target.position_mm, atol=1e-12)
+    np.testing.assert_allclose(s.obstacle_positions_mm, builtin.obstacle_positions_mm, atol=1e-12)
+    np.testing.assert_allclose(s.entry.start_mm, builtin.entry.start_mm, atol=1e-12)
+    assert "markups" not in scenario_to_dict(s)  # the numbers are kept, not the reference
+
+
+def test_a_markups_label_that_is_missing_or_doubled_is_an_error_naming_it(tmp_path: Path) -> None:
+    path = _case(tmp_path, "RAS")
+    path.write_text(path.read_text().replace('markup = "V-1"', 'markup = "V-9"'))
+    with pytest.raises(ScenarioError, match=r"obstacles\[4\].markup = 'V-9' is not a point of "
+                       r"case.mrk.json \(it has E-1, T-1, V-1\)"):  # fmt: skip
+        load_scenario(path)
+    path.write_text(
+        path.read_text().replace('markup = "T-1"', 'markup = "T-1"\nposition_mm = [1, 2, 3]')
+    )
+    with pytest.raises(
+        ScenarioError, match=r"target\.markup and target\.position_mm are both given"
+    ):
+        load_scenario(path)
+    (tmp_path / "case.mrk.json").write_text("not json")
+    with pytest.raises(ScenarioError, match=r"markups = 'case\.mrk\.json': cannot be read"):
+        load_scenario(path)

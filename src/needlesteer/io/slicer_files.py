@@ -20,7 +20,6 @@ Cost: O(N) in the curve's N points.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +29,7 @@ from numpy.typing import ArrayLike
 from needlesteer.json_values import rounded
 from needlesteer.kinematics import positions_at_depths
 from needlesteer.output import write_json_atomic, write_text_atomic
+from needlesteer.scenario.markups import read_markups
 from needlesteer.se3 import FloatArray
 
 __all__ = [
@@ -46,8 +46,6 @@ MARKUPS_SCHEMA = (
     "Resources/Schema/markups-schema-v1.0.3.json#"
 )
 """The schema Slicer's markups files name (Slicer 5 reads and writes it)."""
-
-_LPS_TO_RAS = np.array([-1.0, -1.0, 1.0])  # and back
 
 
 def needle_axis(
@@ -108,38 +106,6 @@ def plan_markups(
 def write_plan_markups(path: Path, content: dict[str, Any]) -> None:
     """Write :func:`plan_markups`' content atomically."""
     write_json_atomic(path, content)
-
-
-def read_markups(path: Path, frame: str = "RAS") -> dict[str, list[tuple[str, FloatArray]]]:
-    """The control points of every node of a Slicer markups file: ``{node name: [(label,
-    position (3,) mm), ...]}``, in ``frame`` ("RAS" or "LPS": a node in the other has x
-    and y negated; a node that names none is LPS, the schema's default). A node without a
-    name is keyed by its type and place (``"Fiducial-1"``).
-
-    Raises
-    ------
-    ValueError
-        The file is not a markups file, or names a coordinate system other than RAS
-        and LPS.
-    """
-    data = json.loads(Path(path).read_text(encoding="utf-8"))
-    nodes = data.get("markups") if isinstance(data, dict) else None
-    if not isinstance(nodes, list):
-        raise ValueError(f"{path}: not a markups file (no 'markups' list)")
-    out: dict[str, list[tuple[str, FloatArray]]] = {}
-    for k, node in enumerate(nodes):
-        system = node.get("coordinateSystem", "LPS")
-        if system not in ("RAS", "LPS"):
-            raise ValueError(
-                f"{path}: markups[{k}].coordinateSystem = {system!r} is not allowed: RAS or LPS"
-            )
-        flip = _LPS_TO_RAS if system != frame else np.ones(3)
-        name = node.get("name") or f"{node.get('type', 'node')}-{k + 1}"
-        out[name] = [
-            (str(p.get("label", "")), np.asarray(p["position"], dtype=np.float64) * flip)
-            for p in node.get("controlPoints", [])
-        ]
-    return out
 
 
 def write_needle_vtp(path: Path, arc_mm: FloatArray, axis_mm: FloatArray) -> None:

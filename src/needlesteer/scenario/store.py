@@ -23,6 +23,7 @@ from typing import Any
 import tomli_w
 
 from needlesteer.output import write_text_atomic
+from needlesteer.scenario.markups import with_markups
 from needlesteer.scenario.read import scenario_from_dict
 from needlesteer.scenario.read_tissue import INTERACTION_FIELDS
 from needlesteer.scenario.values import FORMAT_VERSION, Marker, Scenario, ScenarioError
@@ -88,6 +89,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError([f"{source}: malformed TOML: {exc}"]) from None
     if "name" not in data:
         data["name"] = path.stem if source == path.name else source
+    # markers given by the labels of a 3D Slicer markups file: their positions, from it
+    data = with_markups(data, path.parent if source == path.name else Path.cwd(), source)
     scenario = scenario_from_dict(data, source)
     if scenario.mesh.file:
         mesh_path = Path(scenario.mesh.file)
