@@ -107,6 +107,22 @@ def _replay(
     return EXIT_OK
 
 
+def _stream(port: int | None) -> Any:
+    """The OpenIGTLink stream of ``--igtl-port`` (None without it)."""
+    if port is None:
+        return None
+    try:
+        from needlesteer.closed_loop.igtl import IgtlStream
+
+        stream = IgtlStream(port)
+    except ImportError:
+        raise InputError("--igtl-port needs pyigtl: pip install 'needlesteer[igtl]'") from None
+    except OSError as exc:
+        raise InputError(f"--igtl-port {port}: cannot serve on it ({exc})") from None
+    print(f"OpenIGTLink   serving on localhost:{port} (connect 3D Slicer's OpenIGTLinkIF)")
+    return stream
+
+
 def cmd_closed_loop(args: argparse.Namespace) -> int:
     """Run ``needlesteer closed-loop``; the exit code."""
     from needlesteer.closed_loop import (
@@ -149,17 +165,23 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     errors = NeedleErrors(args.torsion_lag, args.bevel_error_deg)
     observation = ObservationSettings(args.rate_hz, args.noise_mm, args.drop, args.latency_frames)
     world_model = build_model(world, args, share=model)
-    run = run_closed_loop(
-        scenario,
-        world,
-        model=model,
-        world_model=world_model,
-        plan=plan,
-        errors=errors,
-        observation=observation,
-        rng=np.random.default_rng(args.seed),
-        on_command=print_command,
-    )
+    stream = _stream(args.igtl_port)
+    try:
+        run = run_closed_loop(
+            scenario,
+            world,
+            model=model,
+            world_model=world_model,
+            plan=plan,
+            errors=errors,
+            observation=observation,
+            rng=np.random.default_rng(args.seed),
+            on_command=print_command,
+            on_frame=None if stream is None else stream.frame,
+        )
+    finally:
+        if stream is not None:
+            stream.close()
     open_loop = run_open_loop(
         plan, model, world, world_model=world_model, errors=errors, rate_hz=args.rate_hz
     )

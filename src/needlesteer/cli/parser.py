@@ -420,6 +420,13 @@ def _add_closed_loop_parser(sub: Any) -> None:
         help="replay a recording (calibration format with tracks) through the controller "
         "instead of simulating a world: the commands it would give",
     )
+    cl.add_argument(
+        "--igtl-port",
+        type=int_in(1024, 65535, "--igtl-port"),
+        metavar="PORT",
+        help="serve OpenIGTLink on localhost:PORT for 3D Slicer: the estimated tip "
+        "(NeedleTip), the target (TargetEstimate) and the path still to go (NeedlePlan)",
+    )
     _add_out_argument(cl)
     cl.add_argument("--animate", action="store_true", help="also write closed_loop.gif")
     cl.add_argument("--no-figure", action="store_true", help="do not draw closed_loop.png")

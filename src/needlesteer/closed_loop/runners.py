@@ -222,6 +222,7 @@ def _camera_feed(
     loop: ClosedLoop,
     emit: Callable[[Command], None],
     seconds: list[float],
+    on_frame: Callable[[ClosedLoop], None] | None = None,
 ) -> Callable[[float, bool], Command | None]:
     """The ``decide`` of :func:`_drive` for a controller that sees the world by a camera.
 
@@ -236,6 +237,8 @@ def _camera_feed(
         t0 = time.perf_counter()
         cmd = loop.observe(frame)
         seconds.append(time.perf_counter() - t0)
+        if on_frame is not None:
+            on_frame(loop)
         if cmd is not None:
             emit(cmd)
         return cmd
@@ -254,6 +257,7 @@ def run_closed_loop(
     errors: NeedleErrors = _EXACT_NEEDLE,
     observation: ObservationSettings = _DEFAULT_CAMERA,
     on_command: Callable[[Command], None] | None = None,
+    on_frame: Callable[[ClosedLoop], None] | None = None,
 ) -> ClosedLoopRun:
     """Steer in a simulated world from its camera's frames.
 
@@ -275,6 +279,9 @@ def run_closed_loop(
         The camera.
     on_command : callable, optional
         Called with each command as it is decided (a robot's driver).
+    on_frame : callable, optional
+        Called with the controller after each frame it processes (a display's feed, such
+        as :class:`~needlesteer.closed_loop.igtl.IgtlStream`).
 
     Returns
     -------
@@ -312,7 +319,7 @@ def run_closed_loop(
         latency_frames=observation.latency_frames,
     )
     seconds: list[float] = []
-    decide = _camera_feed(world, camera, loop, emit, seconds)
+    decide = _camera_feed(world, camera, loop, emit, seconds, on_frame)
     with threadpool_limits(1, "blas"):
         first = loop.start()
         emit(first)
