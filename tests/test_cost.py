@@ -141,3 +141,47 @@ def test_the_clearances_are_importable_from_the_cost_module() -> None:
 
     for name in clearance.__all__:
         assert getattr(cost, name) is getattr(clearance, name), name
+
+
+def test_each_obstacle_repels_within_its_own_margin() -> None:
+    params = CostParameters(kappa_g=0.0, kappa_o=2.0, d0_mm=2.0)
+    d_on = np.array([[3.5, 3.5]])  # both 3 mm from their surfaces (radius 0.5)
+    tip = np.zeros((1, 3))
+    common = epsilon(tip, tip, d_on, params, 0.29, [0.5, 0.5])
+    own = epsilon(tip, tip, d_on, params, 0.29, [0.5, 0.5], [4.0, 2.0])
+    assert common[0] == 0.0  # beyond d0 = 2 mm: no repulsion
+    assert own[0] == pytest.approx(0.5 * 2.0 * (1 / 3.0 - 1 / 4.0) ** 2, rel=1e-15)
+
+
+def test_an_obstacle_s_margin_is_read_written_and_checked() -> None:
+    from needlesteer.scenario import (
+        ScenarioError,
+        load_scenario,
+        scenario_from_dict,
+        scenario_to_dict,
+    )
+
+    data = scenario_to_dict(load_scenario("paper-phantom"))
+    assert all("margin_mm" not in o for o in data["obstacles"])  # none given: d0 for all
+    data["obstacles"][4]["margin_mm"] = 4.0
+    s = scenario_from_dict(data)
+    np.testing.assert_array_equal(s.obstacle_margins_mm, [2.0, 2.0, 2.0, 2.0, 4.0])
+    assert scenario_to_dict(s)["obstacles"][4]["margin_mm"] == 4.0
+    data["obstacles"][4]["margin_mm"] = 0.0
+    with pytest.raises(ScenarioError, match=r"obstacles\[4\]\.margin_mm = 0\.0 is not allowed"):
+        scenario_from_dict(data, "s.toml")
+
+
+def test_a_wider_margin_round_an_obstacle_makes_the_cost_aim_pass_it_wider() -> None:
+    from dataclasses import replace
+
+    from needlesteer.planning import plan_static
+    from needlesteer.scenario import load_scenario
+
+    s = load_scenario("paper-phantom")
+    s = replace(s, planner=replace(s.planner, aim="cost"))  # the aim that trades for clearance
+    wide = replace(s, obstacles=(*s.obstacles[:4], replace(s.obstacles[4], margin_mm=4.0)))
+    base, wider = plan_static(s), plan_static(wide)
+    assert wider.status == "reached"
+    # (measured: 1.218 -> 1.221 mm; the exact aim keeps the same plan at a higher cost)
+    assert wider.clearance_mm["O5"] > base.clearance_mm["O5"]

@@ -74,6 +74,7 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
             {
                 **builtin,
                 "frame": "LPS",
+                "obstacles": [{**builtin["obstacles"][0], "margin_mm": 3.0}],
                 "regions": regions,
                 "mesh": mesh3d,
                 "interaction": interaction,

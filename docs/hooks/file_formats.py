@@ -91,6 +91,10 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
     "obstacles[].name": ("a structure to avoid", "non-empty, unique"),
     "obstacles[].position_mm": ("its centre", "inside the block, not on the entry point"),
     "obstacles[].radius_mm": ("its radius: 0 for a point, else a sphere", ">= 0"),
+    "obstacles[].margin_mm": (
+        "this obstacle's safety distance d0 beyond its surface (eq. 12)",
+        "> 0; default `cost.d0_mm`, written when given",
+    ),
     "cost.kappa_g": ("attractive factor of the general insertion error", ">= 0, default 1"),
     "cost.kappa_o": ("repulsive factor", ">= 0, default 10"),
     "cost.d0_mm": ("safety distance", "> 0, default 2"),
@@ -308,6 +312,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
             {
                 **builtin,
                 "frame": "LPS",
+                "obstacles": [{**builtin["obstacles"][0], "margin_mm": 3.0}],
                 "regions": DOC_REGIONS,
                 "mesh": mesh3d,
                 "interaction": interaction,

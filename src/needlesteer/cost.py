@@ -71,15 +71,16 @@ class CostParameters:
     sample_spacing_mm: float = 0.5
 
 
-def rho(surface_distance_mm: ArrayLike, d0_mm: float) -> FloatArray:
+def rho(surface_distance_mm: ArrayLike, d0_mm: ArrayLike) -> FloatArray:
     """Repulsion ``1/s - 1/d0`` for ``s <= d0``, else 0 (eq. 12); inf at ``s <= 0`` (touching).
 
     >>> rho([0.0, 1.0, 2.0, 3.0], 2.0)
     array([inf, 0.5, 0. , 0. ])
     """
     s = np.asarray(surface_distance_mm, dtype=np.float64)
+    d0 = np.asarray(d0_mm, dtype=np.float64)
     safe = np.where(s > 0.0, s, 1.0)
-    out = np.where(s <= d0_mm, 1.0 / safe - 1.0 / d0_mm, 0.0)
+    out = np.where(s <= d0, 1.0 / safe - 1.0 / d0, 0.0)
     return np.asarray(np.where(s > 0.0, out, np.inf), dtype=np.float64)
 
 
@@ -94,9 +95,10 @@ def epsilon_gt(d_gt_mm: ArrayLike, kappa_g: float) -> FloatArray:
 
 
 def epsilon_on(
-    d_on_mm: ArrayLike, kappa_o: float, d0_mm: float, obstacle_radii_mm: ArrayLike = 0.0
+    d_on_mm: ArrayLike, kappa_o: float, d0_mm: ArrayLike, obstacle_radii_mm: ArrayLike = 0.0
 ) -> FloatArray:
-    """Obstacle error ``kappa_o / 2 * sum_i rho_i^2`` over the last axis of ``d_on_mm`` (eq. 11).
+    """Obstacle error ``kappa_o / 2 * sum_i rho_i^2`` over the last axis of ``d_on_mm`` (eq. 11);
+    ``d0_mm`` one safety distance for all, or one per obstacle (K,).
 
     >>> float(epsilon_on([[1.0, 5.0]], 10.0, 2.0)[0])
     1.25
@@ -113,6 +115,7 @@ def epsilon(
     params: CostParameters,
     needle_radius_mm: float,
     obstacle_radii_mm: ArrayLike = 0.0,
+    obstacle_margins_mm: ArrayLike | None = None,
 ) -> FloatArray:
     """General insertion error per sample (eq. 13); ``inf`` where the needle hits an obstacle.
 
@@ -125,6 +128,8 @@ def epsilon(
     params : CostParameters
     needle_radius_mm : float
     obstacle_radii_mm : float or array_like, shape (K,)
+    obstacle_margins_mm : float or array_like, shape (K,), optional
+        Each obstacle's safety distance d0 (``params.d0_mm`` for all by default).
 
     Returns
     -------
@@ -143,6 +148,9 @@ def epsilon(
     hit = np.any(d_on <= needle_radius_mm + radii, axis=-1)
     d_safe = np.where(d_on <= needle_radius_mm + radii, np.inf, d_on)
     eps = epsilon_gt(np.linalg.norm(tip - target, axis=-1), params.kappa_g) + epsilon_on(
-        d_safe, params.kappa_o, params.d0_mm, radii
+        d_safe,
+        params.kappa_o,
+        params.d0_mm if obstacle_margins_mm is None else obstacle_margins_mm,
+        radii,
     )
     return np.asarray(np.where(hit, np.inf, eps), dtype=np.float64)

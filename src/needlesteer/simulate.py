@@ -91,8 +91,10 @@ def timeline(
     pause_s: float,
     rate_hz: float = 12.0,
     pause_sample_s: float = 2.0,
+    obstacle_margins_mm: FloatArray | None = None,
 ) -> Timeline:
-    """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation."""
+    """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation
+    (``obstacle_margins_mm``: each obstacle's d0, the cost's by default)."""
     t, depth, moving = camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
     total = float(lengths_mm.sum())
     dense = np.unique(
@@ -108,7 +110,10 @@ def timeline(
     points = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, dense)
     track = predictor.predict(rotations_rad, lengths_mm, dense)
     d_on = prefix_clearance(points, track.obstacles_mm)
-    eps = epsilon(points, track.target_mm, d_on, cost, needle_radius_mm, obstacle_radii_mm)
+    eps = epsilon(
+        points, track.target_mm, d_on, cost, needle_radius_mm, obstacle_radii_mm,
+        obstacle_margins_mm,
+    )  # fmt: skip
     idx = np.searchsorted(dense, depth)
     k = len(obstacle_radii_mm)
     target = np.broadcast_to(track.target_mm, (len(dense), 3))

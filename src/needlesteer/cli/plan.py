@@ -111,6 +111,7 @@ def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -
         speed_mm_s=scenario.insertion.speed_mm_s,
         pause_s=scenario.insertion.pause_after_rotation_s,
         rate_hz=scenario.insertion.camera_rate_hz,
+        obstacle_margins_mm=problem.margins_mm,
     )
 
 

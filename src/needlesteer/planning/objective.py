@@ -135,6 +135,7 @@ def evaluate_plans(
         problem.cost,
         problem.needle_radius_mm,
         problem.obstacle_radii_mm[kept],
+        problem.margins_mm[kept],
     )
     out = []
     for u, (in_uniform, p, track) in enumerate(rows):

@@ -54,6 +54,8 @@ class PlanningProblem:
     max_segments : int
         The most segments the planner tries (paper 3.4.2).
     aim : Aim
+    obstacle_margins_mm : ndarray, shape (K,), optional
+        Each obstacle's safety distance d0 (:attr:`margins_mm`; the cost's when None).
     """
 
     T_world_start: FloatArray
@@ -69,6 +71,14 @@ class PlanningProblem:
     candidates: int
     max_segments: int
     aim: Aim = "exact"
+    obstacle_margins_mm: FloatArray | None = None
+
+    @property
+    def margins_mm(self) -> FloatArray:
+        """Each obstacle's safety distance d0 (K,): its own, or the cost's."""
+        if self.obstacle_margins_mm is not None:
+            return np.asarray(self.obstacle_margins_mm, dtype=np.float64)
+        return np.full(len(self.obstacle_names), self.cost.d0_mm)
 
     @classmethod
     def from_scenario(cls, s: Scenario, candidates: int | None = None) -> PlanningProblem:
@@ -87,4 +97,5 @@ class PlanningProblem:
             candidates=s.planner.candidates if candidates is None else candidates,
             max_segments=s.planner.max_segments,
             aim=_AIMS[s.planner.aim],
+            obstacle_margins_mm=s.obstacle_margins_mm,
         )

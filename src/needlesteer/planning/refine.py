@@ -68,7 +68,7 @@ def refine(
     if (
         problem.aim != "cost"
         or not np.isfinite(ev.cost)
-        or not (surface < problem.cost.d0_mm).any()
+        or not (surface < problem.margins_mm).any()
     ):
         return chosen
     bound = max(_AIM_SHARE * problem.tolerance_mm, ev.residual_mm)
@@ -178,7 +178,7 @@ class _Descent:
         self.before = float(prefix[1].sum() + self.middle.sum())  # the depth before the last arc
         self.x0 = np.append(cand.rotations_rad[k:], cand.lengths_mm[-1])
         self.near = np.flatnonzero(
-            ev.clearance_mm - problem.obstacle_radii_mm < problem.cost.d0_mm + _NEAR_MM
+            ev.clearance_mm - problem.obstacle_radii_mm < problem.margins_mm + _NEAR_MM
         )
         self.batches: dict[bytes, tuple[float, FloatArray, float, FloatArray]] = {}
         self.best: tuple[float, FloatArray] = (0.0, self.x0)

@@ -30,7 +30,7 @@ from matplotlib.text import Annotation, Text
 from needlesteer.plot.canvas import new_figure, save_if_given
 from needlesteer.plot.labels import label_points, nearest_first
 from needlesteer.plot.layout import layout_with_legend_below
-from needlesteer.plot.marks import OBSTACLE, TARGET, obstacle_circles
+from needlesteer.plot.marks import OBSTACLE, TARGET, obstacle_circles, safety_radii
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.snapshots import SnapshotFields
@@ -161,7 +161,7 @@ def _draw_obstacles_and_replans(ax: Axes, scenario: Scenario, run: ClosedLoopRun
             zorder=4,
             label="obstacles when the tip stops",
         )
-        obstacle_circles(ax, obstacles[-1, :, :2], scenario.cost.d0_mm)
+        obstacle_circles(ax, obstacles[-1, :, :2], safety_radii(scenario, obstacles.shape[1]))
     for i, r in enumerate(run.replans):
         ax.plot(
             *r.tip_estimate_mm[:2],
@@ -333,8 +333,8 @@ def _frame_artists(
 ) -> _Picture:
     """The artists each picture moves, drawn at the markers' rest positions; the layout
     with the legend below, and the markers' names placed where they fit."""
-    d0 = scenario.cost.d0_mm
     m0 = run.markers_mm[0]
+    d0 = safety_radii(scenario, len(m0) - 1)
     needle = ax.plot([], [], color="red", lw=1.5, label="closed loop tip")[0]
     needle_near = ax_near.plot([], [], color="red", lw=1.5)[0]
     marks = ax.plot(m0[1:, 0], m0[1:, 1], "o", mfc="none", mec="white", ms=5, zorder=5)[0]

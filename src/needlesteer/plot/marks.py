@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.collections import EllipseCollection
 
+from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
 __all__ = ["OBSTACLE", "PATH", "TARGET", "obstacle_circles"]
@@ -26,16 +27,25 @@ PATH = "#1f4e9c"
 """The planned path's colour."""
 
 
-def obstacle_circles(ax: Axes, xy_mm: FloatArray, d0_mm: float) -> EllipseCollection:
-    """A dashed circle of radius d0 around each obstacle, as one collection, with a
-    stand-in for the legend.
+def safety_radii(scenario: Scenario, count: int | None = None) -> FloatArray:
+    """Each obstacle's radius plus its safety margin d0 (K,), mm: where it starts to repel.
+    For ``count`` markers that are not the scenario's K obstacles (a run of another
+    scenario), the cost's d0 for each."""
+    if count is not None and count != len(scenario.obstacles):
+        return np.full(count, scenario.cost.d0_mm)
+    return scenario.obstacle_radii_mm + scenario.obstacle_margins_mm
+
+
+def obstacle_circles(ax: Axes, xy_mm: FloatArray, d0_mm: float | FloatArray) -> EllipseCollection:
+    """A dashed circle of radius d0 around each obstacle (one radius, or one per obstacle:
+    :func:`safety_radii`), as one collection, with a stand-in for the legend.
 
     Parameters
     ----------
     ax : Axes
     xy_mm : ndarray, shape (K, 2)
         The obstacles' centres, mm.
-    d0_mm : float
+    d0_mm : float or ndarray, shape (K,)
         The circles' radius, mm.
 
     Returns
@@ -52,9 +62,10 @@ def obstacle_circles(ax: Axes, xy_mm: FloatArray, d0_mm: float) -> EllipseCollec
     [1.0, 1.0]
     """
     xy = np.asarray(xy_mm, dtype=float).reshape(-1, 2)
+    radii = np.broadcast_to(np.asarray(d0_mm, dtype=float), (len(xy),))
     circles = EllipseCollection(
-        np.full(len(xy), 2.0 * d0_mm),
-        np.full(len(xy), 2.0 * d0_mm),
+        2.0 * radii,
+        2.0 * radii,
         np.zeros(len(xy)),
         units="xy",
         offsets=xy,
@@ -75,6 +86,10 @@ def obstacle_circles(ax: Axes, xy_mm: FloatArray, d0_mm: float) -> EllipseCollec
             mfc="none",
             mec=OBSTACLE,
             mew=0.6,
-            label=f"d0 = {d0_mm:g} mm around each obstacle",
+            label=(
+                f"d0 = {radii[0]:g} mm around each obstacle"
+                if np.all(radii == radii[0])
+                else "each obstacle's safety margin"
+            ),
         )
     return circles

@@ -20,7 +20,7 @@ from needlesteer.planning.result import PlanResult
 from needlesteer.plot.canvas import new_figure, save_if_given
 from needlesteer.plot.labels import label_points, nearest_first
 from needlesteer.plot.layout import layout_with_legend_below, wrap_clauses
-from needlesteer.plot.marks import OBSTACLE, PATH, TARGET, obstacle_circles
+from needlesteer.plot.marks import OBSTACLE, PATH, TARGET, obstacle_circles, safety_radii
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun
@@ -84,7 +84,7 @@ def paths_figure(
         lw=1.2,
         label="executed, planner's model",
     )
-    at_rest, moved = _draw_markers(ax, own, scenario.cost.d0_mm)
+    at_rest, moved = _draw_markers(ax, own, safety_radii(scenario, len(own.marker_names) - 1))
     _set_view(fig, ax, scenario, body, at_rest, moved)
     layout_with_legend_below(fig, [ax], ncol=2)
     order = [0, *(k for k in nearest_first(moved, body[:, :2]) if k != 0)]
@@ -98,7 +98,9 @@ def paths_figure(
     return save_if_given(fig, path)
 
 
-def _draw_markers(ax: Axes, own: TissueRun, d0_mm: float) -> tuple[FloatArray, FloatArray]:
+def _draw_markers(
+    ax: Axes, own: TissueRun, d0_mm: float | FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Every marker at rest (hollow) and when the tip stops (filled), the obstacles with
     their d0 circle; returns both positions (K, 2), the target first."""
     stop = int(np.argmax(own.base_mm >= own.base_mm.max() - 1e-9))

@@ -23,7 +23,7 @@ from needlesteer.planning.result import PlanResult
 from needlesteer.plot.canvas import new_figure, save_if_given
 from needlesteer.plot.labels import LABEL_LIMIT, label_points
 from needlesteer.plot.layout import layout_with_legend_below, wrap_clauses
-from needlesteer.plot.marks import OBSTACLE, PATH, TARGET, obstacle_circles
+from needlesteer.plot.marks import OBSTACLE, PATH, TARGET, obstacle_circles, safety_radii
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import Timeline
@@ -228,7 +228,7 @@ def _draw_obstacles(
                 label="obstacles' tracks during the insertion" if k == 0 else None,
             )
     where = "when the tip stops (predicted)" if obstacles_moved else "at rest"
-    obstacle_circles(ax, obstacles[:, :2], scenario.cost.d0_mm)
+    obstacle_circles(ax, obstacles[:, :2], safety_radii(scenario, len(obstacles)))
     if len(obstacles):
         ax.plot(
             obstacles[:, 0],

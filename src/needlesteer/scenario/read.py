@@ -262,7 +262,7 @@ def _read_marker(
     data: Any, path: str, problems: list[str], default_name: str, *, is_target: bool
 ) -> tuple[Marker, float]:
     """A marker table; the target has a tolerance and no radius, an obstacle a radius."""
-    keys = ["name", "position_mm"] + (["tolerance_mm"] if is_target else ["radius_mm"])
+    keys = ["name", "position_mm"] + (["tolerance_mm"] if is_target else ["radius_mm", "margin_mm"])
     sec = TableReader(data, path, problems, keys)
     name = sec.string("name", "the marker's name", default=default_name)
     if sec.data.get("name", default_name) == "" or (name and not name.strip()):
@@ -280,8 +280,12 @@ def _read_marker(
         )
     else:
         radius = sec.number("radius_mm", "mm, 0 for a point marker", default=0.0, ge=0.0)
+    margin = None
+    if not is_target and "margin_mm" in sec.data:
+        margin = sec.number("margin_mm", "mm, this obstacle's safety distance d0", gt=0.0)
     sec.finish()
-    return Marker(name=name, position_mm=tuple3(pos), radius_mm=radius), tolerance
+    marker = Marker(name=name, position_mm=tuple3(pos), radius_mm=radius, margin_mm=margin)
+    return marker, tolerance
 
 
 def _read_obstacles(raw: Any, problems: list[str], top: TableReader) -> tuple[Marker, ...]:

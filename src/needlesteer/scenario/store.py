@@ -186,7 +186,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
 
 
 def _marker_table(m: Marker) -> dict[str, Any]:
-    return {"name": m.name, "position_mm": list(m.position_mm), "radius_mm": m.radius_mm}
+    table = {"name": m.name, "position_mm": list(m.position_mm), "radius_mm": m.radius_mm}
+    return table if m.margin_mm is None else {**table, "margin_mm": m.margin_mm}
 
 
 def _region_table(r: Region) -> dict[str, Any]:

@@ -147,11 +147,13 @@ class Insertion:
 
 @dataclass(frozen=True)
 class Marker:
-    """A named point (or sphere of ``radius_mm``) in the tissue, world frame, mm."""
+    """A named point (or sphere of ``radius_mm``) in the tissue, world frame, mm; an
+    obstacle may have its own safety margin ``margin_mm`` (the cost's d0 when None)."""
 
     name: str
     position_mm: tuple[float, float, float]
     radius_mm: float = 0.0
+    margin_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -198,3 +200,11 @@ class Scenario:
     def obstacle_radii_mm(self) -> FloatArray:
         """Obstacle radii, (K,), mm."""
         return np.array([o.radius_mm for o in self.obstacles], dtype=np.float64)
+
+    @property
+    def obstacle_margins_mm(self) -> FloatArray:
+        """Each obstacle's safety margin d0, (K,), mm: its own, or the cost's ``d0_mm``."""
+        d0 = self.cost.d0_mm
+        return np.array(
+            [d0 if o.margin_mm is None else o.margin_mm for o in self.obstacles], dtype=np.float64
+        )
