@@ -24,11 +24,15 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _until(client: object, received: list, done: object, patience_s: float = 60.0) -> None:
+_POLLS = 3000  # a pause of 20 ms each: a minute at least, and no clock read
+
+
+def _until(client: object, received: list, done: object) -> None:
     """Append the client's messages to ``received`` until ``done(received)`` (the server
     sends from its own thread: wait for it, however slow the machine)."""
-    start = time.monotonic()
-    while not done(received) and time.monotonic() - start < patience_s:  # type: ignore[operator]
+    for _ in range(_POLLS):
+        if done(received):  # type: ignore[operator]
+            return
         received += client.get_latest_messages()  # type: ignore[attr-defined]
         time.sleep(0.02)
 
@@ -55,8 +59,9 @@ def test_a_client_receives_the_tip_the_target_and_every_plan() -> None:
     stream = IgtlStream(port)
     client = pyigtl.OpenIGTLinkClient(host="127.0.0.1", port=port)
     try:
-        start = time.monotonic()
-        while not stream.server.is_connected() and time.monotonic() - start < 60:
+        for _ in range(_POLLS):
+            if stream.server.is_connected():
+                break
             time.sleep(0.02)
         assert stream.server.is_connected()
         frames: list = []
