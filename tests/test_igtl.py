@@ -116,3 +116,6 @@ def test_a_port_in_use_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> N
     assert err[0].startswith("needlesteer: error: --igtl-port") and "cannot serve" in err[0]
     assert main(["closed-loop", "--igtl-port", "80"]) == 2
     assert "--igtl-port must be 1024..65535" in capsys.readouterr().err
+    argv = ["closed-loop", "--igtl-port", "20000", "--observations", "paper-3rotation"]
+    assert main([*argv, "--out", "unused-out"]) == 2
+    assert "--igtl-port streams a simulated run" in capsys.readouterr().err

@@ -13,6 +13,7 @@ simulation per frame and one re-plan per rotation point (twice: closed and open 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import sys
 from typing import Any
@@ -145,6 +146,11 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     settings = _closed_loop_settings(args, scenario)
     if args.observations is not None and (args.world is not None or args.perturb is not None):
         raise InputError("--observations replays a recording: it takes no --world/--perturb")
+    if args.igtl_port is not None:  # before the model is built: fail fast
+        if args.observations is not None:
+            raise InputError("--igtl-port streams a simulated run: it takes no --observations")
+        if importlib.util.find_spec("pyigtl") is None:
+            raise InputError("--igtl-port needs pyigtl: pip install 'needlesteer[igtl]'")
     world, world_info = choose_world(scenario, args)
     recording = _recording(args.observations, scenario) if args.observations else None
     if recording is not None:
