@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pyigtl  # a test dependency: pip install '.[test]'
@@ -105,17 +106,17 @@ def test_a_client_receives_the_tip_the_target_and_every_plan() -> None:
     np.testing.assert_allclose(first[0], s.entry.start_mm, atol=1e-4)
 
 
-def test_a_port_in_use_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_port_in_use_is_a_clear_error(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        rc = main(["closed-loop", "--igtl-port", str(port), "--out", "unused-out"])
+        rc = main(["closed-loop", "--igtl-port", str(port), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.splitlines()
     assert rc == 2 and len(err) == 1, err
     assert err[0].startswith("needlesteer: error: --igtl-port") and "cannot serve" in err[0]
     assert main(["closed-loop", "--igtl-port", "80"]) == 2
     assert "--igtl-port must be 1024..65535" in capsys.readouterr().err
     argv = ["closed-loop", "--igtl-port", "20000", "--observations", "paper-3rotation"]
-    assert main([*argv, "--out", "unused-out"]) == 2
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
     assert "--igtl-port streams a simulated run" in capsys.readouterr().err
