@@ -231,7 +231,10 @@ PLAN_KEYS: dict[str, str] = {
     ),
     "start_pose": "4 x 4 tip frame at entry, world frame, rows",
     "tip_final_mm": "the tip at the end of the plan",
-    "target_final_mm": "the target at the end of the plan (where the tissue moved it)",
+    "target_final_mm": (
+        "the target at the end of the plan, where the tissue moved it (a dynamic plan: in its "
+        "full insertion, the one the timeline is)"
+    ),
     "target_error_mm": "distance between the two",
     "clearance_mm": (
         "per obstacle, the minimum needle-axis-to-marker-centre distance over the insertion: "
