@@ -108,6 +108,16 @@ def _replay(
     return EXIT_OK
 
 
+def _check_igtl(args: argparse.Namespace) -> None:
+    """``--igtl-port``'s conditions, checked before the model is built (fail fast)."""
+    if args.igtl_port is None:
+        return
+    if args.observations is not None:
+        raise InputError("--igtl-port streams a simulated run: it takes no --observations")
+    if importlib.util.find_spec("pyigtl") is None:
+        raise InputError("--igtl-port needs pyigtl: pip install 'needlesteer[igtl]'")
+
+
 def _stream(port: int | None) -> Any:
     """The OpenIGTLink stream of ``--igtl-port`` (None without it)."""
     if port is None:
@@ -146,11 +156,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     settings = _closed_loop_settings(args, scenario)
     if args.observations is not None and (args.world is not None or args.perturb is not None):
         raise InputError("--observations replays a recording: it takes no --world/--perturb")
-    if args.igtl_port is not None:  # before the model is built: fail fast
-        if args.observations is not None:
-            raise InputError("--igtl-port streams a simulated run: it takes no --observations")
-        if importlib.util.find_spec("pyigtl") is None:
-            raise InputError("--igtl-port needs pyigtl: pip install 'needlesteer[igtl]'")
+    _check_igtl(args)
     world, world_info = choose_world(scenario, args)
     recording = _recording(args.observations, scenario) if args.observations else None
     if recording is not None:
