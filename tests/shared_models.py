@@ -10,7 +10,9 @@ test.
 
 from __future__ import annotations
 
-from needlesteer.scenario import Scenario
+from dataclasses import replace
+
+from needlesteer.scenario import Scenario, load_scenario
 from needlesteer.tissue.model import TissueModel
 
 _BASES: dict[str, TissueModel] = {}
@@ -24,3 +26,16 @@ def shared_model(s: Scenario) -> TissueModel:
     if base is None or model.elastic is not base.elastic:
         _BASES[key] = model
     return model
+
+
+def coarse_short_scenario() -> Scenario:
+    """The paper phantom cut short for the closed loop's tests: two segments to a target
+    40 mm deep, no obstacles, a coarse P1 mesh."""
+    base = load_scenario("paper-phantom")
+    return replace(
+        base,
+        mesh=replace(base.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
+        target=replace(base.target, position_mm=(52.66, 40.0, 5.08)),
+        obstacles=(),
+        insertion=replace(base.insertion, segment_lengths_mm=(20.0, 20.0)),
+    )

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from shared_models import shared_model
+from shared_models import coarse_short_scenario, shared_model
 
 from needlesteer.closed_loop import (
     Camera,
@@ -62,14 +62,7 @@ def offset() -> Setup:
 @pytest.fixture(scope="module")
 def coarse() -> Setup:
     """A short insertion (two segments to a target 40 mm deep) in a coarse mesh."""
-    base = load_scenario("paper-phantom")
-    s = replace(
-        base,
-        mesh=replace(base.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
-        target=replace(base.target, position_mm=(52.66, 40.0, 5.08)),
-        obstacles=(),
-        insertion=replace(base.insertion, segment_lengths_mm=(20.0, 20.0)),
-    )
+    s = coarse_short_scenario()
     model = shared_model(s)
     return s, model, plan_dynamic(s, model=model)
 

@@ -4,19 +4,17 @@ from __future__ import annotations
 
 import socket
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pyigtl  # a test dependency: pip install '.[test]'
 import pytest
-from shared_models import shared_model
+from shared_models import coarse_short_scenario, shared_model
 
 from needlesteer.cli import main
 from needlesteer.closed_loop import run_closed_loop
 from needlesteer.closed_loop.igtl import IgtlStream, plan_points
 from needlesteer.kinematics import positions_at_depths
-from needlesteer.scenario import load_scenario
 
 
 def _free_port() -> int:
@@ -47,14 +45,7 @@ def test_a_plan_s_points_are_its_kinematics_every_mm() -> None:
 
 
 def test_a_client_receives_the_tip_the_target_and_every_plan() -> None:
-    base = load_scenario("paper-phantom")
-    s = replace(
-        base,
-        mesh=replace(base.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
-        target=replace(base.target, position_mm=(52.66, 40.0, 5.08)),
-        obstacles=(),
-        insertion=replace(base.insertion, segment_lengths_mm=(20.0, 20.0)),
-    )
+    s = coarse_short_scenario()
     model = shared_model(s)
     port = _free_port()
     stream = IgtlStream(port)
