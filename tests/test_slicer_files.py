@@ -169,3 +169,10 @@ def test_a_markups_label_that_is_missing_or_doubled_is_an_error_naming_it(tmp_pa
     (tmp_path / "case.mrk.json").write_text("not json")
     with pytest.raises(ScenarioError, match=r"markups = 'case\.mrk\.json': cannot be read"):
         load_scenario(path)
+
+
+def test_every_point_list_is_written_however_many() -> None:
+    arc, axis = needle_axis(T0, ROT, LENS, KAPPA)
+    groups = {f"g{i}": {"P": [float(i), 0.0, 0.0]} for i in range(3)}
+    names = [n["name"] for n in plan_markups(arc, axis, LENS, groups)["markups"]]
+    assert names == ["needle", "g0", "g1", "g2"]

@@ -20,6 +20,7 @@ Cost: O(N) in the curve's N points.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,8 @@ MARKUPS_SCHEMA = (
     "Resources/Schema/markups-schema-v1.0.3.json#"
 )
 """The schema Slicer's markups files name (Slicer 5 reads and writes it)."""
+
+_COLOURS = ((0.4, 1.0, 1.0), (1.0, 0.4, 0.4))  # the point lists' colours, in turn
 
 
 def needle_axis(
@@ -96,7 +99,7 @@ def plan_markups(
             *(
                 _node("Fiducial", name, [_point(k, p, "") for k, p in points.items()], color, frame)
                 for (name, points), color in zip(
-                    markers.items(), [(0.4, 1.0, 1.0), (1.0, 0.4, 0.4)], strict=False
+                    markers.items(), itertools.cycle(_COLOURS), strict=False
                 )
             ),
         ],

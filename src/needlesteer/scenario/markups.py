@@ -62,7 +62,7 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
     if not isinstance(name, str) or not name.strip():
         raise ScenarioError([f"{source}: markups = {name!r} is not allowed: a file name"])
     path = (folder / name).expanduser()
-    frame = data.get("frame", "RAS") if data.get("frame") in ("RAS", "LPS") else "RAS"
+    frame = "LPS" if data.get("frame") == "LPS" else "RAS"  # a bad one is reported later
     try:
         nodes = read_markups(path, frame)
     except (OSError, ValueError, KeyError, TypeError) as exc:
