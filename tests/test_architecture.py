@@ -31,6 +31,7 @@ LAYERS: dict[str, int] = {
     "needlesteer.cost": 2,
     "needlesteer.clearance": 2,
     "needlesteer.entry_scan": 2,
+    "needlesteer.anatomy": 2,
     "needlesteer.tissue": 3,
     "needlesteer.scenario": 4,
     "needlesteer.world": 5,

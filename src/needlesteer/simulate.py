@@ -23,12 +23,13 @@ compliance of the path's elements is computed in one batch (``prefetch``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from needlesteer.anatomy import Structure, prefix_distances
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance
 from needlesteer.kinematics import positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor
@@ -92,9 +93,11 @@ def timeline(
     rate_hz: float = 12.0,
     pause_sample_s: float = 2.0,
     obstacle_margins_mm: FloatArray | None = None,
+    structures: Sequence[Structure] = (),
 ) -> Timeline:
     """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation
-    (``obstacle_margins_mm``: each obstacle's d0, the cost's by default)."""
+    (``obstacle_margins_mm``: each obstacle's d0, the cost's by default; ``structures``:
+    still obstacles of real shape, the last of ``obstacle_radii_mm``, in the cost)."""
     t, depth, moving = camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
     total = float(lengths_mm.sum())
     dense = np.unique(
@@ -110,12 +113,14 @@ def timeline(
     points = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, dense)
     track = predictor.predict(rotations_rad, lengths_mm, dense)
     d_on = prefix_clearance(points, track.obstacles_mm)
+    if structures:
+        d_on = np.concatenate([d_on, prefix_distances(structures, points[None])[0]], axis=1)
     eps = epsilon(
         points, track.target_mm, d_on, cost, needle_radius_mm, obstacle_radii_mm,
         obstacle_margins_mm,
     )  # fmt: skip
     idx = np.searchsorted(dense, depth)
-    k = len(obstacle_radii_mm)
+    k = len(obstacle_radii_mm) - len(structures)
     target = np.broadcast_to(track.target_mm, (len(dense), 3))
     obstacles = np.broadcast_to(track.obstacles_mm, (len(dense), k, 3))
     return Timeline(

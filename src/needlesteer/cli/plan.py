@@ -112,6 +112,7 @@ def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -
         pause_s=scenario.insertion.pause_after_rotation_s,
         rate_hz=scenario.insertion.camera_rate_hz,
         obstacle_margins_mm=problem.margins_mm,
+        structures=problem.structures,
     )
 
 
@@ -130,7 +131,7 @@ def _write_for_slicer(
     arc, axis = needle_axis(
         problem.T_world_start, result.rotations_rad, result.lengths_mm, problem.kappa
     )
-    names = [scenario.target.name, *problem.obstacle_names]
+    names = [scenario.target.name, *(o.name for o in scenario.obstacles)]
     before = [scenario.target.position_mm, *scenario.obstacle_positions_mm]
     after = [tl.target_mm[-1], *tl.obstacles_mm[-1]]
     markers = {

@@ -87,7 +87,10 @@ def print_plan(
     print(f"tip           [{fmt(result.tip_final_mm, 3)}] mm")
     print(f"target error  {result.target_error_mm:.3f} mm (tolerance {scenario.tolerance_mm:g} mm)")
     clear = "  ".join(f"{k} {v:.2f}" for k, v in result.clearance_mm.items())
-    print(f"clearance     {clear} mm (needle axis to marker centre)")
+    what = "needle axis to marker centre" if scenario.obstacles else ""
+    if scenario.structures:
+        what = (what + "; " if what else "") + "to a structure's surface"
+    print(f"clearance     {clear} mm ({what or 'no obstacles'})")
     print(f"wrote         {', '.join(written)}")
 
 

@@ -18,12 +18,13 @@ the predictor's knots where it gives them (:class:`~needlesteer.planning.predict
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from needlesteer.anatomy import polyline_clearance, prefix_distances
 from needlesteer.cost import (
     chord_to_arc_mm,
     epsilon,
@@ -32,7 +33,12 @@ from needlesteer.cost import (
     prefix_clearances,
 )
 from needlesteer.kinematics import positions_at_depths, positions_at_depths_many
-from needlesteer.planning.predictor import KnotPredictor, MarkerPredictor, interpolate_rows
+from needlesteer.planning.predictor import (
+    KnotPredictor,
+    MarkerPredictor,
+    MarkerTrack,
+    interpolate_rows,
+)
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import ClearanceMethod
 from needlesteer.se3 import FloatArray
@@ -120,14 +126,7 @@ def evaluate_plans(
         track = predictor.predict(rot, lens, depths)
         rows.append((in_uniform, points[u, : len(depths)], track))
     targets = np.array([padded(np.broadcast_to(t.target_mm, (len(p), 3))) for _, p, t in rows])
-    if all(t.obstacles_mm.ndim == 2 for _, _, t in rows):  # still obstacles: a running min
-        d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm[kept])) for _, p, t in rows])
-    else:
-        moving = [
-            padded(np.broadcast_to(t.obstacles_mm[..., kept, :], (len(p), k, 3)))
-            for _, p, t in rows
-        ]
-        d_on = prefix_clearances(points, np.array(moving))
+    d_on = _clearances(problem, kept, points, [(p, t) for _, p, t in rows], padded)
     eps = epsilon(
         points,
         targets,
@@ -154,6 +153,33 @@ def evaluate_plans(
     return out
 
 
+def _clearances(
+    problem: PlanningProblem,
+    kept: np.ndarray,
+    points: FloatArray,
+    rows: list[tuple[FloatArray, MarkerTrack]],
+    padded: Callable[[FloatArray], FloatArray],
+) -> FloatArray:
+    """``d_on`` (U, n, len(kept)) of the plans: the markers where their tracks put them
+    (still: a running minimum; moving: pruned), then the structures (still)."""
+    k = problem.marker_count
+    markers, shaped = kept[kept < k], kept[kept >= k] - k
+    if all(t.obstacles_mm.ndim == 2 for _, t in rows):  # still obstacles: a running min
+        d_on = np.array([padded(prefix_clearance(p, t.obstacles_mm[markers])) for p, t in rows])
+    else:
+        moving = [
+            padded(np.broadcast_to(t.obstacles_mm[..., markers, :], (len(p), len(markers), 3)))
+            for p, t in rows
+        ]
+        d_on = prefix_clearances(points, np.array(moving))
+    d_on = d_on.reshape(len(rows), points.shape[1], len(markers))
+    if len(shaped):
+        structures = [problem.structures[j] for j in shaped]
+        d_on = np.concatenate([d_on, prefix_distances(structures, points)], axis=2)
+    order = np.concatenate([markers, shaped + k])
+    return d_on[..., np.argsort(order, kind="stable")[np.argsort(np.argsort(kept))]]
+
+
 def score_plans(
     problem: PlanningProblem,
     predictor: MarkerPredictor,
@@ -178,7 +204,9 @@ def plan_clearance(
 
     The clearance is the minimum, over every instant of the insertion, of the distance
     from the obstacle's centre to the needle's axis inserted so far (its exact arcs),
-    the obstacles where ``predictor`` moves them. With a predictor that gives its knots
+    the obstacles where ``predictor`` moves them; for a (still) structure of real shape,
+    from its surface to the needle's chords (:func:`~needlesteer.anatomy.polyline_clearance`),
+    less their departure from the arcs. With a predictor that gives its knots
     (a :class:`~needlesteer.planning.predictor.KnotPredictor`)
     the method is ``"interval-bound"``: the obstacles move linearly between the knots, so
     :func:`~needlesteer.cost.interval_clearance` is exact between them and the needle's
@@ -215,7 +243,7 @@ def plan_clearance(
     depth = float(lens.sum())
     uniform = np.append(np.arange(0.0, depth, problem.cost.sample_spacing_mm), depth)
     body = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
-    k = len(problem.obstacle_names)
+    k = problem.marker_count
     tracks: list[tuple[FloatArray, FloatArray]] = []
     method: ClearanceMethod
     if not isinstance(predictor, KnotPredictor):
@@ -239,7 +267,19 @@ def plan_clearance(
     for at, rows in tracks:
         points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, at)
         h = float(np.diff(at).max()) if len(at) > 1 else 0.0
-        obstacles = np.broadcast_to(rows, (len(at), k, 3)) if rows.ndim == 2 else rows
+        obstacles = np.broadcast_to(rows[..., :k, :], (len(at), k, 3))
         d = interval_clearance(points, obstacles) - chord_to_arc_mm(problem.kappa, h)
         out = np.minimum(out, d - _ROUNDING_MM)
+    out = np.concatenate([out, _structure_clearance(problem, rot, lens, body)])
     return np.maximum(out, 0.0), method
+
+
+def _structure_clearance(
+    problem: PlanningProblem, rot: FloatArray, lens: FloatArray, body: FloatArray
+) -> FloatArray:
+    """A lower bound (S,) of each still structure's clearance: the needle's chords through
+    its samples at ``body``, less their departure from the arcs and the rounding."""
+    points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, body)
+    h = float(np.diff(body).max()) if len(body) > 1 else 0.0
+    sag = chord_to_arc_mm(problem.kappa, h) + _ROUNDING_MM
+    return np.array([polyline_clearance(s, points) - sag for s in problem.structures])

@@ -1,7 +1,8 @@
 """The planning problem: what the fan planner must reach and avoid, in the code's units.
 
 Built once from a (valid) scenario (:meth:`PlanningProblem.from_scenario`): the entry
-frame, the needle's curvature, length and radius, the target and the obstacles, the
+frame, the needle's curvature, length and radius, the target and the obstacles (point
+markers, then the structures of real shape, :mod:`needlesteer.anatomy`), the
 nominal segments, the tolerance, the weights of the general insertion error (eqs. 9-13)
 and the planner's settings (fan size M, segment cap, aim). A frozen value: O(K) to build
 for K obstacles; nothing is precomputed.
@@ -14,6 +15,7 @@ from typing import Literal
 
 import numpy as np
 
+from needlesteer.anatomy import Structure
 from needlesteer.cost import CostParameters
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
@@ -56,6 +58,9 @@ class PlanningProblem:
     aim : Aim
     obstacle_margins_mm : ndarray, shape (K,), optional
         Each obstacle's safety distance d0 (:attr:`margins_mm`; the cost's when None).
+    structures : tuple of Structure
+        Obstacles of real shape (:mod:`needlesteer.anatomy`): the last S of the K
+        obstacles, each of radius 0 (its clearance is the distance to its surface).
     """
 
     T_world_start: FloatArray
@@ -72,6 +77,13 @@ class PlanningProblem:
     max_segments: int
     aim: Aim = "exact"
     obstacle_margins_mm: FloatArray | None = None
+    structures: tuple[Structure, ...] = ()
+
+    @property
+    def marker_count(self) -> int:
+        """The K point obstacles (markers) that come first in ``obstacle_names``; the
+        structures follow them."""
+        return len(self.obstacle_names) - len(self.structures)
 
     @property
     def margins_mm(self) -> FloatArray:
@@ -87,8 +99,8 @@ class PlanningProblem:
             T_world_start=s.entry.pose(),
             kappa=s.needle.curvature_per_mm,
             target_mm=np.asarray(s.target.position_mm, dtype=np.float64),
-            obstacle_names=tuple(o.name for o in s.obstacles),
-            obstacle_radii_mm=s.obstacle_radii_mm,
+            obstacle_names=(*(o.name for o in s.obstacles), *(t.name for t in s.structures)),
+            obstacle_radii_mm=np.concatenate([s.obstacle_radii_mm, np.zeros(len(s.structures))]),
             nominal_lengths_mm=np.asarray(s.insertion.segment_lengths_mm, dtype=np.float64),
             needle_length_mm=s.needle.length_mm,
             needle_radius_mm=s.needle.radius_mm,
@@ -97,5 +109,6 @@ class PlanningProblem:
             candidates=s.planner.candidates if candidates is None else candidates,
             max_segments=s.planner.max_segments,
             aim=_AIMS[s.planner.aim],
-            obstacle_margins_mm=s.obstacle_margins_mm,
+            obstacle_margins_mm=np.concatenate([s.obstacle_margins_mm, s.structure_margins_mm]),
+            structures=s.anatomy,
         )

@@ -92,6 +92,11 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
     for section, key, into in _FIELDS:
         if section in out:
             out[section] = resolve(out[section], section, key, into)
+    if isinstance(out.get("structures"), list):
+        out["structures"] = [
+            _curve(s, f"structures[{i}]", nodes, name, problems)
+            for i, s in enumerate(out["structures"])
+        ]
     if isinstance(out.get("obstacles"), list):
         out["obstacles"] = [
             resolve(o, f"obstacles[{i}]", "markup", "position_mm")
@@ -100,6 +105,31 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
     if problems:
         raise ScenarioError([f"{source}: {p}" for p in problems])
     return out
+
+
+def _curve(
+    table: Any,
+    where: str,
+    nodes: dict[str, list[tuple[str, FloatArray]]],
+    file: str,
+    problems: list[str],
+) -> Any:
+    """A structure table whose ``curve`` names a node: its points as ``points_mm``."""
+    if not isinstance(table, dict) or "curve" not in table:
+        return table
+    node = nodes.get(table["curve"]) if isinstance(table["curve"], str) else None
+    if "points_mm" in table:
+        problems.append(f"{where}.curve and {where}.points_mm are both given: give one")
+    elif node is None or len(node) < 2:
+        names = ", ".join(sorted(nodes)) or "no nodes"
+        problems.append(
+            f"{where}.curve = {table['curve']!r} is not a node of 2 or more points of {file} "
+            f"(it has {names})"
+        )
+    else:
+        rest = {k: v for k, v in table.items() if k != "curve"}
+        return {**rest, "points_mm": [[float(v) for v in p] for _, p in node]}
+    return table
 
 
 def read_markups(path: Path, frame: str = "RAS") -> dict[str, list[tuple[str, FloatArray]]]:

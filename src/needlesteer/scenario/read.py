@@ -28,6 +28,7 @@ from needlesteer.scenario.read_tissue import (
     read_regions,
     read_tissue,
 )
+from needlesteer.scenario.structures import read_structures
 from needlesteer.scenario.table import MISSING, TableReader, nan_to, tuple3
 from needlesteer.scenario.values import (
     AIMS,
@@ -41,6 +42,7 @@ from needlesteer.scenario.values import (
     PlannerSettings,
     Scenario,
     ScenarioError,
+    StructureSpec,
 )
 from needlesteer.se3 import FloatArray
 
@@ -57,6 +59,7 @@ TOP_KEYS = [
     "insertion",
     "target",
     "obstacles",
+    "structures",
     "cost",
     "planner",
     "interaction",
@@ -96,7 +99,8 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         data.get("target", {}), "target", problems, "target", is_target=True
     )
     obstacles = _read_obstacles(data.get("obstacles", []), problems, top)
-    _check_unique_names(target, obstacles, problems)
+    structures = read_structures(data.get("structures", []), problems, top)
+    _check_unique_names(target, (*obstacles, *structures), problems)
     cost = _read_cost(data.get("cost", {}), problems)
     planner = _read_planner(data.get("planner", {}), problems)
     interaction = read_interaction(data.get("interaction", {}), problems, tissue)
@@ -123,6 +127,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         mesh=mesh,
         regions=regions,
         frame=frame,
+        structures=structures,
     )
     if not problems:
         problems.extend(cross_check(scenario))
@@ -302,7 +307,9 @@ def _read_obstacles(raw: Any, problems: list[str], top: TableReader) -> tuple[Ma
     return tuple(obstacles)
 
 
-def _check_unique_names(target: Marker, obstacles: tuple[Marker, ...], problems: list[str]) -> None:
+def _check_unique_names(
+    target: Marker, obstacles: tuple[Marker | StructureSpec, ...], problems: list[str]
+) -> None:
     names = [target.name] + [o.name for o in obstacles]
     for dup in sorted({n for n in names if names.count(n) > 1}):
         problems.append(f"marker name {dup!r} is used more than once: names must be unique")

@@ -22,10 +22,17 @@ from typing import Any
 
 import tomli_w
 
+from needlesteer.anatomy.images import AnatomyError
 from needlesteer.output import write_text_atomic
 from needlesteer.scenario.markups import with_markups
 from needlesteer.scenario.read import scenario_from_dict
 from needlesteer.scenario.read_tissue import INTERACTION_FIELDS
+from needlesteer.scenario.structures import (
+    check_anatomy,
+    resolve_files,
+    structure_table,
+    with_label_target,
+)
 from needlesteer.scenario.values import FORMAT_VERSION, Marker, Scenario, ScenarioError
 from needlesteer.tissue.params import Region
 
@@ -90,8 +97,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if "name" not in data:
         data["name"] = path.stem if source == path.name else source
     # markers given by the labels of a 3D Slicer markups file: their positions, from it
-    data = with_markups(data, path.parent if source == path.name else Path.cwd(), source)
+    folder = path.parent if source == path.name else Path.cwd()
+    data = with_markups(data, folder, source)
+    # a target given as a label of an image: its centroid, from it
+    data = with_label_target(data, folder, source)
     scenario = scenario_from_dict(data, source)
+    if scenario.structures:
+        scenario = _with_anatomy(resolve_files(scenario, folder, source), source)
     if scenario.mesh.file:
         mesh_path = Path(scenario.mesh.file)
         if not mesh_path.is_absolute() and source == path.name:
@@ -104,6 +116,17 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 ]
             )
         scenario = replace(scenario, mesh=replace(scenario.mesh, file=str(mesh_path)))
+    return scenario
+
+
+def _with_anatomy(scenario: Scenario, source: str) -> Scenario:
+    """The scenario, its structures built and checked (their files' errors as its own)."""
+    try:
+        problems = check_anatomy(scenario)
+    except AnatomyError as exc:
+        problems = exc.problems
+    if problems:
+        raise ScenarioError([f"{source}: {p}" for p in problems])
     return scenario
 
 
@@ -147,6 +170,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         },
         "target": target,
         "obstacles": [_marker_table(o) for o in s.obstacles],
+        # written only when there are some, so that older files keep their digests
+        **({"structures": [structure_table(t) for t in s.structures]} if s.structures else {}),
         "cost": {
             "kappa_g": s.cost.kappa_g,
             "kappa_o": s.cost.kappa_o,
@@ -222,13 +247,16 @@ def scenario_digest(s: Scenario) -> str:
     """
     h = hashlib.sha256()
     h.update(json.dumps(scenario_to_dict(s), sort_keys=True, separators=(",", ":")).encode())
-    if s.mesh.file:
+    files = [("mesh.file", s.mesh.file)] + [
+        (f"structures[{i}].file", t.file) for i, t in enumerate(s.structures) if t.file
+    ]
+    for field, file in files:
+        if not file:
+            continue
         try:
-            h.update(Path(s.mesh.file).read_bytes())
+            h.update(Path(file).read_bytes())
         except OSError as exc:
-            raise ScenarioError(
-                [f"mesh.file = {s.mesh.file!r} cannot be read ({exc.strerror})"]
-            ) from None
+            raise ScenarioError([f"{field} = {file!r} cannot be read ({exc.strerror})"]) from None
     return h.hexdigest()
 
 
@@ -255,7 +283,7 @@ def scenario_differences(planned: Scenario, other: Scenario) -> list[str]:
             for k, v in value.items():
                 flat(v, f"{key}.{k}" if key else k, out)
         elif isinstance(value, list) and value and isinstance(value[0], dict):
-            if key != "obstacles" and key != "regions":
+            if key not in ("obstacles", "regions", "structures"):
                 out[key] = value
             else:
                 out[f"{key} (count)"] = len(value)
@@ -274,9 +302,9 @@ def scenario_differences(planned: Scenario, other: Scenario) -> list[str]:
     for key in [*a, *(k for k in b if k not in a)]:
         if a.get(key) != b.get(key):
             lines.append(f"{key}: {b.get(key, '(none)')} instead of {a.get(key, '(none)')}")
-    if planned.mesh.file and other.mesh.file and not lines:
-        if scenario_digest(planned) != scenario_digest(other):
-            lines.append(f"mesh.file: {other.mesh.file} holds another mesh")
+    has_files = planned.mesh.file or any(t.file for t in planned.structures)
+    if has_files and not lines and scenario_digest(planned) != scenario_digest(other):
+        lines.append("a file the scenario names (its mesh or a structure's) holds other data")
     return lines
 
 

@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from needlesteer.anatomy import Structure
 from needlesteer.cost import CostParameters
 from needlesteer.errors import NeedlesteerInputError
 from needlesteer.se3 import FloatArray
@@ -38,6 +39,8 @@ __all__ = [
     "PlannerSettings",
     "Scenario",
     "ScenarioError",
+    "StructureKind",
+    "StructureSpec",
 ]
 
 FORMAT_VERSION = 1
@@ -156,6 +159,48 @@ class Marker:
     margin_mm: float | None = None
 
 
+StructureKind = Literal["tube", "surface", "label"]
+
+
+@dataclass(frozen=True)
+class StructureSpec:
+    """A structure to avoid, as the scenario says it (:mod:`needlesteer.scenario.structures`
+    builds it: :attr:`Scenario.anatomy`).
+
+    Attributes
+    ----------
+    name : str
+    kind : StructureKind
+        ``tube`` (``points_mm`` and ``radii_mm``), ``surface`` (a closed triangle surface in
+        ``file``) or ``label`` (label ``label`` of the label map in ``file``).
+    margin_mm : float or None
+        Its safety distance d0 (the cost's when None).
+    points_mm : tuple of (x, y, z)
+        A tube's centre line, world frame, mm.
+    radii_mm : tuple of float
+        A tube's radius at each centre line point, mm.
+    file : str
+        A surface's or label map's file; absolute once loaded.
+    label : int
+        The label of a label map.
+    frame : str or None
+        The frame the file's coordinates are in, where the scenario says it (checked
+        against what the file says).
+    spacing_mm : float
+        The grid spacing of a surface's distance field, mm.
+    """
+
+    name: str
+    kind: StructureKind
+    margin_mm: float | None = None
+    points_mm: tuple[tuple[float, float, float], ...] = ()
+    radii_mm: tuple[float, ...] = ()
+    file: str = ""
+    label: int = 0
+    frame: str | None = None
+    spacing_mm: float = 0.5
+
+
 @dataclass(frozen=True)
 class PlannerSettings:
     """Candidate fan size M (paper eq. 20), the cap on the segment count (paper 3.4.2) and
@@ -190,6 +235,7 @@ class Scenario:
     mesh: MeshSettings = field(default_factory=MeshSettings)
     regions: tuple[Region, ...] = ()
     frame: Frame = "RAS"
+    structures: tuple[StructureSpec, ...] = ()
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
@@ -200,6 +246,21 @@ class Scenario:
     def obstacle_radii_mm(self) -> FloatArray:
         """Obstacle radii, (K,), mm."""
         return np.array([o.radius_mm for o in self.obstacles], dtype=np.float64)
+
+    @property
+    def anatomy(self) -> tuple[Structure, ...]:
+        """The structures, read and built (cached: :mod:`needlesteer.scenario.structures`)."""
+        from needlesteer.scenario.structures import build_structure
+
+        return tuple(build_structure(self, i) for i in range(len(self.structures)))
+
+    @property
+    def structure_margins_mm(self) -> FloatArray:
+        """Each structure's safety margin d0, (S,), mm: its own, or the cost's ``d0_mm``."""
+        d0 = self.cost.d0_mm
+        return np.array(
+            [d0 if t.margin_mm is None else t.margin_mm for t in self.structures], dtype=np.float64
+        )
 
     @property
     def obstacle_margins_mm(self) -> FloatArray:
