@@ -152,7 +152,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
-    names = ["plan.json", *SLICER_FILES, *figures(args, "plan.png")]
+    shapes = ("anatomy.png",) if scenario.structures else ()
+    names = ["plan.json", *SLICER_FILES, *figures(args, "plan.png", *shapes)]
     if args.execute:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
@@ -172,6 +173,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         bar.phase("drawing plan.png")
         plan_figure(scenario, result, args.out / "plan.png", timeline=tl)
         written.append(str(args.out / "plan.png"))
+        if scenario.structures:
+            from needlesteer.plot.anatomy import anatomy_figure
+
+            bar.phase("drawing anatomy.png")
+            anatomy_figure(scenario, result, args.out / "anatomy.png")
+            written.append(str(args.out / "anatomy.png"))
     bar.close()
     if args.format == "json":
         summary = {k: v for k, v in content.items() if k != "timeline"}

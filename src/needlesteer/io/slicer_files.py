@@ -35,6 +35,8 @@ from needlesteer.se3 import FloatArray
 
 __all__ = [
     "MARKUPS_SCHEMA",
+    "markups_node",
+    "markups_point",
     "needle_axis",
     "plan_markups",
     "read_markups",
@@ -85,7 +87,7 @@ def plan_markups(
     ends = np.cumsum(np.asarray(lengths_mm, dtype=np.float64))
     segment = np.minimum(np.searchsorted(ends, arc_mm - 1e-9), len(ends) - 1) + 1
     curve = [
-        _point(
+        markups_point(
             f"needle-{i + 1}",
             p,
             f"arc {a:.3f} mm, segment {s}",
@@ -95,9 +97,15 @@ def plan_markups(
     return {
         "@schema": MARKUPS_SCHEMA,
         "markups": [
-            _node("Curve", "needle", curve, (1.0, 0.9, 0.1), frame),
+            markups_node("Curve", "needle", curve, (1.0, 0.9, 0.1), frame),
             *(
-                _node("Fiducial", name, [_point(k, p, "") for k, p in points.items()], color, frame)
+                markups_node(
+                    "Fiducial",
+                    name,
+                    [markups_point(k, p, "") for k, p in points.items()],
+                    color,
+                    frame,
+                )
                 for (name, points), color in zip(
                     markers.items(), itertools.cycle(_COLOURS), strict=False
                 )
@@ -138,7 +146,8 @@ def write_needle_vtp(path: Path, arc_mm: FloatArray, axis_mm: FloatArray) -> Non
     write_text_atomic(path, text)
 
 
-def _point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:
+def markups_point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:
+    """One control point of a markups node."""
     return {
         "label": label,
         "description": description,
@@ -150,9 +159,10 @@ def _point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:
     }
 
 
-def _node(
+def markups_node(
     kind: str, name: str, points: list[dict[str, Any]], color: tuple[float, ...], frame: str
 ) -> dict[str, Any]:
+    """A markups node (``kind``: Fiducial, Curve, ...) of control points in ``frame``."""
     return {
         "type": kind,
         "name": name,

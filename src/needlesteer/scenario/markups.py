@@ -39,7 +39,7 @@ import numpy as np
 from needlesteer.scenario.values import ScenarioError
 from needlesteer.se3 import FloatArray
 
-__all__ = ["read_markups", "with_markups"]
+__all__ = ["read_curve_radii", "read_markups", "with_markups"]
 
 _LPS_TO_RAS = np.array([-1.0, -1.0, 1.0])  # and back
 
@@ -65,6 +65,7 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
     frame = "LPS" if data.get("frame") == "LPS" else "RAS"  # a bad one is reported later
     try:
         nodes = read_markups(path, frame)
+        radii = read_curve_radii(path)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ScenarioError([f"{source}: markups = {name!r}: cannot be read ({exc})"]) from None
     points: dict[str, list[list[float]]] = {}
@@ -94,7 +95,7 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
             out[section] = resolve(out[section], section, key, into)
     if isinstance(out.get("structures"), list):
         out["structures"] = [
-            _curve(s, f"structures[{i}]", nodes, name, problems)
+            _curve(s, f"structures[{i}]", (nodes, radii), name, problems)
             for i, s in enumerate(out["structures"])
         ]
     if isinstance(out.get("obstacles"), list):
@@ -110,13 +111,15 @@ def with_markups(data: dict[str, Any], folder: Path, source: str) -> dict[str, A
 def _curve(
     table: Any,
     where: str,
-    nodes: dict[str, list[tuple[str, FloatArray]]],
+    known: tuple[dict[str, list[tuple[str, FloatArray]]], dict[str, FloatArray]],
     file: str,
     problems: list[str],
 ) -> Any:
-    """A structure table whose ``curve`` names a node: its points as ``points_mm``."""
+    """A structure table whose ``curve`` names a node: its points as ``points_mm``, and its
+    ``Radius`` measurement, where it has one and the table gives no radius, as ``radii_mm``."""
     if not isinstance(table, dict) or "curve" not in table:
         return table
+    nodes, radii = known
     node = nodes.get(table["curve"]) if isinstance(table["curve"], str) else None
     if "points_mm" in table:
         problems.append(f"{where}.curve and {where}.points_mm are both given: give one")
@@ -128,8 +131,24 @@ def _curve(
         )
     else:
         rest = {k: v for k, v in table.items() if k != "curve"}
+        own = radii.get(table["curve"])
+        if own is not None and "radius_mm" not in rest and "radii_mm" not in rest:
+            rest["radii_mm"] = [float(v) for v in own]
         return {**rest, "points_mm": [[float(v) for v in p] for _, p in node]}
     return table
+
+
+def read_curve_radii(path: Path) -> dict[str, FloatArray]:
+    """Each node's per-point ``Radius`` measurement (as SlicerVMTK's centre lines carry it):
+    ``{node name: radii (N,) mm}``, for the nodes that have one."""
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    out: dict[str, FloatArray] = {}
+    for k, node in enumerate(data.get("markups", [])):
+        name = node.get("name") or f"{node.get('type', 'node')}-{k + 1}"
+        for m in node.get("measurements", []):
+            if str(m.get("name", "")).lower() == "radius" and "controlPointValues" in m:
+                out[name] = np.asarray(m["controlPointValues"], dtype=np.float64)
+    return out
 
 
 def read_markups(path: Path, frame: str = "RAS") -> dict[str, list[tuple[str, FloatArray]]]:

@@ -72,10 +72,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     text_name = str(name_or_path)
     path = Path(text_name)
+    folder = Path.cwd()
     if text_name in builtin_scenarios() and not path.exists():
         resource = resources.files("needlesteer") / "data" / "scenarios" / f"{text_name}.toml"
         text = resource.read_text(encoding="utf-8")
         source = text_name
+        folder = Path(str(resource)).parent  # its files (anatomy) are beside it
     else:
         if not path.exists():
             known = ", ".join(builtin_scenarios())
@@ -90,6 +92,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         except (OSError, UnicodeDecodeError) as exc:
             raise ScenarioError([f"{text_name}: cannot read the file ({exc})"]) from None
         source = path.name
+        folder = path.parent
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -97,7 +100,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if "name" not in data:
         data["name"] = path.stem if source == path.name else source
     # markers given by the labels of a 3D Slicer markups file: their positions, from it
-    folder = path.parent if source == path.name else Path.cwd()
     data = with_markups(data, folder, source)
     # a target given as a label of an image: its centroid, from it
     data = with_label_target(data, folder, source)

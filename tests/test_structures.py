@@ -1,0 +1,294 @@
+"""Structures of real shape in scenarios: files placed by their headers, plans that avoid
+them, the built-in synthetic case and the mistakes a user makes with them."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from importlib import resources
+from pathlib import Path
+
+import nibabel
+import nrrd
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from needlesteer.anatomy.surface import point_triangle_distances
+from needlesteer.cli import main
+from needlesteer.io.synthetic_case import NAME, VESSELS, label_map, write_synthetic_liver
+from needlesteer.kinematics import body_curve
+from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
+from needlesteer.scenario import (
+    ScenarioError,
+    load_scenario,
+    scenario_digest,
+    scenario_from_dict,
+    scenario_to_dict,
+)
+
+PHANTOM = resources.files("needlesteer").joinpath("data", "scenarios", "paper-phantom.toml")
+BASE = PHANTOM.read_text(encoding="utf-8").split("[[obstacles]]")[0]
+SHIPPED = Path(str(resources.files("needlesteer").joinpath("data", "anatomy")))
+
+
+def _write(tmp_path: Path, extra: str, name: str = "case") -> Path:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(BASE.replace('name = "paper-phantom"', f'name = "{name}"') + extra)
+    return path
+
+
+def _blob(shape=(50, 70, 20), centre=(30.0, 60.0, 5.0), radius=3.0, label=7):
+    """A ball of ``label`` in a label map over the phantom, 1 mm voxels, RAS."""
+    affine = np.diag([1.0, 1.0, 1.0, 1.0])
+    affine[:3, 3] = (15.0, 35.0, -3.0)
+    ijk = np.indices(shape).reshape(3, -1).T
+    world = ijk + affine[:3, 3]
+    labels = np.zeros(len(ijk), dtype=np.uint8)
+    labels[np.linalg.norm(world - centre, axis=1) <= radius] = label
+    return labels.reshape(shape), affine
+
+
+def _write_nrrd(path: Path, labels: np.ndarray, ijk_to_ras: np.ndarray, space: str | None) -> None:
+    header: dict = {"kinds": ["domain"] * 3}
+    m = ijk_to_ras if space != "LPS" else np.diag([-1.0, -1.0, 1.0, 1.0]) @ ijk_to_ras
+    header["space directions"] = m[:3, :3].T
+    header["space origin"] = m[:3, 3]
+    if space is not None:
+        header["space"] = {"RAS": "right-anterior-superior", "LPS": "left-posterior-superior"}[
+            space
+        ]
+    nrrd.write(str(path), labels, header)
+
+
+def test_the_shipped_case_is_what_the_generator_writes(tmp_path: Path) -> None:
+    image, markups = write_synthetic_liver(tmp_path)
+    assert markups.read_bytes() == (SHIPPED / markups.name).read_bytes()
+    # the image: the same header and voxels (its gzip bytes may differ with zlib's version)
+    shipped = (SHIPPED / image.name).read_bytes()
+    made = image.read_bytes()
+    end = made.index(b"\n\n") + 2
+    assert made[:end] == shipped[:end]
+    np.testing.assert_array_equal(nrrd.read(str(image))[0], nrrd.read(str(SHIPPED / image.name))[0])
+
+
+def test_the_shipped_files_round_trip_through_their_readers() -> None:
+    labels, ijk_to_ras = label_map()
+    data, header = nrrd.read(str(SHIPPED / f"{NAME}.nrrd"))
+    np.testing.assert_array_equal(data, labels)
+    assert header["space"] == "left-posterior-superior"
+    lps = np.eye(4)
+    lps[:3, :3] = np.asarray(header["space directions"]).T
+    lps[:3, 3] = header["space origin"]
+    np.testing.assert_allclose(np.diag([-1.0, -1.0, 1.0, 1.0]) @ lps, ijk_to_ras, atol=1e-12)
+    # the lesion's centroid is the scenario's target
+    s = load_scenario(NAME)
+    centre = np.argwhere(data == 3).mean(axis=0) @ ijk_to_ras[:3, :3].T + ijk_to_ras[:3, 3]
+    np.testing.assert_allclose(s.target.position_mm, centre, atol=1e-9)
+    # the curves, in LPS in the file, are the vessels' centre lines and radii
+    nodes = {
+        n["name"]: n for n in json.loads((SHIPPED / f"{NAME}.mrk.json").read_text())["markups"]
+    }
+    for (name, points, radii), spec in zip(VESSELS, s.structures, strict=False):
+        got = [p["position"] for p in nodes[name]["controlPoints"]]
+        np.testing.assert_allclose(np.array(got) * [-1, -1, 1], points, atol=1e-9)
+        np.testing.assert_allclose(spec.points_mm, points, atol=1e-9)
+        np.testing.assert_allclose(spec.radii_mm, radii, atol=1e-12)
+    np.testing.assert_allclose(s.entry.start_mm, (52.0, 0.0, 30.0), atol=1e-9)
+
+
+def test_the_synthetic_case_is_reached_without_touching_a_vessel_where_a_straight_needle_hits_one():
+    s = load_scenario(NAME)
+    result = plan_static(s)
+    assert result.status == "reached"
+    for spec in s.structures:
+        assert result.clearance_mm[spec.name] > s.needle.radius_mm
+    straight = replace(PlanningProblem.from_scenario(s), kappa=0.0)
+    still = StaticPredictor(straight.target_mm, s.obstacle_positions_mm)
+    depth = float(np.linalg.norm(np.subtract(s.target.position_mm, s.entry.start_mm)))
+    ev = evaluate_plan(straight, still, np.zeros(1), np.array([depth]))
+    assert ev.cost == float("inf")
+    hit = dict(zip(straight.obstacle_names, ev.clearance_mm, strict=True))
+    assert hit["branch across"] <= s.needle.radius_mm
+
+
+def test_a_tube_plan_reports_the_exact_clearance_to_its_surface(tmp_path: Path) -> None:
+    tube = """
+[[structures]]
+name = "vessel"
+kind = "tube"
+points_mm = [[40.0, 50.0, 5.0], [50.0, 50.0, 5.0], [51.5, 50.0, 5.0]]
+radii_mm = [1.0, 1.0, 0.8]
+"""
+    s = load_scenario(_write(tmp_path, tube))
+    result = plan_static(s)
+    body = body_curve(
+        s.entry.pose(),
+        result.rotations_rad,
+        result.lengths_mm,
+        s.needle.curvature_per_mm,
+        spacing_mm=0.01,
+    ).points_mm
+    exact = float(s.anatomy[0].point_distances(body).min())
+    # a lower bound, below the densely sampled distance by at most the chords' sag bound
+    # (kappa h^2 / 8 = 1.4e-5 mm for h = 0.5 mm) and the rounding
+    assert result.clearance_mm["vessel"] <= exact + 1e-9
+    assert exact - result.clearance_mm["vessel"] < 2e-5
+    # the table round-trips, and says what it read
+    again = scenario_from_dict(scenario_to_dict(s), "again")
+    assert again.structures == s.structures
+
+
+@pytest.mark.parametrize("fmt", ["nrrd-lps", "nifti"])
+def test_a_label_map_in_lps_ras_or_nifti_gives_the_same_plan(tmp_path: Path, fmt: str) -> None:
+    labels, affine = _blob()
+    _write_nrrd(tmp_path / "ras.nrrd", labels, affine, "RAS")
+    if fmt == "nrrd-lps":
+        _write_nrrd(tmp_path / "other.nrrd", labels, affine, "LPS")
+        other = "other.nrrd"
+    else:
+        nibabel.save(nibabel.Nifti1Image(labels, affine), str(tmp_path / "other.nii.gz"))
+        other = "other.nii.gz"
+    plans = []
+    for file in ("ras.nrrd", other):
+        extra = f'\n[[structures]]\nname = "blob"\nkind = "label"\nfile = "{file}"\nlabel = 7\n'
+        s = load_scenario(_write(tmp_path, extra, name=file.split(".")[0]))
+        plans.append(plan_static(s))
+    a, b = plans
+    np.testing.assert_allclose(a.rotations_rad, b.rotations_rad, atol=1e-9)
+    np.testing.assert_allclose(a.lengths_mm, b.lengths_mm, atol=1e-9)
+    assert a.clearance_mm["blob"] == pytest.approx(b.clearance_mm["blob"], abs=1e-9)
+
+
+def test_a_label_plan_clearance_is_within_the_stated_bound(tmp_path: Path) -> None:
+    labels, affine = _blob(centre=(52.0, 60.0, 7.5), radius=2.0)
+    _write_nrrd(tmp_path / "blob.nrrd", labels, affine, "RAS")
+    extra = '\n[[structures]]\nname = "blob"\nkind = "label"\nfile = "blob.nrrd"\nlabel = 7\n'
+    s = load_scenario(_write(tmp_path, extra))
+    result = plan_static(s)
+    body = body_curve(
+        s.entry.pose(),
+        result.rotations_rad,
+        result.lengths_mm,
+        s.needle.curvature_per_mm,
+        spacing_mm=0.01,
+    ).points_mm
+    field = s.anatomy[0].field
+    centres = np.argwhere(labels == 7) + affine[:3, 3]
+    exact = float(cKDTree(centres).query(body)[0].min()) - field.offset_mm
+    got = result.clearance_mm["blob"]
+    assert got <= exact + 1e-9
+    assert exact - got <= 2 * field.bound_mm + 0.5 * s.anatomy[0].resolution_mm
+
+
+def _stl(path: Path, mesh: trimesh.Trimesh, space: str | None) -> None:
+    text = mesh.export(file_type="stl_ascii")
+    head = f"solid {'SPACE=' + space if space else 'model'}\n"
+    path.write_text(head + text.split("\n", 1)[1])
+
+
+def test_a_surface_plan_avoids_it_and_its_clearance_is_exact_to_the_bound(tmp_path: Path) -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=2.0)
+    mesh.apply_translation((50.0, 60.0, 8.0))
+    _stl(tmp_path / "ball.stl", mesh, "RAS")
+    extra = (
+        '\n[[structures]]\nname = "ball"\nkind = "surface"\nfile = "ball.stl"\nspacing_mm = 0.25\n'
+    )
+    s = load_scenario(_write(tmp_path, extra))
+    result = plan_static(s)
+    body = body_curve(
+        s.entry.pose(),
+        result.rotations_rad,
+        result.lengths_mm,
+        s.needle.curvature_per_mm,
+        spacing_mm=0.05,
+    ).points_mm
+    tri = mesh.vertices[mesh.faces]
+    exact = min(
+        float(point_triangle_distances(p, tri[:, 0], tri[:, 1], tri[:, 2]).min()) for p in body
+    )
+    got = result.clearance_mm["ball"]
+    surface = s.anatomy[0]
+    assert got <= exact + 1e-9
+    assert exact - got <= 2 * surface.bound_mm + 0.5 * surface.resolution_mm + 0.05
+
+
+def test_a_changed_image_is_another_world(tmp_path: Path) -> None:
+    labels, affine = _blob()
+    _write_nrrd(tmp_path / "blob.nrrd", labels, affine, "RAS")
+    extra = '\n[[structures]]\nname = "blob"\nkind = "label"\nfile = "blob.nrrd"\nlabel = 7\n'
+    path = _write(tmp_path, extra)
+    before = scenario_digest(load_scenario(path))
+    labels[0, 0, 0] = 7
+    _write_nrrd(tmp_path / "blob.nrrd", labels, affine, "RAS")
+    assert scenario_digest(load_scenario(path)) != before
+
+
+def _error_lines(capsys: pytest.CaptureFixture[str], path: Path) -> list[str]:
+    code = main(
+        ["plan", str(path), "--planner", "static", "--no-figure", "--out", str(path.parent / "out")]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert all(line.startswith("needlesteer: error:") for line in err), err
+    return err
+
+
+def test_bad_anatomy_gives_one_clear_line_each(tmp_path: Path, capsys) -> None:
+    labels, affine = _blob()
+    _write_nrrd(tmp_path / "lps.nrrd", labels, affine, "LPS")
+    _write_nrrd(tmp_path / "nospace.nrrd", labels, affine, None)
+    (tmp_path / "broken.nrrd").write_bytes(b"NRRD0004\nthis is not a header\n")
+    open_mesh = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    open_mesh.apply_translation((30.0, 60.0, 5.0))
+    open_mesh = trimesh.Trimesh(open_mesh.vertices, open_mesh.faces[:-3])
+    _stl(tmp_path / "open.stl", open_mesh, "RAS")
+    label = '\n[[structures]]\nname = "s"\nkind = "label"\nfile = "{}"\nlabel = {}\n{}'
+    cases = {
+        "unreadable": (label.format("broken.nrrd", 7, ""), "cannot read"),
+        "missing label": (label.format("lps.nrrd", 9, ""), "label 9 is not in"),
+        "frames contradict": (
+            label.format("lps.nrrd", 7, 'frame = "RAS"\n'),
+            "says its space is LPS",
+        ),
+        "no frame said": (label.format("nospace.nrrd", 7, ""), "does not say its frame"),
+        "open surface": (
+            '\n[[structures]]\nname = "s"\nkind = "surface"\nfile = "open.stl"\n',
+            "is not a closed surface",
+        ),
+        "target inside": (
+            '\n[[structures]]\nname = "s"\nkind = "tube"\n'
+            "points_mm = [[52.66, 90.0, 5.08], [52.66, 100.0, 5.08]]\nradius_mm = 1.0\n",
+            "inside or on structure 's'",
+        ),
+        "no such file": (label.format("nowhere.nrrd", 7, ""), "is not an existing file"),
+        "bad radii": (
+            '\n[[structures]]\nname = "s"\nkind = "tube"\n'
+            "points_mm = [[30.0, 50.0, 5.0], [40.0, 50.0, 5.0]]\nradii_mm = [1.0]\n",
+            "structures[0].radii_mm",
+        ),
+    }
+    for name, (extra, needle) in cases.items():
+        err = _error_lines(capsys, _write(tmp_path, extra, name=name.replace(" ", "-")))
+        assert len(err) == 1, (name, err)
+        assert needle in err[0], (name, err)
+
+
+def test_a_target_label_gives_its_centroid_and_the_tolerance_the_region_allows(tmp_path: Path):
+    labels, affine = _blob(centre=(52.0, 90.0, 5.0), radius=4.0)
+    _write_nrrd(tmp_path / "lesion.nrrd", labels, affine, "RAS")
+    text = BASE.replace(
+        '[target]\nname = "G"\nposition_mm = [52.66, 97.64, 5.08]\ntolerance_mm = 0.5\n',
+        '[target]\nname = "G"\nfile = "lesion.nrrd"\nlabel = 7\n',
+    )
+    assert "lesion.nrrd" in text
+    (tmp_path / "t.toml").write_text(text)
+    s = load_scenario(tmp_path / "t.toml")
+    np.testing.assert_allclose(s.target.position_mm, (52.0, 90.0, 5.0), atol=1e-9)
+    # the nearest voxel outside the ball of radius 4 is sqrt(17) mm from its centre; less
+    # half a voxel (the field's offset) and the field's bound (half a cell's diagonal)
+    assert s.tolerance_mm == pytest.approx(np.sqrt(17.0) - 0.5 - np.sqrt(3) / 2, abs=1e-6)
+    with pytest.raises(ScenarioError, match="label 8 is not in"):
+        (tmp_path / "u.toml").write_text(text.replace("label = 7", "label = 8"))
+        load_scenario(tmp_path / "u.toml")
