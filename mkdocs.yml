@@ -73,6 +73,7 @@ nav:
       - Reproducing the paper's experiment: how-to/reproduction.md
       - Outputs a robot can trust: how-to/outputs.md
       - Simulating and planning in 3D: how-to/three-d.md
+      - Planning in anatomy: how-to/anatomy.md
   - Explanation:
       - How the planner works: explanation/planner.md
       - The tissue model: explanation/tissue-model.md

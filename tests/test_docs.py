@@ -78,6 +78,17 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
                 "regions": regions,
                 "mesh": mesh3d,
                 "interaction": interaction,
+                # one structure of each kind (their files are not read here)
+                "structures": [
+                    {
+                        "kind": "tube",
+                        "points_mm": [[40, 50, 5], [50, 52, 5]],
+                        "radius_mm": 1.0,
+                        "margin_mm": 2.0,
+                    },
+                    {"kind": "surface", "file": "organ.stl", "frame": "LPS"},
+                    {"kind": "label", "file": "case.nrrd", "label": 4},
+                ],
             }
         )
     )

@@ -95,6 +95,35 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "this obstacle's safety distance d0 beyond its surface (eq. 12)",
         "> 0; default `cost.d0_mm`, written when given",
     ),
+    "structures[].name": ("a structure of real shape to avoid", "non-empty, unique among all"),
+    "structures[].kind": (
+        "`tube` (a vessel), `surface` (a closed triangle surface) or `label` (a label map's label)",
+        "one of the three",
+    ),
+    "structures[].margin_mm": (
+        "its safety distance d0 beyond its surface (eq. 12)",
+        "> 0; default `cost.d0_mm`, written when given",
+    ),
+    "structures[].points_mm": (
+        "a tube's centre line, world frame (or `curve`: a markups curve's name)",
+        "2 or more [x, y, z]",
+    ),
+    "structures[].radii_mm": (
+        "a tube's radius at each centre line point (or `radius_mm` for all; a markups "
+        "curve's `Radius` measurement)",
+        "one per point, 0 < r <= 100",
+    ),
+    "structures[].file": (
+        "a surface (STL, OBJ, PLY, OFF, VTK, VTP, VTU) or label map (NRRD, NIfTI), relative "
+        "to the scenario file",
+        "an existing file; absolute once read",
+    ),
+    "structures[].frame": (
+        "the file's frame where the scenario says it (checked against the file's header)",
+        "`RAS` or `LPS`; written when given",
+    ),
+    "structures[].label": ("the label map's label", "an integer the image holds"),
+    "structures[].spacing_mm": ("a surface's distance field grid", "0.01 < h <= 10, default 0.5"),
     "cost.kappa_g": ("attractive factor of the general insertion error", ">= 0, default 1"),
     "cost.kappa_o": ("repulsive factor", ">= 0, default 10"),
     "cost.d0_mm": ("safety distance", "> 0, default 2"),
@@ -289,11 +318,24 @@ def flat_keys(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             for item in value:
                 for k, v in flat_keys(item, f"{name}[].").items():
                     out.setdefault(k, v)
-        elif isinstance(value, list) and not value and name in ("obstacles", "regions"):
+        elif isinstance(value, list) and not value and name in (
+            "obstacles",
+            "regions",
+            "structures",
+        ):
             continue  # an empty array of tables has no keys to show
         else:
             out[name] = value
     return out
+
+
+# one of each kind, for the table (their files are not read by scenario_from_dict)
+DOC_STRUCTURES = [
+    {"name": "vessel", "kind": "tube", "points_mm": [[40.0, 50.0, 5.0], [50.0, 52.0, 5.0]],
+     "radii_mm": [1.5, 1.2], "margin_mm": 2.5},
+    {"name": "organ", "kind": "surface", "file": "organ.stl", "frame": "LPS", "spacing_mm": 0.5},
+    {"name": "nerve", "kind": "label", "file": "case.nrrd", "label": 4},
+]
 
 
 def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
@@ -316,6 +358,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
                 **builtin,
                 "frame": "LPS",
                 "obstacles": [{**builtin["obstacles"][0], "margin_mm": 3.0}],
+                "structures": DOC_STRUCTURES,
                 "regions": DOC_REGIONS,
                 "mesh": mesh3d,
                 "interaction": interaction,
