@@ -17,6 +17,7 @@ agree. Cost: one pass over the run's samples; the clearance is
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy as np
 from needlesteer.json_values import finite_or_none, rounded
 
 if TYPE_CHECKING:
+    from needlesteer.anatomy import Structure
     from needlesteer.calibration import Calibration
     from needlesteer.closed_loop import ClosedLoopRun
     from needlesteer.scenario import Scenario
@@ -42,15 +44,18 @@ ClosedLoopStatus = Literal["reached", "missed", "collision", "no frames"]
 """How a closed-loop run ended (see :func:`closed_loop_outcome`)."""
 
 
-def executed_outcome(run: TissueRun) -> dict[str, Any]:
+def executed_outcome(run: TissueRun, structures: Sequence[Structure] = ()) -> dict[str, Any]:
     """Target error when the tip stops, and the clearance to every obstacle over the insertion.
 
     The clearance is the distance from each obstacle's centre, where the tissue moves it, to
     the needle axis inserted so far (the tip's track: the needle follows its tip), minimised
     over the insertion up to the stop: exactly between the samples too, the tip and the
     markers moving linearly from one sample to the next
-    (:func:`needlesteer.cost.interval_clearance`).
+    (:func:`needlesteer.cost.interval_clearance`). ``structures`` (held still, the last
+    names of ``clearance_mm``): from their surfaces to the tip's track, a lower bound
+    (:func:`needlesteer.anatomy.polyline_clearance`).
     """
+    from needlesteer.anatomy import polyline_clearance
     from needlesteer.cost import interval_clearance
 
     stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
@@ -62,7 +67,14 @@ def executed_outcome(run: TissueRun) -> dict[str, Any]:
         "target_at_stop_mm": rounded(target),
         "target_error_mm": finite_or_none(float(np.linalg.norm(tip - target))),
         "clearance_mm": {
-            name: finite_or_none(d_on[:, k].min()) for k, name in enumerate(run.marker_names[1:])
+            **{
+                name: finite_or_none(d_on[:, k].min())
+                for k, name in enumerate(run.marker_names[1:])
+            },
+            **{
+                s.name: finite_or_none(polyline_clearance(s, run.tip_mm[: stop + 1]))
+                for s in structures
+            },
         },
     }
 
@@ -71,11 +83,12 @@ def judged_outcome(outcome: dict[str, Any], scenario: Scenario) -> dict[str, Any
     """The outcome with ``reached``: the tip stopped within the target's tolerance and the
     needle touched no obstacle (clearance above needle radius + obstacle radius)."""
     error = outcome["target_error_mm"]
+    shapes = [(t.name, 0.0) for t in scenario.structures]
     touched = [
-        o.name
-        for o in scenario.obstacles
-        if (c := outcome["clearance_mm"].get(o.name)) is not None
-        and c <= o.radius_mm + scenario.needle.radius_mm
+        name
+        for name, radius in [*((o.name, o.radius_mm) for o in scenario.obstacles), *shapes]
+        if (c := outcome["clearance_mm"].get(name)) is not None
+        and c <= radius + scenario.needle.radius_mm
     ]
     reached = error is not None and error <= scenario.tolerance_mm and not touched
     return {**outcome, "reached": reached, "touched": touched}
@@ -113,11 +126,14 @@ def closed_loop_outcome(run: ClosedLoopRun, scenario: Scenario) -> tuple[ClosedL
     """
     if not run.estimates:
         return "no frames", "the controller received no frame: it steered blind"
+    radii = [
+        *((o.name, o.radius_mm) for o in scenario.obstacles),
+        *((t.name, 0.0) for t in scenario.structures),
+    ]
     hits = [
-        f"{o.name} ({run.clearance_mm[o.name]:.3g} mm)"
-        for o in scenario.obstacles
-        if o.name in run.clearance_mm
-        and run.clearance_mm[o.name] <= o.radius_mm + scenario.needle.radius_mm
+        f"{name} ({run.clearance_mm[name]:.3g} mm)"
+        for name, radius in radii
+        if name in run.clearance_mm and run.clearance_mm[name] <= radius + scenario.needle.radius_mm
     ]
     if hits:
         return "collision", "the needle touched " + ", ".join(hits)

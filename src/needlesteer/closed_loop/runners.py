@@ -89,7 +89,9 @@ def _result(
     snapshots: list[Snapshot],
 ) -> ClosedLoopRun:
     """A run from what :func:`_drive` recorded: the target error when the tip stops (the
-    last frame) and each obstacle's clearance over the insertion, against the truth."""
+    last frame) and each obstacle's clearance over the insertion, against the truth (the
+    structures of real shape, held still, from their surfaces to the tip's track)."""
+    from needlesteer.anatomy import polyline_clearance
     from needlesteer.cost import interval_clearance
 
     tip, mk = np.asarray(frames.tips), np.asarray(frames.marks)
@@ -107,7 +109,10 @@ def _result(
         tuple(estimates),
         np.asarray(seconds),
         float(np.linalg.norm(tip[-1] - mk[-1, 0])),
-        {n: float(d_on[:, k].min()) for k, n in enumerate(names[1:])},
+        {
+            **{n: float(d_on[:, k].min()) for k, n in enumerate(names[1:])},
+            **{s.name: polyline_clearance(s, tip) for s in world.scenario.anatomy},
+        },
         tuple(snapshots),
     )
 

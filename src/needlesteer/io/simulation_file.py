@@ -94,7 +94,7 @@ def simulation_to_dict(
         "duration_s": finite_or_none(run.t_s[-1]),
         "samples": len(run.t_s),
         "markers": markers,
-        "executed": judged_outcome(executed_outcome(run), scenario),
+        "executed": judged_outcome(executed_outcome(run, scenario.anatomy), scenario),
         "world": world or {"kind": "the scenario's own model"},
         "warnings": warnings,
         "parameters": {
