@@ -12,6 +12,12 @@ from scipy.spatial import cKDTree
 from needlesteer.anatomy import Tube, polyline_clearance, prefix_distances
 from needlesteer.anatomy.field import DistanceField
 from needlesteer.anatomy.images import LabelStructure
+from needlesteer.anatomy.moving import (
+    moved,
+    moving_polyline_clearance,
+    moving_prefix_distances,
+    tracking_points,
+)
 from needlesteer.anatomy.surface import Surface, point_triangle_distances
 from needlesteer.anatomy.tube import chord_cone_distance, point_cone_distance
 
@@ -205,3 +211,51 @@ def test_point_triangle_distance_against_dense_sampling(offset):
         sampled = float(np.linalg.norm(pts - x, axis=1).min())
         assert exact <= sampled + 1e-12
         assert sampled - exact < 2e-2  # the sampling's own spacing
+
+
+def _moving_case(rng: np.random.Generator):
+    """Three needles of 60 samples past a tube, and a tube's and a label's tracking points
+    wandering along them."""
+    tube = Tube("v", np.array([[0.0, -10, 0], [0, 0, 1], [2, 10, 0]]), np.array([1.0, 1.5, 1.0]))
+    p = np.cumsum(rng.normal(size=(3, 60, 3)) * 0.7, axis=1) + np.array([-6.0, 0.0, 0.0])
+    p[:, :, 0] += np.linspace(0.0, 12.0, 60)
+    walk = np.cumsum(rng.normal(size=(3, 60, 3, 3)) * 0.05, axis=1)
+    mask = np.zeros((30, 30, 30), dtype=bool)
+    mask[10:14, 12:15, 13:17] = True
+    label = LabelStructure("l", DistanceField.from_mask(mask, np.eye(4)), "test")
+    return tube, label, p, walk
+
+
+def test_moving_distances_are_the_direct_minimum_over_every_earlier_chord():
+    tube, label, p, walk = _moving_case(np.random.default_rng(4))
+    tracks = tracking_points(tube)[None, None] + walk
+    got = moving_prefix_distances(tube, p, tracks)
+    shifted = p + np.array([10.0, 14.0, 14.0])
+    label_tracks = tracking_points(label)[None, None] + walk[:, :, :1]
+    got_label = moving_prefix_distances(label, shifted, label_tracks)
+    for u in range(3):
+        for j in range(60):
+            a = np.concatenate([p[u, :1], p[u, :j]])
+            direct = moved(tube, tracks[u, j]).chord_distances(a, p[u, : j + 1]).min()
+            assert got[u, j] == pytest.approx(direct, abs=1e-12)
+            at_j = moved(label, label_tracks[u, j]).point_distances(shifted[u, : j + 1]).min()
+            assert got_label[u, j] == pytest.approx(at_j, abs=1e-12)
+
+
+def test_moving_clearance_is_the_least_over_the_samples_less_the_motion_between_them():
+    tube, label, p, walk = _moving_case(np.random.default_rng(8))
+    for s, points, track in (
+        (tube, p[0], tracking_points(tube)[None] + walk[0]),
+        (label, p[0] + (10.0, 14.0, 14.0), tracking_points(label)[None] + walk[0, :, :1]),
+    ):
+        step = np.zeros(60)
+        step[:-1] = np.linalg.norm(np.diff(track, axis=0), axis=-1).max(axis=-1)
+        direct = min(
+            polyline_clearance(moved(s, track[j]), points[: j + 1]) - step[j] for j in range(60)
+        )
+        assert moving_polyline_clearance(s, points, track) == pytest.approx(direct, abs=1e-12)
+    # a structure that does not move: the still clearance
+    still = np.broadcast_to(tracking_points(tube), (60, 3, 3))
+    assert moving_polyline_clearance(tube, p[0], still) == pytest.approx(
+        polyline_clearance(tube, p[0]), abs=1e-12
+    )

@@ -20,6 +20,7 @@ from needlesteer.cli import main
 from needlesteer.io.synthetic_case import NAME, VESSELS, label_map, write_synthetic_liver
 from needlesteer.kinematics import body_curve
 from needlesteer.planning import PlanningProblem, StaticPredictor, evaluate_plan, plan_static
+from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.scenario import (
     ScenarioError,
     load_scenario,
@@ -27,6 +28,7 @@ from needlesteer.scenario import (
     scenario_from_dict,
     scenario_to_dict,
 )
+from needlesteer.tissue.model import TissueModel
 
 PHANTOM = resources.files("needlesteer").joinpath("data", "scenarios", "paper-phantom.toml")
 BASE = PHANTOM.read_text(encoding="utf-8").split("[[obstacles]]")[0]
@@ -292,3 +294,25 @@ def test_a_target_label_gives_its_centroid_and_the_tolerance_the_region_allows(t
     with pytest.raises(ScenarioError, match="label 8 is not in"):
         (tmp_path / "u.toml").write_text(text.replace("label = 7", "label = 8"))
         load_scenario(tmp_path / "u.toml")
+
+
+def test_the_dynamic_planner_moves_the_structures_with_the_tissue():
+    s = load_scenario(NAME)
+    model = TissueModel.from_scenario(s)
+    tracked = [n for n in model.marker_names if n.startswith("@")]
+    assert tracked[:2] == ["@portal trunk:1", "@portal trunk:2"]
+    assert "@gallbladder:1" in tracked and len(tracked) == 10
+    moving = plan_dynamic(s, model=model)
+    held = plan_static(s)
+    assert moving.status == "reached"
+    # the tissue moves the crossing branch: its clearance differs from the still one's
+    assert moving.clearance_mm["branch across"] != pytest.approx(
+        held.clearance_mm["branch across"], abs=1e-3
+    )
+    for spec in s.structures:
+        assert moving.clearance_mm[spec.name] > s.needle.radius_mm
+    # a name of the tissue's own is refused
+    with pytest.raises(ScenarioError, match="are the tissue's"):
+        scenario_from_dict(
+            {**scenario_to_dict(s), "target": {**scenario_to_dict(s)["target"], "name": "@lesion"}}
+        )

@@ -51,30 +51,29 @@ def executed_outcome(run: TissueRun, structures: Sequence[Structure] = ()) -> di
     the needle axis inserted so far (the tip's track: the needle follows its tip), minimised
     over the insertion up to the stop: exactly between the samples too, the tip and the
     markers moving linearly from one sample to the next
-    (:func:`needlesteer.cost.interval_clearance`). ``structures`` (held still, the last
-    names of ``clearance_mm``): from their surfaces to the tip's track, a lower bound
-    (:func:`needlesteer.anatomy.polyline_clearance`).
+    (:func:`needlesteer.cost.interval_clearance`). ``structures`` (the last
+    names of ``clearance_mm``): from their surfaces, where the run's tracking markers put
+    them, to the tip's track, a lower bound
+    (:func:`needlesteer.anatomy.moving.executed_clearances`).
     """
-    from needlesteer.anatomy import polyline_clearance
+    from needlesteer.anatomy.moving import executed_clearances, is_tracking
     from needlesteer.cost import interval_clearance
 
     stop = int(np.argmax(run.base_mm >= run.base_mm.max() - 1e-9))
     tip, target = run.tip_mm[stop], run.markers_mm[stop, 0]
-    d_on = interval_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, 1:])[None, :]
+    own = [k for k, n in enumerate(run.marker_names) if k > 0 and not is_tracking(n)]
+    d_on = interval_clearance(run.tip_mm[: stop + 1], run.markers_mm[: stop + 1, own])[None, :]
+    shaped = executed_clearances(
+        structures, run.tip_mm[: stop + 1], run.marker_names, run.markers_mm[: stop + 1]
+    )
     return {
         "t_stop_s": finite_or_none(run.t_s[stop]),
         "tip_at_stop_mm": rounded(tip),
         "target_at_stop_mm": rounded(target),
         "target_error_mm": finite_or_none(float(np.linalg.norm(tip - target))),
         "clearance_mm": {
-            **{
-                name: finite_or_none(d_on[:, k].min())
-                for k, name in enumerate(run.marker_names[1:])
-            },
-            **{
-                s.name: finite_or_none(polyline_clearance(s, run.tip_mm[: stop + 1]))
-                for s in structures
-            },
+            **{run.marker_names[c]: finite_or_none(d_on[:, k].min()) for k, c in enumerate(own)},
+            **{name: finite_or_none(v) for name, v in shaped.items()},
         },
     }
 

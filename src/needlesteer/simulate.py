@@ -30,9 +30,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from needlesteer.anatomy import Structure, prefix_distances
+from needlesteer.anatomy.moving import moving_prefix_distances
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance
 from needlesteer.kinematics import positions_at_depths
-from needlesteer.planning.predictor import MarkerPredictor
+from needlesteer.planning.predictor import MarkerPredictor, MarkerTrack
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.clock import REST_SAMPLE_S, camera_samples
@@ -78,6 +79,26 @@ class Timeline:
     epsilon: FloatArray
 
 
+def _structures_on(
+    structures: Sequence[Structure],
+    tracking_mm: Sequence[FloatArray],
+    points: FloatArray,
+    track: MarkerTrack,
+    k: int,
+) -> FloatArray:
+    """``d_on`` (N, S) of the structures along a plan's samples: where the track moves
+    their tracking points (its columns after the k markers), still where it does not."""
+    obstacles = track.obstacles_mm
+    if obstacles.ndim != 3 or obstacles.shape[1] == k:
+        return prefix_distances(structures, points[None])[0]
+    out, start = [], k
+    for s, rest in zip(structures, tracking_mm, strict=True):
+        cols = obstacles[None, :, start : start + len(rest)]
+        out.append(moving_prefix_distances(s, points[None], cols, rest)[0])
+        start += len(rest)
+    return np.stack(out, axis=-1)
+
+
 def timeline(
     T_world_start: FloatArray,
     rotations_rad: FloatArray,
@@ -94,10 +115,12 @@ def timeline(
     pause_sample_s: float = 2.0,
     obstacle_margins_mm: FloatArray | None = None,
     structures: Sequence[Structure] = (),
+    tracking_mm: Sequence[FloatArray] = (),
 ) -> Timeline:
     """The timeline of a plan executed at ``speed_mm_s`` with pauses after each rotation
     (``obstacle_margins_mm``: each obstacle's d0, the cost's by default; ``structures``:
-    still obstacles of real shape, the last of ``obstacle_radii_mm``, in the cost)."""
+    obstacles of real shape, the last of ``obstacle_radii_mm``, in the cost: moved where
+    the predictor moves their tracking points ``tracking_mm``, still otherwise)."""
     t, depth, moving = camera_samples(lengths_mm, speed_mm_s, pause_s, rate_hz, pause_sample_s)
     total = float(lengths_mm.sum())
     dense = np.unique(
@@ -112,17 +135,17 @@ def timeline(
     )
     points = positions_at_depths(T_world_start, rotations_rad, lengths_mm, kappa, dense)
     track = predictor.predict(rotations_rad, lengths_mm, dense)
-    d_on = prefix_clearance(points, track.obstacles_mm)
+    k = len(obstacle_radii_mm) - len(structures)
+    d_on = prefix_clearance(points, track.obstacles_mm[..., :k, :])
     if structures:
-        d_on = np.concatenate([d_on, prefix_distances(structures, points[None])[0]], axis=1)
+        d_on = np.concatenate([d_on, _structures_on(structures, tracking_mm, points, track, k)], 1)
     eps = epsilon(
         points, track.target_mm, d_on, cost, needle_radius_mm, obstacle_radii_mm,
         obstacle_margins_mm,
     )  # fmt: skip
     idx = np.searchsorted(dense, depth)
-    k = len(obstacle_radii_mm) - len(structures)
     target = np.broadcast_to(track.target_mm, (len(dense), 3))
-    obstacles = np.broadcast_to(track.obstacles_mm, (len(dense), k, 3))
+    obstacles = np.broadcast_to(track.obstacles_mm[..., :k, :], (len(dense), k, 3))
     return Timeline(
         t_s=t,
         depth_mm=depth,

@@ -14,6 +14,8 @@ radius or less.
 - :class:`~needlesteer.anatomy.surface.Surface`: a closed triangle surface, exact where it
   matters and a field for the planner (:mod:`needlesteer.anatomy.surface`).
 
+Structures that move with the tissue are :mod:`needlesteer.anatomy.moving`.
+
 :func:`prefix_distances` gives the planner the distances of many needles at once at their
 samples, the running minimum along each; :func:`polyline_clearance` a lower bound over a
 whole polyline, chords included, which is what a plan reports.
@@ -31,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.anatomy.images import AnatomyError, LabelImage, LabelStructure
+from needlesteer.anatomy.moving import Shifted
 from needlesteer.anatomy.surface import Surface
 from needlesteer.anatomy.tube import Tube
 from needlesteer.se3 import FloatArray
@@ -84,7 +87,7 @@ def prefix_distances(structures: Sequence[Structure], points: ArrayLike) -> Floa
     return out
 
 
-def polyline_clearance(structure: Structure, points: ArrayLike) -> float:
+def polyline_clearance(structure: Structure | Shifted, points: ArrayLike) -> float:
     """A lower bound of the distance from the polyline ``points`` (N, 3) to ``structure``,
     its chords included: exact for a tube; otherwise the least value at points every
     ``resolution_mm`` along the chords, less half that spacing (the distance changes by at

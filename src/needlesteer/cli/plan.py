@@ -113,6 +113,7 @@ def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -
         rate_hz=scenario.insertion.camera_rate_hz,
         obstacle_margins_mm=problem.margins_mm,
         structures=problem.structures,
+        tracking_mm=problem.tracking_mm,
     )
 
 

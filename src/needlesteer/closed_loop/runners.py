@@ -90,14 +90,16 @@ def _result(
 ) -> ClosedLoopRun:
     """A run from what :func:`_drive` recorded: the target error when the tip stops (the
     last frame) and each obstacle's clearance over the insertion, against the truth (the
-    structures of real shape, held still, from their surfaces to the tip's track)."""
-    from needlesteer.anatomy import polyline_clearance
+    structures of real shape, from their surfaces where the world moved them to the tip's
+    track)."""
+    from needlesteer.anatomy.moving import executed_clearances, is_tracking
     from needlesteer.cost import interval_clearance
 
     tip, mk = np.asarray(frames.tips), np.asarray(frames.marks)
     names = world.model.marker_names
+    own = [k for k, n in enumerate(names) if k > 0 and not is_tracking(n)]
     # exact between the frames, the markers moving linearly from one to the next
-    d_on = interval_clearance(tip, mk[:, 1:])[None, :]
+    d_on = interval_clearance(tip, mk[:, own])[None, :]
     return ClosedLoopRun(
         np.asarray(frames.ts),
         np.asarray(frames.bs),
@@ -110,8 +112,8 @@ def _result(
         np.asarray(seconds),
         float(np.linalg.norm(tip[-1] - mk[-1, 0])),
         {
-            **{n: float(d_on[:, k].min()) for k, n in enumerate(names[1:])},
-            **{s.name: polyline_clearance(s, tip) for s in world.scenario.anatomy},
+            **{names[c]: float(d_on[:, k].min()) for k, c in enumerate(own)},
+            **executed_clearances(world.scenario.anatomy, tip, names, mk),
         },
         tuple(snapshots),
     )

@@ -65,7 +65,7 @@ _AGREE_DEG = 1e-4
 _AGREE_MM = 1e-4
 
 
-def _structures(scenario: Scenario) -> dict[str, Any]:
+def _structures(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
     """What each structure of real shape is and how exact its clearance is."""
     out = {}
     for spec, built, margin in zip(
@@ -76,7 +76,14 @@ def _structures(scenario: Scenario) -> dict[str, Any]:
             "source": spec.file or "scenario",
             **({"label": spec.label} if spec.kind == "label" else {}),
             "margin_mm": float(margin),
-            "clearance": "from the needle's axis to the structure's surface, held still",
+            "clearance": (
+                "from the needle's axis to the structure's surface"
+                + (
+                    ", the structure held still"
+                    if result.planner == "static"
+                    else ", the structure where the tissue model moves it"
+                )
+            ),
             "bound_mm": finite_or_none(round(built.bound_mm, 6)),
         }
     return out
@@ -132,7 +139,7 @@ def plan_to_dict(
         "min_clearance_mm": finite_or_none(result.min_clearance_mm),
         "clearance_method": result.clearance_method,
         "clearance_note": CLEARANCE_NOTES[result.clearance_method],
-        **({"structures": _structures(scenario)} if scenario.structures else {}),
+        **({"structures": _structures(scenario, result)} if scenario.structures else {}),
         "cost": finite_or_none(result.cost),
         "cost_status": "ok" if cost_finite else "collision",
         "timeline": {

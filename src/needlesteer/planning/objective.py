@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.anatomy import polyline_clearance, prefix_distances
+from needlesteer.anatomy.moving import moving_polyline_clearance, moving_prefix_distances
 from needlesteer.cost import (
     chord_to_arc_mm,
     epsilon,
@@ -174,10 +175,32 @@ def _clearances(
         d_on = prefix_clearances(points, np.array(moving))
     d_on = d_on.reshape(len(rows), points.shape[1], len(markers))
     if len(shaped):
-        structures = [problem.structures[j] for j in shaped]
-        d_on = np.concatenate([d_on, prefix_distances(structures, points)], axis=2)
+        d_on = np.concatenate(
+            [d_on, _structure_distances(problem, shaped, points, rows, padded)], 2
+        )
     order = np.concatenate([markers, shaped + k])
     return d_on[..., np.argsort(order, kind="stable")[np.argsort(np.argsort(kept))]]
+
+
+def _structure_distances(
+    problem: PlanningProblem,
+    shaped: np.ndarray,
+    points: FloatArray,
+    rows: list[tuple[FloatArray, MarkerTrack]],
+    padded: Callable[[FloatArray], FloatArray],
+) -> FloatArray:
+    """``d_on`` (U, n, S) of structures ``shaped``: still, or where the tracks move their
+    tracking points (a predictor that gives them: :mod:`needlesteer.anatomy.moving`)."""
+    k = problem.marker_count
+    structures = [problem.structures[j] for j in shaped]
+    if not all(t.obstacles_mm.ndim == 3 and t.obstacles_mm.shape[1] > k for _, t in rows):
+        return prefix_distances(structures, points)
+    out = []
+    for j, s in zip(shaped, structures, strict=True):
+        cols = problem.tracking_columns(int(j))
+        tracks = np.array([padded(t.obstacles_mm[:, cols]) for _, t in rows])
+        out.append(moving_prefix_distances(s, points, tracks, problem.tracking_mm[j]))
+    return np.stack(out, axis=-1)
 
 
 def score_plans(
@@ -270,16 +293,30 @@ def plan_clearance(
         obstacles = np.broadcast_to(rows[..., :k, :], (len(at), k, 3))
         d = interval_clearance(points, obstacles) - chord_to_arc_mm(problem.kappa, h)
         out = np.minimum(out, d - _ROUNDING_MM)
-    out = np.concatenate([out, _structure_clearance(problem, rot, lens, body)])
+    out = np.concatenate([out, _structure_clearance(problem, rot, lens, tracks)])
     return np.maximum(out, 0.0), method
 
 
 def _structure_clearance(
-    problem: PlanningProblem, rot: FloatArray, lens: FloatArray, body: FloatArray
+    problem: PlanningProblem,
+    rot: FloatArray,
+    lens: FloatArray,
+    tracks: list[tuple[FloatArray, FloatArray]],
 ) -> FloatArray:
-    """A lower bound (S,) of each still structure's clearance: the needle's chords through
-    its samples at ``body``, less their departure from the arcs and the rounding."""
-    points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, body)
-    h = float(np.diff(body).max()) if len(body) > 1 else 0.0
-    sag = chord_to_arc_mm(problem.kappa, h) + _ROUNDING_MM
-    return np.array([polyline_clearance(s, points) - sag for s in problem.structures])
+    """A lower bound (S,) of each structure's clearance: the needle's chords through its
+    samples, less their departure from the arcs and the rounding; against the structure
+    still, or where each track moves its tracking points (the least over the tracks)."""
+    out = np.full(len(problem.structures), np.inf)
+    for at, rows in tracks:
+        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, at)
+        h = float(np.diff(at).max()) if len(at) > 1 else 0.0
+        sag = chord_to_arc_mm(problem.kappa, h) + _ROUNDING_MM
+        moving = rows.ndim == 3 and rows.shape[1] > problem.marker_count
+        for j, s in enumerate(problem.structures):
+            if moving:
+                track = rows[:, problem.tracking_columns(j)]
+                d = moving_polyline_clearance(s, points, track, problem.tracking_mm[j])
+            else:
+                d = polyline_clearance(s, points)
+            out[j] = min(out[j], d - sag)
+    return out

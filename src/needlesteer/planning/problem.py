@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 
 from needlesteer.anatomy import Structure
+from needlesteer.anatomy.moving import tracking_points
 from needlesteer.cost import CostParameters
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
@@ -61,6 +62,9 @@ class PlanningProblem:
     structures : tuple of Structure
         Obstacles of real shape (:mod:`needlesteer.anatomy`): the last S of the K
         obstacles, each of radius 0 (its clearance is the distance to its surface).
+    tracking_mm : tuple of ndarray, shape (M_s, 3)
+        Each structure's tracking points at rest: a predictor that moves them gives them
+        after the markers, in this order (:mod:`needlesteer.anatomy.moving`).
     """
 
     T_world_start: FloatArray
@@ -78,6 +82,13 @@ class PlanningProblem:
     aim: Aim = "exact"
     obstacle_margins_mm: FloatArray | None = None
     structures: tuple[Structure, ...] = ()
+    tracking_mm: tuple[FloatArray, ...] = ()
+
+    def tracking_columns(self, index: int) -> slice:
+        """The columns of a predictor's obstacles that track structure ``index`` (after the
+        marker_count point obstacles)."""
+        start = self.marker_count + sum(len(t) for t in self.tracking_mm[:index])
+        return slice(start, start + len(self.tracking_mm[index]))
 
     @property
     def marker_count(self) -> int:
@@ -111,4 +122,5 @@ class PlanningProblem:
             aim=_AIMS[s.planner.aim],
             obstacle_margins_mm=np.concatenate([s.obstacle_margins_mm, s.structure_margins_mm]),
             structures=s.anatomy,
+            tracking_mm=tuple(tracking_points(b) for b in s.anatomy),
         )

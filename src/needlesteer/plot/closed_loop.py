@@ -30,7 +30,7 @@ from matplotlib.text import Annotation, Text
 from needlesteer.plot.canvas import new_figure, save_if_given
 from needlesteer.plot.labels import label_points, nearest_first
 from needlesteer.plot.layout import layout_with_legend_below
-from needlesteer.plot.marks import OBSTACLE, TARGET, obstacle_circles, safety_radii
+from needlesteer.plot.marks import OBSTACLE, TARGET, obstacle_circles, own_markers, safety_radii
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.snapshots import SnapshotFields
@@ -78,8 +78,9 @@ def closed_loop_figure(
     _draw_errors(ax_err, run, open_loop, est_tip)
     layout_with_legend_below(fig, (ax, ax_err), ncol=4)
     target = run.markers_mm[:, 0]
-    obstacles = run.markers_mm[:, 1:]
-    names = list(run.marker_names[1:])
+    own = own_markers(run.marker_names)[1:]
+    obstacles = run.markers_mm[:, own]
+    names = [run.marker_names[k] for k in own]
     order = sorted(range(len(names)), key=lambda k: run.clearance_mm.get(names[k], float("inf")))
     label_points(
         ax,
@@ -138,7 +139,7 @@ def _draw_tip_and_target(
 def _draw_obstacles_and_replans(ax: Axes, scenario: Scenario, run: ClosedLoopRun) -> None:
     """The obstacles' tracks, rest (faint) and final positions with their d0 circles, and
     a square where each re-plan estimated the tip."""
-    obstacles = run.markers_mm[:, 1:]
+    obstacles = run.markers_mm[:, own_markers(run.marker_names)[1:]]
     if obstacles.shape[1]:
         for k in range(obstacles.shape[1]):
             ax.plot(obstacles[:, k, 0], obstacles[:, k, 1], color=OBSTACLE, lw=0.7)

@@ -15,7 +15,7 @@ from matplotlib.collections import EllipseCollection
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
-__all__ = ["OBSTACLE", "PATH", "TARGET", "obstacle_circles"]
+__all__ = ["OBSTACLE", "PATH", "TARGET", "obstacle_circles", "own_markers", "safety_radii"]
 
 TARGET = "#27ae60"
 """The target's colour."""
@@ -25,6 +25,14 @@ OBSTACLE = "#c0392b"
 
 PATH = "#1f4e9c"
 """The planned path's colour."""
+
+
+def own_markers(names: tuple[str, ...] | list[str]) -> list[int]:
+    """The indices of a run's markers that are the scenario's own (the target and the
+    point obstacles), not the points that track its structures (``@NAME:k``)."""
+    from needlesteer.anatomy.moving import is_tracking
+
+    return [k for k, n in enumerate(names) if not is_tracking(n)]
 
 
 def safety_radii(scenario: Scenario, count: int | None = None) -> FloatArray:

@@ -20,7 +20,14 @@ from needlesteer.planning.result import PlanResult
 from needlesteer.plot.canvas import new_figure, save_if_given
 from needlesteer.plot.labels import label_points, nearest_first
 from needlesteer.plot.layout import layout_with_legend_below, wrap_clauses
-from needlesteer.plot.marks import OBSTACLE, PATH, TARGET, obstacle_circles, safety_radii
+from needlesteer.plot.marks import (
+    OBSTACLE,
+    PATH,
+    TARGET,
+    obstacle_circles,
+    own_markers,
+    safety_radii,
+)
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun
@@ -84,14 +91,15 @@ def paths_figure(
         lw=1.2,
         label="executed, planner's model",
     )
-    at_rest, moved = _draw_markers(ax, own, safety_radii(scenario, len(own.marker_names) - 1))
+    mine = own_markers(own.marker_names)
+    at_rest, moved = _draw_markers(ax, own, safety_radii(scenario, len(mine) - 1), mine)
     _set_view(fig, ax, scenario, body, at_rest, moved)
     layout_with_legend_below(fig, [ax], ncol=2)
     order = [0, *(k for k in nearest_first(moved, body[:, :2]) if k != 0)]
     label_points(
         ax,
         moved[order],
-        [own.marker_names[k] for k in order],
+        [own.marker_names[mine[k]] for k in order],
         [TARGET if k == 0 else OBSTACLE for k in order],
         avoid_mm=np.vstack([body[::2, :2], own.tip_mm[::4, :2], at_rest]),
     )
@@ -99,13 +107,13 @@ def paths_figure(
 
 
 def _draw_markers(
-    ax: Axes, own: TissueRun, d0_mm: float | FloatArray
+    ax: Axes, own: TissueRun, d0_mm: float | FloatArray, mine: list[int]
 ) -> tuple[FloatArray, FloatArray]:
-    """Every marker at rest (hollow) and when the tip stops (filled), the obstacles with
-    their d0 circle; returns both positions (K, 2), the target first."""
+    """The markers ``mine`` at rest (hollow) and when the tip stops (filled), the
+    obstacles with their d0 circle; returns both positions (K, 2), the target first."""
     stop = int(np.argmax(own.base_mm >= own.base_mm.max() - 1e-9))
-    at_rest = own.markers_mm[0, :, :2]
-    moved = own.markers_mm[stop, :, :2]
+    at_rest = own.markers_mm[0, mine, :2]
+    moved = own.markers_mm[stop, mine, :2]
     ax.plot(*at_rest[0], "o", mfc="none", mec=TARGET, ms=6)
     ax.plot(*moved[0], "*", color=TARGET, ms=10)
     if len(moved) > 1:

@@ -20,6 +20,7 @@ from typing import Any, cast, get_args
 
 import numpy as np
 
+from needlesteer.anatomy.moving import TRACKING_PREFIX
 from needlesteer.cost import CostParameters
 from needlesteer.scenario.checks import cross_check
 from needlesteer.scenario.read_tissue import (
@@ -276,6 +277,8 @@ def _read_marker(
         sec.problem(sec.name("name"), name, "must be printable (no newline, tab or control)")
     elif name == "tip":
         sec.problem(sec.name("name"), name, "'tip' is the needle tip's name in every output")
+    elif name.startswith(TRACKING_PREFIX):
+        sec.problem(sec.name("name"), name, f"names starting {TRACKING_PREFIX!r} are the tissue's")
     pos = sec.vector("position_mm", "x, y, z in mm, world frame")
     radius = 0.0
     tolerance = 0.0

@@ -50,9 +50,11 @@ import numpy as np
 from needlesteer.anatomy import LabelStructure, Structure, Surface, Tube
 from needlesteer.anatomy.field import DistanceField
 from needlesteer.anatomy.images import AnatomyError, LabelImage, read_label_image
+from needlesteer.anatomy.moving import TRACKING_PREFIX, tracking_points
 from needlesteer.anatomy.surface import read_surface
 from needlesteer.scenario.table import TableReader, nan_to
 from needlesteer.scenario.values import Scenario, ScenarioError, StructureKind, StructureSpec
+from needlesteer.se3 import FloatArray
 
 __all__ = [
     "build_structure",
@@ -60,6 +62,7 @@ __all__ = [
     "read_structures",
     "resolve_files",
     "structure_table",
+    "tracking_markers",
     "with_label_target",
 ]
 
@@ -131,8 +134,12 @@ def _read_one(item: Any, i: int, problems: list[str]) -> StructureSpec | None:
         return None
     sec = TableReader(item, where, problems, ["name", "kind", "margin_mm", *_KEYS[kind]])
     name = sec.string("name", "the structure's name", default=f"S{i + 1}")
-    if not name.strip() or name == "tip":
-        sec.problem(sec.name("name"), name, "must be a non-empty name other than 'tip'")
+    if not name.strip() or name == "tip" or name.startswith(TRACKING_PREFIX):
+        sec.problem(
+            sec.name("name"),
+            name,
+            f"must be a non-empty name other than 'tip', not starting {TRACKING_PREFIX!r}",
+        )
     margin = None
     if "margin_mm" in sec.data:
         margin = sec.number("margin_mm", "mm, this structure's safety distance d0", gt=0.0)
@@ -244,6 +251,19 @@ def build_structure(s: Scenario, i: int) -> Structure:
     """
     spec = s.structures[i]
     return _built(spec, s.frame, f"structures[{i}]", s.cost.d0_mm, _stamp(spec.file))
+
+
+def tracking_markers(s: Scenario) -> tuple[tuple[str, ...], FloatArray]:
+    """The names and positions (M, 3) of the points the tissue model tracks for the
+    structures, in order (:func:`needlesteer.anatomy.moving.tracking_points`), named
+    ``@NAME:k``."""
+    names: list[str] = []
+    points = [np.zeros((0, 3))]
+    for built in s.anatomy:
+        p = tracking_points(built)
+        names += [f"{TRACKING_PREFIX}{built.name}:{k + 1}" for k in range(len(p))]
+        points.append(p)
+    return tuple(names), np.vstack(points)
 
 
 def check_anatomy(s: Scenario) -> list[str]:

@@ -255,6 +255,14 @@ class Scenario:
         return tuple(build_structure(self, i) for i in range(len(self.structures)))
 
     @property
+    def tracking_markers(self) -> tuple[tuple[str, ...], FloatArray]:
+        """The names and positions (M, 3) of the points the tissue model tracks for the
+        structures (``@NAME:k``: :func:`needlesteer.scenario.structures.tracking_markers`)."""
+        from needlesteer.scenario.structures import tracking_markers
+
+        return tracking_markers(self)
+
+    @property
     def structure_margins_mm(self) -> FloatArray:
         """Each structure's safety margin d0, (S,), mm: its own, or the cost's ``d0_mm``."""
         d0 = self.cost.d0_mm

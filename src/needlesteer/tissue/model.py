@@ -266,7 +266,8 @@ class TissueModel:
     ) -> TissueModel:
         """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
-        Markers are the target first, then the obstacles in order. ``share``: a model of
+        Markers are the target first, then the obstacles in order, then the points that
+        track the structures of real shape (``@NAME:k``). ``share``: a model of
         the same tissue whose factorisation and compliance cache to reuse, ``cache`` a
         persistent cache to read its compliance from (see the class).
 
@@ -275,8 +276,9 @@ class TissueModel:
         MeshError
             The scenario's mesh file cannot be read or is degenerate.
         """
-        names = (s.target.name, *(o.name for o in s.obstacles))
-        pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm])
+        tracked, at = s.tracking_markers  # the structures' points, after the obstacles
+        names = (s.target.name, *(o.name for o in s.obstacles), *tracked)
+        pts = np.vstack([np.asarray(s.target.position_mm)[None, :], s.obstacle_positions_mm, at])
         d = s.mesh.dimension
         size = tuple(float(v) for v in s.tissue.size_mm[:d])
         mesh_obj = read_mesh(s.mesh.file, d) if s.mesh.file else None
