@@ -12,7 +12,8 @@ Run: ``python benchmarks/anatomy.py [--repeats 7]``.
   candidates' samples).
 - ``plan_static`` and ``plan_dynamic`` (2D tissue model, the model built once and then
   warm) of the built-in ``synthetic-liver``, and ``needlesteer plan synthetic-liver`` as a
-  process.
+  process; with ``--three-d``, the same case with the 3D tissue model (P2 tetrahedra, a
+  corridor of 3 mm elements), built, planned cold and warm.
 
 Medians of ``--repeats`` runs, with their range; written to RESULTS.md (section
 ``anatomy``).
@@ -166,9 +167,38 @@ def _case_rows(repeats: int) -> list[tuple[str, tuple[float, float, float]]]:
     return rows
 
 
+def _three_d_rows() -> list[tuple[str, tuple[float, float, float]]]:
+    """The synthetic case with the 3D tissue model: built, then planned cold and warm."""
+    s = load_scenario("synthetic-liver")
+    mesh = replace(
+        s.mesh,
+        dimension=3,
+        mesher="gmsh",
+        element_size_mm=12.0,
+        corridor_half_width_mm=4.0,
+        corridor_element_size_mm=3.0,
+        fixed_edges=("x_min", "x_max", "y_max", "z_min", "z_max"),
+    )
+    s3 = replace(s, mesh=mesh, interaction=replace(s.interaction, loads="distributed"))
+    t = time.perf_counter()
+    model = TissueModel.from_scenario(s3)
+    built = time.perf_counter() - t
+    t = time.perf_counter()
+    plan_dynamic(s3, model=model)
+    cold = time.perf_counter() - t
+    warm = _timed(lambda: plan_dynamic(s3, model=model), 2)
+    n = model.mesh.p.shape[1]
+    return [
+        (f"synthetic-liver in 3D ({n} vertices, P2): the model built", (built,) * 3),
+        ("plan_dynamic, 3D, cold (its compliance columns computed)", (cold,) * 3),
+        ("plan_dynamic, 3D, warm (the same model, its columns cached)", warm),
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--three-d", action="store_true", help="also the 3D tissue model")
     args = parser.parse_args()
     t = time.perf_counter()
     label = _label_map()
@@ -186,11 +216,14 @@ def main() -> None:
         ),
         *_fan_rows(surface, args.repeats, f"{len(surface.faces):,}-triangle surface"),
         *_case_rows(args.repeats),
+        *(_three_d_rows() if args.three_d else []),
     ]
     lines = [
         "## Planning in anatomy",
         "",
-        f"Command: `python benchmarks/anatomy.py --repeats {args.repeats}`  ",
+        f"Command: `python benchmarks/anatomy.py --repeats {args.repeats}"
+        + (" --three-d" if args.three_d else "")
+        + "`  ",
         machine_line(),
         "",
         "Wall time, median of the runs (min to max in brackets); builds once.",

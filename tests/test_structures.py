@@ -316,3 +316,25 @@ def test_the_dynamic_planner_moves_the_structures_with_the_tissue():
         scenario_from_dict(
             {**scenario_to_dict(s), "target": {**scenario_to_dict(s)["target"], "name": "@lesion"}}
         )
+
+
+@pytest.mark.slow
+def test_needlesteer_plan_of_the_built_in_case_reaches_the_lesion(tmp_path: Path) -> None:
+    out = tmp_path / "liver"
+    assert main(["plan", NAME, "--out", str(out), "--no-cache"]) == 0
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["status"] == "reached" and plan["planner"] == "dynamic"
+    radius = load_scenario(NAME).needle.radius_mm
+    assert set(plan["structures"]) == {
+        "portal trunk",
+        "branch across",
+        "branch deep",
+        "gallbladder",
+    }
+    assert all(plan["clearance_mm"][name] > radius for name in plan["structures"])
+    assert "moves it" in plan["structures"]["branch across"]["clearance"]
+    assert (out / "anatomy.png").stat().st_size > 10_000
+    # the plan's needle for Slicer ends where its timeline does (the planned axis)
+    curve = json.loads((out / "plan.mrk.json").read_text())["markups"][0]
+    end = np.array(curve["controlPoints"][-1]["position"])
+    np.testing.assert_allclose(end, plan["timeline"]["tip_mm"][-1], atol=2e-6)
