@@ -78,6 +78,7 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
                 "regions": regions,
                 "mesh": mesh3d,
                 "interaction": interaction,
+                "entry": {**builtin["entry"], "region_mm": [[-6.0, 6.0], [-2.0, 2.0]]},
                 # one structure of each kind (their files are not read here)
                 "structures": [
                     {

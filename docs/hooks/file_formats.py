@@ -95,6 +95,12 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "this obstacle's safety distance d0 beyond its surface (eq. 12)",
         "> 0; default `cost.d0_mm`, written when given",
     ),
+    "entry.region_mm": (
+        "an entry region: offsets from `start_mm` along the entry face's two axes (x and z "
+        "for a face y = const), searched for the best entry point (eq. 14)",
+        "[[min, max], [min, max]], min <= 0 <= max, on the face; written when given",
+    ),
+    "entry.region_spacing_mm": ("the entry region's grid", "0.1 < h <= 50, default 4"),
     "structures[].name": ("a structure of real shape to avoid", "non-empty, unique among all"),
     "structures[].kind": (
         "`tube` (a vessel), `surface` (a closed triangle surface) or `label` (a label map's label)",
@@ -318,10 +324,15 @@ def flat_keys(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             for item in value:
                 for k, v in flat_keys(item, f"{name}[].").items():
                     out.setdefault(k, v)
-        elif isinstance(value, list) and not value and name in (
-            "obstacles",
-            "regions",
-            "structures",
+        elif (
+            isinstance(value, list)
+            and not value
+            and name
+            in (
+                "obstacles",
+                "regions",
+                "structures",
+            )
         ):
             continue  # an empty array of tables has no keys to show
         else:
@@ -331,8 +342,13 @@ def flat_keys(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 # one of each kind, for the table (their files are not read by scenario_from_dict)
 DOC_STRUCTURES = [
-    {"name": "vessel", "kind": "tube", "points_mm": [[40.0, 50.0, 5.0], [50.0, 52.0, 5.0]],
-     "radii_mm": [1.5, 1.2], "margin_mm": 2.5},
+    {
+        "name": "vessel",
+        "kind": "tube",
+        "points_mm": [[40.0, 50.0, 5.0], [50.0, 52.0, 5.0]],
+        "radii_mm": [1.5, 1.2],
+        "margin_mm": 2.5,
+    },
     {"name": "organ", "kind": "surface", "file": "organ.stl", "frame": "LPS", "spacing_mm": 0.5},
     {"name": "nerve", "kind": "label", "file": "case.nrrd", "label": 4},
 ]
@@ -359,6 +375,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
                 "frame": "LPS",
                 "obstacles": [{**builtin["obstacles"][0], "margin_mm": 3.0}],
                 "structures": DOC_STRUCTURES,
+                "entry": {**builtin["entry"], "region_mm": [[-6.0, 6.0], [-2.0, 2.0]]},
                 "regions": DOC_REGIONS,
                 "mesh": mesh3d,
                 "interaction": interaction,

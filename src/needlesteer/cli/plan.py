@@ -37,7 +37,7 @@ from needlesteer.cli.report import print_json, print_plan
 from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
-from needlesteer.io.plan_file import plan_to_dict, write_plan
+from needlesteer.io.plan_file import entry_search_table, plan_to_dict, write_plan
 from needlesteer.planning import PlanningProblem, PlanResult, StaticPredictor, plan_static
 from needlesteer.progress import Progress
 from needlesteer.scenario import Scenario
@@ -159,12 +159,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
     bar = Progress("plan")
+    search = None
+    if scenario.entry.region_mm is not None:
+        from needlesteer.planning.entry_search import search_entry
+
+        bar.phase("searching the entry region")
+        scenario, search = search_entry(scenario)
     problem = PlanningProblem.from_scenario(scenario)
     planned = _plan(scenario, problem, args, bar)
     result, base_depths, model = planned.result, planned.base_depths_mm, planned.model
     bar.phase("the plan's timeline")
     tl = _timeline(scenario, problem, planned)
     content = plan_to_dict(scenario, result, tl, base_depths)
+    if search is not None:
+        content["entry_search"] = entry_search_table(search)
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
@@ -186,7 +194,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         summary["files"] = written
         print_json(summary)
     else:
-        print_plan(scenario, result, base_depths, written)
+        print_plan(scenario, result, base_depths, written, search)
     if args.execute:
         lengths = segment_base_travel(result, base_depths)
         same = world_info is None and args.planner == "dynamic"

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from needlesteer.closed_loop import ClosedLoopRun, Command
     from needlesteer.observations import Observations
     from needlesteer.planning import PlanResult
+    from needlesteer.planning.entry_search import EntrySearch
     from needlesteer.reachability import Reachability
     from needlesteer.scenario import Scenario
     from needlesteer.se3 import FloatArray
@@ -66,10 +67,18 @@ def print_plan(
     result: PlanResult,
     base_depths: FloatArray | None,
     written: list[str],
+    search: EntrySearch | None = None,
 ) -> None:
-    """The plan command's table."""
+    """The plan command's table (``search``: the entry region's, when it had one)."""
     print(f"scenario      {scenario.name}")
     print(f"planner       {result.planner}")
+    if search is not None:
+        statuses = [c.status for c in search.candidates]
+        print(
+            f"entry         [{fmt(np.asarray(search.chosen_start_mm))}] mm, chosen of "
+            f"{len(statuses)} points of the region ({statuses.count('reached')} reached, "
+            f"{statuses.count('unreachable')} unreachable, {statuses.count('blocked')} blocked)"
+        )
     print(f"status        {result.status}" + (f": {result.reason}" if result.reason else ""))
     print(
         f"segments      {result.n_segments} (tried "

@@ -29,6 +29,7 @@ from needlesteer.errors import NeedlesteerInputError
 from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.kinematics import wrap_angle
 from needlesteer.output import write_json_atomic
+from needlesteer.planning.entry_search import EntrySearch
 from needlesteer.planning.result import PlanResult, Status
 from needlesteer.scenario import (
     Scenario,
@@ -63,6 +64,25 @@ CLEARANCE_NOTES = {
 # how far the plan's redundant numbers may disagree (each is rounded to 1e-6 in the file)
 _AGREE_DEG = 1e-4
 _AGREE_MM = 1e-4
+
+
+def entry_search_table(search: EntrySearch) -> dict[str, Any]:
+    """The plan file's ``entry_search``: every grid point of the entry region with what
+    the search found there, and the chosen one (:mod:`needlesteer.planning.entry_search`)."""
+    return {
+        "chosen_start_mm": rounded(np.asarray(search.chosen_start_mm)),
+        "candidates": [
+            {
+                "start_mm": rounded(np.asarray(c.start_mm)),
+                "status": c.status,
+                "reason": c.reason,
+                "cost": finite_or_none(c.cost),
+                "target_error_mm": finite_or_none(c.target_error_mm),
+                "min_clearance_mm": finite_or_none(c.min_clearance_mm),
+            }
+            for c in search.candidates
+        ],
+    }
 
 
 def _structures(scenario: Scenario, result: PlanResult) -> dict[str, Any]:

@@ -20,6 +20,7 @@ __all__ = [
     "check_constraint_spacing",
     "check_entry",
     "check_entry_face_free",
+    "check_entry_region",
     "check_markers_inside",
     "check_mesh_size",
     "check_obstacles_clear",
@@ -45,6 +46,7 @@ def cross_check(s: Scenario) -> list[str]:
     out += check_obstacles_clear(s)
     out += check_segments(s)
     out += check_entry_face_free(s)
+    out += check_entry_region(s)
     if not s.mesh.file:
         out += check_mesh_size(s)
         out += check_constraint_spacing(s)
@@ -158,6 +160,26 @@ def check_segments(s: Scenario) -> list[str]:
             f"planner.max_segments = {s.planner.max_segments} is fewer than the "
             f"{n} segments of insertion.segment_lengths_mm"
         )
+    return out
+
+
+def check_entry_region(s: Scenario) -> list[str]:
+    """An entry region lies on the entry face: its corners within the block."""
+    if s.entry.region_mm is None:
+        return []
+    start = np.asarray(s.entry.start_mm)
+    size = np.asarray(s.tissue.size_mm)
+    gap = np.minimum(np.abs(start), np.abs(size - start))
+    normal = int(np.argmin(gap / np.maximum(size, 1e-9)))
+    axes = [ax for ax in range(3) if ax != normal]
+    out = []
+    for (lo, hi), ax in zip(s.entry.region_mm, axes, strict=True):
+        if start[ax] + lo < -1e-9 or start[ax] + hi > size[ax] + 1e-9:
+            out.append(
+                f"entry.region_mm = {[list(r) for r in s.entry.region_mm]} leaves the entry "
+                f"face: {'xyz'[ax]} from {start[ax] + lo:g} to {start[ax] + hi:g} mm is not "
+                f"within 0..{size[ax]:g} mm"
+            )
     return out
 
 

@@ -179,7 +179,8 @@ def _read_needle(data: Any, problems: list[str]) -> Needle:
 
 
 def _read_entry(data: Any, problems: list[str]) -> Entry:
-    sec = TableReader(data, "entry", problems, ["start_mm", "direction", "bevel_zero_direction"])
+    keys = ["start_mm", "direction", "bevel_zero_direction", "region_mm", "region_spacing_mm"]
+    sec = TableReader(data, "entry", problems, keys)
     start = sec.vector("start_mm", "entry point x, y, z in mm, on the tissue surface")
     direction = sec.vector("direction", "insertion direction, a nonzero vector")
     bevel0 = sec.vector(
@@ -198,9 +199,42 @@ def _read_entry(data: Any, problems: list[str]) -> Entry:
                 raw_bevel0,
                 f"must be perpendicular to entry.direction {raw_direction}",
             )
-    entry = Entry(tuple3(start), tuple3(direction), tuple3(bevel0))
+    region = _read_entry_region(sec)
+    spacing = sec.number(
+        "region_spacing_mm", "mm, the entry region's grid", gt=0.1, le=50.0, default=4.0
+    )
+    entry = Entry(tuple3(start), tuple3(direction), tuple3(bevel0), region, nan_to(spacing, 4.0))
     sec.finish()
     return entry
+
+
+def _read_entry_region(sec: TableReader) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """``entry.region_mm``: two (min, max) offsets along the entry face's axes, mm."""
+    raw = sec.data.get("region_mm")
+    if raw is None:
+        return None
+    ok = (
+        isinstance(raw, list)
+        and len(raw) == 2
+        and all(
+            isinstance(r, list)
+            and len(r) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in r)
+            and math.isfinite(r[0])
+            and math.isfinite(r[1])
+            and -1000.0 <= r[0] <= 0.0 <= r[1] <= 1000.0
+            for r in raw
+        )
+    )
+    if not ok:
+        sec.problem(
+            "entry.region_mm",
+            raw,
+            "must be [[min, max], [min, max]]: offsets from start_mm along the entry face's "
+            "two axes, min <= 0 <= max (mm)",
+        )
+        return None
+    return ((float(raw[0][0]), float(raw[0][1])), (float(raw[1][0]), float(raw[1][1])))
 
 
 def _read_segment_lengths(sec: TableReader) -> tuple[float, ...]:

@@ -158,11 +158,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "bevel_angle_deg": s.needle.bevel_angle_deg,
             "curvature_per_mm": s.needle.curvature_per_mm,
         },
-        "entry": {
-            "start_mm": list(s.entry.start_mm),
-            "direction": list(s.entry.direction),
-            "bevel_zero_direction": list(s.entry.bevel_zero_direction),
-        },
+        "entry": _entry_table(s),
         "insertion": {
             "speed_mm_s": s.insertion.speed_mm_s,
             "pause_after_rotation_s": s.insertion.pause_after_rotation_s,
@@ -210,6 +206,18 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             **({"roller_faces": list(s.mesh.roller_faces)} if s.mesh.roller_faces else {}),
         },
     }
+
+
+def _entry_table(s: Scenario) -> dict[str, Any]:
+    table: dict[str, Any] = {
+        "start_mm": list(s.entry.start_mm),
+        "direction": list(s.entry.direction),
+        "bevel_zero_direction": list(s.entry.bevel_zero_direction),
+    }
+    if s.entry.region_mm is not None:  # written only then, so older files keep their digests
+        table["region_mm"] = [list(r) for r in s.entry.region_mm]
+        table["region_spacing_mm"] = s.entry.region_spacing_mm
+    return table
 
 
 def _marker_table(m: Marker) -> dict[str, Any]:

@@ -99,12 +99,17 @@ class Entry:
     """The entry frame: point on the tissue surface, insertion direction, bevel-0 direction.
 
     ``direction`` is body z and ``bevel_zero_direction`` body y (the way the tip curves at
-    bevel angle 0); both unit vectors in the world frame.
+    bevel angle 0); both unit vectors in the world frame. ``region_mm``: an entry region,
+    offsets from ``start_mm`` along the entry face's two axes in world order ((min, max)
+    each, mm: x and z for a face y = const), searched every ``region_spacing_mm``
+    (:mod:`needlesteer.planning.entry_search`); None for the one entry point.
     """
 
     start_mm: tuple[float, float, float]
     direction: tuple[float, float, float]
     bevel_zero_direction: tuple[float, float, float]
+    region_mm: tuple[tuple[float, float], tuple[float, float]] | None = None
+    region_spacing_mm: float = 4.0
 
     def pose(self) -> FloatArray:
         """Tip frame at entry, (4, 4), world frame: columns body x, y, z and the start point.
