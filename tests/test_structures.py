@@ -338,3 +338,34 @@ def test_needlesteer_plan_of_the_built_in_case_reaches_the_lesion(tmp_path: Path
     curve = json.loads((out / "plan.mrk.json").read_text())["markups"][0]
     end = np.array(curve["controlPoints"][-1]["position"])
     np.testing.assert_allclose(end, plan["timeline"]["tip_mm"][-1], atol=2e-6)
+
+
+def test_plan_writes_each_structure_as_a_model_where_the_insertion_leaves_it(tmp_path: Path):
+    import meshio
+
+    from needlesteer.anatomy.moving import moved, tracking_points
+    from needlesteer.io.structure_models import model_file_names, write_structure_models
+
+    out = tmp_path / "m"
+    assert main(["plan", NAME, "--planner", "static", "--no-figure", "--out", str(out)]) == 0
+    s = load_scenario(NAME)
+    files = model_file_names([t.name for t in s.structures])
+    assert files[0] == "structure-portal_trunk.vtu"
+    for built, file in zip(s.anatomy, files, strict=True):
+        mesh = meshio.read(out / file)
+        d = built.point_distances(mesh.points)
+        if built.kind == "tube":  # rings on the tube's surface (a disc's rim, not the hull's)
+            assert np.abs(d).max() < 0.05
+        else:  # a label's voxel faces: within a voxel of its field's zero
+            assert np.abs(d).max() <= built.field.spacing_mm.max()
+        assert len(mesh.cells_dict["triangle"]) > 100
+    # moved by their tracking points, they are written where the points are
+    shift = np.array([0.0, 0.5, -0.25])
+    rest = [tracking_points(b) for b in s.anatomy]
+    now = [r + shift for r in rest]
+    write_structure_models(tmp_path, s.anatomy, now, rest)
+    for built, file, r in zip(s.anatomy, files, now, strict=True):
+        points = meshio.read(tmp_path / file).points
+        d = moved(built, r, tracking_points(built)).point_distances(points)
+        bound = 0.05 if built.kind == "tube" else built.field.spacing_mm.max()
+        assert np.abs(d).max() <= bound

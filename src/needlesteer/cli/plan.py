@@ -38,6 +38,7 @@ from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
 from needlesteer.io.plan_file import entry_search_table, plan_to_dict, write_plan
+from needlesteer.io.structure_models import model_file_names
 from needlesteer.planning import PlanningProblem, PlanResult, StaticPredictor, plan_static
 from needlesteer.progress import Progress
 from needlesteer.scenario import Scenario
@@ -145,6 +146,22 @@ def _write_for_slicer(
     return [str(out / name) for name in SLICER_FILES]
 
 
+def _write_structures(out: Path, problem: PlanningProblem, planned: _Planned) -> list[str]:
+    """Each structure as a model where the plan's insertion leaves it
+    (:mod:`needlesteer.io.structure_models`)."""
+    from needlesteer.io.structure_models import write_structure_models
+
+    result = planned.result
+    end = np.array([float(result.lengths_mm.sum())])
+    track = planned.predictor.predict(result.rotations_rad, result.lengths_mm, end).obstacles_mm
+    moving = track.ndim == 3 and track.shape[1] > problem.marker_count
+    now = [
+        track[-1, problem.tracking_columns(j)] if moving else problem.tracking_mm[j]
+        for j in range(len(problem.structures))
+    ]
+    return write_structure_models(out, problem.structures, now, problem.tracking_mm)
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     """Run ``needlesteer plan``; the exit code."""
     scenario = load(args.scenario)
@@ -154,7 +171,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         raise InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
     shapes = ("anatomy.png",) if scenario.structures else ()
-    names = ["plan.json", *SLICER_FILES, *figures(args, "plan.png", *shapes)]
+    models = model_file_names([t.name for t in scenario.structures])
+    names = ["plan.json", *SLICER_FILES, *models, *figures(args, "plan.png", *shapes)]
     if args.execute:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
@@ -176,6 +194,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
+    if scenario.structures:
+        written += _write_structures(args.out, problem, planned)
     if not args.no_figure:
         from needlesteer.plot import plan_figure
 
