@@ -93,6 +93,7 @@ nav:
           - needlesteer.io: reference/api/io.md
           - needlesteer.kinematics: reference/api/kinematics.md
           - needlesteer.cost: reference/api/cost.md
+          - needlesteer.anatomy: reference/api/anatomy.md
           - needlesteer.se3: reference/api/se3.md
           - needlesteer.reachability: reference/api/reachability.md
           - needlesteer.plot: reference/api/plot.md
