@@ -179,7 +179,8 @@ def _set_plane_view(ax: Axes, scenario: Scenario, run: ClosedLoopRun) -> None:
     """The plane view's limits (x magnified around the entry) and labels."""
     target = run.markers_mm[:, 0]
     x0 = float(scenario.entry.start_mm[0])
-    ax.set_xlim(x0 - 4.0, x0 + 4.0)  # the bends are small: x is magnified
+    xs = np.concatenate([run.tip_mm[:, 0], target[:, 0], [x0 - 4.0, x0 + 4.0]])
+    ax.set_xlim(float(xs.min()) - 1.0, float(xs.max()) + 1.0)  # the bends are small: x magnified
     ax.set_ylim(-3.0, float(max(run.tip_mm[:, 1].max(), target[:, 1].max())) + 6.0)
     ax.set_xlabel("x (mm, stretched)")
     ax.set_ylabel("y (mm, insertion)")
