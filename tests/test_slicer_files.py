@@ -122,6 +122,12 @@ def test_a_scenario_says_its_frame_and_the_markups_carry_it(tmp_path: Path) -> N
     as_ras = np.array([p for _, p in read_markups(tmp_path / "l.mrk.json")["needle"]])
     np.testing.assert_allclose(as_lps, axis, atol=1e-6)
     np.testing.assert_allclose(as_ras, axis * [-1.0, -1.0, 1.0], atol=1e-6)
+    # the needle's model says its frame where 3D Slicer reads it (a string array: the
+    # characters' codes, then 0); a model that does not say is taken as LPS
+    for frame, codes in (("RAS", "82 65 83 0"), ("LPS", "76 80 83 0")):
+        write_needle_vtp(tmp_path / f"{frame}.vtp", arc, axis, frame)
+        text = (tmp_path / f"{frame}.vtp").read_text()
+        assert f'Name="SPACE" NumberOfTuples="1" format="ascii">{codes}</Array>' in text
 
 
 def _case(tmp_path: Path, system: str, extra: str = "") -> Path:

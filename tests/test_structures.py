@@ -340,9 +340,19 @@ def test_needlesteer_plan_of_the_built_in_case_reaches_the_lesion(tmp_path: Path
     np.testing.assert_allclose(end, plan["timeline"]["tip_mm"][-1], atol=2e-6)
 
 
-def test_plan_writes_each_structure_as_a_model_where_the_insertion_leaves_it(tmp_path: Path):
-    import meshio
+def _read_vtp(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """Points, triangles and the SPACE field of a PolyData file we write."""
+    import xml.etree.ElementTree as ET
 
+    root = ET.parse(path).getroot()
+    points = np.array(root.find(".//Points/DataArray").text.split(), float).reshape(-1, 3)
+    conn = root.find(".//Polys/DataArray[@Name='connectivity']").text.split()
+    space = root.find(".//FieldData/Array[@Name='SPACE']").text.split()
+    text = "".join(chr(int(c)) for c in space if c != "0")
+    return points, np.array(conn, int).reshape(-1, 3), text
+
+
+def test_plan_writes_each_structure_as_a_model_where_the_insertion_leaves_it(tmp_path: Path):
     from needlesteer.anatomy.moving import moved, tracking_points
     from needlesteer.io.structure_models import model_file_names, write_structure_models
 
@@ -350,22 +360,24 @@ def test_plan_writes_each_structure_as_a_model_where_the_insertion_leaves_it(tmp
     assert main(["plan", NAME, "--planner", "static", "--no-figure", "--out", str(out)]) == 0
     s = load_scenario(NAME)
     files = model_file_names([t.name for t in s.structures])
-    assert files[0] == "structure-portal_trunk.vtu"
+    assert files[0] == "structure-portal_trunk.vtp"
     for built, file in zip(s.anatomy, files, strict=True):
-        mesh = meshio.read(out / file)
-        d = built.point_distances(mesh.points)
+        points, triangles, space = _read_vtp(out / file)
+        assert space == "RAS" and triangles.max() < len(points)
+        d = built.point_distances(points)
         if built.kind == "tube":  # rings on the tube's surface (a disc's rim, not the hull's)
             assert np.abs(d).max() < 0.05
         else:  # a label's voxel faces: within a voxel of its field's zero
             assert np.abs(d).max() <= built.field.spacing_mm.max()
-        assert len(mesh.cells_dict["triangle"]) > 100
+        assert len(triangles) > 100
     # moved by their tracking points, they are written where the points are
     shift = np.array([0.0, 0.5, -0.25])
     rest = [tracking_points(b) for b in s.anatomy]
     now = [r + shift for r in rest]
-    write_structure_models(tmp_path, s.anatomy, now, rest)
+    write_structure_models(tmp_path, s.anatomy, now, rest, "LPS")
     for built, file, r in zip(s.anatomy, files, now, strict=True):
-        points = meshio.read(tmp_path / file).points
+        points, _, space = _read_vtp(tmp_path / file)
+        assert space == "LPS"
         d = moved(built, r, tracking_points(built)).point_distances(points)
         bound = 0.05 if built.kind == "tube" else built.field.spacing_mm.max()
         assert np.abs(d).max() <= bound

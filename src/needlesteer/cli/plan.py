@@ -142,11 +142,13 @@ def _write_for_slicer(
     }
     content = plan_markups(arc, axis, result.lengths_mm, markers, scenario.frame)
     write_plan_markups(out / "plan.mrk.json", content)
-    write_needle_vtp(out / "needle.vtp", arc, axis)
+    write_needle_vtp(out / "needle.vtp", arc, axis, scenario.frame)
     return [str(out / name) for name in SLICER_FILES]
 
 
-def _write_structures(out: Path, problem: PlanningProblem, planned: _Planned) -> list[str]:
+def _write_structures(
+    out: Path, problem: PlanningProblem, planned: _Planned, frame: str
+) -> list[str]:
     """Each structure as a model where the plan's insertion leaves it
     (:mod:`needlesteer.io.structure_models`)."""
     from needlesteer.io.structure_models import write_structure_models
@@ -159,7 +161,7 @@ def _write_structures(out: Path, problem: PlanningProblem, planned: _Planned) ->
         track[-1, problem.tracking_columns(j)] if moving else problem.tracking_mm[j]
         for j in range(len(problem.structures))
     ]
-    return write_structure_models(out, problem.structures, now, problem.tracking_mm)
+    return write_structure_models(out, problem.structures, now, problem.tracking_mm, frame)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -195,7 +197,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
     if scenario.structures:
-        written += _write_structures(args.out, problem, planned)
+        written += _write_structures(args.out, problem, planned, scenario.frame)
     if not args.no_figure:
         from needlesteer.plot import plan_figure
 

@@ -8,7 +8,9 @@
   puts them, and "markers after", where the plan's insertion leaves them.
 - ``needle.vtp``: the same axis as a VTK XML PolyData polyline, with the arc length as
   point data (``arc_mm``), for ParaView and Slicer's Models module. meshio, which writes
-  the project's ``.vtu``, has no PolyData writer, and the format is a short XML file.
+  the project's ``.vtu``, has no PolyData writer, and the format is a short XML file
+  (:func:`polydata_text`). Its field data ``SPACE`` says its frame: 3D Slicer takes a
+  model file that does not say as LPS.
 
 Coordinates are the scenario's world coordinates in mm, and each node names the frame they
 are in: the scenario's ``frame``, RAS (3D Slicer's) unless it says LPS (DICOM's and ITK's).
@@ -39,6 +41,7 @@ __all__ = [
     "markups_point",
     "needle_axis",
     "plan_markups",
+    "polydata_text",
     "read_markups",
     "write_needle_vtp",
     "write_plan_markups",
@@ -119,31 +122,77 @@ def write_plan_markups(path: Path, content: dict[str, Any]) -> None:
     write_json_atomic(path, content)
 
 
-def write_needle_vtp(path: Path, arc_mm: FloatArray, axis_mm: FloatArray) -> None:
+def write_needle_vtp(
+    path: Path, arc_mm: FloatArray, axis_mm: FloatArray, frame: str = "RAS"
+) -> None:
     """The axis (N, 3) as one VTK XML PolyData polyline, ``arc_mm`` (N,) as point data,
-    written atomically."""
+    its coordinates in ``frame`` (said in the file's ``SPACE`` field, as 3D Slicer reads
+    it), written atomically."""
     n = len(axis_mm)
-    pts = " ".join(f"{v:.6f}" for v in np.asarray(axis_mm, dtype=np.float64).ravel())
-    arcs = " ".join(f"{v:.6f}" for v in np.asarray(arc_mm, dtype=np.float64))
-    text = f"""<?xml version="1.0"?>
-<VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">
-  <PolyData>
-    <Piece NumberOfPoints="{n}" NumberOfVerts="0" NumberOfLines="1" NumberOfStrips="0" NumberOfPolys="0">
-      <PointData Scalars="arc_mm">
-        <DataArray type="Float64" Name="arc_mm" format="ascii">{arcs}</DataArray>
-      </PointData>
-      <Points>
-        <DataArray type="Float64" NumberOfComponents="3" format="ascii">{pts}</DataArray>
-      </Points>
-      <Lines>
-        <DataArray type="Int64" Name="connectivity" format="ascii">{" ".join(map(str, range(n)))}</DataArray>
-        <DataArray type="Int64" Name="offsets" format="ascii">{n}</DataArray>
-      </Lines>
-    </Piece>
-  </PolyData>
-</VTKFile>
-"""  # noqa: E501
-    write_text_atomic(path, text)
+    write_text_atomic(
+        path,
+        polydata_text(axis_mm, lines=[np.arange(n)], point_data={"arc_mm": arc_mm}, frame=frame),
+    )
+
+
+def polydata_text(
+    points_mm: ArrayLike,
+    *,
+    lines: list[np.ndarray] | None = None,
+    triangles: ArrayLike | None = None,
+    point_data: dict[str, ArrayLike] | None = None,
+    frame: str = "RAS",
+) -> str:
+    """A VTK XML PolyData file (``.vtp``): points (N, 3), polylines (each an array of point
+    indices) or triangles (T, 3), scalar point data, and the frame in the field data
+    ``SPACE`` (3D Slicer reads a model without it as LPS)."""
+    pts = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
+    text = " ".join(f"{v:.6f}" for v in pts.ravel())
+    space = " ".join(str(ord(c)) for c in frame) + " 0"  # a string array: codes, then 0
+
+    def cells(groups: list[np.ndarray]) -> tuple[str, str, int]:
+        conn = " ".join(str(int(i)) for g in groups for i in g)
+        offsets = " ".join(str(int(v)) for v in np.cumsum([len(g) for g in groups]))
+        return conn, offsets, len(groups)
+
+    line_groups = lines or []
+    tri = np.asarray(triangles if triangles is not None else np.zeros((0, 3)), dtype=np.int64)
+    l_conn, l_off, n_lines = cells(line_groups)
+    p_conn, p_off, n_polys = cells(list(tri))
+    data = "".join(
+        f'        <DataArray type="Float64" Name="{name}" format="ascii">'
+        + " ".join(f"{v:.6f}" for v in np.asarray(values, dtype=np.float64))
+        + "</DataArray>\n"
+        for name, values in (point_data or {}).items()
+    )
+    scalars = f' Scalars="{next(iter(point_data))}"' if point_data else ""
+    return (
+        '<?xml version="1.0"?>\n'
+        '<VTKFile type="PolyData" version="0.1" byte_order="LittleEndian">\n'
+        "  <PolyData>\n"
+        "    <FieldData>\n"
+        '      <Array type="String" Name="SPACE" NumberOfTuples="1" format="ascii">'
+        f"{space}</Array>\n"
+        "    </FieldData>\n"
+        f'    <Piece NumberOfPoints="{len(pts)}" NumberOfVerts="0" NumberOfLines="{n_lines}" '
+        f'NumberOfStrips="0" NumberOfPolys="{n_polys}">\n'
+        f"      <PointData{scalars}>\n{data}      </PointData>\n"
+        "      <Points>\n"
+        '        <DataArray type="Float64" NumberOfComponents="3" format="ascii">'
+        f"{text}</DataArray>\n"
+        "      </Points>\n"
+        "      <Lines>\n"
+        f'        <DataArray type="Int64" Name="connectivity" format="ascii">{l_conn}</DataArray>\n'
+        f'        <DataArray type="Int64" Name="offsets" format="ascii">{l_off}</DataArray>\n'
+        "      </Lines>\n"
+        "      <Polys>\n"
+        f'        <DataArray type="Int64" Name="connectivity" format="ascii">{p_conn}</DataArray>\n'
+        f'        <DataArray type="Int64" Name="offsets" format="ascii">{p_off}</DataArray>\n'
+        "      </Polys>\n"
+        "    </Piece>\n"
+        "  </PolyData>\n"
+        "</VTKFile>\n"
+    )
 
 
 def markups_point(label: str, position: ArrayLike, description: str) -> dict[str, Any]:

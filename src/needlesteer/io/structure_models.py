@@ -1,9 +1,11 @@
 """The structures of real shape as models for 3D Slicer and ParaView, where the plan leaves them.
 
-``needlesteer plan`` writes one ``structure-NAME.vtu`` per structure (the name with every
+``needlesteer plan`` writes one ``structure-NAME.vtp`` per structure (the name with every
 character other than a letter, a digit, ``-`` or ``_`` turned into ``_``, and a number
 added where two names would give one file): a triangle
-surface through meshio, in the scenario's world coordinates (mm, its ``frame``), where the
+surface as VTK XML PolyData (:func:`~needlesteer.io.slicer_files.polydata_text`, its
+``SPACE`` field saying the scenario's ``frame``, which 3D Slicer reads; meshio writes no
+PolyData and no such field), in world coordinates (mm), where the
 plan's insertion leaves the structure (the dynamic planner's tissue model moves it; the
 static planner holds it still):
 
@@ -27,7 +29,8 @@ import numpy as np
 
 from needlesteer.anatomy import LabelStructure, Structure, Surface, Tube
 from needlesteer.anatomy.moving import moved
-from needlesteer.output import atomic_write
+from needlesteer.io.slicer_files import polydata_text
+from needlesteer.output import write_text_atomic
 from needlesteer.se3 import FloatArray
 
 __all__ = ["model_file_names", "structure_mesh", "write_structure_models"]
@@ -40,12 +43,12 @@ def model_file_names(names: Sequence[str]) -> list[str]:
     would give one file).
 
     >>> model_file_names(["portal vein (left)", "a b", "a_b"])
-    ['structure-portal_vein__left_.vtu', 'structure-a_b.vtu', 'structure-a_b-3.vtu']
+    ['structure-portal_vein__left_.vtp', 'structure-a_b.vtp', 'structure-a_b-3.vtp']
     """
     out: list[str] = []
     for k, name in enumerate(names):
         stem = "structure-" + re.sub(r"[^A-Za-z0-9_-]", "_", name)
-        out.append(f"{stem}.vtu" if f"{stem}.vtu" not in out else f"{stem}-{k + 1}.vtu")
+        out.append(f"{stem}.vtp" if f"{stem}.vtp" not in out else f"{stem}-{k + 1}.vtp")
     return out
 
 
@@ -115,22 +118,15 @@ def structure_mesh(structure: Structure) -> tuple[FloatArray, np.ndarray]:
     return np.asarray(structure.vertices_mm), np.asarray(structure.faces)
 
 
-def _write_mesh(path: Path, mesh: object) -> None:
-    import meshio
-
-    atomic_write(path, lambda tmp: meshio.write(str(tmp), mesh))
-
-
 def write_structure_models(
     out: Path,
     structures: Sequence[Structure],
     tracking_now: Sequence[FloatArray],
     tracking_rest: Sequence[FloatArray],
+    frame: str = "RAS",
 ) -> list[str]:
     """Write each structure's model, its tracking points at ``tracking_now`` (their rest
-    positions ``tracking_rest``), atomically into ``out``; the paths."""
-    import meshio
-
+    positions ``tracking_rest``), atomically into ``out``, in ``frame``; the paths."""
     written = []
     files = model_file_names([s.name for s in structures])
     for s, now, rest, file in zip(structures, tracking_now, tracking_rest, files, strict=True):
@@ -142,6 +138,6 @@ def write_structure_models(
             points, triangles = structure_mesh(s)
             points = points + (np.asarray(now)[0] - np.asarray(rest)[0])
         path = out / file
-        _write_mesh(path, meshio.Mesh(points, [("triangle", triangles)]))
+        write_text_atomic(path, polydata_text(points, triangles=triangles, frame=frame))
         written.append(str(path))
     return written
