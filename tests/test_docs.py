@@ -79,6 +79,11 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
                 "mesh": mesh3d,
                 "interaction": interaction,
                 "entry": {**builtin["entry"], "region_mm": [[-6.0, 6.0], [-2.0, 2.0]]},
+                "target": {
+                    **builtin["target"],
+                    "alternatives_mm": [builtin["target"]["position_mm"]],
+                    "alternative_tolerances_mm": [0.5],
+                },
                 # one structure of each kind (their files are not read here)
                 "structures": [
                     {

@@ -381,3 +381,35 @@ def test_plan_writes_each_structure_as_a_model_where_the_insertion_leaves_it(tmp
         d = moved(built, r, tracking_points(built)).point_distances(points)
         bound = 0.05 if built.kind == "tube" else built.field.spacing_mm.max()
         assert np.abs(d).max() <= bound
+
+
+def test_a_safest_target_is_the_point_of_the_region_reached_with_the_widest_clearance(
+    tmp_path: Path,
+) -> None:
+    from needlesteer.planning.target_search import search_target
+
+    text = (
+        Path(str(resources.files("needlesteer"))) / "data" / "scenarios" / f"{NAME}.toml"
+    ).read_text()
+    text = text.replace("../anatomy/", str(SHIPPED) + "/")
+    assert text.count("label = 3 ") == 1
+    (tmp_path / "safe.toml").write_text(text.replace("label = 3 ", 'choose = "safest"\nlabel = 3 '))
+    s = load_scenario(tmp_path / "safe.toml")
+    points = [p for p, _ in s.target_alternatives]
+    assert points[0] == s.target.position_mm  # the centroid first, once
+    assert len(set(points)) == len(points) > 5
+    labels, ijk_to_ras = label_map()
+    for p, tol in s.target_alternatives:  # inside the lesion, with the depth it allows
+        ijk = np.rint(np.linalg.solve(ijk_to_ras[:3, :3], np.subtract(p, ijk_to_ras[:3, 3])))
+        assert labels[tuple(ijk.astype(int))] == 3 and 0.0 < tol <= s.tolerance_mm + 1e-9
+    aimed, search = search_target(s)
+    chosen = search.candidates[search.chosen]
+    reached = [c for c in search.candidates if c.status == "reached"]
+    assert chosen.min_clearance_mm == max(c.min_clearance_mm for c in reached)
+    assert (
+        chosen.min_clearance_mm > search.candidates[0].min_clearance_mm
+    )  # wider than the centroid
+    assert aimed.target.position_mm == chosen.position_mm
+    assert aimed.tolerance_mm == chosen.tolerance_mm
+    again = scenario_from_dict(scenario_to_dict(s))
+    assert again.target_alternatives == s.target_alternatives

@@ -88,6 +88,15 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
     "target.name": ("the goal's name", "non-empty"),
     "target.position_mm": ("the goal", "inside the block, outside every obstacle"),
     "target.tolerance_mm": ("end constraint", "0 < t <= 50, default 0.5"),
+    "target.alternatives_mm": (
+        'points of a target region to try (`choose = "safest"`: the planner takes the one '
+        "reached with the widest clearance)",
+        "a list of [x, y, z]; written when given",
+    ),
+    "target.alternative_tolerances_mm": (
+        "each alternative's tolerance (its depth in the region)",
+        "one per point, 0 < t <= 50",
+    ),
     "obstacles[].name": ("a structure to avoid", "non-empty, unique"),
     "obstacles[].position_mm": ("its centre", "inside the block, not on the entry point"),
     "obstacles[].radius_mm": ("its radius: 0 for a point, else a sphere", ">= 0"),
@@ -376,6 +385,11 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
                 "obstacles": [{**builtin["obstacles"][0], "margin_mm": 3.0}],
                 "structures": DOC_STRUCTURES,
                 "entry": {**builtin["entry"], "region_mm": [[-6.0, 6.0], [-2.0, 2.0]]},
+                "target": {
+                    **builtin["target"],
+                    "alternatives_mm": [builtin["target"]["position_mm"]],
+                    "alternative_tolerances_mm": [0.5],
+                },
                 "regions": DOC_REGIONS,
                 "mesh": mesh3d,
                 "interaction": interaction,

@@ -37,7 +37,12 @@ from needlesteer.cli.report import print_json, print_plan
 from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
-from needlesteer.io.plan_file import entry_search_table, plan_to_dict, write_plan
+from needlesteer.io.plan_file import (
+    entry_search_table,
+    plan_to_dict,
+    target_search_table,
+    write_plan,
+)
 from needlesteer.io.structure_models import model_file_names
 from needlesteer.planning import PlanningProblem, PlanResult, StaticPredictor, plan_static
 from needlesteer.progress import Progress
@@ -179,7 +184,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
     bar = Progress("plan")
-    search = None
+    search, aimed = None, None
+    if scenario.target_alternatives:
+        from needlesteer.planning.target_search import search_target
+
+        bar.phase("searching the target region")
+        scenario, aimed = search_target(scenario)
     if scenario.entry.region_mm is not None:
         from needlesteer.planning.entry_search import search_entry
 
@@ -193,6 +203,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     content = plan_to_dict(scenario, result, tl, base_depths)
     if search is not None:
         content["entry_search"] = entry_search_table(search)
+    if aimed is not None:
+        content["target_search"] = target_search_table(aimed)
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]

@@ -31,6 +31,7 @@ from needlesteer.kinematics import wrap_angle
 from needlesteer.output import write_json_atomic
 from needlesteer.planning.entry_search import EntrySearch
 from needlesteer.planning.result import PlanResult, Status
+from needlesteer.planning.target_search import TargetSearch
 from needlesteer.scenario import (
     Scenario,
     ScenarioError,
@@ -76,6 +77,25 @@ def entry_search_table(search: EntrySearch) -> dict[str, Any]:
                 "start_mm": rounded(np.asarray(c.start_mm)),
                 "status": c.status,
                 "reason": c.reason,
+                "cost": finite_or_none(c.cost),
+                "target_error_mm": finite_or_none(c.target_error_mm),
+                "min_clearance_mm": finite_or_none(c.min_clearance_mm),
+            }
+            for c in search.candidates
+        ],
+    }
+
+
+def target_search_table(search: TargetSearch) -> dict[str, Any]:
+    """The plan file's ``target_search``: every point of the target region tried, its
+    tolerance and static plan, and the chosen one (:mod:`needlesteer.planning.target_search`)."""
+    return {
+        "chosen_position_mm": rounded(np.asarray(search.candidates[search.chosen].position_mm)),
+        "candidates": [
+            {
+                "position_mm": rounded(np.asarray(c.position_mm)),
+                "tolerance_mm": finite_or_none(c.tolerance_mm),
+                "status": c.status,
                 "cost": finite_or_none(c.cost),
                 "target_error_mm": finite_or_none(c.target_error_mm),
                 "min_clearance_mm": finite_or_none(c.min_clearance_mm),

@@ -31,6 +31,7 @@ from needlesteer.scenario.read_tissue import (
 )
 from needlesteer.scenario.structures import read_structures
 from needlesteer.scenario.table import MISSING, TableReader, nan_to, tuple3
+from needlesteer.scenario.target_region import read_alternatives
 from needlesteer.scenario.values import (
     AIMS,
     FORMAT_VERSION,
@@ -129,6 +130,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         regions=regions,
         frame=frame,
         structures=structures,
+        target_alternatives=read_alternatives(data.get("target", {}), problems),
     )
     if not problems:
         problems.extend(cross_check(scenario))
@@ -302,7 +304,8 @@ def _read_marker(
     data: Any, path: str, problems: list[str], default_name: str, *, is_target: bool
 ) -> tuple[Marker, float]:
     """A marker table; the target has a tolerance and no radius, an obstacle a radius."""
-    keys = ["name", "position_mm"] + (["tolerance_mm"] if is_target else ["radius_mm", "margin_mm"])
+    own = ["tolerance_mm", "alternatives_mm", "alternative_tolerances_mm"]
+    keys = ["name", "position_mm"] + (own if is_target else ["radius_mm", "margin_mm"])
     sec = TableReader(data, path, problems, keys)
     name = sec.string("name", "the marker's name", default=default_name)
     if sec.data.get("name", default_name) == "" or (name and not name.strip()):

@@ -27,12 +27,8 @@ from needlesteer.output import write_text_atomic
 from needlesteer.scenario.markups import with_markups
 from needlesteer.scenario.read import scenario_from_dict
 from needlesteer.scenario.read_tissue import INTERACTION_FIELDS
-from needlesteer.scenario.structures import (
-    check_anatomy,
-    resolve_files,
-    structure_table,
-    with_label_target,
-)
+from needlesteer.scenario.structures import check_anatomy, resolve_files, structure_table
+from needlesteer.scenario.target_region import with_label_target
 from needlesteer.scenario.values import FORMAT_VERSION, Marker, Scenario, ScenarioError
 from needlesteer.tissue.params import Region
 
@@ -135,11 +131,14 @@ def _with_anatomy(scenario: Scenario, source: str) -> Scenario:
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     """The TOML table of a scenario (the inverse of :func:`scenario_from_dict`)."""
 
-    target = {
+    target: dict[str, Any] = {
         "name": s.target.name,
         "position_mm": list(s.target.position_mm),
         "tolerance_mm": s.tolerance_mm,
     }
+    if s.target_alternatives:  # written only then, so that older files keep their digests
+        target["alternatives_mm"] = [list(p) for p, _ in s.target_alternatives]
+        target["alternative_tolerances_mm"] = [t for _, t in s.target_alternatives]
     return {
         "format_version": FORMAT_VERSION,
         "name": s.name,

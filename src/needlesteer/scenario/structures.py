@@ -32,7 +32,8 @@ about it that stays in the region), so that a tip within the tolerance is in the
 section); :func:`resolve_files` makes the files absolute and checks that they exist;
 :func:`build_structure` reads and builds one (cached by its spec and frame: a label map
 is read once for all its labels); :func:`check_anatomy` the checks that need the built
-structures (the entry and the target outside each).
+structures (the entry and the target outside each). A target given as a label is
+:mod:`needlesteer.scenario.target_region`.
 
 Cost: reading, O(S) for S structures; building, the files' reads and fields
 (:mod:`needlesteer.anatomy`).
@@ -49,7 +50,7 @@ import numpy as np
 
 from needlesteer.anatomy import LabelStructure, Structure, Surface, Tube
 from needlesteer.anatomy.field import DistanceField
-from needlesteer.anatomy.images import AnatomyError, LabelImage, read_label_image
+from needlesteer.anatomy.images import LabelImage, read_label_image
 from needlesteer.anatomy.moving import TRACKING_PREFIX, tracking_points
 from needlesteer.anatomy.surface import read_surface
 from needlesteer.scenario.table import TableReader, nan_to
@@ -59,11 +60,12 @@ from needlesteer.se3 import FloatArray
 __all__ = [
     "build_structure",
     "check_anatomy",
+    "file_stamp",
+    "label_image",
     "read_structures",
     "resolve_files",
     "structure_table",
     "tracking_markers",
-    "with_label_target",
 ]
 
 _KEYS = {
@@ -214,11 +216,13 @@ def resolve_files(s: Scenario, folder: Path, source: str) -> Scenario:
 
 
 @functools.lru_cache(maxsize=16)
-def _image(path: str, frame: str, declared: str | None, field: str, stamp: float) -> LabelImage:
+def label_image(
+    path: str, frame: str, declared: str | None, field: str, stamp: float
+) -> LabelImage:
     return read_label_image(path, frame, field, declared)
 
 
-def _stamp(path: str) -> float:
+def file_stamp(path: str) -> float:
     try:
         return Path(path).stat().st_mtime_ns
     except OSError:
@@ -233,7 +237,7 @@ def _built(spec: StructureSpec, frame: str, field: str, d0_mm: float, stamp: flo
     if spec.kind == "surface":
         grid = {"exact_within_mm": margin + 1.0 + spec.spacing_mm, "spacing_mm": spec.spacing_mm}
         return read_surface(spec.file, spec.name, frame, field, spec.frame, spec.margin_mm, **grid)
-    image = _image(spec.file, frame, spec.frame, f"{field}.file", stamp)
+    image = label_image(spec.file, frame, spec.frame, f"{field}.file", stamp)
     mask = image.mask(spec.label, f"{field}.label")
     source = f"{spec.file} label {spec.label}"
     return LabelStructure(
@@ -250,7 +254,7 @@ def build_structure(s: Scenario, i: int) -> Structure:
         Its file cannot be used (each problem names the field).
     """
     spec = s.structures[i]
-    return _built(spec, s.frame, f"structures[{i}]", s.cost.d0_mm, _stamp(spec.file))
+    return _built(spec, s.frame, f"structures[{i}]", s.cost.d0_mm, file_stamp(spec.file))
 
 
 def tracking_markers(s: Scenario) -> tuple[tuple[str, ...], FloatArray]:
@@ -288,46 +292,3 @@ def check_anatomy(s: Scenario) -> list[str]:
                     f"{s.needle.radius_mm:g} mm): move it or the structure"
                 )
     return out
-
-
-def with_label_target(data: dict[str, Any], folder: Path, source: str) -> dict[str, Any]:
-    """The scenario table with a target given as a label (``file``, ``label``) replaced by
-    its centroid, and its tolerance by default the centroid's depth in the label."""
-    target = data.get("target")
-    if not isinstance(target, dict) or "label" not in target:
-        return data
-    where = f"{source}: target"
-    if "position_mm" in target:
-        raise ScenarioError([f"{where}.label and target.position_mm are both given: give one"])
-    file, label = target.get("file"), target.get("label")
-    if not isinstance(file, str) or not isinstance(label, int) or isinstance(label, bool):
-        raise ScenarioError(
-            [
-                f'{where}: a label target needs file = "IMAGE" and an integer label ({file!r}, '
-                f"{label!r})"
-            ]
-        )
-    frame = "LPS" if data.get("frame") == "LPS" else "RAS"
-    path = Path(file).expanduser()
-    path = path if path.is_absolute() else folder / path
-    if not path.is_file():
-        raise ScenarioError([f"{where}.file = {file!r} is not an existing file"])
-    declared = target.get("frame")
-    try:
-        image = _image(str(path.resolve()), frame, declared, "target.file", _stamp(str(path)))
-        mask = image.mask(label, "target.label")
-    except AnatomyError as exc:
-        raise ScenarioError([f"{source}: {p}" for p in exc.problems]) from None
-    field = DistanceField.from_mask(mask, image.ijk_to_world)
-    centre = image.world(np.argwhere(mask).mean(axis=0))
-    depth = -float(field.at(centre)) - field.bound_mm
-    if depth <= 0.0:
-        raise ScenarioError(
-            [
-                f"{where}: label {label} of {file} has its centroid {centre.round(3).tolist()} "
-                "outside or at its edge (a hollow or split region): give target.position_mm"
-            ]
-        )
-    rest = {k: v for k, v in target.items() if k not in ("file", "label", "frame")}
-    rest.setdefault("tolerance_mm", round(min(depth, 50.0), 6))
-    return {**data, "target": {**rest, "position_mm": [float(v) for v in centre]}}

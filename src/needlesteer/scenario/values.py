@@ -241,6 +241,7 @@ class Scenario:
     regions: tuple[Region, ...] = ()
     frame: Frame = "RAS"
     structures: tuple[StructureSpec, ...] = ()
+    target_alternatives: tuple[tuple[tuple[float, float, float], float], ...] = ()
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
