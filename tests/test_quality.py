@@ -64,3 +64,20 @@ def test_the_long_tests_are_marked_slow() -> None:
         if p.name != "test_quality.py"
     )
     assert marked >= 20, marked
+
+
+def test_every_data_file_is_installed_with_the_package() -> None:
+    """A file under ``needlesteer/data`` that no package-data pattern names is left out of
+    an installed (non-editable) needlesteer: a built-in scenario would not find it."""
+    import fnmatch
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    patterns = config["tool"]["setuptools"]["package-data"]["needlesteer"]
+    package = ROOT / "src" / "needlesteer"
+    files = [
+        p.relative_to(package).as_posix() for p in (package / "data").rglob("*") if p.is_file()
+    ]
+    assert files
+    left_out = [f for f in files if not any(fnmatch.fnmatch(f, pat) for pat in patterns)]
+    assert not left_out, f"add to [tool.setuptools.package-data]: {left_out}"
