@@ -219,7 +219,7 @@ def _moving_case(rng: np.random.Generator):
     tube = Tube("v", np.array([[0.0, -10, 0], [0, 0, 1], [2, 10, 0]]), np.array([1.0, 1.5, 1.0]))
     p = np.cumsum(rng.normal(size=(3, 60, 3)) * 0.7, axis=1) + np.array([-6.0, 0.0, 0.0])
     p[:, :, 0] += np.linspace(0.0, 12.0, 60)
-    walk = np.cumsum(rng.normal(size=(3, 60, 3, 3)) * 0.05, axis=1)
+    walk = np.cumsum(rng.normal(size=(3, 60, 8, 3)) * 0.05, axis=1)  # 8: a label's box
     mask = np.zeros((30, 30, 30), dtype=bool)
     mask[10:14, 12:15, 13:17] = True
     label = LabelStructure("l", DistanceField.from_mask(mask, np.eye(4)), "test")
@@ -228,10 +228,10 @@ def _moving_case(rng: np.random.Generator):
 
 def test_moving_distances_are_the_direct_minimum_over_every_earlier_chord():
     tube, label, p, walk = _moving_case(np.random.default_rng(4))
-    tracks = tracking_points(tube)[None, None] + walk
+    tracks = tracking_points(tube)[None, None] + walk[:, :, :3]
     got = moving_prefix_distances(tube, p, tracks)
     shifted = p + np.array([10.0, 14.0, 14.0])
-    label_tracks = tracking_points(label)[None, None] + walk[:, :, :1]
+    label_tracks = tracking_points(label)[None, None] + walk  # its box's 8 corners
     got_label = moving_prefix_distances(label, shifted, label_tracks)
     for u in range(3):
         for j in range(60):
@@ -245,8 +245,8 @@ def test_moving_distances_are_the_direct_minimum_over_every_earlier_chord():
 def test_moving_clearance_is_the_least_over_the_samples_less_the_motion_between_them():
     tube, label, p, walk = _moving_case(np.random.default_rng(8))
     for s, points, track in (
-        (tube, p[0], tracking_points(tube)[None] + walk[0]),
-        (label, p[0] + (10.0, 14.0, 14.0), tracking_points(label)[None] + walk[0, :, :1]),
+        (tube, p[0], tracking_points(tube)[None] + walk[0, :, :3]),
+        (label, p[0] + (10.0, 14.0, 14.0), tracking_points(label)[None] + walk[0]),
     ):
         step = np.zeros(60)
         step[:-1] = np.linalg.norm(np.diff(track, axis=0), axis=-1).max(axis=-1)
@@ -259,3 +259,23 @@ def test_moving_clearance_is_the_least_over_the_samples_less_the_motion_between_
     assert moving_polyline_clearance(tube, p[0], still) == pytest.approx(
         polyline_clearance(tube, p[0]), abs=1e-12
     )
+
+
+def test_a_label_deforms_with_its_box_and_a_translation_is_exact():
+    mask = np.zeros((30, 30, 30), dtype=bool)
+    mask[10:14, 12:15, 13:17] = True
+    label = LabelStructure("l", DistanceField.from_mask(mask, np.eye(4)), "test")
+    rest = tracking_points(label)
+    np.testing.assert_allclose(rest[0], [10 - 2.0, 12 - 2.0, 13 - 2.0])  # the box: extent + 2
+    np.testing.assert_allclose(rest[7], [13 + 2.0, 14 + 2.0, 16 + 2.0])
+    x = np.random.default_rng(1).uniform(0.0, 29.0, size=(500, 3))
+    shift = np.array([0.3, -0.2, 0.5])
+    translated = moved(label, rest + shift)
+    np.testing.assert_allclose(translated.point_distances(x), label.point_distances(x - shift))
+    # a stretch along x: the displacement is trilinear between the corners
+    stretch = rest.copy()
+    stretch[4:, 0] += 1.0  # the corners at x max move by 1 mm
+    bent = moved(label, stretch)
+    mid = (rest[0] + rest[7]) / 2.0
+    np.testing.assert_allclose(bent.displacement(mid[None])[0], [0.5, 0.0, 0.0])
+    assert (np.abs(bent.displacement(x)) <= 1.0 + 1e-12).all()

@@ -301,7 +301,7 @@ def test_the_dynamic_planner_moves_the_structures_with_the_tissue():
     model = TissueModel.from_scenario(s)
     tracked = [n for n in model.marker_names if n.startswith("@")]
     assert tracked[:2] == ["@portal trunk:1", "@portal trunk:2"]
-    assert "@gallbladder:1" in tracked and len(tracked) == 10
+    assert "@gallbladder:8" in tracked and len(tracked) == 9 + 8  # 3 tubes of 3, a box
     moving = plan_dynamic(s, model=model)
     held = plan_static(s)
     assert moving.status == "reached"

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.anatomy.images import AnatomyError, LabelImage, LabelStructure
-from needlesteer.anatomy.moving import Shifted
+from needlesteer.anatomy.moving import Deformed
 from needlesteer.anatomy.surface import Surface
 from needlesteer.anatomy.tube import Tube
 from needlesteer.se3 import FloatArray
@@ -87,7 +87,7 @@ def prefix_distances(structures: Sequence[Structure], points: ArrayLike) -> Floa
     return out
 
 
-def polyline_clearance(structure: Structure | Shifted, points: ArrayLike) -> float:
+def polyline_clearance(structure: Structure | Deformed, points: ArrayLike) -> float:
     """A lower bound of the distance from the polyline ``points`` (N, 3) to ``structure``,
     its chords included: exact for a tube; otherwise the least value at points every
     ``resolution_mm`` along the chords, less half that spacing (the distance changes by at

@@ -2,23 +2,26 @@
 
 A structure is tracked by points the tissue model carries as markers
 (:func:`tracking_points`): a tube by its centre line points, so that it bends with the
-tissue (each cone follows its two ends, its radii kept); a label or a surface by its centroid,
-so that it is translated by the displacement there (its shape kept: a rigid shift, which is
-what the displacement of a small structure is to first order).
+tissue (each cone follows its two ends, its radii kept); a label or a surface by the 8
+corners of a box about it (its extent and 2 mm), so that it deforms with the box: the
+displacement u at a point is the trilinear interpolation of the corners' (a free-form
+deformation of one cell), and the distance at x is the structure's at ``x - u(x)``, the
+inverse map to first order (exact for a translation; for a strain eps the distance d is
+off by at most about eps d, 0.1 mm at 10 mm for a 1 % strain; :class:`Deformed`).
 
 :func:`moving_prefix_distances` gives the planner, for each needle and each sample j, the
 distance from the needle inserted up to sample j to the structure where it is at sample j:
 ``min over i <= j of d(chord i, structure at j)`` (for a label or a surface, the samples
-``p_i`` against the field shifted by the centroid's displacement ``delta_j``:
-``D(p_i - delta_j)``). Done directly that is O(N^2) pairs per needle. Pruned, exactly: every
-point of a structure moves by at most ``Delta``, the largest displacement of its tracking
-points over the insertion (a cone's points are convex combinations of its ends'), so the
-distance of chord i at any sample is within ``Delta`` of its distance at rest ``r_i``; with
-``M_j`` the least ``r_i`` up to j, only the chords with ``r_i <= M_j + 2 Delta`` can hold the
-minimum at j, and only those are compared. Cost: O(N C) for the rest distances, then
-O(N P) pair distances for the P chords near the closest approach (a few on a path that
-passes a structure once; all of them where the structure moves by more than the needle's
-clearance varies).
+``p_i`` against the field at ``p_i - u_j(p_i)``, u_j the box's displacement at sample j).
+Done directly that is O(N^2) pairs per needle. Pruned, exactly: every point of a structure
+moves by at most ``Delta``, the largest displacement of its tracking points over the
+insertion (a cone's points are convex combinations of its ends', a box's displacement one of
+its corners', and D is 1-Lipschitz), so the distance of chord i at any sample is within
+``Delta`` of its distance at rest ``r_i``; with ``M_j`` the least ``r_i`` up to j, only the
+chords with ``r_i <= M_j + 2 Delta`` can hold the minimum at j, and only those are compared.
+Cost: O(N C) for the rest distances, then O(N P) pair distances for the P chords near the
+closest approach (a few on a path that passes a structure once; all of them where the
+structure moves by more than the needle's clearance varies).
 
 :func:`moving_polyline_clearance` bounds a plan's clearance over the insertion from below:
 at each sample the whole needle against the structure there (:func:`polyline_clearance`),
@@ -41,13 +44,15 @@ from needlesteer.se3 import FloatArray
 
 __all__ = [
     "TRACKING_PREFIX",
-    "Shifted",
+    "Deformed",
+    "box_weights",
     "executed_clearances",
     "is_tracking",
     "moved",
     "moving_polyline_clearance",
     "moving_prefix_distances",
     "tracking_points",
+    "tracking_points_box",
 ]
 
 
@@ -61,9 +66,23 @@ def is_tracking(name: str) -> bool:
     return name.startswith(TRACKING_PREFIX)
 
 
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=float)
+_PAD_MM = 2.0  # the box about a label or a surface reaches this far beyond it
+
+
+def _extent(structure: LabelStructure | Surface) -> FloatArray:
+    """Points on a label's or a surface's boundary (its voxels inside, its vertices)."""
+    if isinstance(structure, LabelStructure):
+        f = structure.field
+        ijk = np.argwhere(f.values < 0.0).astype(np.float64)
+        return np.asarray(ijk @ f.ijk_to_world[:3, :3].T + f.ijk_to_world[:3, 3])
+    return np.asarray(structure.vertices_mm, dtype=np.float64)
+
+
 def tracking_points(structure: Tube | LabelStructure | Surface) -> FloatArray:
     """The points (M, 3) the tissue model tracks for a structure: a tube's centre line
-    points; the centroid of a label's voxels or of a surface's vertices.
+    points; the 8 corners of the box about a label or a surface (its extent and 2 mm), x
+    slowest, z fastest.
 
     >>> t = Tube("v", np.array([[0.0, 0, 0], [10, 0, 0]]), np.array([1.0, 1.0]))
     >>> tracking_points(t).tolist()
@@ -71,20 +90,41 @@ def tracking_points(structure: Tube | LabelStructure | Surface) -> FloatArray:
     """
     if isinstance(structure, Tube):
         return np.asarray(structure.points_mm, dtype=np.float64)
-    if isinstance(structure, LabelStructure):
-        f = structure.field
-        ijk = np.argwhere(f.values < 0.0).mean(axis=0)
-        return np.asarray((f.ijk_to_world[:3, :3] @ ijk + f.ijk_to_world[:3, 3])[None, :])
-    return np.asarray(structure.vertices_mm, dtype=np.float64).mean(axis=0)[None, :]
+    points = _extent(structure)
+    lo, hi = points.min(axis=0) - _PAD_MM, points.max(axis=0) + _PAD_MM
+    return np.asarray(lo + _CORNERS * (hi - lo), dtype=np.float64)
+
+
+def box_weights(points: ArrayLike, corners: ArrayLike) -> FloatArray:
+    """Trilinear weights (..., 8) of points (..., 3) in the box of ``corners`` (8, 3) at
+    rest, clamped to it (a point outside takes the nearest face's weights).
+
+    >>> box_weights([[0.5, 0.5, 0.5]], tracking_points_box(np.zeros(3), np.ones(3)))[0].tolist()
+    [0.125, 0.125, 0.125, 0.125, 0.125, 0.125, 0.125, 0.125]
+    """
+    c = np.asarray(corners, dtype=np.float64)
+    lo, hi = c[0], c[7]
+    t = np.clip((np.asarray(points, dtype=np.float64) - lo) / (hi - lo), 0.0, 1.0)
+    w = np.where(_CORNERS.astype(bool), t[..., None, :], 1.0 - t[..., None, :])
+    return np.asarray(w.prod(axis=-1), dtype=np.float64)
+
+
+def tracking_points_box(lo: ArrayLike, hi: ArrayLike) -> FloatArray:
+    """The 8 corners (8, 3) of the box from ``lo`` to ``hi``, in :func:`tracking_points`' order."""
+    lo = np.asarray(lo, dtype=np.float64)
+    return np.asarray(lo + _CORNERS * (np.asarray(hi, dtype=np.float64) - lo))
 
 
 @dataclass(frozen=True, eq=False)
-class Shifted:
-    """A label or a surface translated by ``shift_mm`` (3,): its distances are the
-    original's at the points less the shift."""
+class Deformed:
+    """A label or a surface deformed with its box: the displacement at a point is the
+    trilinear interpolation of the corners' (``now_mm`` less ``rest_mm``, (8, 3) each), and
+    the distance at x is the original's at ``x - u(x)`` (the inverse map to first order:
+    exact for a translation, within ``|grad u|`` times the distance otherwise)."""
 
     structure: LabelStructure | Surface
-    shift_mm: FloatArray
+    rest_mm: FloatArray
+    now_mm: FloatArray
 
     @property
     def name(self) -> str:
@@ -98,23 +138,29 @@ class Shifted:
     def resolution_mm(self) -> float:
         return self.structure.resolution_mm
 
+    def displacement(self, x: ArrayLike) -> FloatArray:
+        """The box's displacement (..., 3) at points (..., 3), mm."""
+        w = box_weights(x, self.rest_mm)
+        return np.asarray(w @ (self.now_mm - self.rest_mm), dtype=np.float64)
+
     def point_distances(self, x: ArrayLike) -> FloatArray:
-        """The translated structure's distances at points (..., 3), mm."""
-        return self.structure.point_distances(np.asarray(x, dtype=np.float64) - self.shift_mm)
+        """The deformed structure's distances at points (..., 3), mm."""
+        p = np.asarray(x, dtype=np.float64)
+        return self.structure.point_distances(p - self.displacement(p))
 
 
 def moved(
     structure: Tube | LabelStructure | Surface,
     positions_mm: ArrayLike,
     rest: ArrayLike | None = None,
-) -> Tube | Shifted:
+) -> Tube | Deformed:
     """The structure with its tracking points at ``positions_mm`` (M, 3) (``rest``: where
     they are at rest, computed when not given)."""
     p = np.asarray(positions_mm, dtype=np.float64).reshape(-1, 3)
     if isinstance(structure, Tube):
         return Tube(structure.name, p, structure.radii_mm, structure.margin_mm)
     at_rest = tracking_points(structure) if rest is None else np.asarray(rest, dtype=float)
-    return Shifted(structure, p[0] - at_rest.reshape(-1, 3)[0])
+    return Deformed(structure, at_rest.reshape(-1, 3), p)
 
 
 def _pairs(
@@ -167,8 +213,9 @@ def moving_prefix_distances(
     else:
         rest = structure.point_distances(p)
         uu, jj, ii = _pairs(rest, reach)
-        shift = track[uu, jj, 0] - rest_points[0]
-        d = structure.point_distances(p[uu, ii] - shift)
+        at = p[uu, ii]
+        shift = np.einsum("pc,pcd->pd", box_weights(at, rest_points), track[uu, jj] - rest_points)
+        d = structure.point_distances(at - shift)
     out = np.full(u * n, np.inf)
     np.minimum.at(out, uu * n + jj, d)
     return out.reshape(u, n)
@@ -197,8 +244,9 @@ def moving_polyline_clearance(
     rest_d = structure.point_distances(dense)[None, :]
     reach = np.linalg.norm(track - at_rest, axis=-1).max()[None]
     _, jj, ii = _pairs(rest_d, reach, owner)
-    shift = track[jj, 0] - at_rest[0]
-    values = structure.point_distances(dense[ii] - shift) - step[jj]
+    at = dense[ii]
+    shift = np.einsum("pc,pcd->pd", box_weights(at, at_rest), track[jj] - at_rest)
+    values = structure.point_distances(at - shift) - step[jj]
     return float(values.min()) - 0.5 * spacing - structure.bound_mm
 
 

@@ -12,8 +12,9 @@ static planner holds it still):
 - a tube: rings of 16 points about its centre line, every millimetre or closer along each
   cone, the radius interpolated between the ends (open at its two ends);
 - a label: the faces of its voxels that border voxels outside it (a closed surface of
-  squares, each two triangles), shifted as the tissue shifts the label;
-- a surface: its own triangles, shifted likewise.
+  squares, each two triangles), each point moved by the displacement of the label's box
+  there (:class:`~needlesteer.anatomy.moving.Deformed`);
+- a surface: its own triangles, moved likewise.
 
 Cost: O(L) for a tube of centre line length L, O(F) for a label's F border faces or a
 surface's F triangles.
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from needlesteer.anatomy import LabelStructure, Structure, Surface, Tube
-from needlesteer.anatomy.moving import moved
+from needlesteer.anatomy.moving import box_weights, moved
 from needlesteer.io.slicer_files import polydata_text
 from needlesteer.output import write_text_atomic
 from needlesteer.se3 import FloatArray
@@ -134,9 +135,9 @@ def write_structure_models(
             bent = moved(s, now, rest)
             assert isinstance(bent, Tube)
             points, triangles = structure_mesh(bent)
-        else:
+        else:  # each point moved by the box's displacement there
             points, triangles = structure_mesh(s)
-            points = points + (np.asarray(now)[0] - np.asarray(rest)[0])
+            points = points + box_weights(points, rest) @ (np.asarray(now) - np.asarray(rest))
         path = out / file
         write_text_atomic(path, polydata_text(points, triangles=triangles, frame=frame))
         written.append(str(path))
