@@ -41,6 +41,14 @@ def _write(tmp_path: Path, extra: str, name: str = "case") -> Path:
     return path
 
 
+def _body(s, result, spacing_mm: float) -> np.ndarray:
+    """The planned needle's axis, a point every ``spacing_mm``."""
+    kappa = s.needle.curvature_per_mm
+    return body_curve(
+        s.entry.pose(), result.rotations_rad, result.lengths_mm, kappa, spacing_mm=spacing_mm
+    ).points_mm
+
+
 def _blob(shape=(50, 70, 20), centre=(30.0, 60.0, 5.0), radius=3.0, label=7):
     """A ball of ``label`` in a label map over the phantom, 1 mm voxels, RAS."""
     affine = np.diag([1.0, 1.0, 1.0, 1.0])
@@ -125,13 +133,7 @@ radii_mm = [1.0, 1.0, 0.8]
 """
     s = load_scenario(_write(tmp_path, tube))
     result = plan_static(s)
-    body = body_curve(
-        s.entry.pose(),
-        result.rotations_rad,
-        result.lengths_mm,
-        s.needle.curvature_per_mm,
-        spacing_mm=0.01,
-    ).points_mm
+    body = _body(s, result, 0.01)
     exact = float(s.anatomy[0].point_distances(body).min())
     # a lower bound, below the densely sampled distance by at most the chords' sag bound
     # (kappa h^2 / 8 = 1.4e-5 mm for h = 0.5 mm) and the rounding
@@ -169,13 +171,7 @@ def test_a_label_plan_clearance_is_within_the_stated_bound(tmp_path: Path) -> No
     extra = '\n[[structures]]\nname = "blob"\nkind = "label"\nfile = "blob.nrrd"\nlabel = 7\n'
     s = load_scenario(_write(tmp_path, extra))
     result = plan_static(s)
-    body = body_curve(
-        s.entry.pose(),
-        result.rotations_rad,
-        result.lengths_mm,
-        s.needle.curvature_per_mm,
-        spacing_mm=0.01,
-    ).points_mm
+    body = _body(s, result, 0.01)
     field = s.anatomy[0].field
     centres = np.argwhere(labels == 7) + affine[:3, 3]
     exact = float(cKDTree(centres).query(body)[0].min()) - field.offset_mm
@@ -199,13 +195,7 @@ def test_a_surface_plan_avoids_it_and_its_clearance_is_exact_to_the_bound(tmp_pa
     )
     s = load_scenario(_write(tmp_path, extra))
     result = plan_static(s)
-    body = body_curve(
-        s.entry.pose(),
-        result.rotations_rad,
-        result.lengths_mm,
-        s.needle.curvature_per_mm,
-        spacing_mm=0.05,
-    ).points_mm
+    body = _body(s, result, 0.05)
     tri = mesh.vertices[mesh.faces]
     exact = min(
         float(point_triangle_distances(p, tri[:, 0], tri[:, 1], tri[:, 2]).min()) for p in body

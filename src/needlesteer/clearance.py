@@ -56,6 +56,7 @@ __all__ = [
     "point_segment_distances",
     "prefix_clearance",
     "prefix_clearances",
+    "segment_distance",
 ]
 
 
@@ -401,6 +402,17 @@ def interval_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 1
 
 def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
+
+
+def segment_distance(x: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Distances (...,) from points x to the segments a b, element by element (broadcast
+    (..., 3)); :func:`point_segment_distances` gives every point against every segment.
+
+    >>> float(segment_distance([1.0, 1.0, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]))
+    1.0
+    """
+    x = np.asarray(x, dtype=np.float64)
+    return _origin_segment_distance(np.asarray(a) - x, np.asarray(b) - x)
 
 
 def _origin_segment_distance(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -31,6 +31,7 @@ from needlesteer.clearance import (
     point_segment_distances,
     prefix_clearance,
     prefix_clearances,
+    segment_distance,
 )
 from needlesteer.se3 import FloatArray
 
@@ -46,6 +47,7 @@ __all__ = [
     "prefix_clearance",
     "prefix_clearances",
     "rho",
+    "segment_distance",
 ]
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.anatomy.images import AnatomyError, LabelImage, LabelStructure
-from needlesteer.anatomy.moving import Deformed
+from needlesteer.anatomy.moving import Deformed, chord_points
 from needlesteer.anatomy.surface import Surface
 from needlesteer.anatomy.tube import Tube
 from needlesteer.se3 import FloatArray
@@ -50,17 +50,6 @@ __all__ = [
 ]
 
 Structure = Tube | LabelStructure | Surface
-
-
-def _chord_samples(a: FloatArray, b: FloatArray, spacing: float) -> FloatArray:
-    """Points every ``spacing`` or closer along the chords a b (M, 3), their ends included:
-    (P, 3)."""
-    length = np.linalg.norm(b - a, axis=1)
-    pieces = np.maximum(np.ceil(length / spacing).astype(int), 1)
-    owner = np.repeat(np.arange(len(a)), pieces + 1)
-    start = np.cumsum(np.concatenate([[0], pieces[:-1] + 1]))
-    t = (np.arange(len(owner)) - np.repeat(start, pieces + 1)) / np.repeat(pieces, pieces + 1)
-    return np.asarray(a[owner] + t[:, None] * (b - a)[owner], dtype=np.float64)
 
 
 def prefix_distances(structures: Sequence[Structure], points: ArrayLike) -> FloatArray:
@@ -99,6 +88,6 @@ def polyline_clearance(structure: Structure | Deformed, points: ArrayLike) -> fl
             return float(structure.point_distances(p).min())
         return float(structure.chord_distances(p[:-1], p[1:]).min())
     step = structure.resolution_mm
-    dense = _chord_samples(p[:-1], p[1:], step) if len(p) > 1 else p
+    dense, _ = chord_points(p, step)
     least = float(structure.point_distances(dense).min())
     return least - 0.5 * step - structure.bound_mm

@@ -45,7 +45,9 @@ from needlesteer.se3 import FloatArray
 __all__ = [
     "TRACKING_PREFIX",
     "Deformed",
+    "box_displacement",
     "box_weights",
+    "chord_points",
     "executed_clearances",
     "is_tracking",
     "moved",
@@ -109,6 +111,14 @@ def box_weights(points: ArrayLike, corners: ArrayLike) -> FloatArray:
     return np.asarray(w.prod(axis=-1), dtype=np.float64)
 
 
+def box_displacement(points: ArrayLike, rest: ArrayLike, now: ArrayLike) -> FloatArray:
+    """The displacement (..., 3) at points (..., 3) of the box whose corners (8, 3) move from
+    ``rest`` to ``now`` ((8, 3), or one set per point, (..., 8, 3)): trilinear, clamped."""
+    w = box_weights(points, rest)
+    d = np.asarray(now, dtype=np.float64) - np.asarray(rest, dtype=np.float64)
+    return np.asarray(np.einsum("...c,...cd->...d", w, np.broadcast_to(d, (*w.shape, 3))))
+
+
 def tracking_points_box(lo: ArrayLike, hi: ArrayLike) -> FloatArray:
     """The 8 corners (8, 3) of the box from ``lo`` to ``hi``, in :func:`tracking_points`' order."""
     lo = np.asarray(lo, dtype=np.float64)
@@ -140,8 +150,7 @@ class Deformed:
 
     def displacement(self, x: ArrayLike) -> FloatArray:
         """The box's displacement (..., 3) at points (..., 3), mm."""
-        w = box_weights(x, self.rest_mm)
-        return np.asarray(w @ (self.now_mm - self.rest_mm), dtype=np.float64)
+        return box_displacement(x, self.rest_mm, self.now_mm)
 
     def point_distances(self, x: ArrayLike) -> FloatArray:
         """The deformed structure's distances at points (..., 3), mm."""
@@ -214,8 +223,7 @@ def moving_prefix_distances(
         rest = structure.point_distances(p)
         uu, jj, ii = _pairs(rest, reach)
         at = p[uu, ii]
-        shift = np.einsum("pc,pcd->pd", box_weights(at, rest_points), track[uu, jj] - rest_points)
-        d = structure.point_distances(at - shift)
+        d = structure.point_distances(at - box_displacement(at, rest_points, track[uu, jj]))
     out = np.full(u * n, np.inf)
     np.minimum.at(out, uu * n + jj, d)
     return out.reshape(u, n)
@@ -240,17 +248,16 @@ def moving_polyline_clearance(
         return float((d - step).min())
     # the chords sampled every resolution_mm, each point inserted by its chord's later sample
     spacing = structure.resolution_mm
-    dense, owner = _chord_points(p, spacing)
+    dense, owner = chord_points(p, spacing)
     rest_d = structure.point_distances(dense)[None, :]
     reach = np.linalg.norm(track - at_rest, axis=-1).max()[None]
     _, jj, ii = _pairs(rest_d, reach, owner)
     at = dense[ii]
-    shift = np.einsum("pc,pcd->pd", box_weights(at, at_rest), track[jj] - at_rest)
-    values = structure.point_distances(at - shift) - step[jj]
+    values = structure.point_distances(at - box_displacement(at, at_rest, track[jj])) - step[jj]
     return float(values.min()) - 0.5 * spacing - structure.bound_mm
 
 
-def _chord_points(p: FloatArray, spacing: float) -> tuple[FloatArray, np.ndarray]:
+def chord_points(p: FloatArray, spacing: float) -> tuple[FloatArray, np.ndarray]:
     """Points every ``spacing`` or closer along the polyline p (N, 3), and for each the
     sample that inserts it (its chord's later end; 0 for the first point)."""
     if len(p) == 1:

@@ -64,6 +64,7 @@ from scipy.spatial import cKDTree
 
 from needlesteer.anatomy.field import DistanceField
 from needlesteer.anatomy.images import AnatomyError, frame_flip
+from needlesteer.clearance import segment_distance
 from needlesteer.se3 import FloatArray
 
 __all__ = ["Surface", "point_triangle_distances", "read_surface"]
@@ -78,13 +79,6 @@ def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
 
 
-def _segment(x: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    den = _dot(ab, ab)
-    t = np.clip(_dot(x - a, ab) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
-    return np.asarray(np.linalg.norm(x - a - t[..., None] * ab, axis=-1), dtype=np.float64)
-
-
 def point_triangle_distances(x: ArrayLike, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> FloatArray:
     """Distances (...,) from points x to triangles a b c (..., 3), broadcast.
 
@@ -94,7 +88,9 @@ def point_triangle_distances(x: ArrayLike, a: ArrayLike, b: ArrayLike, c: ArrayL
     1.0
     """
     x, a, b, c = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, a, b, c)))
-    edges = np.minimum(np.minimum(_segment(x, a, b), _segment(x, b, c)), _segment(x, c, a))
+    edges = np.minimum(
+        np.minimum(segment_distance(x, a, b), segment_distance(x, b, c)), segment_distance(x, c, a)
+    )
     e0, e1, r = b - a, c - a, x - a
     d00, d01, d11 = _dot(e0, e0), _dot(e0, e1), _dot(e1, e1)
     normal = np.cross(e0, e1)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from needlesteer.clearance import segment_distance
 from needlesteer.se3 import FloatArray
 
 __all__ = ["Tube", "chord_cone_distance", "point_cone_distance"]
@@ -78,13 +79,6 @@ def point_cone_distance(
     return np.asarray(value - r0, dtype=np.float64)
 
 
-def _point_segment(x: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-    ab = b - a
-    den = _dot(ab, ab)
-    t = np.clip(_dot(x - a, ab) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
-    return np.asarray(np.linalg.norm(x - a - t[..., None] * ab, axis=-1), dtype=np.float64)
-
-
 def chord_cone_distance(
     p0: ArrayLike,
     p1: ArrayLike,
@@ -115,7 +109,7 @@ def chord_cone_distance(
     dr = np.broadcast_to(np.asarray(r1, dtype=np.float64), shape) - r0
     f = c1 - c0
     # the edges t = 0 and t = 1: a ball against the chord
-    best = np.minimum(_point_segment(c0, p0, p1) - r0, _point_segment(c1, p0, p1) - r0 - dr)
+    best = np.minimum(segment_distance(c0, p0, p1) - r0, segment_distance(c1, p0, p1) - r0 - dr)
     # the edges s = 0 and s = 1: an end of the chord against the cone
     for p in (p0, p1):
         best = np.minimum(best, _line_min(p - c0, f, dr)[0] - r0)
@@ -159,7 +153,7 @@ class Tube:
         b = np.asarray(b, dtype=np.float64)
         c, r = self.points_mm, self.radii_mm
         if len(c) == 1:  # a single ball
-            return _point_segment(c[0], a, b) - r[0]
+            return segment_distance(c[0], a, b) - r[0]
         d = chord_cone_distance(a[..., None, :], b[..., None, :], c[:-1], c[1:], r[:-1], r[1:])
         return np.asarray(d.min(axis=-1), dtype=np.float64)
 

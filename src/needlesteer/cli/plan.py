@@ -184,27 +184,27 @@ def cmd_plan(args: argparse.Namespace) -> int:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
     prepare_out(args, names)
     bar = Progress("plan")
-    search, aimed = None, None
+    entry_search, target_search = None, None
     if scenario.target_alternatives:
         from needlesteer.planning.target_search import search_target
 
         bar.phase("searching the target region")
-        scenario, aimed = search_target(scenario)
+        scenario, target_search = search_target(scenario)
     if scenario.entry.region_mm is not None:
         from needlesteer.planning.entry_search import search_entry
 
         bar.phase("searching the entry region")
-        scenario, search = search_entry(scenario)
+        scenario, entry_search = search_entry(scenario)
     problem = PlanningProblem.from_scenario(scenario)
     planned = _plan(scenario, problem, args, bar)
     result, base_depths, model = planned.result, planned.base_depths_mm, planned.model
     bar.phase("the plan's timeline")
     tl = _timeline(scenario, problem, planned)
     content = plan_to_dict(scenario, result, tl, base_depths)
-    if search is not None:
-        content["entry_search"] = entry_search_table(search)
-    if aimed is not None:
-        content["target_search"] = target_search_table(aimed)
+    if entry_search is not None:
+        content["entry_search"] = entry_search_table(entry_search)
+    if target_search is not None:
+        content["target_search"] = target_search_table(target_search)
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
@@ -228,7 +228,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         summary["files"] = written
         print_json(summary)
     else:
-        print_plan(scenario, result, base_depths, written, search)
+        print_plan(scenario, result, base_depths, written, entry_search)
     if args.execute:
         lengths = segment_base_travel(result, base_depths)
         same = world_info is None and args.planner == "dynamic"

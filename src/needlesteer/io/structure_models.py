@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from needlesteer.anatomy import LabelStructure, Structure, Surface, Tube
-from needlesteer.anatomy.moving import box_weights, moved
+from needlesteer.anatomy.moving import box_displacement, moved
 from needlesteer.io.slicer_files import polydata_text
 from needlesteer.output import write_text_atomic
 from needlesteer.se3 import FloatArray
@@ -137,7 +137,7 @@ def write_structure_models(
             points, triangles = structure_mesh(bent)
         else:  # each point moved by the box's displacement there
             points, triangles = structure_mesh(s)
-            points = points + box_weights(points, rest) @ (np.asarray(now) - np.asarray(rest))
+            points = points + box_displacement(points, rest, now)
         path = out / file
         write_text_atomic(path, polydata_text(points, triangles=triangles, frame=frame))
         written.append(str(path))

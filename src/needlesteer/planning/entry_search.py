@@ -34,9 +34,10 @@ from needlesteer.planning.fan import plan_static
 from needlesteer.planning.result import PlanResult
 from needlesteer.reachability import reachability
 from needlesteer.scenario import Scenario
+from needlesteer.scenario.checks import entry_face_axes
 from needlesteer.se3 import FloatArray
 
-__all__ = ["EntryCandidate", "EntrySearch", "entry_face_axes", "entry_grid", "search_entry"]
+__all__ = ["EntryCandidate", "EntrySearch", "entry_grid", "search_entry"]
 
 
 @dataclass(frozen=True)
@@ -67,21 +68,6 @@ class EntrySearch:
     def chosen_start_mm(self) -> tuple[float, float, float]:
         """The chosen entry point, mm."""
         return self.candidates[self.chosen].start_mm
-
-
-def entry_face_axes(s: Scenario) -> tuple[int, tuple[int, int]]:
-    """The world axis normal to the face the entry lies on, and the face's two axes.
-
-    >>> from needlesteer.scenario import load_scenario
-    >>> entry_face_axes(load_scenario("paper-phantom"))
-    (1, (0, 2))
-    """
-    start = np.asarray(s.entry.start_mm)
-    size = np.asarray(s.tissue.size_mm)
-    gap = np.minimum(np.abs(start), np.abs(size - start))
-    normal = int(np.argmin(gap / np.maximum(size, 1e-9)))
-    a, b = (ax for ax in range(3) if ax != normal)
-    return normal, (a, b)
 
 
 def entry_grid(s: Scenario) -> FloatArray:

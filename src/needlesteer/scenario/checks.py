@@ -28,6 +28,7 @@ __all__ = [
     "check_straight_needle_reach",
     "check_target_ahead",
     "cross_check",
+    "entry_face_axes",
 ]
 
 
@@ -163,15 +164,28 @@ def check_segments(s: Scenario) -> list[str]:
     return out
 
 
+def entry_face_axes(s: Scenario) -> tuple[int, tuple[int, int]]:
+    """The world axis normal to the face the entry lies on, and the face's two axes.
+
+    >>> from needlesteer.scenario import load_scenario
+    >>> entry_face_axes(load_scenario("paper-phantom"))
+    (1, (0, 2))
+    """
+    start = np.asarray(s.entry.start_mm)
+    size = np.asarray(s.tissue.size_mm)
+    gap = np.minimum(np.abs(start), np.abs(size - start))
+    normal = int(np.argmin(gap / np.maximum(size, 1e-9)))
+    a, b = (ax for ax in range(3) if ax != normal)
+    return normal, (a, b)
+
+
 def check_entry_region(s: Scenario) -> list[str]:
     """An entry region lies on the entry face: its corners within the block."""
     if s.entry.region_mm is None:
         return []
     start = np.asarray(s.entry.start_mm)
     size = np.asarray(s.tissue.size_mm)
-    gap = np.minimum(np.abs(start), np.abs(size - start))
-    normal = int(np.argmin(gap / np.maximum(size, 1e-9)))
-    axes = [ax for ax in range(3) if ax != normal]
+    _, axes = entry_face_axes(s)
     out = []
     for (lo, hi), ax in zip(s.entry.region_mm, axes, strict=True):
         if start[ax] + lo < -1e-9 or start[ax] + hi > size[ax] + 1e-9:

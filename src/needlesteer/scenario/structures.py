@@ -275,9 +275,9 @@ def check_anatomy(s: Scenario) -> list[str]:
     all: :mod:`needlesteer.anatomy.surface`), one line each otherwise."""
     out = []
     points = {"entry.start_mm": s.entry.start_mm, f"target {s.target.name!r}": s.target.position_mm}
+    p = np.array(list(points.values()), dtype=np.float64)
     for i, spec in enumerate(s.structures):
         built = build_structure(s, i)
-        p = np.array(list(points.values()), dtype=np.float64)
         if isinstance(built, Surface):
             inside = built.contains(p)
             depth = built.exact_distances(p)
