@@ -8,7 +8,8 @@ clearance (the margin to the nearest obstacle or structure; ties: the lower cost
 When none is reached, the plan that ends nearest its point. The dynamic planner then plans
 to it: the scenario is returned with that point as its target and its tolerance.
 
-Cost: one static plan a point (0.3 s on the built-in ``synthetic-liver``), at most 28 points.
+Cost: one static plan a point (0.3 s on the built-in ``synthetic-liver``), at most 28 points
+(the centroid and 27 grid nodes; 27 distinct points on ``synthetic-liver``).
 """
 
 from __future__ import annotations
