@@ -90,6 +90,24 @@ def test_a_patch_probe_is_the_weighted_mean_of_its_samples(dim: int) -> None:
     np.testing.assert_allclose(probes.csr() @ u, probes.interpolate(u).T.ravel(), rtol=1e-12)
 
 
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
+def test_patch_rows_are_the_same_bits_whatever_the_cache_held_before(dim: int) -> None:
+    """A cold run and a run on a warm cache must give the same plan: the patches' rows of
+    the compliance may not depend on how many dofs were cached when they were asked for."""
+    model = _block(dim)
+    centres = model.entry_mm + np.array([[0.1, 3.0 + 0.6 * k, 0.1][:dim] for k in range(3)])
+    t = np.tile(np.eye(dim)[1], (3, 1))
+    a = model.needle_loads.probes(centres, t, "shaft")
+    b = model.needle_loads.probes(centres[:2], t[:2], "section")
+    cold = model.compliance.cross_points(a, b, a)
+    # cache many more dofs (what a prefetch or a saved cache holds), then ask again
+    offsets = [(dx, y, dz) for dx in (-1.5, 0.0, 1.5) for dz in (-1.5, 1.5) for y in range(24)]
+    grid = model.entry_mm + np.array(offsets)[:, :dim]
+    model.compliance.ensure(model.elastic.locate(grid).dofs.ravel())
+    assert model.compliance.size > 2 * (b.dofs.size + a.dofs.size)  # more than it gathers
+    np.testing.assert_array_equal(model.compliance.cross_points(a, b, a), cold)
+
+
 def test_merged_pads_patches_of_fewer_dofs_with_zero_weights() -> None:
     samples = PointProbes(
         np.array([[[0, 1]], [[2, 3]], [[4, 4]]]), np.array([[0.5, 0.5], [1.0, 0.0], [1.0, 0.0]]), 6

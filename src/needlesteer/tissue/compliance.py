@@ -106,11 +106,12 @@ class Compliance:
         n, nb = a.weights.shape
         d = a.dim
         places = self._pos[a.dofs.ravel()]
-        if nb > self._element_nodes and len(cols) > self.size // 2:
-            # a's probes are patches (wider than one element) and b's columns many and
-            # repeated: weigh a's rows over the block's width first, then gather (half the
-            # time of a 3D step; point probes keep the order below, as fast for them)
-            # (take copies a strided source whole: take from the buffer, then slice)
+        if nb > self._element_nodes:
+            # a's probes are patches (wider than one element) and b's columns repeated:
+            # weigh a's rows at each distinct column once, then spread them (half the time
+            # of a 3D step; point probes keep the order below, as fast for them). Only the
+            # probes decide the order, never the cache's size: the same step gives the
+            # same bits whatever was cached before it
             full = np.take(self._buf, places, axis=0)[:, : self.size].reshape(n, d, nb, -1)
             weighed = np.matmul(a.weights[:, None, None, :], full).reshape(d * n, -1)
             return np.take(weighed, cols, axis=1)
