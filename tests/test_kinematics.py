@@ -202,7 +202,8 @@ def test_ik_stops_at_the_target_and_respects_bounds() -> None:
 
 def test_many_starts_solved_together_are_each_solved_alone() -> None:
     """inverse_kinematics_many: each row follows its own iteration (its own damping and
-    stop), so the batch gives what each start gives alone, reachable targets or not."""
+    stop), so the batch gives what each start gives alone, reachable targets or not
+    (the trust-region fallback, which looks at the whole batch, off)."""
     rng = np.random.default_rng(7)
     lengths = np.array([30.0, 30.0, 30.0])
     kappa = 1 / 500
@@ -211,12 +212,13 @@ def test_many_starts_solved_together_are_each_solved_alone() -> None:
     targets = np.tile([1.0, 3.0, 80.0], (9, 1))
     targets[2] = [0.0, 40.0, 60.0]  # out of reach: the row stops at a local minimum
     targets[6] = [0.0, 0.0, 200.0]  # too deep: the last length ends on its bound
+    bounds = (1e-3, 40.0)
     many = inverse_kinematics_many(
-        np.eye(4), targets, lengths, kappa, starts, last_length_bounds_mm=(1e-3, 40.0)
+        np.eye(4), targets, lengths, kappa, starts, last_length_bounds_mm=bounds, fallback=False
     )
     for start, target, sol in zip(starts, targets, many, strict=True):
         one = inverse_kinematics(
-            np.eye(4), target, lengths, kappa, start, last_length_bounds_mm=(1e-3, 40.0)
+            np.eye(4), target, lengths, kappa, start, last_length_bounds_mm=bounds, fallback=False
         )
         np.testing.assert_allclose(sol.rotations_rad, one.rotations_rad, atol=1e-12)
         np.testing.assert_allclose(sol.lengths_mm, one.lengths_mm, atol=1e-12)
@@ -283,6 +285,50 @@ def test_fast_solver_agrees_with_scipy(n: int) -> None:
             fast = _best(T0, target, lens, kappa, "dls")
             ref = _best(T0, target, lens, kappa, "scipy")
             assert fast == pytest.approx(ref, abs=1e-3), (target, fast, ref)
+
+
+def _random_reachable(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    """A target made by forward kinematics of a random plan (curvature up to 0.05 /mm, 1 to
+    6 segments of 10-30 mm, the last one 0.3-1.5 times the others), the nominal lengths."""
+    n = int(rng.integers(1, 7))
+    kappa = float(rng.uniform(0.002, 0.05))
+    lengths = np.full(n, float(rng.uniform(10.0, 30.0)))
+    true = lengths.copy()
+    true[-1] *= float(rng.uniform(0.3, 1.5))
+    tip = forward_kinematics(np.eye(4), rng.uniform(-np.pi, np.pi, n), true, kappa)[-1][:3, 3]
+    return tip, lengths, kappa
+
+
+def _fan_solve(tip: np.ndarray, lengths: np.ndarray, kappa: float) -> float:
+    """The nearest of the fan's 21 starts' solutions (first turn over the full turn)."""
+    guesses = np.zeros((21, len(lengths)))
+    guesses[:, 0] = np.linspace(-np.pi, np.pi, 21)
+    sols = inverse_kinematics_many(np.eye(4), tip, lengths, kappa, guesses, tol_mm=1e-6)
+    return min(s.residual_mm for s in sols)
+
+
+def test_a_target_where_damped_least_squares_stalls_is_solved_by_the_fallback() -> None:
+    """From all 21 starts the damped least squares ends 2.06 mm off this reachable target
+    (3 segments, curvature 0.0358 /mm, over 200 degrees of bend); the trust-region
+    fallback from where it stopped reaches it."""
+    rot = np.array([-0.764187508130934, 3.022074280948715, 0.6990683283000063])
+    kappa, nominal = 0.035752557093147716, 22.864555682844596
+    true = np.array([nominal, nominal, 27.34547275406786])
+    tip = forward_kinematics(np.eye(4), rot, true, kappa)[-1][:3, 3]
+    assert _fan_solve(tip, np.full(3, nominal), kappa) <= 1e-6
+
+
+@pytest.mark.parametrize(
+    ("seed", "count"), [(0, 200), pytest.param(1, 1000, marks=pytest.mark.slow)]
+)
+def test_every_random_reachable_target_is_solved_to_a_micrometre_fraction(
+    seed: int, count: int
+) -> None:
+    """Issue 17: 200 of 200 (and 1,000 of 1,000, of which the damped least squares alone
+    misses 3) random reachable targets solved to 1e-6 mm from the fan's starts."""
+    rng = np.random.default_rng(seed)
+    missed = [k for k in range(count) if _fan_solve(*_random_reachable(rng)) > 1e-6]
+    assert missed == []
 
 
 def test_unknown_solver_is_refused() -> None:

@@ -11,6 +11,14 @@ solve takes tens of evaluations. :func:`inverse_kinematics_many` solves M proble
 one start frame together (the fan planner's M candidates): each follows its own
 iteration, and the M share every numpy call, which is what a solve of this size costs.
 
+Damped least squares can stall in a local minimum of |r| from every start (measured: 3 of
+1,000 random reachable targets, curvature up to 0.05 /mm, up to 6 segments, from the fan's
+21 starts). Before it gives up, :func:`inverse_kinematics_many` polishes the
+``_FALLBACK_ROWS`` rows that ended nearest by scipy's trust-region reflective least squares
+from where they stopped, and keeps the first that reaches the tolerance. That costs
+nothing when a row reaches, and at most ``_FALLBACK_ROWS`` trust-region solves (up to 200
+evaluations each) when none does.
+
 All lengths are in mm, curvature in 1/mm, angles in radians.
 """
 
@@ -69,6 +77,7 @@ class IKSolution:
 
 _PLANAR_NUDGE_RAD = 1e-3
 _DLS_MAX_ITER = 100
+_FALLBACK_ROWS = 3  # rows polished by the trust-region solve when no row reaches
 
 
 def _damped_least_squares(
@@ -180,6 +189,7 @@ def inverse_kinematics(
     last_length_bounds_mm: tuple[float, float] | None = None,
     tol_mm: float = 0.5,
     solver: IKSolver = "dls",
+    fallback: bool = True,
 ) -> IKSolution:
     """Relative turns and last-segment length that put the tip on ``target_mm``.
 
@@ -206,6 +216,9 @@ def inverse_kinematics(
         ``dls``: the damped least-squares iteration of :func:`_damped_least_squares` (fast,
         the default); ``scipy``: ``scipy.optimize.least_squares`` (trust-region reflective),
         the reference the tests compare it with.
+    fallback : bool
+        ``dls`` only: when it ends beyond ``tol_mm``, polish by the trust-region solve
+        from where it stopped (module docstring).
 
     Returns
     -------
@@ -233,6 +246,7 @@ def inverse_kinematics(
             np.asarray(rotations0_rad, dtype=np.float64)[None],
             last_length_bounds_mm=last_length_bounds_mm,
             tol_mm=tol_mm,
+            fallback=fallback,
         )[0]
     if solver != "scipy":
         raise ValueError(f"solver {solver!r} is not one of 'dls', 'scipy'")
@@ -262,9 +276,27 @@ def _solve_with_scipy(
     T0 = np.asarray(T_world_start, dtype=np.float64)
     target = np.asarray(target_mm, dtype=np.float64)
     lengths = np.array(lengths_mm, dtype=np.float64)
-    n = len(lengths)
     lo, hi = _length_bounds(lengths, last_length_bounds_mm)
     x0 = _start(T0, target, lengths, kappa, np.asarray(rotations0_rad), lo, hi)
+    return _trust_region(T0, target, lengths, kappa, x0, lo, hi, tol_mm, 0)
+
+
+def _trust_region(
+    T0: FloatArray,
+    target: FloatArray,
+    lengths: FloatArray,
+    kappa: float,
+    x0: FloatArray,
+    lo: float,
+    hi: float,
+    tol_mm: float,
+    nfev0: int,
+) -> IKSolution:
+    """One solve by ``scipy.optimize.least_squares`` (trust-region reflective) from the
+    unknowns ``x0`` (n + 1,); ``nfev0`` evaluations already spent on the row."""
+    n = len(lengths)
+    x0 = x0.copy()
+    x0[-1] = np.clip(x0[-1], lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))  # strictly inside
 
     def tip_jac(x: FloatArray) -> tuple[FloatArray, FloatArray]:
         tips, J = _tips_and_jacobians(T0, x[None, :n], _arcs(lengths, x[None]), kappa)
@@ -284,7 +316,7 @@ def _solve_with_scipy(
         max_nfev=200,
     )
     [solution] = _solutions(
-        T0, target[None], lengths, kappa, res.x[None], np.array([res.nfev]), tol_mm
+        T0, target[None], lengths, kappa, res.x[None], np.array([nfev0 + res.nfev]), tol_mm
     )
     return solution
 
@@ -298,12 +330,15 @@ def inverse_kinematics_many(
     *,
     last_length_bounds_mm: tuple[float, float] | None = None,
     tol_mm: float = 0.5,
+    fallback: bool = True,
 ) -> list[IKSolution]:
     """:func:`inverse_kinematics` (``dls``) from M initial guesses at once.
 
     ``targets_mm`` (M, 3) or (3,), ``rotations0_rad`` (M, n); one solution per row, each
     what it would be solved alone (the rows share the numpy calls, not the iteration).
-    The fan planner solves its M candidates this way.
+    The fan planner solves its M candidates this way. When no row reaches ``tol_mm`` (and
+    ``fallback``), the nearest ``_FALLBACK_ROWS`` rows are polished by the trust-region
+    solve (module docstring), so a row's answer then depends on the batch it was solved in.
 
     >>> sols = inverse_kinematics_many(np.eye(4), [0.0, 2.0, 50.0], [30.0, 30.0], 1 / 500,
     ...                                [[0.0, 0.0], [3.0, 0.0]])
@@ -324,7 +359,20 @@ def inverse_kinematics_many(
         return _tips_and_jacobians(T0, x[:, :n], _arcs(lengths, x), kappa)
 
     x, nfev = _damped_least_squares(tip_jac, targets, x0, lo, hi)
-    return _solutions(T0, targets, lengths, kappa, x, nfev, tol_mm)
+    sols = _solutions(T0, targets, lengths, kappa, x, nfev, tol_mm)
+    if not fallback or any(s.reachable for s in sols) or hi - lo < 1e-6:  # (fixed last length)
+        return sols
+    # no row reached: polish the nearest few by the trust-region solve before giving up
+    for i in np.argsort([s.residual_mm for s in sols], kind="stable")[:_FALLBACK_ROWS]:
+        with np.errstate(divide="ignore", invalid="ignore"):  # TRF's scaling at a bound
+            polished = _trust_region(
+                T0, targets[i], lengths, kappa, x[i], lo, hi, tol_mm, int(nfev[i])
+            )
+        if polished.residual_mm < sols[i].residual_mm:  # (False for a NaN: kept)
+            sols[i] = polished
+        if polished.reachable:
+            break
+    return sols
 
 
 def _arcs(lengths: FloatArray, x: FloatArray) -> FloatArray:
