@@ -96,6 +96,7 @@ def test_unreachable_target_is_a_result_with_the_best_plan() -> None:
     r = plan_static(s, candidates=5)
     assert r.status == "infeasible"
     assert "bends at most" in r.reason and "cannot help" in r.reason
+    assert "a proof" in r.reason and "not a proof" not in r.reason  # the geometry's bound
     assert r.segment_counts_tried == (3,)  # out of reach whatever the count: no escalation
     assert r.target_error_mm > 5 and np.all(np.isfinite(r.rotations_rad))
 
@@ -113,6 +114,8 @@ def test_blocked_target_is_a_collision_result() -> None:
     r = plan_static(replace(s, obstacles=(wall,)), candidates=7)
     assert r.status == "collision"
     assert "wall" in r.reason
+    # what the fan searched, and that its verdict is no proof that no safe plan exists
+    assert "7 starts" in r.reason and "not a proof" in r.reason
     assert r.cost == float("inf")
 
 

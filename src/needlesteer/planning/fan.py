@@ -171,11 +171,16 @@ def _reason(problem: PlanningProblem, best: Attempt, tried: list[int], reach: Re
             f"{tried[0]} segments could not meet the end constraint; the segment count was "
             f"raised (tried {counts}) and {tried[-1]} segments reach the target"
         )
+    searched = (
+        f"the fan searched {problem.candidates} starts of the first turn (later turns from 0) "
+        "at each segment count"
+    )
     if best.status == "collision":
         worst = min(zip(best.evaluation.clearance_mm, problem.obstacle_names, strict=True))
         return (
-            f"every candidate that reaches the target hits an obstacle (closest plan passes "
-            f"{worst[0]:.3g} mm from {worst[1]!r}; tried {counts} segments)"
+            f"every candidate of the fan that reaches the target hits an obstacle (closest "
+            f"plan passes {worst[0]:.3g} mm from {worst[1]!r}); {searched}: not a proof that "
+            "no collision-free plan exists"
         )
     why = (
         reach.reason
@@ -183,7 +188,9 @@ def _reason(problem: PlanningProblem, best: Attempt, tried: list[int], reach: Re
         else (f"no candidate ended within {problem.tolerance_mm:g} mm of the target")
     )
     if not reach.more_segments_may_help:
-        why += "; more segments cannot help"
+        why += "; more segments cannot help (a bound of the needle's geometry: a proof)"
+    elif reach.kind != "dead_zone":
+        why += f"; {searched}: not a proof that the target is out of reach"
     return f"{why} (tried {counts} segments; best plan ends {best.best.residual_mm:.3g} mm away)"
 
 
