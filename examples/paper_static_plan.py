@@ -17,7 +17,7 @@ scenario = load_scenario("paper-phantom")
 result = plan_static(scenario)
 
 # reference values of this plan (the model's own numbers, not a measurement)
-REFERENCE = {"target_error_mm": 0.0, "clearance_O5_mm": 1.133, "n_segments": 3}
+REFERENCE = {"target_error_mm": 0.0, "clearance_O5_mm": 1.151, "n_segments": 3}
 
 
 def visualize(path: Path = Path("paper_static_plan.png")) -> Path:

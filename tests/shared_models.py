@@ -28,12 +28,31 @@ def shared_model(s: Scenario) -> TissueModel:
     return model
 
 
+POINT_LOAD_CALIBRATION = {
+    "loads": "point",
+    "friction_static_n_per_mm": 0.0236,
+    "friction_kinetic_n_per_mm": 0.0236,
+    "cutting_force_n": 0.422,
+    "axial_loss": 0.0101,
+    "relaxation_fraction": 0.296,
+}
+"""The built-in phantom's interaction values before 2026-12-18 (point loads, chi2 0.622),
+for tests written around a case those values make (with the curvature 4.55e-4 /mm)."""
+
+
 def coarse_short_scenario() -> Scenario:
     """The paper phantom cut short for the closed loop's tests: two segments to a target
-    40 mm deep, no obstacles, a coarse P1 mesh."""
+    40 mm deep, no obstacles, a coarse P1 mesh, and the paper's point loads with the
+    values the tests were written with (the point-load calibration). On 4 mm elements a
+    distributed load's patch is 2 mm long, and the target, 0.3 mm from the needle's line,
+    sits inside the cut's patch and is pushed 3 to 6 mm: the controller's tests want a
+    target the planner reaches with two segments, the same whatever the built-in's
+    calibration."""
     base = load_scenario("paper-phantom")
     return replace(
         base,
+        needle=replace(base.needle, curvature_per_mm=4.55e-4),
+        interaction=replace(base.interaction, **POINT_LOAD_CALIBRATION),
         mesh=replace(base.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
         target=replace(base.target, position_mm=(52.66, 40.0, 5.08)),
         obstacles=(),

@@ -569,7 +569,7 @@ def test_two_problems_are_reported_together(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     text = _replace("poisson_ratio = 0.45", "poisson_ratio = 0.5")(BASE_TEXT)
-    text = _replace("curvature_per_mm = 4.55e-4", "curvature_per_mm = -4.1e-4")(text)
+    text = _replace("curvature_per_mm = 4.75e-4", "curvature_per_mm = -4.1e-4")(text)
     rc = main(_plan_argv(tmp_path, str(_write(tmp_path, text))))
     captured = capsys.readouterr()
     lines = _error_lines(rc, captured.out, captured.err)

@@ -141,7 +141,7 @@ def test_plan_json_scores(plan: dict[str, Any]) -> None:
     params = plan["parameters"]
     assert params["candidates"] == 21
     assert params["tolerance_mm"] == 0.5
-    assert params["curvature_per_mm"] == pytest.approx(4.55e-4)
+    assert params["curvature_per_mm"] == pytest.approx(4.75e-4)
     assert params["d0_mm"] == 2.0
 
 
@@ -276,6 +276,9 @@ def test_reach_reports_the_target_and_entry_points(capsys: pytest.CaptureFixture
     assert lo < 52.66 < hi and hi - lo < 6.0  # a 2.4 m radius bends about 2 mm at 98 mm
     assert main(["reach", "--point", "20,60,5"]) == 1
     text = capsys.readouterr().out
-    assert "not reachable" in text and "19.00..21.00" in text
+    assert "not reachable" in text
+    # the point is on the line x = 20: entries within the dead zone of it reach it only
+    # with a straight needle, so the intervals stop short of 20 on both sides
+    assert "19.00..19.50, 20.50..21.00" in text
     assert main(["reach", "--point", "1,2"]) == 2
     assert "--point" in capsys.readouterr().err

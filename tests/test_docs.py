@@ -107,8 +107,8 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
         "mesh.dimension",
         "mesh.mesher",
         "mesh.roller_faces",
-        "interaction.loads",
     } <= set(documented) - _dotted(builtin)
+    assert "interaction.loads" in _dotted(builtin)  # the built-ins spread their loads
     assert "tissue.youngs_modulus_kpa" in documented
 
 

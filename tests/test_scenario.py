@@ -107,7 +107,10 @@ def test_the_literal_choices_are_the_ones_the_reader_accepts() -> None:
     assert get_args(Mesher) == ("gmsh", "structured")
     assert get_args(Loads) == ("point", "distributed")
     data = _paper_table()
+    assert data["interaction"]["loads"] == "distributed"  # the built-ins' converged loads
+    data["interaction"]["loads"] = "point"
     before = scenario_digest(scenario_from_dict(data))
+    # the paper's point loads are not written: older scenarios keep their digests
     assert "loads" not in scenario_to_dict(scenario_from_dict(data))["interaction"]
     data["interaction"]["loads"] = "distributed"
     spread = scenario_from_dict(data)

@@ -201,7 +201,7 @@ def test_plans_and_meshes_the_model_cannot_take(
 
 
 def test_unphysical_forces_are_flagged(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    huge = FAST.replace("cutting_force_n = 0.422", "cutting_force_n = 20.0")
+    huge = FAST.replace("cutting_force_n = 0.483", "cutting_force_n = 20.0")
     assert huge != FAST
     rc = main(
         [

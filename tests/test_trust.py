@@ -20,7 +20,9 @@ from needlesteer.scenario import load_scenario
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.model import TissueModel
 
-MOVED_TARGET = "position_mm = [52.5, 80.0, 5.0]"
+# 1.2 mm off the needle's line: outside the cut's patch (1 mm on FAST's 2 mm elements),
+# which pushes a target on the line ahead of the tip on so coarse a mesh
+MOVED_TARGET = "position_mm = [51.8, 80.0, 5.0]"
 
 
 def _edited(tmp_path: Path, name: str = "my.toml") -> Path:
@@ -79,14 +81,14 @@ def test_a_plan_executes_in_the_world_it_was_planned_in(
     assert rc == 0, err
     planned = tmp_path / "r" / "plan.json"
     plan = json.loads(planned.read_text(encoding="utf-8"))
-    assert plan["scenario_content"]["target"]["position_mm"] == [52.5, 80.0, 5.0]
+    assert plan["scenario_content"]["target"]["position_mm"] == [51.8, 80.0, 5.0]
     assert len(plan["scenario_sha256"]) == 64
     (tmp_path / "my.toml").unlink()  # the plan needs no scenario file: it carries its world
     out = tmp_path / "s"
     rc, stdout, err = _run(["simulate", "--plan", str(planned), "--out", str(out)], capsys)
     assert rc == 0, err
     sim = _simulation(out)
-    assert sim["markers"]["G"]["initial_mm"][:2] == [52.5, 80.0]
+    assert sim["markers"]["G"]["initial_mm"][:2] == [51.8, 80.0]
     assert sim["executed"]["target_error_mm"] <= plan["scenario_content"]["target"]["tolerance_mm"]
     assert sim["world"]["kind"] == "planned"
     assert sim["world"]["plan_sha256"] == plan["scenario_sha256"] == sim["scenario_sha256"]

@@ -47,7 +47,7 @@ class FitParameter:
 
         >>> from needlesteer.scenario import load_scenario
         >>> PARAMETERS["cutting"].get(load_scenario("paper-phantom"))
-        0.422
+        0.483
         """
         section, key = self.field.split(".")
         return float(getattr(getattr(s, section), key))

@@ -296,14 +296,15 @@ def run_closed_loop(
 
     Examples
     --------
-    A short insertion (two segments to a target 40 mm deep) in a coarse mesh:
+    A short insertion (two segments to a target 40 mm deep), coarse mesh, point loads:
 
     >>> from dataclasses import replace
     >>> from needlesteer.scenario import load_scenario
     >>> s = load_scenario("paper-phantom")
     >>> s = replace(
     ...     s,
-    ...     mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0, order=1),
+    ...     mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
+    ...     interaction=replace(s.interaction, loads="point"),
     ...     target=replace(s.target, position_mm=(52.66, 40.0, 5.08)),
     ...     obstacles=(),
     ...     insertion=replace(s.insertion, segment_lengths_mm=(20.0, 20.0)),
@@ -312,7 +313,7 @@ def run_closed_loop(
     >>> [c.kind for c in run.commands], len(run.replans)
     (['segment', 'segment', 'stop'], 1)
     >>> print(f"target error {run.target_error_mm:.1f} mm")
-    target error 0.5 mm
+    target error 0.1 mm
     """
     emit = on_command if on_command is not None else (lambda _: None)
     world = World(world_scenario, world_model, errors)
