@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "needlesteer.segment": 1,
     "needlesteer.kinematics": 1,
     "needlesteer.inverse_kinematics": 1,
+    "needlesteer.duty_cycle": 1,
     "needlesteer.reachability": 2,
     "needlesteer.cost": 2,
     "needlesteer.clearance": 2,

@@ -1,0 +1,127 @@
+"""Duty-cycled spinning: any curvature between 0 and the needle's own, from a bevel tip.
+
+A bevel tip bends at one curvature kappa. Spinning the needle while it is inserted over a
+share ``duty`` of a segment's length (Minhas et al. 2007; Engh et al. 2010) averages the
+bend out over that share, so the segment bends at the effective curvature
+``(1 - duty) kappa`` toward the bevel's angle of the segment. Patil and Alterovitz plan with
+this model; :func:`effective_curvature` is it, and the effective segment is an ordinary arc
+(:func:`~needlesteer.segment.segment_transform`), in closed form.
+
+The spin's own motion is an assumption, stated here and checked by :func:`spun_transform`.
+The segment is inserted in cycles of ``cycle_mm``. Each cycle:
+
+1. turns the needle one full turn forward while inserting ``duty * cycle / 2``;
+2. inserts ``(1 - duty) * cycle`` with the bevel still, at the segment's angle;
+3. turns it one full turn back while inserting ``duty * cycle / 2``.
+
+Within each phase the tip's body twist is constant, ``(-kappa, 0, w, 0, 0, 1)`` per mm with
+the spin ``w`` (rad/mm) of that phase, so a cycle is three twist exponentials, exactly.
+Turning forward and back cancels the sideways drift a spin in one direction leaves. Over
+30 mm at kappa = 0.02 /mm, duty 0.8 and 1 mm cycles, the one-way spin ends 0.031 mm beside
+the effective arc, and the forward-and-back spin 1e-4 mm (``tests/test_duty_cycle.py``).
+The robot's commands, :func:`spin_schedule`: the insertion speed throughout, and a spin rate
+of ``4 pi v / (duty * cycle)`` rad/s during the turns.
+
+Cost: :func:`effective_curvature` O(1); :func:`spun_transform` three 4 x 4 exponentials and
+products per cycle. Lengths in mm, curvature in 1/mm, angles in radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from needlesteer.se3 import FloatArray, exp6
+
+__all__ = ["SpinSchedule", "effective_curvature", "spin_schedule", "spun_transform"]
+
+
+def _check_duty(duty: float) -> float:
+    duty = float(duty)
+    if not 0.0 <= duty <= 1.0:
+        raise ValueError(f"duty_cycle = {duty!r} is not allowed: must be within 0..1")
+    return duty
+
+
+def effective_curvature(kappa: float, duty: float) -> float:
+    """The curvature (1/mm) of a segment inserted with the spinning share ``duty`` (0..1).
+
+    >>> effective_curvature(0.02, 0.25)
+    0.015
+    """
+    return float(kappa) * (1.0 - _check_duty(duty))
+
+
+@dataclass(frozen=True)
+class SpinSchedule:
+    """What the robot does over one segment inserted with a duty cycle.
+
+    Attributes
+    ----------
+    cycles : int
+        Number of cycles (the segment's length over the requested cycle, rounded up).
+    cycle_mm : float
+        The cycle's length: the segment's length over ``cycles``.
+    spin_mm : float
+        Insertion during each of the cycle's two turns (forward, then back).
+    still_mm : float
+        Insertion with the bevel still between them.
+    speed_mm_s : float
+        Insertion speed, throughout.
+    spin_rate_rad_s : float
+        The turns' rate (0 without spinning).
+    duration_s : float
+        Time the segment's insertion takes.
+    """
+
+    cycles: int
+    cycle_mm: float
+    spin_mm: float
+    still_mm: float
+    speed_mm_s: float
+    spin_rate_rad_s: float
+    duration_s: float
+
+
+def spin_schedule(
+    length_mm: float, duty: float, cycle_mm: float, speed_mm_s: float
+) -> SpinSchedule:
+    """The robot's commands for a segment of ``length_mm`` at the spinning share ``duty``.
+
+    >>> s = spin_schedule(30.0, 0.5, 1.0, 5.0)
+    >>> s.cycles, s.spin_mm, s.still_mm, round(s.spin_rate_rad_s, 3)
+    (30, 0.25, 0.5, 125.664)
+    """
+    duty = _check_duty(duty)
+    for name, value in (("length_mm", length_mm), ("cycle_mm", cycle_mm)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name} = {value!r} is not allowed: must be > 0 mm")
+    if not (math.isfinite(speed_mm_s) and speed_mm_s > 0.0):
+        raise ValueError(f"speed_mm_s = {speed_mm_s!r} is not allowed: must be > 0 mm/s")
+    cycles = max(1, math.ceil(length_mm / cycle_mm - 1e-9))
+    cycle = length_mm / cycles
+    spin = 0.5 * duty * cycle
+    rate = 2.0 * math.pi * speed_mm_s / spin if spin > 0.0 else 0.0
+    return SpinSchedule(
+        cycles, cycle, spin, (1.0 - duty) * cycle, speed_mm_s, rate, length_mm / speed_mm_s
+    )
+
+
+def spun_transform(
+    phi_rad: float, length_mm: float, kappa: float, duty: float, cycle_mm: float
+) -> FloatArray:
+    """(4, 4) transform of a segment (turn ``phi_rad``, then insert) spun as the module
+    docstring states: the cycles' twist exponentials multiplied out, no averaging."""
+    s = spin_schedule(length_mm, duty, cycle_mm, 1.0)
+    still = exp6(s.still_mm * np.array([-kappa, 0.0, 0.0, 0.0, 0.0, 1.0]))
+    if s.spin_mm > 0.0:
+        w = 2.0 * math.pi / s.spin_mm
+        forward = exp6(s.spin_mm * np.array([-kappa, 0.0, w, 0.0, 0.0, 1.0]))
+        back = exp6(s.spin_mm * np.array([-kappa, 0.0, -w, 0.0, 0.0, 1.0]))
+        cycle = forward @ still @ back
+    else:
+        cycle = still
+    turn = exp6([0.0, 0.0, float(phi_rad), 0.0, 0.0, 0.0])
+    return np.asarray(turn @ np.linalg.matrix_power(cycle, s.cycles))
