@@ -108,10 +108,10 @@ class Compliance:
         places = self._pos[a.dofs.ravel()]
         if nb > self._element_nodes:
             # a's probes are patches (wider than one element) and b's columns repeated:
-            # weigh a's rows at each distinct column once, then spread them (half the time
+            # weigh a's rows over the block's whole width first, then gather (half the time
             # of a 3D step; point probes keep the order below, as fast for them). Only the
             # probes decide the order, never the cache's size: the same step gives the
-            # same bits whatever was cached before it
+            # same bits whatever was cached before it (each column's sum is over nb alone)
             full = np.take(self._buf, places, axis=0)[:, : self.size].reshape(n, d, nb, -1)
             weighed = np.matmul(a.weights[:, None, None, :], full).reshape(d * n, -1)
             return np.take(weighed, cols, axis=1)
