@@ -20,6 +20,7 @@ from needlesteer.kinematics import (
     sample_depths,
     segment_transform,
 )
+from needlesteer.planning.candidate_fan import fan_angles
 from needlesteer.se3 import hat6, is_se3
 from needlesteer.segment import segment_transforms
 
@@ -302,7 +303,7 @@ def _random_reachable(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray,
 def _fan_solve(tip: np.ndarray, lengths: np.ndarray, kappa: float) -> float:
     """The nearest of the fan's 21 starts' solutions (first turn over the full turn)."""
     guesses = np.zeros((21, len(lengths)))
-    guesses[:, 0] = np.linspace(-np.pi, np.pi, 21)
+    guesses[:, 0] = fan_angles(21)
     sols = inverse_kinematics_many(np.eye(4), tip, lengths, kappa, guesses, tol_mm=1e-6)
     return min(s.residual_mm for s in sols)
 
