@@ -22,8 +22,15 @@ the effective arc, and the forward-and-back spin 1e-4 mm (``tests/test_duty_cycl
 The robot's commands, :func:`spin_schedule`: the insertion speed throughout, and a spin rate
 of ``4 pi v / (duty * cycle)`` rad/s during the turns.
 
-Cost: :func:`effective_curvature` O(1); :func:`spun_transform` three 4 x 4 exponentials and
-products per cycle. Lengths in mm, curvature in 1/mm, angles in radians.
+Any curvature up to kappa also means one segment reaches any point inside the needle's
+reachable cone: :func:`arc_to_point` gives the one arc from a tip frame through a point, in
+closed form, as Patil and Alterovitz's planner connects its tree (in the frame, a point at
+distance ``r`` from the axis and ``z`` along it lies on the circle tangent to the axis of
+curvature ``2 r / (r^2 + z^2)``, after a turn of ``2 atan2(r, z)``).
+
+Cost: :func:`effective_curvature` and :func:`arc_to_point` O(1); :func:`spun_transform`
+three 4 x 4 exponentials and products per cycle. Lengths in mm, curvature in 1/mm, angles in
+radians.
 """
 
 from __future__ import annotations
@@ -35,7 +42,14 @@ import numpy as np
 
 from needlesteer.se3 import FloatArray, exp6
 
-__all__ = ["SpinSchedule", "effective_curvature", "spin_schedule", "spun_transform"]
+__all__ = [
+    "Arc",
+    "SpinSchedule",
+    "arc_to_point",
+    "effective_curvature",
+    "spin_schedule",
+    "spun_transform",
+]
 
 
 def _check_duty(duty: float) -> float:
@@ -125,3 +139,45 @@ def spun_transform(
         cycle = still
     turn = exp6([0.0, 0.0, float(phi_rad), 0.0, 0.0, 0.0])
     return np.asarray(turn @ np.linalg.matrix_power(cycle, s.cycles))
+
+
+@dataclass(frozen=True)
+class Arc:
+    """One segment from a tip frame: the bevel's angle (rad, about the frame's z from its
+    bevel-0 direction +y), the segment's curvature (1/mm) and its length (mm)."""
+
+    phi_rad: float
+    curvature_per_mm: float
+    length_mm: float
+
+    def duty(self, kappa: float) -> float:
+        """The spinning share that gives this arc's curvature on a needle of ``kappa``."""
+        if kappa <= 0.0:
+            return 0.0
+        return min(max(1.0 - self.curvature_per_mm / kappa, 0.0), 1.0)
+
+
+def arc_to_point(
+    T_world_tip: FloatArray, point_mm: FloatArray, kappa: float, max_turn_rad: float = math.pi
+) -> Arc | None:
+    """The arc of curvature at most ``kappa`` that takes the tip frame ``T_world_tip``
+    through ``point_mm`` (a turn of the bevel, then the arc; module docstring), or None
+    when the point is outside the cone it reaches, or the arc would turn the tip by more
+    than ``max_turn_rad``.
+
+    A point 2 mm beside the axis and 20 mm ahead, on a needle of radius 50 mm:
+
+    >>> a = arc_to_point(np.eye(4), np.array([0.0, 2.0, 20.0]), 0.02)
+    >>> round(a.phi_rad, 9), round(a.curvature_per_mm, 6), round(a.duty(0.02), 4)
+    (0.0, 0.009901, 0.505)
+    """
+    R, t = T_world_tip[:3, :3], T_world_tip[:3, 3]
+    x, y, z = (R.T @ (np.asarray(point_mm, dtype=np.float64) - t)).tolist()
+    r = math.hypot(x, y)
+    if r <= 1e-12 * max(abs(z), 1.0):
+        return Arc(0.0, 0.0, z) if z > 0.0 else None
+    curvature = 2.0 * r / (r * r + z * z)
+    turn = 2.0 * math.atan2(r, z)
+    if curvature > kappa * (1.0 + 1e-12) or turn > max_turn_rad:
+        return None
+    return Arc(math.atan2(-x, y), min(curvature, kappa), turn / curvature)

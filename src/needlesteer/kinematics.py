@@ -10,6 +10,10 @@ segment. Forward kinematics is the running product of the segments' transforms: 
 set of numpy calls. The body curve samples the inserted needle on its arcs, every segment
 end included.
 
+A segment may bend at its own curvature: every function here takes ``kappa`` as the
+needle's one curvature or as one per segment (duty-cycled spinning lowers a segment's,
+:mod:`needlesteer.duty_cycle`).
+
 This module is also the one place to import the needle's kinematics from: it re-exports
 the segment transforms (:mod:`needlesteer.segment`) and inverse kinematics
 (:mod:`needlesteer.inverse_kinematics`).
@@ -42,6 +46,7 @@ from needlesteer.segment import (
 
 __all__ = [
     "BodyCurve",
+    "Curvature",
     "IKSolution",
     "IKSolver",
     "arc_transform",
@@ -57,12 +62,29 @@ __all__ = [
     "wrap_angle",
 ]
 
+Curvature = float | ArrayLike
+"""A plan's curvature, 1/mm: the needle's one, or one per segment, shape (n,)."""
+
+
+def per_segment(kappa: Curvature, n: int) -> FloatArray:
+    """The curvature of each of ``n`` segments (n,), from one or from n values.
+
+    >>> per_segment(0.01, 2)
+    array([0.01, 0.01])
+    """
+    k = np.asarray(kappa, dtype=np.float64)
+    if k.ndim == 0:
+        return np.full(n, float(k))
+    if k.shape != (n,):
+        raise ValueError(f"kappa has shape {k.shape}: one curvature, or one per segment ({n},)")
+    return k
+
 
 def forward_kinematics(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
 ) -> FloatArray:
     """Tip frames after each segment (paper eq. 5).
 
@@ -74,8 +96,8 @@ def forward_kinematics(
         Relative base turns before each segment, rad.
     lengths_mm : array_like, shape (n,)
         Arc length of each segment, mm.
-    kappa : float
-        Needle curvature, 1/mm (0 for a straight needle).
+    kappa : float or array_like, shape (n,)
+        Needle curvature, 1/mm (0 for a straight needle), or each segment's.
 
     Returns
     -------
@@ -92,10 +114,11 @@ def forward_kinematics(
     """
     rotations = np.asarray(rotations_rad, dtype=np.float64)
     lengths = np.asarray(lengths_mm, dtype=np.float64)
+    k = per_segment(kappa, len(rotations))
     frames = np.empty((len(rotations) + 1, 4, 4))
     frames[0] = np.asarray(T_world_start, dtype=np.float64)
     for i, (phi, length) in enumerate(zip(rotations, lengths, strict=True)):
-        frames[i + 1] = frames[i] @ segment_transform(float(phi), float(length), kappa)
+        frames[i + 1] = frames[i] @ segment_transform(float(phi), float(length), float(k[i]))
     return frames
 
 
@@ -113,7 +136,7 @@ def positions_at_depths(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
     depths_mm: ArrayLike,
 ) -> FloatArray:
     """Tip positions (N, 3) in mm, world frame, at insertion depths ``depths_mm`` (N,).
@@ -136,11 +159,12 @@ def positions_at_depths_many(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
     depths_mm: ArrayLike,
 ) -> FloatArray:
     """:func:`positions_at_depths` of U plans of n segments at once: ``rotations_rad`` and
-    ``lengths_mm`` (U, n), ``depths_mm`` (U, N); tip positions (U, N, 3).
+    ``lengths_mm`` (U, n), ``depths_mm`` (U, N), ``kappa`` one curvature, (n,) or (U, n);
+    tip positions (U, N, 3).
 
     >>> positions_at_depths_many(np.eye(4), [[0.0], [0.0]], [[10.0], [20.0]], 0.0,
     ...                          [[5.0], [20.0]])[:, 0, 2]
@@ -150,17 +174,19 @@ def positions_at_depths_many(
     lengths = np.asarray(lengths_mm, dtype=np.float64)
     depths = np.asarray(depths_mm, dtype=np.float64)
     u, n = rot.shape
-    g = segment_transforms(rot, lengths, kappa)
+    k = np.broadcast_to(np.asarray(kappa, dtype=np.float64), (u, n))  # one, (n,) or (U, n)
+    g = segment_transforms(rot, lengths, k)
     turned = np.empty((u, n, 4, 4))  # the frame of each segment, after its turn
     frame = np.broadcast_to(np.asarray(T_world_start, dtype=np.float64), (u, 4, 4))
-    turn = segment_transforms(rot, np.zeros_like(lengths), kappa)  # Rz(phi)
+    turn = segment_transforms(rot, np.zeros_like(lengths), k)  # Rz(phi)
     for i in range(n):
         turned[:, i] = frame @ turn[:, i]
         frame = frame @ g[:, i]
     ends = np.cumsum(lengths, axis=1)
     idx = np.minimum((ends[:, None, :] < depths[:, :, None]).sum(axis=2), n - 1)  # (U, N)
     local = depths - np.take_along_axis(ends - lengths, idx, axis=1)
-    arc = arc_position(kappa, local)  # (U, N, 3) in the turned segment frames
+    # (U, N, 3) in the turned segment frames, each at its segment's curvature
+    arc = arc_position(np.take_along_axis(k, idx, axis=1), local)
     G = turned[np.arange(u)[:, None], idx]  # (U, N, 4, 4)
     return np.asarray(
         G[..., :3, 3] + np.einsum("unij,unj->uni", G[..., :3, :3], arc), dtype=np.float64
@@ -171,7 +197,7 @@ def pose_at_depth(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
     depth_mm: float,
 ) -> FloatArray:
     """Tip frame (4, 4) at insertion depth ``depth_mm``, possibly part-way through a segment.
@@ -186,9 +212,9 @@ def pose_at_depth(
     if not -1e-9 <= depth_mm <= total + 1e-9:
         raise ValueError(f"depth {depth_mm} mm is outside the plan (0 to {total} mm)")
     local, idx = _segment_index(lengths, np.array([depth_mm]))
-    k = int(idx[0])
-    frames = forward_kinematics(T_world_start, rotations[:k], lengths[:k], kappa)
-    return frames[-1] @ segment_transform(float(rotations[k]), float(local[0]), kappa)
+    i, k = int(idx[0]), per_segment(kappa, len(lengths))
+    frames = forward_kinematics(T_world_start, rotations[:i], lengths[:i], k[:i])
+    return frames[-1] @ segment_transform(float(rotations[i]), float(local[0]), float(k[i]))
 
 
 @dataclass(frozen=True)
@@ -228,7 +254,7 @@ def body_curve(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
     depth_mm: float | None = None,
     spacing_mm: float = 0.5,
 ) -> BodyCurve:

@@ -44,8 +44,9 @@ def _sinc(x: FloatArray | float) -> FloatArray:
     return np.asarray(np.sinc(np.asarray(x) / np.pi), dtype=np.float64)
 
 
-def arc_position(kappa: float, s: FloatArray | float) -> FloatArray:
-    """Position (..., 3) in the segment frame after an arc of length ``s`` mm."""
+def arc_position(kappa: float | FloatArray, s: FloatArray | float) -> FloatArray:
+    """Position (..., 3) in the segment frame after an arc of length ``s`` mm (``kappa``
+    one curvature, or one per arc, broadcast with ``s``)."""
     s = np.asarray(s, dtype=np.float64)
     half = 0.5 * kappa * s
     y = s * np.sin(half) * _sinc(half)
@@ -108,9 +109,11 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
 
 
-def segment_transforms(phi: FloatArray, length: FloatArray, kappa: float) -> FloatArray:
-    """:func:`segment_transform` of turns and lengths of one shape (...) at once:
-    (..., 4, 4)."""
+def segment_transforms(
+    phi: FloatArray, length: FloatArray, kappa: float | FloatArray
+) -> FloatArray:
+    """:func:`segment_transform` of turns and lengths of one shape (...) at once, at one
+    curvature or one each (broadcast): (..., 4, 4)."""
     theta = kappa * length
     half = 0.5 * theta
     c, s = np.cos(phi), np.sin(phi)

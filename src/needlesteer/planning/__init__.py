@@ -9,8 +9,9 @@ status and reason, :mod:`~needlesteer.planning.result`). :func:`plan_fan` is the
 candidate-fan rolling planner (:mod:`~needlesteer.planning.fan`) and :func:`plan_static`
 the traditional one (the tissue held still); the dynamic planner is
 :func:`needlesteer.planning.rolling.plan_dynamic` (it needs the tissue model, imported
-only there). :func:`plan_clearance` bounds a plan's clearances from below, between the
-depth samples the planner scores at.
+only there). :func:`needlesteer.planning.sampling.plan_sampling` is RRT and AO-RRT on OMPL
+(imported only there). :func:`plan_clearance` bounds a plan's clearances from below, between
+the depth samples the planner scores at.
 """
 
 from needlesteer.planning.fan import plan_fan, plan_static

@@ -79,9 +79,12 @@ def evaluate_plan(
     predictor: MarkerPredictor,
     rotations_rad: FloatArray,
     lengths_mm: FloatArray,
+    curvatures: FloatArray | None = None,
 ) -> Evaluation:
-    """Score a whole plan from the entry: eq. 17's sum of eq. 13 over uniform depth samples."""
-    return evaluate_plans(problem, predictor, [rotations_rad], [lengths_mm])[0]
+    """Score a whole plan from the entry: eq. 17's sum of eq. 13 over uniform depth samples
+    (``curvatures``: each segment's, duty-cycled; the needle's by default)."""
+    bends = None if curvatures is None else [curvatures]
+    return evaluate_plans(problem, predictor, [rotations_rad], [lengths_mm], curvatures=bends)[0]
 
 
 def evaluate_plans(
@@ -90,11 +93,13 @@ def evaluate_plans(
     rotations_rad: Sequence[FloatArray],
     lengths_mm: Sequence[FloatArray],
     obstacles: ArrayLike | None = None,
+    curvatures: Sequence[FloatArray] | None = None,
 ) -> list[Evaluation]:
     """:func:`evaluate_plan` of several plans, their clearances computed together (the
     plans of a fan differ only in their depth's last samples: they are padded with their
     last sample to one count). ``obstacles``: the indices of the obstacles to score (and
-    to give clearances for), all by default."""
+    to give clearances for), all by default; ``curvatures``: each plan's per segment (the
+    needle's by default)."""
     kept = (
         np.arange(len(problem.obstacle_names))
         if obstacles is None
@@ -117,10 +122,13 @@ def evaluate_plans(
     # plans of fewer segments end in segments of length 0 (no depth falls in them)
     count = max(len(r) for r in rotations_rad)
     rots, arcs = np.zeros((len(rotations_rad), count)), np.zeros((len(rotations_rad), count))
+    bends = np.full((len(rotations_rad), count), problem.kappa)
     for u, (r, ls) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
         rots[u, : len(r)], arcs[u, : len(ls)] = r, ls
+        if curvatures is not None:
+            bends[u, : len(ls)] = curvatures[u]
     # padded like the depths: a plan's last point repeated
-    points = positions_at_depths_many(problem.T_world_start, rots, arcs, problem.kappa, at)
+    points = positions_at_depths_many(problem.T_world_start, rots, arcs, bends, at)
     rows = []
     for u, (rot, lens) in enumerate(zip(rotations_rad, lengths_mm, strict=True)):
         depths, in_uniform = sampled[u]
@@ -220,10 +228,11 @@ def plan_clearance(
     predictor: MarkerPredictor,
     rotations_rad: FloatArray,
     lengths_mm: FloatArray,
+    curvatures: FloatArray | None = None,
 ) -> tuple[FloatArray, ClearanceMethod]:
-    """A lower bound (K,) of each obstacle's clearance over a plan's insertion, and how it
-    was found: what a plan reports (the planner scores candidates at the depth samples
-    only, :func:`evaluate_plans`).
+    """A lower bound (K,) of each obstacle's clearance over a plan's insertion (its
+    segments at ``curvatures``, the needle's by default), and how it was found: what a plan
+    reports (the planner scores candidates at the depth samples only, :func:`evaluate_plans`).
 
     The clearance is the minimum, over every instant of the insertion, of the distance
     from the obstacle's centre to the needle's axis inserted so far (its exact arcs),
@@ -263,44 +272,50 @@ def plan_clearance(
     """
     rot = np.asarray(rotations_rad, dtype=np.float64)
     lens = np.asarray(lengths_mm, dtype=np.float64)
+    k = problem.marker_count
+    tracks, method = _tracks(problem, predictor, rot, lens)
+    bends = np.full(len(lens), problem.kappa) if curvatures is None else curvatures
+    out = np.full(k, np.inf)
+    for at, rows in tracks:
+        points = positions_at_depths(problem.T_world_start, rot, lens, bends, at)
+        h = float(np.diff(at).max()) if len(at) > 1 else 0.0
+        obstacles = np.broadcast_to(rows[..., :k, :], (len(at), k, 3))
+        d = interval_clearance(points, obstacles) - chord_to_arc_mm(float(bends.max()), h)
+        out = np.minimum(out, d - _ROUNDING_MM)
+    out = np.concatenate([out, _structure_clearance(problem, rot, lens, bends, tracks)])
+    return np.maximum(out, 0.0), method
+
+
+def _tracks(
+    problem: PlanningProblem, predictor: MarkerPredictor, rot: FloatArray, lens: FloatArray
+) -> tuple[list[tuple[FloatArray, FloatArray]], ClearanceMethod]:
+    """The (depths, obstacles) tracks :func:`plan_clearance` bounds the clearance over."""
     depth = float(lens.sum())
     uniform = np.append(np.arange(0.0, depth, problem.cost.sample_spacing_mm), depth)
     body = np.unique(np.concatenate([uniform, np.cumsum(lens)[:-1]]))
-    k = problem.marker_count
-    tracks: list[tuple[FloatArray, FloatArray]] = []
-    method: ClearanceMethod
     if not isinstance(predictor, KnotPredictor):
-        tracks.append((body, predictor.predict(rot, lens, body).obstacles_mm))
-        method = "interval-linear-assumed"
-    else:
-        knots = predictor.knots(rot, lens)
-        q, o = knots.depth_mm, knots.obstacles_mm
-        kept = q <= depth
-        # every state in order, with the needle's samples between them
-        extra = body[~np.isin(body, q[kept])]
-        at = np.concatenate([q[kept], extra])
-        order = np.argsort(at, kind="stable")  # the knots of one depth keep their order
-        rows = np.concatenate([o[kept], interpolate_rows(extra, q, o)])
-        tracks.append((at[order], rows[order]))
-        # what predict says: linear between the knots' depths
-        at = np.unique(np.concatenate([body, q[kept]]))
-        tracks.append((at, predictor.predict(rot, lens, at).obstacles_mm))
-        method = "interval-bound"
-    out = np.full(k, np.inf)
-    for at, rows in tracks:
-        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, at)
-        h = float(np.diff(at).max()) if len(at) > 1 else 0.0
-        obstacles = np.broadcast_to(rows[..., :k, :], (len(at), k, 3))
-        d = interval_clearance(points, obstacles) - chord_to_arc_mm(problem.kappa, h)
-        out = np.minimum(out, d - _ROUNDING_MM)
-    out = np.concatenate([out, _structure_clearance(problem, rot, lens, tracks)])
-    return np.maximum(out, 0.0), method
+        return [(body, predictor.predict(rot, lens, body).obstacles_mm)], "interval-linear-assumed"
+    knots = predictor.knots(rot, lens)
+    q, o = knots.depth_mm, knots.obstacles_mm
+    kept = q <= depth
+    # every state in order, with the needle's samples between them
+    extra = body[~np.isin(body, q[kept])]
+    at = np.concatenate([q[kept], extra])
+    order = np.argsort(at, kind="stable")  # the knots of one depth keep their order
+    rows = np.concatenate([o[kept], interpolate_rows(extra, q, o)])
+    # and what predict says: linear between the knots' depths
+    said = np.unique(np.concatenate([body, q[kept]]))
+    return [
+        (at[order], rows[order]),
+        (said, predictor.predict(rot, lens, said).obstacles_mm),
+    ], "interval-bound"
 
 
 def _structure_clearance(
     problem: PlanningProblem,
     rot: FloatArray,
     lens: FloatArray,
+    bends: FloatArray,
     tracks: list[tuple[FloatArray, FloatArray]],
 ) -> FloatArray:
     """A lower bound (S,) of each structure's clearance: the needle's chords through its
@@ -308,9 +323,9 @@ def _structure_clearance(
     still, or where each track moves its tracking points (the least over the tracks)."""
     out = np.full(len(problem.structures), np.inf)
     for at, rows in tracks:
-        points = positions_at_depths(problem.T_world_start, rot, lens, problem.kappa, at)
+        points = positions_at_depths(problem.T_world_start, rot, lens, bends, at)
         h = float(np.diff(at).max()) if len(at) > 1 else 0.0
-        sag = chord_to_arc_mm(problem.kappa, h) + _ROUNDING_MM
+        sag = chord_to_arc_mm(float(bends.max()), h) + _ROUNDING_MM
         moving = rows.ndim == 3 and rows.shape[1] > problem.marker_count
         for j, s in enumerate(problem.structures):
             if moving:

@@ -65,6 +65,9 @@ class PlanningProblem:
     tracking_mm : tuple of ndarray, shape (M_s, 3)
         Each structure's tracking points at rest: a predictor that moves them gives them
         after the markers, in this order (:mod:`needlesteer.anatomy.moving`).
+    tissue_size_mm : ndarray, shape (3,), optional
+        The tissue block, from the origin to this corner: the sampling planners keep the
+        tip inside it (the fan's plans are not bounded by it).
     """
 
     T_world_start: FloatArray
@@ -83,6 +86,7 @@ class PlanningProblem:
     obstacle_margins_mm: FloatArray | None = None
     structures: tuple[Structure, ...] = ()
     tracking_mm: tuple[FloatArray, ...] = ()
+    tissue_size_mm: FloatArray | None = None
 
     def tracking_columns(self, index: int) -> slice:
         """The columns of a predictor's obstacles that track structure ``index`` (after the
@@ -123,4 +127,5 @@ class PlanningProblem:
             obstacle_margins_mm=np.concatenate([s.obstacle_margins_mm, s.structure_margins_mm]),
             structures=s.anatomy,
             tracking_mm=tuple(tracking_points(b) for b in s.anatomy),
+            tissue_size_mm=np.asarray(s.tissue.size_mm, dtype=np.float64),
         )

@@ -22,10 +22,12 @@ Status = Literal["reached", "infeasible", "collision"]
 plan met the end constraint; the result is the closest plan found. ``collision``: plans met
 the end constraint but every one of them hits an obstacle; the result is the closest."""
 
-Planner = Literal["static", "dynamic"]
+Planner = Literal["static", "dynamic", "rrt", "ao-rrt"]
 """Which planner made a plan: ``static``, the tissue held still
 (:func:`~needlesteer.planning.fan.plan_static`); ``dynamic``, the markers where the tissue
-model moves them (:func:`~needlesteer.planning.rolling.plan_dynamic`)."""
+model moves them (:func:`~needlesteer.planning.rolling.plan_dynamic`); ``rrt`` and
+``ao-rrt``, the sampling planners on OMPL, the tissue held still
+(:func:`~needlesteer.planning.sampling.plan_sampling`)."""
 
 ClearanceMethod = Literal["samples", "interval-bound", "interval-linear-assumed"]
 """How a plan's clearances were found. ``samples``: the minimum at the depth samples (the
@@ -91,6 +93,9 @@ class PlanResult:
     clearance_method : ClearanceMethod
         How ``clearance_mm`` was found; the planners give ``interval-bound`` (a lower
         bound), a result built without saying ``samples``.
+    duty_cycle : ndarray, shape (n,), optional
+        Each segment's spinning share (:mod:`needlesteer.duty_cycle`); None: no spinning,
+        every segment at the needle's curvature.
     """
 
     planner: Planner
@@ -106,6 +111,18 @@ class PlanResult:
     fan: tuple[Candidate, ...] = field(default=(), repr=False)
     replans: int = 0
     clearance_method: ClearanceMethod = "samples"
+    duty_cycle: FloatArray | None = None
+
+    @property
+    def duty_cycles(self) -> FloatArray:
+        """Each segment's spinning share (zeros without spinning)."""
+        if self.duty_cycle is None:
+            return np.zeros(self.n_segments)
+        return np.asarray(self.duty_cycle, dtype=np.float64)
+
+    def curvatures(self, kappa: float) -> FloatArray:
+        """Each segment's curvature on a needle of curvature ``kappa`` (1/mm)."""
+        return kappa * (1.0 - self.duty_cycles)
 
     @property
     def n_segments(self) -> int:

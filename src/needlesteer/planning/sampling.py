@@ -1,0 +1,376 @@
+"""Sampling-based planners on OMPL: RRT and AO-RRT for the bevel-tip needle, tissue held still.
+
+The fan (:mod:`~needlesteer.planning.fan`) looks at 21 starts of one family of plans; in
+clutter it can miss a plan that exists. These planners search the needle's whole control
+space instead, through OMPL's control layer (the pieces: :mod:`~needlesteer.planning.ompl_needle`):
+
+- ``rrt``: OMPL's kinodynamic RRT (LaValle and Kuffner 2001) growing a tree of arcs from
+  the entry; each new state is also tried for a clear one-arc connection to the target,
+  which makes the tip end on the target, not merely near it (Patil and Alterovitz 2010
+  connect their tree the same way, with duty-cycled spinning). It stops at the first plan.
+- ``ao-rrt``: asymptotically optimal in the insertion length, by the AO-RRT construction
+  of Hauser and Zhou (2016) on the same RRT: the length is a state coordinate of the
+  tree's metric, and rounds of RRT each accept only plans shorter than the best so far
+  (states whose length plus their straight distance to the target exceeds it are
+  invalid), until the budget is spent. (OMPL's own SST has no Python constructor in its
+  wheels.)
+
+Without duty-cycled spinning the controls are the bevel angle alone and the connection is
+two full-curvature arcs (:func:`~needlesteer.planning.ompl_needle.two_arcs`). The found plan
+is verified independently, as every plan: its clearances are bounded between the samples
+(:func:`~needlesteer.planning.objective.plan_clearance`) and its cost is eq. 17's.
+
+Reproducible: OMPL's random numbers are seeded before each plan and the budget is a count of
+iterations (``time_limit_s`` is a guard: a plan it cuts short is not reproducible, and
+says so). Cost: per iteration, one nearest-neighbour query (OMPL's, in C++), the propagation
+steps of one motion and one connection attempt (:mod:`~needlesteer.planning.ompl_needle`);
+AO-RRT keeps iterating to the end of its budget.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from needlesteer.duty_cycle import Arc, arc_to_point
+from needlesteer.errors import NeedlesteerInputError
+from needlesteer.planning.objective import evaluate_plan, plan_clearance
+from needlesteer.planning.ompl_needle import (
+    SLACK_BOUND,
+    NeedleGoal,
+    NeedleSpace,
+    Sweep,
+    goal_class,
+    transport_step,
+    two_arcs,
+)
+from needlesteer.planning.predictor import StaticPredictor
+from needlesteer.planning.problem import PlanningProblem
+from needlesteer.planning.result import PlanResult, Status
+from needlesteer.se3 import FloatArray
+
+__all__ = ["SamplingPlanner", "SamplingSettings", "plan_sampling"]
+
+SamplingPlanner = Literal["rrt", "ao-rrt"]
+
+
+@dataclass(frozen=True)
+class SamplingSettings:
+    """How a sampling planner searches.
+
+    Attributes
+    ----------
+    planner : {"rrt", "ao-rrt"}
+    seed : int
+        OMPL's random seed (> 0).
+    iterations : int
+        The budget: RRT iterations in all (AO-RRT spends all of it).
+    time_limit_s : float
+        A guard on the wall-clock time; a plan it stops is reported as not reproducible.
+    duty_cycling : bool
+        Controls include the spinning share (any curvature up to the needle's).
+    margin_mm : float
+        Clearance kept beyond the needle's and the obstacle's radii.
+    step_mm : float
+        Propagation step: motions are whole multiples of it.
+    max_steps : int
+        The longest motion, in steps.
+    spacing_mm : float
+        Largest spacing of the clearance samples along an arc.
+    turn_weight_mm : float
+        The tree's metric: mm per radian of orientation difference.
+    goal_bias : float
+        Share of samples drawn at the target.
+    """
+
+    planner: SamplingPlanner = "rrt"
+    seed: int = 1
+    iterations: int = 20000
+    time_limit_s: float = 60.0
+    duty_cycling: bool = True
+    margin_mm: float = 0.5
+    step_mm: float = 2.0
+    max_steps: int = 10
+    spacing_mm: float = 0.25
+    turn_weight_mm: float = 10.0
+    goal_bias: float = 0.05
+
+
+def _ompl() -> tuple[Any, Any, Any]:
+    try:
+        from ompl import base as ob
+        from ompl import control as oc
+        from ompl import util as ou
+    except ImportError as e:  # pragma: no cover - ompl is a declared dependency
+        raise NeedlesteerInputError(
+            "planner = 'rrt' needs OMPL (pip install ompl), which could not be imported"
+        ) from e
+    ou.setLogLevel(ou.LOG_NONE)
+    return ob, oc, ou
+
+
+@dataclass
+class _Found:
+    """A plan from the tree: each motion's bevel angle, curvature and length."""
+
+    arcs: list[Arc]
+    exact: bool
+
+
+def plan_sampling(
+    problem: PlanningProblem,
+    obstacles_mm: FloatArray,
+    settings: SamplingSettings | None = None,
+) -> PlanResult:
+    """Plan with RRT or AO-RRT in the tissue held still; see the module docstring.
+
+    Parameters
+    ----------
+    problem : PlanningProblem
+    obstacles_mm : ndarray, shape (K_markers, 3)
+        The point obstacles' positions.
+    settings : SamplingSettings, optional
+
+    Returns
+    -------
+    PlanResult
+        ``reached``, or ``infeasible`` with the closest plan the tree found.
+    """
+    s = settings or SamplingSettings()
+    ob, oc, ou = _ompl()
+    ou.RNG.setSeed(int(s.seed))
+    start = time.monotonic()
+    budget = [s.iterations]
+    best: _Found | None = None
+    bound = math.inf
+    rounds = 0
+    straight = float(np.linalg.norm(problem.target_mm - problem.T_world_start[:3, 3]))
+    while budget[0] > 0 and time.monotonic() - start < s.time_limit_s and bound > straight:
+        found = _search(ob, oc, problem, obstacles_mm, s, bound, budget, start)
+        rounds += 1
+        if found is None:
+            break
+        if not found.exact:  # the closest plan, kept only while there is no exact one
+            best = best or found
+            break
+        best = found
+        bound = sum(a.length_mm for a in found.arcs) * (1.0 - 1e-3)
+        if s.planner == "rrt":
+            break
+    cut = budget[0] > 0 and time.monotonic() - start >= s.time_limit_s
+    note = ""
+    if s.planner == "ao-rrt" and best is not None and best.exact:
+        note = f"ao-rrt: the shortest plan of {rounds} round(s), each shorter than the last" + (
+            f"; within 0.1 % of the straight distance ({straight:.4g} mm): no plan is shorter"
+            if bound <= straight
+            else f"; {s.iterations} iterations spent"
+        )
+    return _result(problem, obstacles_mm, s, best, note, cut)
+
+
+def _sweep(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> Sweep:
+    k = problem.marker_count
+    lower, upper = _box(problem, obstacles_mm)
+    return Sweep(
+        centres_mm=np.asarray(obstacles_mm, dtype=np.float64).reshape(-1, 3)[:k],
+        needs_mm=problem.obstacle_radii_mm[:k] + problem.needle_radius_mm + s.margin_mm,
+        structures=problem.structures,
+        structure_need_mm=problem.needle_radius_mm + s.margin_mm,
+        lower_mm=lower,
+        upper_mm=upper,
+        spacing_mm=s.spacing_mm,
+    )
+
+
+def _box(problem: PlanningProblem, obstacles_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The tissue block, or (without one) a box of the needle's length around the entry."""
+    if problem.tissue_size_mm is not None:
+        return np.zeros(3), np.asarray(problem.tissue_size_mm, dtype=np.float64)
+    entry = problem.T_world_start[:3, 3]
+    return entry - problem.needle_length_mm, entry + problem.needle_length_mm
+
+
+def _search(
+    ob: Any,
+    oc: Any,
+    problem: PlanningProblem,
+    obstacles_mm: FloatArray,
+    s: SamplingSettings,
+    bound: float,
+    budget: list[int],
+    started: float,
+) -> _Found | None:
+    """One RRT round: a plan shorter than ``bound`` (exact: through the target; else the
+    closest the tree came), or None; spends ``budget``."""
+    sweep = _sweep(problem, obstacles_mm, s)
+    lower, upper = sweep.lower_mm, sweep.upper_mm
+    ao = s.planner == "ao-rrt"
+    cap = min(problem.needle_length_mm, bound)
+    space = NeedleSpace(ob, lower, upper, cap, s.turn_weight_mm, 1.0 if ao else 0.0)
+    controls = oc.RealVectorControlSpace(space.space, 2 if s.duty_cycling else 1)
+    cb = ob.RealVectorBounds(2 if s.duty_cycling else 1)
+    cb.setLow(0, -math.pi)
+    cb.setHigh(0, math.pi)
+    if s.duty_cycling:
+        cb.setLow(1, 0.0)
+        cb.setHigh(1, 1.0)
+    controls.setBounds(cb)
+    setup = oc.SimpleSetup(controls)
+    si = setup.getSpaceInformation()
+    kappa, target = problem.kappa, np.asarray(problem.target_mm, dtype=np.float64)
+
+    def propagate(state: Any, control: Any, duration: float, result: Any) -> None:
+        T = NeedleSpace.frame(state)
+        phi = control[0]
+        bend = kappa * (1.0 - control[1]) if s.duty_cycling else kappa
+        slack = sweep.slack(sweep.points(T, phi, bend, duration))
+        T_next = transport_step(T, phi, bend, duration)
+        NeedleSpace.set_frame(result, T_next)
+        result[2][0] = state[2][0] + duration
+        result[3][0] = slack
+
+    def valid(state: Any) -> bool:
+        p = state[0]
+        ahead = math.dist((p[0], p[1], p[2]), target.tolist()) if ao else 0.0
+        return state[3][0] >= 0.0 and state[2][0] + ahead <= cap
+
+    def connect(state: Any) -> Arc | tuple[Arc, ...] | None:
+        return _connect(NeedleSpace.frame(state), cap - state[2][0], target, kappa, sweep, s)
+
+    setup.setStatePropagator(propagate)
+    setup.setStateValidityChecker(valid)
+    si.setPropagationStepSize(s.step_mm)
+    si.setMinMaxControlDuration(1, s.max_steps)
+    start_state = space.space.allocState()
+    NeedleSpace.set_frame(start_state, problem.T_world_start)
+    start_state[2][0], start_state[3][0] = 0.0, SLACK_BOUND
+    setup.setStartState(start_state)
+    goal_state = space.space.allocState()
+    T_goal = problem.T_world_start.copy()
+    T_goal[:3, 3] = target
+    NeedleSpace.set_frame(goal_state, T_goal)
+    goal_state[2][0], goal_state[3][0] = 0.0, 0.0
+    goal = NeedleGoal(connect, goal_state, target)
+    setup.setGoal(goal_class(ob)(si, goal, problem.tolerance_mm))
+    planner = oc.RRT(si)
+    planner.setGoalBias(s.goal_bias)
+    setup.setPlanner(planner)
+    T0 = problem.T_world_start
+
+    def stop() -> bool:
+        budget[0] -= 1
+        return budget[0] < 0 or time.monotonic() - started >= s.time_limit_s
+
+    setup.solve(ob.PlannerTerminationCondition(stop))
+    found = _extract(setup, goal, s, kappa, T0) if setup.haveSolutionPath() else None
+    setup.clear()
+    return found
+
+
+def _connect(
+    T: FloatArray,
+    remaining_mm: float,
+    target: FloatArray,
+    kappa: float,
+    sweep: Sweep,
+    s: SamplingSettings,
+) -> Arc | tuple[Arc, ...] | None:
+    """A clear connection from the frame ``T`` to the target within ``remaining_mm``."""
+    if s.duty_cycling:
+        arc = arc_to_point(T, target, kappa)
+        arcs: tuple[Arc, ...] | None = None if arc is None else (arc,)
+    else:
+        arcs = two_arcs(T, target, kappa, remaining_mm)
+    if arcs is None or sum(a.length_mm for a in arcs) > remaining_mm:
+        return None
+    frame = T
+    for a in arcs:
+        if a.length_mm > 0.0:
+            pts = sweep.points(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
+            # the last sample is the target itself: its slack is the block's and the obstacles'
+            if sweep.slack(pts) < 0.0:
+                return None
+            frame = transport_step(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
+    return arcs
+
+
+def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float, T0: FloatArray) -> _Found:
+    """The solution path's motions, with the remembered connection of its last state."""
+    path = setup.getSolutionPath()
+    arcs: list[Arc] = []
+    for i in range(path.getControlCount()):
+        c = path.getControl(i)
+        bend = kappa * (1.0 - c[1]) if s.duty_cycling else kappa
+        arcs.append(Arc(c[0], bend, path.getControlDuration(i)))
+    last = path.getState(path.getStateCount() - 1)
+    tail = goal.connections.get(NeedleSpace.key(last))
+    if tail is not None:
+        arcs.extend(tail)
+    return _Found(arcs, setup.haveExactSolutionPath())
+
+
+def _result(
+    problem: PlanningProblem,
+    obstacles_mm: FloatArray,
+    s: SamplingSettings,
+    best: _Found | None,
+    note: str,
+    cut: bool,
+) -> PlanResult:
+    """The plan of the best path found, verified: cost, clearance bound and status."""
+    arcs = best.arcs if best is not None and best.arcs else [Arc(0.0, problem.kappa, 1e-9)]
+    arcs = [a for a in arcs if a.length_mm > 0.0] or arcs[:1]
+    angles = np.array([a.phi_rad for a in arcs])
+    rotations = np.diff(np.concatenate([[0.0], angles]))
+    rotations = (rotations + np.pi) % (2.0 * np.pi) - np.pi
+    lengths = np.array([a.length_mm for a in arcs])
+    bends = np.array([a.curvature_per_mm for a in arcs])
+    duty = np.array([a.duty(problem.kappa) for a in arcs]) if s.duty_cycling else None
+    predictor = StaticPredictor(problem.target_mm, obstacles_mm)
+    ev = evaluate_plan(problem, predictor, rotations, lengths, bends)
+    clearance, method = plan_clearance(problem, predictor, rotations, lengths, bends)
+    needs = problem.obstacle_radii_mm + problem.needle_radius_mm
+    status: Status = "reached"
+    reasons = []
+    if ev.residual_mm > problem.tolerance_mm:
+        status = "infeasible"
+        reasons.append(
+            f"{s.planner} found no plan to within {problem.tolerance_mm:g} mm of the target in "
+            f"{s.iterations} iterations (seed {s.seed}; the closest ends "
+            f"{ev.residual_mm:.3g} mm away): not a proof that none exists"
+        )
+    elif np.any(clearance <= needs):
+        status = "collision"
+        i = int(np.argmin(clearance - needs))
+        reasons.append(
+            f"the plan passes {clearance[i]:.3g} mm from {problem.obstacle_names[i]!r}, "
+            f"within the {needs[i]:.3g} mm it needs"
+        )
+    if cut:
+        reasons.append(
+            f"stopped by the time limit of {s.time_limit_s:g} s before its "
+            f"{s.iterations} iterations: another run may differ"
+        )
+    if note and status == "reached":
+        reasons.append(note)
+    return PlanResult(
+        planner=s.planner,
+        status=status,
+        reason="; ".join(reasons),
+        rotations_rad=rotations,
+        lengths_mm=lengths,
+        cost=ev.cost,
+        tip_final_mm=ev.tip_mm,
+        target_final_mm=ev.target_mm,
+        clearance_mm={
+            name: float(c) for name, c in zip(problem.obstacle_names, clearance, strict=True)
+        },
+        segment_counts_tried=(len(arcs),),
+        replans=0,
+        clearance_method=method,
+        duty_cycle=duty,
+    )
