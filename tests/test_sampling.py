@@ -199,3 +199,69 @@ def test_the_fan_and_rrt_share_the_verification_of_a_plan():
     )
     np.testing.assert_allclose(list(result.clearance_mm.values()), clearance)
     assert plan_static(s).status == "reached"
+
+
+# --- the command line ----------------------------------------------------------------------
+
+
+def _plan_json(out):
+    import json
+
+    return json.loads((out / "plan.json").read_text(encoding="utf-8"))
+
+
+def test_plan_with_rrt_writes_the_duty_cycles_and_the_robots_spin_commands(tmp_path):
+    from needlesteer.cli import main
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    args = ["plan", "paper-phantom", "--planner", "rrt", "--tissue", "still", "--no-figure"]
+    assert main([*args, "--out", str(a)]) == 0
+    assert main([*args, "--out", str(b)]) == 0
+    # the same seed gives the same plan file, byte for byte
+    assert (a / "plan.json").read_bytes() == (b / "plan.json").read_bytes()
+    plan = _plan_json(a)
+    assert plan["planner"] == "rrt" and plan["status"] == "reached"
+    n = plan["n_segments"]
+    assert len(plan["duty_cycle"]) == n and all(0 <= d <= 1 for d in plan["duty_cycle"])
+    spin = plan["spin"]
+    assert len(spin["cycles"]) == n and len(spin["spin_rate_deg_s"]) == n
+    assert max(spin["spin_rate_deg_s"]) <= 1800.0 + 1e-6 or min(spin["cycles"]) == 1
+    assert max(spin["arc_error_mm"]) < 0.01
+    assert "held at their pre-operative positions" in plan["note"]
+    assert plan["target_error_mm"] < 1e-6
+    other = tmp_path / "c"
+    assert main([*args, "--planner-seed", "2", "--out", str(other)]) == 0
+    assert _plan_json(other)["rotations_deg"] != plan["rotations_deg"]
+
+
+def test_the_sampling_flags_are_refused_with_the_fan(tmp_path, capsys):
+    from needlesteer.cli import main
+
+    rc = main(["plan", "paper-phantom", "--iterations", "5", "--out", str(tmp_path / "x")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--iterations" in err and "--planner rrt" in err
+
+
+@pytest.mark.slow
+def test_an_rrt_plan_is_checked_in_the_tissue_model_and_executes_at_its_curvatures(tmp_path):
+    import json
+
+    from needlesteer.cli import main
+
+    out = tmp_path / "plan"
+    assert (
+        main(["plan", "paper-phantom", "--planner", "rrt", "--no-figure", "--out", str(out)]) == 0
+    )
+    plan = _plan_json(out)
+    assert "where the tissue model moves" in plan["note"]
+    assert plan["target_error_mm"] <= 0.5
+    sim = tmp_path / "sim"
+    assert (
+        main(["simulate", "--plan", str(out / "plan.json"), "--no-figure", "--out", str(sim)]) == 0
+    )
+    done = json.loads((sim / "simulation.json").read_text(encoding="utf-8"))
+    assert done["duty_cycle"] == plan["duty_cycle"]
+    # executed in its own model, at each segment's curvature: the tip ends where the plan says
+    tip = np.array(done["tip_final_mm"])
+    assert np.linalg.norm(tip - np.array(plan["tip_final_mm"])) < 0.05

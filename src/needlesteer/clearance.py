@@ -367,6 +367,8 @@ def interval_clearance(polyline: ArrayLike, obstacles: ArrayLike, block: int = 1
     p = np.asarray(polyline, dtype=np.float64)
     o = np.asarray(obstacles, dtype=np.float64)
     n = len(p)
+    if o.ndim == 2 and len(o) and n > 1:  # fixed obstacles: the distance to every chord
+        return np.asarray(point_segment_distances(o, p[:-1], p[1:]).min(axis=1))
     if o.ndim == 2:
         o = np.broadcast_to(o, (n, *o.shape))
     k = o.shape[1]

@@ -41,15 +41,29 @@ from dataclasses import dataclass
 import numpy as np
 
 from needlesteer.se3 import FloatArray, exp6
+from needlesteer.segment import segment_transform
 
 __all__ = [
+    "CYCLE_MM",
+    "MAX_SPIN_RATE_RAD_S",
     "Arc",
     "SpinSchedule",
     "arc_to_point",
+    "cycle_for",
     "effective_curvature",
+    "spin_error_mm",
     "spin_schedule",
     "spun_transform",
 ]
+
+
+CYCLE_MM = 1.0
+"""The shortest cycle a plan file's spin commands use: the length the effective arc is
+checked at (``tests/test_duty_cycle.py``)."""
+
+MAX_SPIN_RATE_RAD_S = 10.0 * math.pi
+"""The fastest turn a plan file commands (5 turns a second): a small spinning share at a
+given speed takes longer cycles instead (:func:`cycle_for`)."""
 
 
 def _check_duty(duty: float) -> float:
@@ -121,6 +135,25 @@ def spin_schedule(
     return SpinSchedule(
         cycles, cycle, spin, (1.0 - duty) * cycle, speed_mm_s, rate, length_mm / speed_mm_s
     )
+
+
+def cycle_for(duty: float, speed_mm_s: float, max_rate_rad_s: float = MAX_SPIN_RATE_RAD_S) -> float:
+    """The shortest cycle (mm, at least :data:`CYCLE_MM`) whose turns at ``speed_mm_s``
+    stay within ``max_rate_rad_s``: each turn inserts ``duty * cycle / 2`` in one revolution.
+
+    >>> round(cycle_for(0.5, 5.0), 9), round(cycle_for(0.05, 5.0), 9)
+    (4.0, 40.0)
+    """
+    if duty <= 0.0:
+        return CYCLE_MM
+    return max(CYCLE_MM, 4.0 * math.pi * speed_mm_s / (duty * max_rate_rad_s))
+
+
+def spin_error_mm(length_mm: float, kappa: float, duty: float, cycle_mm: float) -> float:
+    """How far the spun segment (:func:`spun_transform`) ends from its effective arc, mm."""
+    spun = spun_transform(0.0, length_mm, kappa, duty, cycle_mm)
+    arc = segment_transform(0.0, length_mm, effective_curvature(kappa, duty))
+    return float(np.linalg.norm(spun[:3, 3] - arc[:3, 3]))
 
 
 def spun_transform(

@@ -17,6 +17,7 @@ factorised stiffness.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -69,9 +70,13 @@ def segment_base_travel(result: PlanResult, base_depths_mm: FloatArray | None) -
 
 
 def check_path_in_tissue(
-    scenario: Scenario, rotations_rad: FloatArray, lengths_mm: FloatArray
+    scenario: Scenario,
+    rotations_rad: FloatArray,
+    lengths_mm: FloatArray,
+    duty_cycle: Sequence[float] | None = None,
 ) -> None:
-    """The plan's path (at most its base travel of arc) must stay in the tissue block.
+    """The plan's path (at most its base travel of arc, its segments spun by
+    ``duty_cycle``) must stay in the tissue block.
 
     Raises
     ------
@@ -80,9 +85,9 @@ def check_path_in_tissue(
     """
     total = float(lengths_mm.sum())
     depths = np.append(np.arange(0.0, total, 0.5), total)
-    pts = positions_at_depths(
-        scenario.entry.pose(), rotations_rad, lengths_mm, scenario.needle.curvature_per_mm, depths
-    )
+    kappa = scenario.needle.curvature_per_mm
+    bends = kappa * (1.0 - np.asarray(duty_cycle if duty_cycle is not None else 0.0))
+    pts = positions_at_depths(scenario.entry.pose(), rotations_rad, lengths_mm, bends, depths)
     size = np.asarray(scenario.tissue.size_mm)
     out = np.flatnonzero(np.any((pts < -1e-9) | (pts > size + 1e-9), axis=1))
     if len(out):

@@ -32,7 +32,7 @@ import numpy as np
 from needlesteer.anatomy import Structure, prefix_distances
 from needlesteer.anatomy.moving import moving_prefix_distances
 from needlesteer.cost import CostParameters, epsilon, prefix_clearance
-from needlesteer.kinematics import positions_at_depths
+from needlesteer.kinematics import Curvature, positions_at_depths
 from needlesteer.planning.predictor import MarkerPredictor, MarkerTrack
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
@@ -103,7 +103,7 @@ def timeline(
     T_world_start: FloatArray,
     rotations_rad: FloatArray,
     lengths_mm: FloatArray,
-    kappa: float,
+    kappa: Curvature,
     predictor: MarkerPredictor,
     cost: CostParameters,
     needle_radius_mm: float,
@@ -228,6 +228,7 @@ def simulate_in_tissue(
     model: TissueModel | None = None,
     progress: Callable[[int, int], None] | None = None,
     retract: bool = False,
+    duty_cycle: FloatArray | None = None,
 ) -> TissueRun:
     """Insert a plan into the tissue model at the scenario's speed, with its pauses and hold.
 
@@ -245,6 +246,9 @@ def simulate_in_tissue(
         A model already built for this scenario (building is the expensive part).
     progress : callable(done, total), optional
         Called after every step.
+    duty_cycle : ndarray, shape (n,), optional
+        Each segment's spinning share (:mod:`needlesteer.duty_cycle`): its curvature is
+        the needle's times ``1 - duty``.
     """
     from needlesteer.tissue.model import TissueModel as _TissueModel
     from needlesteer.tissue.schedule import run_from
@@ -256,7 +260,9 @@ def simulate_in_tissue(
     arcs = np.diff(ends, prepend=0.0)
     arcs = np.maximum(arcs, 1e-9)
     T0 = scenario.entry.pose()
-    kappa = scenario.needle.curvature_per_mm
+    kappa: Curvature = scenario.needle.curvature_per_mm
+    if duty_cycle is not None:
+        kappa = scenario.needle.curvature_per_mm * (1.0 - np.asarray(duty_cycle, dtype=float))
     path = tm.needle_path(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
     tm.prefetch(path)
     traj = run_from(tm, path, tm.initial_state(), schedule, progress)

@@ -59,8 +59,12 @@ DEFAULT_FIT = ("curvature", "friction", "cutting", "axial-loss", "relaxation")
 
 OutputFormat = Literal["table", "json"]
 """What a command prints (``--format``); the files are always written."""
-Planner = Literal["dynamic", "static"]
-"""``plan --planner``: aim where the tissue model moves things, or hold the tissue still."""
+Planner = Literal["dynamic", "static", "rrt", "ao-rrt"]
+"""``plan --planner``: the fan aiming where the tissue model moves things, or holding the
+tissue still; or a sampling planner on OMPL (RRT, AO-RRT), checked in the tissue model."""
+SamplingTissue = Literal["model", "still"]
+"""``plan --tissue`` of a sampling planner: check and re-aim its plan by its full insertion
+in the tissue model, or hold the tissue still."""
 
 SIMULATION_FILES = ("markers.csv", "simulation.json", "field.vtu")
 SIMULATION_FIGURES = ("markers.png", "field.png")

@@ -18,6 +18,7 @@ from typing import Any, NoReturn, get_args
 
 from needlesteer import __version__
 from needlesteer.cli.common import DEFAULT_FIT, DEFAULT_SCENARIO, EXIT_INPUT, OutputFormat, Planner
+from needlesteer.cli.sampling_args import add_sampling_arguments
 from needlesteer.scenario import AIMS, MAX_SEGMENTS
 
 __all__ = ["build_parser", "folder", "int_in", "join_negative_lists", "number_list"]
@@ -148,8 +149,9 @@ def _add_plan_parser(sub: Any) -> None:
         "--planner",
         choices=list(get_args(Planner)),
         default="dynamic",
-        help="dynamic: aim where the tissue model moves the target and obstacles (default); "
-        "static: the tissue held still (the paper's 'traditional' planner)",
+        help="dynamic: the candidate fan aiming where the tissue model moves the target and "
+        "obstacles (default); static: the fan, the tissue held still (the paper's "
+        "'traditional' planner); rrt, ao-rrt: sampling planners on OMPL (shortest: ao-rrt)",
     )
     plan.add_argument(
         "--segments",
@@ -178,6 +180,7 @@ def _add_plan_parser(sub: Any) -> None:
     )
     _add_world_arguments(plan)
     _add_cache_arguments(plan)
+    add_sampling_arguments(plan)
 
 
 def _add_evaluate_parser(sub: Any) -> None:

@@ -34,6 +34,7 @@ from needlesteer.cli.common import (
     prepare_out,
 )
 from needlesteer.cli.report import print_json, print_plan
+from needlesteer.cli.sampling_args import check_sampling_arguments
 from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
@@ -96,10 +97,47 @@ def _plan(
         result = verified_by_insertion(result, problem, predictor)
         base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
         return _Planned(result, predictor, base_depths, model)
+    static = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
+    if args.planner in ("rrt", "ao-rrt"):
+        return _plan_sampling(scenario, problem, args, bar, static)
     bar.phase("planning")
     result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
-    static = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
     return _Planned(result, static, None, None)
+
+
+def _plan_sampling(
+    scenario: Scenario,
+    problem: PlanningProblem,
+    args: argparse.Namespace,
+    bar: Progress,
+    static: StaticPredictor,
+) -> _Planned:
+    """RRT or AO-RRT on OMPL with the tissue held still, then (``--tissue model``) checked
+    and re-aimed by its full insertion in the tissue model, as the dynamic plan is."""
+    from needlesteer.planning.sampling import SamplingSettings, plan_sampling
+
+    settings = SamplingSettings(
+        planner=args.planner,
+        seed=args.planner_seed,
+        iterations=args.iterations,
+        time_limit_s=args.time_limit_s,
+        duty_cycling=not args.no_duty_cycling,
+        margin_mm=args.margin_mm,
+    )
+    bar.phase(f"planning ({args.planner}, the tissue held still)")
+    result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)
+    if args.tissue == "still":
+        return _Planned(result, static, None, None)
+    from needlesteer.planning.tissue_predictor import TissuePredictor
+    from needlesteer.planning.verify import verified_by_insertion
+    from needlesteer.tissue.travel import base_for_tip_arc
+
+    bar.phase("building the tissue model")
+    model = build_model(scenario, args)
+    bar.phase("checking the plan by its insertion in the tissue model")
+    predictor = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
+    result = verified_by_insertion(result, problem, predictor)
+    return _Planned(result, predictor, base_for_tip_arc(model, result.insertion_depths_mm), model)
 
 
 def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -> Timeline:
@@ -109,7 +147,7 @@ def _timeline(scenario: Scenario, problem: PlanningProblem, planned: _Planned) -
         problem.T_world_start,
         result.rotations_rad,
         result.lengths_mm,
-        problem.kappa,
+        result.curvatures(problem.kappa),
         planned.predictor,
         scenario.cost,
         problem.needle_radius_mm,
@@ -136,7 +174,10 @@ def _write_for_slicer(
     )
 
     arc, axis = needle_axis(
-        problem.T_world_start, result.rotations_rad, result.lengths_mm, problem.kappa
+        problem.T_world_start,
+        result.rotations_rad,
+        result.lengths_mm,
+        result.curvatures(problem.kappa),
     )
     names = [scenario.target.name, *(o.name for o in scenario.obstacles)]
     before = [scenario.target.position_mm, *scenario.obstacle_positions_mm]
@@ -171,6 +212,7 @@ def _write_structures(
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """Run ``needlesteer plan``; the exit code."""
+    check_sampling_arguments(args)
     scenario = load(args.scenario)
     if args.aim is not None:
         scenario = replace(scenario, planner=replace(scenario.planner, aim=args.aim))
@@ -231,7 +273,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print_plan(scenario, result, base_depths, written, entry_search)
     if args.execute:
         lengths = segment_base_travel(result, base_depths)
-        same = world_info is None and args.planner == "dynamic"
+        same = world_info is None and model is not None
         execute_and_write(
             world,
             np.degrees(result.rotations_rad).tolist(),
@@ -239,6 +281,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             args,
             model=model if same else None,
             world_info=world_info,
+            duty_cycle=None if result.duty_cycle is None else result.duty_cycles.tolist(),
         )
     keep_cache(args, model)
     return EXIT_OK if result.status == "reached" else EXIT_RESULT

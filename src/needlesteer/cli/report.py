@@ -86,6 +86,8 @@ def print_plan(
     )
     print(f"rotations     [{fmt(np.degrees(result.rotations_rad))}] deg (relative turns)")
     print(f"bevel         [{fmt(np.degrees(result.bevel_rad))}] deg (absolute)")
+    if result.duty_cycle is not None:
+        print(f"duty cycle    [{fmt(result.duty_cycles)}] (spinning share of each segment)")
     if base_depths is None:
         print(f"depths        [{fmt(result.insertion_depths_mm)}] mm (cumulative)")
     else:

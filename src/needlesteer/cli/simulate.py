@@ -61,6 +61,8 @@ def _plan_and_world(args: argparse.Namespace) -> tuple[Any, list[float], list[fl
             "target; pass --allow-unreached to execute it anyway"
         )
     info: dict[str, Any] = {"planned_in": pf.scenario.name, "plan_sha256": pf.scenario_sha256}
+    if pf.duty_cycle is not None:
+        info["duty_cycle"] = list(pf.duty_cycle)
     scenario = pf.scenario
     if args.scenario is not None:
         named = load(args.scenario)
@@ -115,7 +117,11 @@ def _plan_from_flags(args: argparse.Namespace) -> tuple[Scenario, list[float], l
 
 
 def _check_insertion(
-    scenario: Scenario, rotations_deg: list[float], lengths: list[float], given: str
+    scenario: Scenario,
+    rotations_deg: list[float],
+    lengths: list[float],
+    given: str,
+    duty_cycle: list[float] | None = None,
 ) -> None:
     """One angle a segment, at most MAX_SEGMENTS, every segment advancing, the needle long
     enough and the path in the tissue."""
@@ -146,7 +152,7 @@ def _check_insertion(
             f"({list(scenario.tissue.size_mm)} mm)"
         )
     try:
-        check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths))
+        check_path_in_tissue(scenario, np.radians(rotations_deg), np.asarray(lengths), duty_cycle)
     except ExecutionError as exc:
         raise input_error(exc) from None
 
@@ -163,7 +169,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         given = "--plan"
     else:
         scenario, rotations_deg, lengths, given = _plan_from_flags(args)
-    _check_insertion(scenario, rotations_deg, lengths, given)
+    duty = None if plan_info is None else plan_info.get("duty_cycle")
+    _check_insertion(scenario, rotations_deg, lengths, given, duty)
     world, world_info = choose_world(scenario, args)
     if plan_info is not None:  # the world's kind: the plan's own, another scenario, a draw
         from needlesteer.scenario import scenario_digest
@@ -171,7 +178,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         world_info = {"kind": "planned", **plan_info, **(world_info or {})}
         world_info["executed_sha256"] = scenario_digest(world)
     prepare_out(args, [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)])
-    execute_and_write(world, rotations_deg, lengths, args, world_info=world_info)
+    execute_and_write(world, rotations_deg, lengths, args, world_info=world_info, duty_cycle=duty)
     return EXIT_OK
 
 
@@ -182,8 +189,10 @@ def execute_and_write(
     args: argparse.Namespace,
     model: Any = None,
     world_info: dict[str, Any] | None = None,
+    duty_cycle: list[float] | None = None,
 ) -> dict[str, Any]:
-    """Insert a plan (turns, base travel per segment) into a scenario's tissue; write files."""
+    """Insert a plan (turns, base travel per segment, each segment's spinning share) into a
+    scenario's tissue; write files."""
     from needlesteer.execute import section_field, vertex_field
     from needlesteer.io.simulation_file import (
         simulation_to_dict,
@@ -209,9 +218,12 @@ def execute_and_write(
             model,
             progress=lambda done, total: bar.update(done, total=total),
             retract=retract,
+            duty_cycle=None if duty_cycle is None else np.asarray(duty_cycle),
         )
     keep_cache(args, model)
     content = simulation_to_dict(scenario, run, rotations_deg, model.elastic.n_dofs, world_info)
+    if duty_cycle is not None:
+        content["duty_cycle"] = [round(float(d), 6) for d in duty_cycle]
     for warning in content["warnings"]:
         warn(warning)
     out = args.out

@@ -25,6 +25,7 @@ from typing import Any, get_args
 import numpy as np
 
 from needlesteer import __version__
+from needlesteer.duty_cycle import cycle_for, spin_error_mm, spin_schedule
 from needlesteer.errors import NeedlesteerInputError
 from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.kinematics import wrap_angle
@@ -120,7 +121,7 @@ def _structures(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
                 "from the needle's axis to the structure's surface"
                 + (
                     ", the structure held still"
-                    if result.planner == "static"
+                    if result.tissue == "still"
                     else ", the structure where the tissue model moves it"
                 )
             ),
@@ -155,11 +156,11 @@ def plan_to_dict(
         "status": result.status,
         "reason": result.reason,
         "note": (
-            "static plan: target and obstacles held at their pre-operative positions; "
-            "numbers are the plan's own, not a measurement"
-            if result.planner == "static"
-            else "dynamic plan: target and obstacles where the tissue model moves them; "
-            "numbers are the model's own (executed in its own model a plan only shows "
+            f"{result.planner} plan: target and obstacles held at their pre-operative "
+            "positions; numbers are the plan's own, not a measurement"
+            if result.tissue == "still"
+            else f"{result.planner} plan: target and obstacles where the tissue model moves "
+            "them; numbers are the model's own (executed in its own model a plan only shows "
             "consistency), not a measurement"
         ),
         "n_segments": result.n_segments,
@@ -167,6 +168,7 @@ def plan_to_dict(
         "rotations_deg": rounded(np.degrees(result.rotations_rad)),
         "bevel_deg": rounded(np.degrees(result.bevel_rad)),
         "segment_lengths_mm": rounded(result.lengths_mm),
+        **(_spin(scenario, result) if result.duty_cycle is not None else {}),
         "insertion_depths_mm": rounded(
             result.insertion_depths_mm if base_depths_mm is None else base_depths_mm
         ),
@@ -221,12 +223,45 @@ class PlanFileError(NeedlesteerInputError):
         super().__init__("\n".join(self.problems))
 
 
+def _spin(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
+    """A duty-cycled plan's spinning share per segment and the robot's commands for it."""
+    v, kappa = scenario.insertion.speed_mm_s, scenario.needle.curvature_per_mm
+    pairs = [
+        (float(a), float(b)) for a, b in zip(result.lengths_mm, result.duty_cycles, strict=True)
+    ]
+    rows = [spin_schedule(length, duty, cycle_for(duty, v), v) for length, duty in pairs]
+    errors = [
+        spin_error_mm(length, kappa, duty, r.cycle_mm)
+        for (length, duty), r in zip(pairs, rows, strict=True)
+    ]
+    return {
+        "duty_cycle": rounded(result.duty_cycles),
+        "spin": {
+            "note": "each segment is inserted in cycles of cycle_mm, at insertion_speed_mm_s "
+            "throughout: a full turn forward while inserting spin_mm, still_mm with the bevel "
+            "at the segment's angle, a full turn back while inserting spin_mm, turning at "
+            "spin_rate_deg_s (at most 1800 deg/s: a small share takes longer cycles); its "
+            "curvature is the needle's times 1 - duty_cycle (needlesteer.duty_cycle)",
+            "insertion_speed_mm_s": v,
+            "cycles": [r.cycles for r in rows],
+            "cycle_mm": rounded(np.array([r.cycle_mm for r in rows])),
+            "spin_mm": rounded(np.array([r.spin_mm for r in rows])),
+            "still_mm": rounded(np.array([r.still_mm for r in rows])),
+            "spin_rate_deg_s": rounded(np.degrees([r.spin_rate_rad_s for r in rows])),
+            "arc_error_mm": rounded(np.array(errors)),
+            "arc_error_note": "how far each segment inserted with these turns ends from the "
+            "arc the plan assumes (the turns multiplied out, needlesteer.duty_cycle)",
+        },
+    }
+
+
 @dataclass(frozen=True)
 class PlanFile:
     """A plan read from ``plan.json``: what executing it needs, checked.
 
     ``rotations_deg`` (n,) relative base turns; ``base_lengths_mm`` (n,) base travel of each
-    segment; ``scenario`` the scenario it was planned in, rebuilt from the file.
+    segment; ``duty_cycle`` (n,) each segment's spinning share, or None (no spinning);
+    ``scenario`` the scenario it was planned in, rebuilt from the file.
     """
 
     scenario: Scenario
@@ -236,6 +271,7 @@ class PlanFile:
     reason: str
     rotations_deg: tuple[float, ...]
     base_lengths_mm: tuple[float, ...]
+    duty_cycle: tuple[float, ...] | None = None
 
 
 def _numbers(data: dict[str, Any], key: str, where: str, problems: list[str]) -> list[float]:
@@ -366,6 +402,14 @@ def read_plan(path: Path) -> PlanFile:
     lists = {"rotations_deg": rot, "bevel_deg": bevel, "segment_lengths_mm": seg}
     lists |= {"insertion_depths_mm": base, "tip_arc_depths_mm": arc}
     _check_agreement(lists, where, problems)
+    duty = None
+    if "duty_cycle" in data:
+        duty = _numbers(data, "duty_cycle", where, problems)
+        if duty and (len(duty) != len(rot) or not all(0.0 <= d <= 1.0 for d in duty)):
+            problems.append(
+                f"{where}: duty_cycle = {duty!r} is not one share within 0..1 per segment "
+                f"({len(rot)} segments)"
+            )
     status = data.get("status")
     if status not in get_args(Status):
         problems.append(
@@ -382,4 +426,5 @@ def read_plan(path: Path) -> PlanFile:
         reason=str(data.get("reason") or ""),
         rotations_deg=tuple(rot),
         base_lengths_mm=tuple(np.diff(np.asarray(base), prepend=0.0).tolist()),
+        duty_cycle=None if duty is None else tuple(duty),
     )

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from needlesteer.json_values import rounded
-from needlesteer.kinematics import positions_at_depths
+from needlesteer.kinematics import Curvature, positions_at_depths
 from needlesteer.output import write_json_atomic, write_text_atomic
 from needlesteer.scenario.markups import read_markups
 from needlesteer.se3 import FloatArray
@@ -60,7 +60,7 @@ def needle_axis(
     T_world_start: ArrayLike,
     rotations_rad: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: Curvature,
     spacing_mm: float = 1.0,
 ) -> tuple[FloatArray, FloatArray]:
     """The planned needle's axis: arc lengths (N,) every ``spacing_mm`` and at each

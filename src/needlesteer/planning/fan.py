@@ -158,6 +158,7 @@ def _result(
         fan=best.fan,
         replans=best.steps,
         clearance_method=method,
+        tissue="model" if planner == "dynamic" else "still",
     )
 
 

@@ -280,6 +280,8 @@ def plan_clearance(
         points = positions_at_depths(problem.T_world_start, rot, lens, bends, at)
         h = float(np.diff(at).max()) if len(at) > 1 else 0.0
         obstacles = np.broadcast_to(rows[..., :k, :], (len(at), k, 3))
+        if len(at) and (obstacles == obstacles[:1]).all():
+            obstacles = obstacles[0]  # still: the exact distance to the chords, at once
         d = interval_clearance(points, obstacles) - chord_to_arc_mm(float(bends.max()), h)
         out = np.minimum(out, d - _ROUNDING_MM)
     out = np.concatenate([out, _structure_clearance(problem, rot, lens, bends, tracks)])

@@ -44,14 +44,17 @@ import numpy as np
 from needlesteer.anatomy import Structure
 from needlesteer.duty_cycle import Arc, arc_to_point
 from needlesteer.kinematics import inverse_kinematics
+from needlesteer.planning.problem import PlanningProblem
 from needlesteer.se3 import FloatArray
 from needlesteer.segment import arc_position, segment_transform
 
 __all__ = [
     "SLACK_BOUND",
+    "ControlSettings",
     "NeedleGoal",
     "NeedleSpace",
     "Sweep",
+    "control_setup",
     "goal_class",
     "transport_step",
     "two_arcs",
@@ -278,7 +281,9 @@ def two_arcs(
 ) -> tuple[Arc, Arc] | None:
     """Two arcs at full curvature ``kappa`` from the parallel-transport frame ``T`` to the
     target (the inverse kinematics of two segments, the first from a few lengths), as
-    bevel angles in ``T``; None when none is found within ``remaining_mm``."""
+    bevel angles in ``T``; None when none is found within ``remaining_mm`` (damped least
+    squares alone: the trust-region fallback costs ten times more here, where most targets
+    are in the two arcs' dead zone and no solve can succeed)."""
     one = arc_to_point(T, target_mm, kappa)
     if one is None or one.length_mm > remaining_mm:
         return None
@@ -291,12 +296,90 @@ def two_arcs(
             kappa,
             [one.phi_rad, math.pi],
             last_length_bounds_mm=(0.0, remaining_mm - first),
-            tol_mm=1e-9,
+            tol_mm=1e-7,
+            fallback=False,
         )
-        if sol.reachable and sol.residual_mm <= 1e-6:
+        if sol.reachable:
             a = Arc(float(sol.rotations_rad[0]), kappa, first)
             b = Arc(
                 float(sol.rotations_rad[0] + sol.rotations_rad[1]), kappa, float(sol.lengths_mm[1])
             )
             return a, b
     return None
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """How the tree grows: spinning in the controls, the propagation step (mm) and the
+    longest motion (steps), the metric's mm per radian, the share of goal samples."""
+
+    duty_cycling: bool
+    step_mm: float
+    max_steps: int
+    turn_weight_mm: float
+    goal_bias: float
+
+
+def control_setup(
+    ob: Any,
+    oc: Any,
+    problem: PlanningProblem,
+    sweep: Sweep,
+    cap_mm: float,
+    connect: Callable[[Any], Arc | tuple[Arc, ...] | None],
+    c: ControlSettings,
+    length_cost: bool = False,
+) -> tuple[Any, NeedleGoal]:
+    """OMPL's control problem of the needle (module docstring) with an RRT planner: the
+    ``SimpleSetup`` and the goal. States are valid within ``cap_mm`` of insertion; with
+    ``length_cost`` (AO-RRT), within it counting the straight distance still to go."""
+    kappa, target = problem.kappa, np.asarray(problem.target_mm, dtype=np.float64)
+    space = NeedleSpace(
+        ob, sweep.lower_mm, sweep.upper_mm, cap_mm, c.turn_weight_mm, 1.0 if length_cost else 0.0
+    )
+    dims = 2 if c.duty_cycling else 1
+    controls = oc.RealVectorControlSpace(space.space, dims)
+    bounds = ob.RealVectorBounds(dims)
+    bounds.setLow(0, -math.pi)
+    bounds.setHigh(0, math.pi)
+    if c.duty_cycling:
+        bounds.setLow(1, 0.0)
+        bounds.setHigh(1, 1.0)
+    controls.setBounds(bounds)
+    setup = oc.SimpleSetup(controls)
+    si = setup.getSpaceInformation()
+
+    def propagate(state: Any, control: Any, duration: float, result: Any) -> None:
+        T = NeedleSpace.frame(state)
+        phi = control[0]
+        bend = kappa * (1.0 - control[1]) if c.duty_cycling else kappa
+        slack = sweep.slack(sweep.points(T, phi, bend, duration))
+        NeedleSpace.set_frame(result, transport_step(T, phi, bend, duration))
+        result[2][0] = state[2][0] + duration
+        result[3][0] = slack
+
+    def valid(state: Any) -> bool:
+        p = state[0]
+        ahead = math.dist((p[0], p[1], p[2]), target.tolist()) if length_cost else 0.0
+        return bool(state[3][0] >= 0.0 and state[2][0] + ahead <= cap_mm)
+
+    setup.setStatePropagator(propagate)
+    setup.setStateValidityChecker(valid)
+    si.setPropagationStepSize(c.step_mm)
+    si.setMinMaxControlDuration(1, c.max_steps)
+    setup.setStartState(_state(space, problem.T_world_start, SLACK_BOUND))
+    T_goal = problem.T_world_start.copy()
+    T_goal[:3, 3] = target
+    goal = NeedleGoal(connect, _state(space, T_goal, 0.0), target)
+    setup.setGoal(goal_class(ob)(si, goal, problem.tolerance_mm))
+    planner = oc.RRT(si)
+    planner.setGoalBias(c.goal_bias)
+    setup.setPlanner(planner)
+    return setup, goal
+
+
+def _state(space: NeedleSpace, T: FloatArray, slack: float) -> Any:
+    state = space.space.allocState()
+    NeedleSpace.set_frame(state, T)
+    state[2][0], state[3][0] = 0.0, slack
+    return state

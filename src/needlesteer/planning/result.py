@@ -15,7 +15,7 @@ import numpy as np
 from needlesteer.kinematics import wrap_angle
 from needlesteer.se3 import FloatArray
 
-__all__ = ["Candidate", "ClearanceMethod", "PlanResult", "Planner", "Status"]
+__all__ = ["Candidate", "ClearanceMethod", "PlanResult", "Planner", "Status", "Tissue"]
 
 Status = Literal["reached", "infeasible", "collision"]
 """``reached``: the tip ends within the tolerance and touches no obstacle. ``infeasible``: no
@@ -28,6 +28,10 @@ Planner = Literal["static", "dynamic", "rrt", "ao-rrt"]
 model moves them (:func:`~needlesteer.planning.rolling.plan_dynamic`); ``rrt`` and
 ``ao-rrt``, the sampling planners on OMPL, the tissue held still
 (:func:`~needlesteer.planning.sampling.plan_sampling`)."""
+
+Tissue = Literal["still", "model"]
+"""Where a plan's numbers come from: the markers held still, or where the tissue model moves
+them (the dynamic planner's, and any plan checked by its full insertion in the model)."""
 
 ClearanceMethod = Literal["samples", "interval-bound", "interval-linear-assumed"]
 """How a plan's clearances were found. ``samples``: the minimum at the depth samples (the
@@ -96,6 +100,8 @@ class PlanResult:
     duty_cycle : ndarray, shape (n,), optional
         Each segment's spinning share (:mod:`needlesteer.duty_cycle`); None: no spinning,
         every segment at the needle's curvature.
+    tissue : Tissue
+        Whether its numbers hold the markers still or come from the tissue model.
     """
 
     planner: Planner
@@ -112,6 +118,7 @@ class PlanResult:
     replans: int = 0
     clearance_method: ClearanceMethod = "samples"
     duty_cycle: FloatArray | None = None
+    tissue: Tissue = "still"
 
     @property
     def duty_cycles(self) -> FloatArray:

@@ -40,11 +40,10 @@ from needlesteer.duty_cycle import Arc, arc_to_point
 from needlesteer.errors import NeedlesteerInputError
 from needlesteer.planning.objective import evaluate_plan, plan_clearance
 from needlesteer.planning.ompl_needle import (
-    SLACK_BOUND,
-    NeedleGoal,
+    ControlSettings,
     NeedleSpace,
     Sweep,
-    goal_class,
+    control_setup,
     transport_step,
     two_arcs,
 )
@@ -145,11 +144,18 @@ def plan_sampling(
     ou.RNG.setSeed(int(s.seed))
     start = time.monotonic()
     budget = [s.iterations]
-    best: _Found | None = None
-    bound = math.inf
-    rounds = 0
+    best, bound, rounds = _root(problem, obstacles_mm, s), math.inf, 0
+    if best is not None:  # the tree's root connects: RRT's first plan, AO-RRT's first bound
+        bound = sum(a.length_mm for a in best.arcs) * (1.0 - 1e-3)
+        rounds = 1
     straight = float(np.linalg.norm(problem.target_mm - problem.T_world_start[:3, 3]))
-    while budget[0] > 0 and time.monotonic() - start < s.time_limit_s and bound > straight:
+    searching = best is None or s.planner == "ao-rrt"
+    while (
+        searching
+        and budget[0] > 0
+        and time.monotonic() - start < s.time_limit_s
+        and bound > straight
+    ):
         found = _search(ob, oc, problem, obstacles_mm, s, bound, budget, start)
         rounds += 1
         if found is None:
@@ -170,6 +176,16 @@ def plan_sampling(
             else f"; {s.iterations} iterations spent"
         )
     return _result(problem, obstacles_mm, s, best, note, cut)
+
+
+def _root(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> _Found | None:
+    """The entry's own clear connection to the target, if it has one."""
+    sweep = _sweep(problem, obstacles_mm, s)
+    target = np.asarray(problem.target_mm, dtype=np.float64)
+    arcs = _connect(
+        problem.T_world_start, problem.needle_length_mm, target, problem.kappa, sweep, s
+    )
+    return None if arcs is None else _Found(list(arcs), True)
 
 
 def _sweep(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> Sweep:
@@ -207,58 +223,22 @@ def _search(
     """One RRT round: a plan shorter than ``bound`` (exact: through the target; else the
     closest the tree came), or None; spends ``budget``."""
     sweep = _sweep(problem, obstacles_mm, s)
-    lower, upper = sweep.lower_mm, sweep.upper_mm
-    ao = s.planner == "ao-rrt"
     cap = min(problem.needle_length_mm, bound)
-    space = NeedleSpace(ob, lower, upper, cap, s.turn_weight_mm, 1.0 if ao else 0.0)
-    controls = oc.RealVectorControlSpace(space.space, 2 if s.duty_cycling else 1)
-    cb = ob.RealVectorBounds(2 if s.duty_cycling else 1)
-    cb.setLow(0, -math.pi)
-    cb.setHigh(0, math.pi)
-    if s.duty_cycling:
-        cb.setLow(1, 0.0)
-        cb.setHigh(1, 1.0)
-    controls.setBounds(cb)
-    setup = oc.SimpleSetup(controls)
-    si = setup.getSpaceInformation()
     kappa, target = problem.kappa, np.asarray(problem.target_mm, dtype=np.float64)
-
-    def propagate(state: Any, control: Any, duration: float, result: Any) -> None:
-        T = NeedleSpace.frame(state)
-        phi = control[0]
-        bend = kappa * (1.0 - control[1]) if s.duty_cycling else kappa
-        slack = sweep.slack(sweep.points(T, phi, bend, duration))
-        T_next = transport_step(T, phi, bend, duration)
-        NeedleSpace.set_frame(result, T_next)
-        result[2][0] = state[2][0] + duration
-        result[3][0] = slack
-
-    def valid(state: Any) -> bool:
-        p = state[0]
-        ahead = math.dist((p[0], p[1], p[2]), target.tolist()) if ao else 0.0
-        return state[3][0] >= 0.0 and state[2][0] + ahead <= cap
 
     def connect(state: Any) -> Arc | tuple[Arc, ...] | None:
         return _connect(NeedleSpace.frame(state), cap - state[2][0], target, kappa, sweep, s)
 
-    setup.setStatePropagator(propagate)
-    setup.setStateValidityChecker(valid)
-    si.setPropagationStepSize(s.step_mm)
-    si.setMinMaxControlDuration(1, s.max_steps)
-    start_state = space.space.allocState()
-    NeedleSpace.set_frame(start_state, problem.T_world_start)
-    start_state[2][0], start_state[3][0] = 0.0, SLACK_BOUND
-    setup.setStartState(start_state)
-    goal_state = space.space.allocState()
-    T_goal = problem.T_world_start.copy()
-    T_goal[:3, 3] = target
-    NeedleSpace.set_frame(goal_state, T_goal)
-    goal_state[2][0], goal_state[3][0] = 0.0, 0.0
-    goal = NeedleGoal(connect, goal_state, target)
-    setup.setGoal(goal_class(ob)(si, goal, problem.tolerance_mm))
-    planner = oc.RRT(si)
-    planner.setGoalBias(s.goal_bias)
-    setup.setPlanner(planner)
+    setup, goal = control_setup(
+        ob,
+        oc,
+        problem,
+        sweep,
+        cap,
+        connect,
+        ControlSettings(s.duty_cycling, s.step_mm, s.max_steps, s.turn_weight_mm, s.goal_bias),
+        length_cost=s.planner == "ao-rrt",
+    )
     T0 = problem.T_world_start
 
     def stop() -> bool:
@@ -278,7 +258,7 @@ def _connect(
     kappa: float,
     sweep: Sweep,
     s: SamplingSettings,
-) -> Arc | tuple[Arc, ...] | None:
+) -> tuple[Arc, ...] | None:
     """A clear connection from the frame ``T`` to the target within ``remaining_mm``."""
     if s.duty_cycling:
         arc = arc_to_point(T, target, kappa)

@@ -50,6 +50,10 @@ class TissuePredictor:
         Base travel per model step, mm (the 12 Hz camera at 5 mm/s is 0.42 mm).
     pauses : bool
         Rest for the scenario's pause at each rotation, so the interface relaxes.
+    duty_cycle : ndarray, shape (n,), optional
+        The spinning share of each segment of the plans it predicts (plans of n segments:
+        :mod:`needlesteer.duty_cycle`); none by default. The spin's own effect on the
+        tissue (it lowers the axial friction, Minhas et al. 2007) is not modelled.
     """
 
     def __init__(
@@ -58,8 +62,10 @@ class TissuePredictor:
         model: TissueModel | None = None,
         step_mm: float = 5.0 / 12.0,
         pauses: bool = True,
+        duty_cycle: FloatArray | None = None,
     ):
         self.scenario = scenario
+        self.duty_cycle = duty_cycle
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
         self.step_mm = step_mm
         self.pauses = pauses
@@ -108,9 +114,9 @@ class TissuePredictor:
         if self._last is not None and self._last[0] == key:
             return self._last[1], self._last[2]
         m = self.model
-        path = m.needle_path(
-            self.scenario.entry.pose(), rot, lengths, self.scenario.needle.curvature_per_mm
-        )
+        kappa = self.scenario.needle.curvature_per_mm
+        bends = kappa if self.duty_cycle is None else kappa * (1.0 - self.duty_cycle)
+        path = m.needle_path(self.scenario.entry.pose(), rot, lengths, bends)
         b_end = float(m.base_for_tip_arc(np.array([lengths.sum()]))[0])
         ends = np.append(m.base_for_tip_arc(np.cumsum(lengths)[:-1]), b_end)
         schedule = insertion_schedule(Segments.from_ends(ends), self.protocol, m.puncture_base_mm)

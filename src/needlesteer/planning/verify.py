@@ -30,8 +30,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from needlesteer.duty_cycle import arc_to_point
 from needlesteer.inverse_kinematics import inverse_kinematics_many
-from needlesteer.kinematics import forward_kinematics
+from needlesteer.kinematics import forward_kinematics, wrap_angle
 from needlesteer.planning.objective import Evaluation, evaluate_plan, plan_clearance
 from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.planning.problem import PlanningProblem
@@ -54,7 +55,8 @@ def verified_by_insertion(
     module); each clearance is the smaller of the planner's bound and the full insertion's
     (the full insertion's alone for a re-aimed plan)."""
     rot, lens = result.rotations_rad, result.lengths_mm
-    ev = evaluate_plan(problem, full, rot, lens)
+    bends = result.curvatures(problem.kappa)
+    ev = evaluate_plan(problem, full, rot, lens, bends)
     moved = float(np.linalg.norm(ev.target_mm - result.target_final_mm))
     notes = [result.reason] if result.reason else []
     planner_clearance = result.clearance_mm
@@ -62,8 +64,10 @@ def verified_by_insertion(
         # the miss the cost aim chose is kept; the exact aim's is a residual, not a choice
         miss = result.tip_final_mm - result.target_final_mm
         miss = miss if problem.aim == "cost" else np.zeros(3)
-        new_rot, new_lens = _reaimed(problem, full, rot, lens, ev.target_mm, miss)
-        new = evaluate_plan(problem, full, new_rot, new_lens)
+        new_rot, new_lens, new_bends = _reaimed(
+            problem, full, (rot, lens, bends), ev.target_mm, miss, result.duty_cycle is not None
+        )
+        new = evaluate_plan(problem, full, new_rot, new_lens, new_bends)
         better = np.isfinite(new.cost) and _off(new, miss) < _off(ev, miss)
         notes.append(
             f"the full insertion moved the target {moved:.3g} mm from the planner's "
@@ -75,7 +79,7 @@ def verified_by_insertion(
             )
         )
         if better:
-            rot, lens, ev = new_rot, new_lens, new
+            rot, lens, bends, ev = new_rot, new_lens, new_bends, new
             planner_clearance = {name: float("inf") for name in result.clearance_mm}
     status = result.status
     if status == "reached" and ev.residual_mm > problem.tolerance_mm:
@@ -84,9 +88,12 @@ def verified_by_insertion(
             f"inserted in full, the plan ends {ev.residual_mm:.3g} mm from the target, beyond "
             f"its {problem.tolerance_mm:g} mm tolerance"
         )
-    inserted, _ = plan_clearance(problem, full, rot, lens)
+    inserted, _ = plan_clearance(problem, full, rot, lens, bends)
+    spun = result.duty_cycle is not None and problem.kappa > 0.0
     return replace(
         result,
+        duty_cycle=np.clip(1.0 - bends / problem.kappa, 0.0, 1.0) if spun else result.duty_cycle,
+        tissue="model",
         status=status,
         reason="; ".join(notes),
         rotations_rad=rot,
@@ -106,34 +113,66 @@ def _off(ev: Evaluation, miss: np.ndarray) -> float:
     return float(np.linalg.norm(ev.tip_mm - ev.target_mm - miss))
 
 
+Plan = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A plan's turns, arc lengths and curvatures (n,) each."""
+
+
 def _reaimed(
     problem: PlanningProblem,
     full: MarkerPredictor,
-    rot: np.ndarray,
-    lens: np.ndarray,
+    plan: Plan,
     moved_to: np.ndarray,
     miss: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    spun: bool,
+) -> Plan:
     """The whole plan re-aimed from the entry, its turns and last arc free within the
     needle, at where the full insertion leaves the target (plus ``miss``), round after
     round as the re-aimed plan's own insertion moves it; the plan that ends nearest to
-    where it means to is returned. (The aim's response is not smooth where inverse
-    kinematics has many turns to choose from: a quasi-Newton update of the aim, tried,
-    diverged on the plans of 10 and 15 segments the tests use.)"""
-    room = problem.needle_length_mm - float(lens[:-1].sum())
+    where it means to is returned. A plan of duty-cycled segments (``spun``) re-aims its
+    last segment alone, in closed form (:func:`~needlesteer.duty_cycle.arc_to_point`).
+    (The aim's response is not smooth where inverse kinematics has many turns to choose
+    from: a quasi-Newton update of the aim, tried, diverged on the plans of 10 and 15
+    segments the tests use.)"""
+    rot, lens, bends = plan
     aim = moved_to
-    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    best: tuple[float, Plan] | None = None
     for _ in range(_REAIM_ROUNDS):
-        sol = inverse_kinematics_many(
-            problem.T_world_start, aim + miss, lens, problem.kappa, rot[None, :],
-            last_length_bounds_mm=(MIN_LAST_MM, room), tol_mm=problem.tolerance_mm,
-        )[0]  # fmt: skip
-        rot, lens = sol.rotations_rad, sol.lengths_mm
+        rot, lens, bends = (_last_arc_aimed if spun else _ik_aimed)(
+            problem, (rot, lens, bends), aim + miss
+        )
         aim = full.predict(rot, lens, np.array([lens.sum()])).final_target_mm
-        tip = forward_kinematics(problem.T_world_start, rot, lens, problem.kappa)[-1][:3, 3]
+        tip = forward_kinematics(problem.T_world_start, rot, lens, bends)[-1][:3, 3]
         off = float(np.linalg.norm(tip - aim - miss))
         if best is None or off < best[0]:
-            best = (off, rot, lens)
+            best = (off, (rot, lens, bends))
         if off <= _SETTLED_SHARE * problem.tolerance_mm:
             break
-    return (rot, lens) if best is None else (best[1], best[2])
+    return (rot, lens, bends) if best is None else best[1]
+
+
+def _ik_aimed(problem: PlanningProblem, plan: Plan, aim: np.ndarray) -> Plan:
+    """The plan's turns and last arc solved to end at ``aim`` (the needle's curvature)."""
+    rot, lens, bends = plan
+    room = problem.needle_length_mm - float(lens[:-1].sum())
+    sol = inverse_kinematics_many(
+        problem.T_world_start, aim, lens, problem.kappa, rot[None, :],
+        last_length_bounds_mm=(MIN_LAST_MM, room), tol_mm=problem.tolerance_mm,
+    )[0]  # fmt: skip
+    return sol.rotations_rad, sol.lengths_mm, bends
+
+
+def _last_arc_aimed(problem: PlanningProblem, plan: Plan, aim: np.ndarray) -> Plan:
+    """The plan's last segment replaced by the one arc to ``aim`` from where it starts
+    (unchanged where no arc within the needle's curvature and length reaches it)."""
+    rot, lens, bends = plan
+    frames = forward_kinematics(problem.T_world_start, rot[:-1], lens[:-1], bends[:-1])
+    arc = arc_to_point(frames[-1], aim, problem.kappa)
+    room = problem.needle_length_mm - float(lens[:-1].sum())
+    if arc is None or not 0.0 < arc.length_mm <= room:
+        return plan
+    turn = float(wrap_angle(arc.phi_rad))
+    return (
+        np.append(rot[:-1], turn),
+        np.append(lens[:-1], arc.length_mm),
+        np.append(bends[:-1], arc.curvature_per_mm),
+    )

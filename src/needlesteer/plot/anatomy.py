@@ -128,7 +128,7 @@ def _draw_3d(ax: Axes3D, scenario: Scenario, paths: list[FloatArray], body: Floa
 
 def _draw_distances(ax: Axes, scenario: Scenario, result: PlanResult) -> None:
     """Each structure's distance from the needle's axis at each depth of the chosen path."""
-    T0, kappa = scenario.entry.pose(), scenario.needle.curvature_per_mm
+    T0, kappa = scenario.entry.pose(), result.curvatures(scenario.needle.curvature_per_mm)
     body = body_curve(T0, result.rotations_rad, result.lengths_mm, kappa, spacing_mm=0.25)
     depth = np.linspace(0.0, float(result.lengths_mm.sum()), len(body.points_mm))
     margins = scenario.structure_margins_mm
@@ -159,7 +159,8 @@ def anatomy_figure(scenario: Scenario, result: PlanResult, path: Path | None = N
         body_curve(T0, c.rotations_rad, c.lengths_mm, kappa, spacing_mm=1.0).points_mm
         for c in result.fan
     ]
-    body = body_curve(T0, result.rotations_rad, result.lengths_mm, kappa, spacing_mm=0.5).points_mm
+    bends = result.curvatures(kappa)
+    body = body_curve(T0, result.rotations_rad, result.lengths_mm, bends, spacing_mm=0.5).points_mm
     fig = new_figure(12.0, 10.0, 100)
     grid = fig.add_gridspec(2, 2, height_ratios=(1.1, 1.0))
     view = fig.add_subplot(grid[0, 0], projection="3d")

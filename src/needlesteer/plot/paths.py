@@ -70,7 +70,7 @@ def paths_figure(
         T0,
         result.rotations_rad,
         result.lengths_mm,
-        scenario.needle.curvature_per_mm,
+        result.curvatures(scenario.needle.curvature_per_mm),
         spacing_mm=0.5,
     ).points_mm
     for i, run in enumerate(worlds):

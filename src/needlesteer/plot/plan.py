@@ -166,7 +166,7 @@ def _draw_phantom_and_fan(ax: Axes, scenario: Scenario, result: PlanResult) -> N
 def _draw_chosen_path(ax: Axes, scenario: Scenario, result: PlanResult) -> FloatArray:
     """The chosen path's body curve and its turning points; returns the curve (P, 3)."""
     T0 = scenario.entry.pose()
-    kappa = scenario.needle.curvature_per_mm
+    kappa = result.curvatures(scenario.needle.curvature_per_mm)  # duty-cycled: each segment's
     body = body_curve(T0, result.rotations_rad, result.lengths_mm, kappa, spacing_mm=0.5)
     ax.plot(
         body.points_mm[:, 0],

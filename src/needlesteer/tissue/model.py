@@ -84,6 +84,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Mesh
 
+from needlesteer.kinematics import Curvature
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.compliance import Compliance
@@ -426,14 +427,15 @@ class TissueModel:
         T_world_start: FloatArray,
         rotations_rad: FloatArray,
         lengths_mm: FloatArray,
-        kappa: float,
+        kappa: Curvature,
     ) -> NeedlePath:
         """The needle of a plan in world coordinates, as this model sees it: the path's
         projection onto the model's plane in 2D, the 3D curve in 3D
         (:meth:`NeedlePath.from_plan`).
 
         ``T_world_start`` (4, 4): the entry pose; ``rotations_rad``, ``lengths_mm`` (n,):
-        the plan's turns and arc lengths (mm); ``kappa``: the needle's curvature, 1/mm.
+        the plan's turns and arc lengths (mm); ``kappa``: the curvature (1/mm), or each
+        segment's.
         """
         return NeedlePath.from_plan(T_world_start, rotations_rad, lengths_mm, kappa, dim=self.dim)
 

@@ -14,7 +14,7 @@ from functools import cached_property
 
 import numpy as np
 
-from needlesteer.kinematics import positions_at_depths
+from needlesteer.kinematics import Curvature, positions_at_depths
 from needlesteer.se3 import FloatArray
 
 __all__ = ["NeedlePath"]
@@ -40,7 +40,7 @@ class NeedlePath:
         T_world_start: FloatArray,
         rotations_rad: FloatArray,
         lengths_mm: FloatArray,
-        kappa: float,
+        kappa: Curvature,
         extra_mm: float = 5.0,
         spacing_mm: float = 0.1,
         dim: int = 2,

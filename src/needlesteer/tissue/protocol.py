@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Protocol, TypeVar, runtime_checkable
 
+from needlesteer.kinematics import Curvature
 from needlesteer.se3 import FloatArray
 
 if TYPE_CHECKING:
@@ -73,10 +74,10 @@ class TissueSimulator(Protocol[StateT, PathT]):
         T_world_start: FloatArray,
         rotations_rad: FloatArray,
         lengths_mm: FloatArray,
-        kappa: float,
+        kappa: Curvature,
     ) -> PathT:
         """The needle of a plan (entry pose (4, 4), turns and arc lengths (n,) in rad and
-        mm, curvature in 1/mm) as this simulator represents it."""
+        mm, curvature in 1/mm, one or each segment's) as this simulator represents it."""
         ...
 
     def prefetch(self, path: PathT) -> None:

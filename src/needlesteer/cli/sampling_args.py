@@ -1,0 +1,113 @@
+"""``plan``'s arguments for the sampling planners (``--planner rrt`` and ``ao-rrt``).
+
+They are refused with the fan's planners (:func:`check_sampling_arguments`): a flag that
+would do nothing is a mistake worth saying. Cost: a few argparse calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any, get_args
+
+from needlesteer.cli.common import InputError, SamplingTissue
+from needlesteer.planning.sampling import SamplingSettings
+
+__all__ = ["add_sampling_arguments", "check_sampling_arguments", "float_in"]
+
+_DEFAULTS = SamplingSettings()
+_FLAGS = {
+    "planner_seed": "--planner-seed",
+    "iterations": "--iterations",
+    "time_limit_s": "--time-limit-s",
+    "no_duty_cycling": "--no-duty-cycling",
+    "margin_mm": "--margin-mm",
+    "tissue": "--tissue",
+}
+
+
+def float_in(lo: float, hi: float, what: str) -> Any:
+    """An argparse type: a finite number within lo..hi, or one line naming what is allowed."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number ({what})") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(
+                f"{value:g} is not allowed: {what} must be {lo:g}..{hi:g}"
+            )
+        return value
+
+    return parse
+
+
+def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
+    """The sampling planners' flags (defaults: :class:`SamplingSettings`)."""
+    from needlesteer.cli.parser import int_in
+
+    group = plan.add_argument_group("sampling planners (--planner rrt or ao-rrt)")
+    group.add_argument(
+        "--planner-seed",
+        type=int_in(1, 2**31 - 1, "OMPL's seed"),
+        default=None,
+        help=f"OMPL's random seed: the same seed gives the same plan (default {_DEFAULTS.seed})",
+    )
+    group.add_argument(
+        "--iterations",
+        type=int_in(1, 10**7, "the iteration budget"),
+        default=None,
+        help=f"the search's budget in RRT iterations (default {_DEFAULTS.iterations}); "
+        "ao-rrt spends all of it shortening the plan",
+    )
+    group.add_argument(
+        "--time-limit-s",
+        type=float_in(0.01, 86400.0, "the time limit"),
+        default=None,
+        help=f"a guard on the planning time (default {_DEFAULTS.time_limit_s:g} s); a plan it "
+        "cuts short says so and is not reproducible",
+    )
+    group.add_argument(
+        "--no-duty-cycling",
+        action="store_true",
+        default=None,
+        help="plan without spinning: every segment at the needle's own curvature (default: "
+        "duty-cycled spinning, any curvature up to it)",
+    )
+    group.add_argument(
+        "--margin-mm",
+        type=float_in(0.0, 100.0, "the clearance margin"),
+        default=None,
+        help="clearance kept beyond the needle's and each obstacle's radius (default "
+        f"{_DEFAULTS.margin_mm:g} mm)",
+    )
+    group.add_argument(
+        "--tissue",
+        choices=list(get_args(SamplingTissue)),
+        default=None,
+        help="model: check and re-aim the plan by its insertion in the tissue model "
+        "(default); still: the tissue held still",
+    )
+
+
+def check_sampling_arguments(args: argparse.Namespace) -> None:
+    """Refuse the sampling flags with a fan planner; fill in their defaults otherwise."""
+    given = [flag for key, flag in _FLAGS.items() if getattr(args, key) is not None]
+    if args.planner not in ("rrt", "ao-rrt"):
+        if given:
+            raise InputError(
+                f"{', '.join(given)} set(s) the sampling planners: add --planner rrt or "
+                f"--planner ao-rrt (--planner {args.planner} is the candidate fan)"
+            )
+        return
+    for key, value in (
+        ("planner_seed", _DEFAULTS.seed),
+        ("iterations", _DEFAULTS.iterations),
+        ("time_limit_s", _DEFAULTS.time_limit_s),
+        ("no_duty_cycling", False),
+        ("margin_mm", _DEFAULTS.margin_mm),
+        ("tissue", "model"),
+    ):
+        if getattr(args, key) is None:
+            setattr(args, key, value)
