@@ -91,3 +91,23 @@ def test_a_duty_cycle_outside_0_to_1_is_refused_by_name(duty: float) -> None:
 def test_a_bad_schedule_is_refused_by_name(args: tuple[float, ...], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         spin_schedule(*args)
+
+
+def test_the_spin_commands_keep_the_turn_rate_and_end_near_the_effective_arc():
+    from needlesteer.duty_cycle import (
+        CYCLE_MM,
+        MAX_SPIN_RATE_RAD_S,
+        cycle_for,
+        spin_error_mm,
+        spin_schedule,
+    )
+
+    for duty in (0.02, 0.1, 0.5, 0.9, 1.0):
+        cycle = cycle_for(duty, 5.0)
+        assert cycle >= CYCLE_MM
+        s = spin_schedule(200.0, duty, cycle, 5.0)  # a long segment: whole cycles fit
+        assert s.spin_rate_rad_s <= MAX_SPIN_RATE_RAD_S * (1 + 1e-9)
+        # the spun insertion ends within a few hundredths of a mm of the arc the plan assumes,
+        # at a curvature (0.02 /mm) forty times the paper needle's
+        assert spin_error_mm(40.0, 0.02, duty, cycle) < 0.05
+    assert cycle_for(0.0, 5.0) == CYCLE_MM

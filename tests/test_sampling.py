@@ -265,3 +265,56 @@ def test_an_rrt_plan_is_checked_in_the_tissue_model_and_executes_at_its_curvatur
     # executed in its own model, at each segment's curvature: the tip ends where the plan says
     tip = np.array(done["tip_final_mm"])
     assert np.linalg.norm(tip - np.array(plan["tip_final_mm"])) < 0.05
+
+
+def _dead_zone_scenario():
+    """A target 0.3 mm off the entry's line at 90 mm: inside the dead zone of three
+    segments of the paper needle (0.398 mm there: needlesteer reach)."""
+    d = scenario_to_dict(load_scenario("paper-phantom"))
+    d["target"]["position_mm"] = [52.7, 90.0, 5.0]
+    return scenario_from_dict(d)
+
+
+def test_the_fan_reaches_a_dead_zone_target_with_three_spun_segments():
+    s = _dead_zone_scenario()
+    plain = plan_static(s)
+    assert plain.n_segments == 3 and plain.target_error_mm > 0.05  # the dead zone's miss
+    spun = plan_static(s, duty_cycling=True)
+    assert spun.status == "reached" and spun.n_segments == 3
+    assert spun.target_error_mm < 1e-6
+    assert "dead zone" in spun.reason
+    duty = spun.duty_cycles
+    assert np.all((duty > 0.0) & (duty < 1.0)) and np.ptp(duty) == 0.0
+    # the reported tip is the spun plan's own kinematics
+    problem = PlanningProblem.from_scenario(s)
+    frames = forward_kinematics(
+        problem.T_world_start, spun.rotations_rad, spun.lengths_mm, spun.curvatures(problem.kappa)
+    )
+    np.testing.assert_allclose(frames[-1][:3, 3], spun.tip_final_mm, atol=1e-9)
+    # a target outside the dead zone is planned as before: no spinning
+    assert plan_static(load_scenario("paper-phantom"), duty_cycling=True).duty_cycle is None
+
+
+def test_plan_duty_cycling_on_spins_the_fan_and_writes_it(tmp_path):
+    import tomli_w
+
+    from needlesteer.cli import main
+
+    path = tmp_path / "dead-zone.toml"
+    path.write_bytes(tomli_w.dumps(scenario_to_dict(_dead_zone_scenario())).encode())
+    out = tmp_path / "out"
+    argv = ["plan", str(path), "--planner", "static", "--duty-cycling", "on", "--no-figure"]
+    assert main([*argv, "--out", str(out)]) == 0
+    plan = _plan_json(out)
+    assert plan["n_segments"] == 3 and plan["target_error_mm"] < 1e-6
+    assert len(plan["duty_cycle"]) == 3 and "spin" in plan
+
+
+def test_the_loops_refuse_a_duty_cycled_plan_they_cannot_drive():
+    from needlesteer.closed_loop import run_open_loop
+
+    problem, obstacles = _paper(1 / 300)
+    plan = plan_sampling(problem, obstacles, SamplingSettings(seed=1))
+    assert plan.duty_cycle is not None
+    with pytest.raises(ValueError, match="duty-cycled"):
+        run_open_loop(plan, None, load_scenario("paper-phantom"))  # type: ignore[arg-type]

@@ -90,10 +90,11 @@ def _plan(
             n_segments=args.segments,
             candidates=args.candidates,
             full_insertion_clearance=False,
+            duty_cycling=args.duty_cycling == "on",
         )
         # the timeline: the chosen plan inserted in full in the tissue model, finely; the
         # same insertion is what the plan reports (re-aimed where it moves the target)
-        predictor = TissuePredictor(scenario, model)
+        predictor = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
         result = verified_by_insertion(result, problem, predictor)
         base_depths = base_for_tip_arc(model, result.insertion_depths_mm)
         return _Planned(result, predictor, base_depths, model)
@@ -101,7 +102,12 @@ def _plan(
     if args.planner in ("rrt", "ao-rrt"):
         return _plan_sampling(scenario, problem, args, bar, static)
     bar.phase("planning")
-    result = plan_static(scenario, n_segments=args.segments, candidates=args.candidates)
+    result = plan_static(
+        scenario,
+        n_segments=args.segments,
+        candidates=args.candidates,
+        duty_cycling=args.duty_cycling == "on",
+    )
     return _Planned(result, static, None, None)
 
 
@@ -121,7 +127,7 @@ def _plan_sampling(
         seed=args.planner_seed,
         iterations=args.iterations,
         time_limit_s=args.time_limit_s,
-        duty_cycling=not args.no_duty_cycling,
+        duty_cycling=args.duty_cycling == "on",
         margin_mm=args.margin_mm,
     )
     bar.phase(f"planning ({args.planner}, the tissue held still)")

@@ -1,7 +1,8 @@
-"""``plan``'s arguments for the sampling planners (``--planner rrt`` and ``ao-rrt``).
+"""``plan``'s arguments for the sampling planners (``--planner rrt`` and ``ao-rrt``), and
+``--duty-cycling`` for every planner.
 
-They are refused with the fan's planners (:func:`check_sampling_arguments`): a flag that
-would do nothing is a mistake worth saying. Cost: a few argparse calls.
+The sampling flags are refused with the fan's planners (:func:`check_sampling_arguments`):
+a flag that would do nothing is a mistake worth saying. Cost: a few argparse calls.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ _FLAGS = {
     "planner_seed": "--planner-seed",
     "iterations": "--iterations",
     "time_limit_s": "--time-limit-s",
-    "no_duty_cycling": "--no-duty-cycling",
     "margin_mm": "--margin-mm",
     "tissue": "--tissue",
 }
@@ -68,12 +68,13 @@ def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
         help=f"a guard on the planning time (default {_DEFAULTS.time_limit_s:g} s); a plan it "
         "cuts short says so and is not reproducible",
     )
-    group.add_argument(
-        "--no-duty-cycling",
-        action="store_true",
+    plan.add_argument(
+        "--duty-cycling",
+        choices=["on", "off"],
         default=None,
-        help="plan without spinning: every segment at the needle's own curvature (default: "
-        "duty-cycled spinning, any curvature up to it)",
+        help="on: segments may be spun to any curvature up to the needle's (duty-cycled "
+        "spinning; the sampling planners' default); off: every segment at the needle's own "
+        "(the fan's default, the paper's)",
     )
     group.add_argument(
         "--margin-mm",
@@ -92,9 +93,13 @@ def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
 
 
 def check_sampling_arguments(args: argparse.Namespace) -> None:
-    """Refuse the sampling flags with a fan planner; fill in their defaults otherwise."""
+    """Refuse the sampling flags with a fan planner; fill in their defaults otherwise
+    (``--duty-cycling`` too: on for a sampling planner, off for the fan)."""
     given = [flag for key, flag in _FLAGS.items() if getattr(args, key) is not None]
-    if args.planner not in ("rrt", "ao-rrt"):
+    sampling = args.planner in ("rrt", "ao-rrt")
+    if args.duty_cycling is None:
+        args.duty_cycling = "on" if sampling else "off"
+    if not sampling:
         if given:
             raise InputError(
                 f"{', '.join(given)} set(s) the sampling planners: add --planner rrt or "
@@ -105,7 +110,6 @@ def check_sampling_arguments(args: argparse.Namespace) -> None:
         ("planner_seed", _DEFAULTS.seed),
         ("iterations", _DEFAULTS.iterations),
         ("time_limit_s", _DEFAULTS.time_limit_s),
-        ("no_duty_cycling", False),
         ("margin_mm", _DEFAULTS.margin_mm),
         ("tissue", "model"),
     ):

@@ -115,6 +115,11 @@ class ClosedLoop:
             if plan is not None
             else plan_dynamic(scenario, model=self.model, full_insertion_clearance=False)
         )
+        if self.plan.duty_cycle is not None:
+            raise ValueError(
+                "the closed loop steers every segment at the needle's own curvature: a plan "
+                "with duty-cycled segments (plan.duty_cycle) cannot be steered by it yet"
+            )
         self.rate_hz = rate_hz
         self.latency_s = latency_frames / rate_hz
         self.fit_every = fit_every

@@ -347,8 +347,14 @@ def run_open_loop(
     """The plan executed without feedback in the same world (the baseline).
 
     Each segment's base travel is the planner's model's (``model``): the base moves on at
-    its end, whatever the world did.
+    its end, whatever the world did. The world bends every segment at the needle's own
+    curvature: a duty-cycled plan is refused (ValueError).
     """
+    if plan.duty_cycle is not None:
+        raise ValueError(
+            "the open loop drives every segment at the needle's own curvature: a plan with "
+            "duty-cycled segments (plan.duty_cycle) cannot be driven by it yet"
+        )
     world = World(world_scenario, world_model, errors)
     bases = np.diff(base_for_tip_arc(model, plan.insertion_depths_mm), prepend=0.0)
     cmds = [

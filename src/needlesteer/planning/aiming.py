@@ -6,7 +6,8 @@ ends at an offset from the predicted target; each plan's insertion moves the tar
 each row is re-aimed where its predictor puts the target, until the aim settles (within
 5 % of the tolerance) or ``_AIM_ITERATIONS`` rounds (at once for a still tissue). Cost
 per round: one batched solve (tens of O(n) evaluations per row) and one ``predict`` per
-row still moving. The work is a generator, one round per ``next()``, so that a real-time
+row still moving. A duty-cycled last segment is aimed in closed form instead
+(:func:`last_arc_aimed`). The work is a generator, one round per ``next()``, so that a real-time
 caller spreads it over its frames; :func:`drained` runs such a generator at once.
 """
 
@@ -17,16 +18,20 @@ from typing import TypeVar
 
 import numpy as np
 
-from needlesteer.kinematics import inverse_kinematics_many
+from needlesteer.duty_cycle import arc_to_point
+from needlesteer.kinematics import forward_kinematics, inverse_kinematics_many, wrap_angle
 from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.sizing import MIN_LAST_MM
 from needlesteer.se3 import FloatArray
 
-__all__ = ["aimed_plans", "drained"]
+__all__ = ["Plan", "aimed_plans", "drained", "last_arc_aimed"]
 
 _T = TypeVar("_T")
 _AIM_ITERATIONS = 4  # inverse kinematics re-aimed at the predicted target, at most
+
+Plan = tuple[FloatArray, FloatArray, FloatArray]
+"""A plan's turns, arc lengths and curvatures, (n,) each."""
 
 
 def aimed_plans(
@@ -93,3 +98,20 @@ def drained(steps: Generator[None, None, _T]) -> _T:
             next(steps)
         except StopIteration as done:
             return done.value
+
+
+def last_arc_aimed(problem: PlanningProblem, plan: Plan, aim: np.ndarray) -> Plan:
+    """The plan's last segment replaced by the one arc to ``aim`` from where it starts
+    (unchanged where no arc within the needle's curvature and length reaches it)."""
+    rot, lens, bends = plan
+    frames = forward_kinematics(problem.T_world_start, rot[:-1], lens[:-1], bends[:-1])
+    arc = arc_to_point(frames[-1], aim, problem.kappa)
+    room = problem.needle_length_mm - float(lens[:-1].sum())
+    if arc is None or not 0.0 < arc.length_mm <= room:
+        return plan
+    turn = float(wrap_angle(arc.phi_rad))
+    return (
+        np.append(rot[:-1], turn),
+        np.append(lens[:-1], arc.length_mm),
+        np.append(bends[:-1], arc.curvature_per_mm),
+    )

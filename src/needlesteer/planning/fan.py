@@ -30,6 +30,8 @@ scenario of n_0 segments that reaches at the first count is n_0 fans of M solves
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from needlesteer.planning.objective import plan_clearance
@@ -38,7 +40,7 @@ from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import Planner, PlanResult, Status
 from needlesteer.planning.rolling_loop import Attempt, roll
 from needlesteer.planning.sizing import nominal_lengths, segment_counts
-from needlesteer.reachability import Reachability, reachability
+from needlesteer.reachability import Reachability, dead_zone_offset_mm, reachability
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
@@ -114,6 +116,9 @@ def _best_attempt(
             continue  # a shallow target: this count gives the same segments as the last
         tried.append(len(nominal))
         attempt = roll(problem, predictor, nominal)
+        missed = attempt.status != "reached" or attempt.best.residual_mm > _SPIN_FROM_MM
+        if problem.duty_cycling and problem.aim == "exact" and missed:
+            attempt = _spun(problem, predictor, nominal, attempt)
         if best is None or (_RANK[attempt.status], attempt.best.residual_mm) < (
             _RANK[best.status],
             best.best.residual_mm,
@@ -123,6 +128,31 @@ def _best_attempt(
             break
     assert best is not None
     return best, tried
+
+
+_SPIN_FROM_MM = 1e-3  # an exact aim that misses by more is spun, if allowed
+_SPIN_SHARE = 0.8  # the spun curvature's dead zone, as a share of the target's offset
+
+
+def _spun(
+    problem: PlanningProblem, predictor: MarkerPredictor, nominal: FloatArray, attempt: Attempt
+) -> Attempt:
+    """The fan again at a curvature low enough that the target is out of its dead zone,
+    every segment spun to it (:mod:`needlesteer.duty_cycle`): the dead zone's offset
+    scales with the curvature, so ``_SPIN_SHARE`` of the target's offset over the needle's
+    dead zone (:func:`~needlesteer.reachability.dead_zone_offset_mm`) is the scale. The
+    attempt as it was unless that plan ends nearer the target without a collision."""
+    local = np.linalg.solve(problem.T_world_start, np.append(problem.target_mm, 1.0))[:3]
+    offset, depth = float(np.hypot(local[0], local[1])), float(local[2])
+    zone = dead_zone_offset_mm(problem.kappa, nominal, depth) if depth > 0.0 else 0.0
+    if zone <= offset:
+        return attempt
+    scale = _SPIN_SHARE * offset / zone
+    again = roll(replace(problem, kappa=problem.kappa * scale), predictor, nominal)
+    if again.status != "reached" or again.best.residual_mm >= attempt.best.residual_mm:
+        return attempt
+    bends = np.full(len(again.best.lengths_mm), problem.kappa * scale)
+    return replace(again, best=replace(again.best, curvatures=bends))
 
 
 def _result(
@@ -139,8 +169,9 @@ def _result(
     # the chosen plan's clearance, between the samples too (a rolling predictor is where
     # the last attempt left it: for a plan that reached, at its last step, whose
     # prediction its cost came from; another plan it simulates in full)
+    bends = best.best.curvatures
     clearance, method = plan_clearance(
-        problem, predictor, best.best.rotations_rad, best.best.lengths_mm
+        problem, predictor, best.best.rotations_rad, best.best.lengths_mm, bends
     )
     return PlanResult(
         planner=planner,
@@ -159,12 +190,20 @@ def _result(
         replans=best.steps,
         clearance_method=method,
         tissue="model" if planner == "dynamic" else "still",
+        duty_cycle=None if bends is None else np.clip(1.0 - bends / problem.kappa, 0.0, 1.0),
     )
 
 
 def _reason(problem: PlanningProblem, best: Attempt, tried: list[int], reach: Reachability) -> str:
     """Why the status is what it is: empty when the first count reached."""
     counts = ", ".join(str(n) for n in tried)
+    spun = best.best.curvatures is not None and best.status == "reached"
+    if spun:
+        duty = 1.0 - float(best.best.curvatures[-1]) / problem.kappa  # type: ignore[index]
+        return (
+            f"the target is in the dead zone of the needle's own curvature; every segment is "
+            f"spun (duty cycle {duty:.3g}) to end on it (tried {counts} segments)"
+        )
     if best.status == "reached":
         if len(tried) == 1:
             return ""
@@ -196,9 +235,15 @@ def _reason(problem: PlanningProblem, best: Attempt, tried: list[int], reach: Re
 
 
 def plan_static(
-    scenario: Scenario, *, n_segments: int | None = None, candidates: int | None = None
+    scenario: Scenario,
+    *,
+    n_segments: int | None = None,
+    candidates: int | None = None,
+    duty_cycling: bool = False,
 ) -> PlanResult:
-    """The traditional planner: the fan planner with the tissue held still.
+    """The traditional planner: the fan planner with the tissue held still (with
+    ``duty_cycling``, its last segment spun where the needle's curvature cannot end on the
+    target: :attr:`PlanningProblem.duty_cycling`).
 
     Examples
     --------
@@ -208,5 +253,6 @@ def plan_static(
     ('reached', True)
     """
     problem = PlanningProblem.from_scenario(scenario, candidates)
+    problem = replace(problem, duty_cycling=duty_cycling)
     predictor = StaticPredictor(problem.target_mm, scenario.obstacle_positions_mm)
     return plan_fan(problem, predictor, planner="static", n_segments=n_segments)

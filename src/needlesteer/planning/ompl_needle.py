@@ -46,7 +46,7 @@ from needlesteer.duty_cycle import Arc, arc_to_point
 from needlesteer.kinematics import inverse_kinematics
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.se3 import FloatArray
-from needlesteer.segment import arc_position, segment_transform
+from needlesteer.segment import segment_transform
 
 __all__ = [
     "SLACK_BOUND",
@@ -113,14 +113,15 @@ class Sweep:
     def points(self, T: FloatArray, phi: float, kappa: float, length: float) -> FloatArray:
         """Samples (N, 3) of the arc, its ends included."""
         n = max(1, math.ceil(length / self.spacing_mm - 1e-9))
-        s = np.linspace(0.0, length, n + 1)
-        local = arc_position(kappa, s)
-        c, si = math.cos(phi), math.sin(phi)
-        turned = np.stack(
-            [c * local[:, 0] - si * local[:, 1], si * local[:, 0] + c * local[:, 1], local[:, 2]],
-            axis=1,
-        )
-        return np.asarray(turned @ T[:3, :3].T + T[:3, 3])
+        s = np.arange(n + 1) * (length / n)
+        if kappa > 0.0:  # the arc in its plane: no cancellation (sin^2, not 1 - cos)
+            half = np.sin(0.5 * kappa * s)
+            side, ahead = 2.0 * half * half / kappa, np.sin(kappa * s) / kappa
+        else:
+            side, ahead = np.zeros_like(s), s
+        # the bend's direction, Rz(phi) y, and the axis, in the world
+        bend = T[:3, :3] @ np.array([-math.sin(phi), math.cos(phi), 0.0])
+        return np.asarray(T[:3, 3] + side[:, None] * bend + ahead[:, None] * T[:3, 2])
 
     def slack(self, points: FloatArray) -> float:
         """The smallest distance over ``points`` to an obstacle, less what it needs, less

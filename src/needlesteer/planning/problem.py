@@ -68,6 +68,9 @@ class PlanningProblem:
     tissue_size_mm : ndarray, shape (3,), optional
         The tissue block, from the origin to this corner: the sampling planners keep the
         tip inside it (the fan's plans are not bounded by it).
+    duty_cycling : bool
+        The fan may spin its plan's last segment (:mod:`needlesteer.duty_cycle`) where
+        the needle's own curvature cannot end on the target (its dead zone).
     """
 
     T_world_start: FloatArray
@@ -87,6 +90,7 @@ class PlanningProblem:
     structures: tuple[Structure, ...] = ()
     tracking_mm: tuple[FloatArray, ...] = ()
     tissue_size_mm: FloatArray | None = None
+    duty_cycling: bool = False
 
     def tracking_columns(self, index: int) -> slice:
         """The columns of a predictor's obstacles that track structure ``index`` (after the

@@ -57,6 +57,8 @@ class Candidate:
         Distance from the final tip to the (predicted) final target.
     feasible : bool
         Meets the end constraint and collides with nothing.
+    curvatures : ndarray, shape (n,), optional
+        Each segment's curvature, where some are duty-cycled (None: the needle's).
     """
 
     rotations_rad: FloatArray
@@ -64,6 +66,7 @@ class Candidate:
     cost: float
     residual_mm: float
     feasible: bool
+    curvatures: FloatArray | None = None
 
 
 @dataclass(frozen=True)

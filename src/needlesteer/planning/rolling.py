@@ -40,6 +40,7 @@ fine simulation of each candidate.
 from __future__ import annotations
 
 from collections.abc import Generator, Iterator
+from dataclasses import replace
 
 import numpy as np
 
@@ -344,6 +345,7 @@ def plan_dynamic(
     candidates: int | None = None,
     step_mm: float = 1.0,
     full_insertion_clearance: bool = True,
+    duty_cycling: bool = False,
 ) -> PlanResult:
     """The dynamic planner: the fan planner aiming where the tissue model moves the markers.
 
@@ -366,6 +368,7 @@ def plan_dynamic(
     ('dynamic', 'reached', 'interval-bound')
     """
     problem = PlanningProblem.from_scenario(scenario, candidates)
+    problem = replace(problem, duty_cycling=duty_cycling)
     predictor = RollingTissuePredictor(scenario, model, step_mm=step_mm)
     # where a straight insertion to the target's depth leaves the target: the segments are
     # fitted to reach it (the last one may only be shortened). Coarse steps do: the fit
@@ -382,4 +385,5 @@ def plan_dynamic(
     )
     if not full_insertion_clearance:
         return result
-    return verified_by_insertion(result, problem, TissuePredictor(scenario, predictor.model))
+    full = TissuePredictor(scenario, predictor.model, duty_cycle=result.duty_cycle)
+    return verified_by_insertion(result, problem, full)

@@ -30,9 +30,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from needlesteer.duty_cycle import arc_to_point
 from needlesteer.inverse_kinematics import inverse_kinematics_many
-from needlesteer.kinematics import forward_kinematics, wrap_angle
+from needlesteer.kinematics import forward_kinematics
+from needlesteer.planning.aiming import Plan, last_arc_aimed
 from needlesteer.planning.objective import Evaluation, evaluate_plan, plan_clearance
 from needlesteer.planning.predictor import MarkerPredictor
 from needlesteer.planning.problem import PlanningProblem
@@ -113,10 +113,6 @@ def _off(ev: Evaluation, miss: np.ndarray) -> float:
     return float(np.linalg.norm(ev.tip_mm - ev.target_mm - miss))
 
 
-Plan = tuple[np.ndarray, np.ndarray, np.ndarray]
-"""A plan's turns, arc lengths and curvatures (n,) each."""
-
-
 def _reaimed(
     problem: PlanningProblem,
     full: MarkerPredictor,
@@ -129,7 +125,7 @@ def _reaimed(
     needle, at where the full insertion leaves the target (plus ``miss``), round after
     round as the re-aimed plan's own insertion moves it; the plan that ends nearest to
     where it means to is returned. A plan of duty-cycled segments (``spun``) re-aims its
-    last segment alone, in closed form (:func:`~needlesteer.duty_cycle.arc_to_point`).
+    last segment alone, in closed form (:func:`~needlesteer.planning.aiming.last_arc_aimed`).
     (The aim's response is not smooth where inverse kinematics has many turns to choose
     from: a quasi-Newton update of the aim, tried, diverged on the plans of 10 and 15
     segments the tests use.)"""
@@ -137,7 +133,7 @@ def _reaimed(
     aim = moved_to
     best: tuple[float, Plan] | None = None
     for _ in range(_REAIM_ROUNDS):
-        rot, lens, bends = (_last_arc_aimed if spun else _ik_aimed)(
+        rot, lens, bends = (last_arc_aimed if spun else _ik_aimed)(
             problem, (rot, lens, bends), aim + miss
         )
         aim = full.predict(rot, lens, np.array([lens.sum()])).final_target_mm
@@ -159,20 +155,3 @@ def _ik_aimed(problem: PlanningProblem, plan: Plan, aim: np.ndarray) -> Plan:
         last_length_bounds_mm=(MIN_LAST_MM, room), tol_mm=problem.tolerance_mm,
     )[0]  # fmt: skip
     return sol.rotations_rad, sol.lengths_mm, bends
-
-
-def _last_arc_aimed(problem: PlanningProblem, plan: Plan, aim: np.ndarray) -> Plan:
-    """The plan's last segment replaced by the one arc to ``aim`` from where it starts
-    (unchanged where no arc within the needle's curvature and length reaches it)."""
-    rot, lens, bends = plan
-    frames = forward_kinematics(problem.T_world_start, rot[:-1], lens[:-1], bends[:-1])
-    arc = arc_to_point(frames[-1], aim, problem.kappa)
-    room = problem.needle_length_mm - float(lens[:-1].sum())
-    if arc is None or not 0.0 < arc.length_mm <= room:
-        return plan
-    turn = float(wrap_angle(arc.phi_rad))
-    return (
-        np.append(rot[:-1], turn),
-        np.append(lens[:-1], arc.length_mm),
-        np.append(bends[:-1], arc.curvature_per_mm),
-    )
