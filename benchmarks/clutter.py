@@ -109,6 +109,28 @@ def _median(a: np.ndarray) -> str:
     return f"{np.median(a):.2g}" if len(a) else "-"
 
 
+def _run(planners, cases):
+    """Every planner on every (key, index, scenario) case: rows per (key, planner), and the
+    fan's collision verdicts a sampling planner refuted."""
+    rows: dict[tuple[str, str], list[tuple[bool, float, float, float]]] = defaultdict(list)
+    missed: list[str] = []
+    for key, i, s in cases:
+        verdicts = {}
+        for name, plan in planners.items():
+            t = time.perf_counter()
+            result = plan(s)
+            dt = time.perf_counter() - t
+            error, clearance = checked(s, result)
+            ok = error <= s.tolerance_mm and clearance > 0.0
+            rows[(key, name)].append((ok, error, clearance, dt))
+            verdicts[name] = (result.status, ok)
+        found = [n for n, (_, ok) in verdicts.items() if ok and not n.startswith("fan")]
+        if verdicts["fan (static)"][0] == "collision" and found:
+            missed.append(f"{key}, scenario {i}: the fan said collision, {found[0]} found a plan")
+        print(key, i, {n: v[1] for n, v in verdicts.items()}, flush=True)
+    return rows, missed
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=10, help="per sphere count")
@@ -116,29 +138,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--iterations", type=int, default=5000)
     args = ap.parse_args(argv)
     planners = _planners(args.iterations)
-    rows: dict[tuple[int, str], list[tuple[bool, float, float, float]]] = defaultdict(list)
-    missed: list[str] = []
+    cases = [("paper phantom", 0, load_scenario("paper-phantom"))]
     for count in COUNTS:
         rng = np.random.default_rng([args.seed, count])
-        for i in range(args.scenarios):
-            s = clutter_scenario(count, rng)
-            verdicts = {}
-            for name, plan in planners.items():
-                t = time.perf_counter()
-                result = plan(s)
-                dt = time.perf_counter() - t
-                error, clearance = checked(s, result)
-                ok = error <= s.tolerance_mm and clearance > 0.0
-                rows[(count, name)].append((ok, error, clearance, dt))
-                verdicts[name] = (result.status, ok)
-            found = [n for n, (_, ok) in verdicts.items() if ok and not n.startswith("fan")]
-            fan = verdicts["fan (static)"]
-            if fan[0] == "collision" and found:
-                missed.append(
-                    f"{count} spheres, scenario {i}: the fan said collision, {found[0]} found "
-                    "a plan"
-                )
-            print(count, i, {n: v[1] for n, v in verdicts.items()}, flush=True)
+        cases += [
+            (f"{count} spheres", i, clutter_scenario(count, rng)) for i in range(args.scenarios)
+        ]
+    rows, missed = _run(planners, cases)
     lines = [
         "## The fan and the sampling planners in clutter",
         "",
@@ -147,22 +153,24 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"{args.scenarios} seeded scenarios per sphere count (`benchmarks/clutter.py`: the paper "
         f"phantom's block, a needle of {KAPPA:g} /mm, spheres of radius 1-2.5 mm between the "
-        "entry and a target at 80-120 mm), tissue held still. Success: within 0.5 mm of the "
-        "target and clear of every sphere, checked on the arcs every 0.05 mm. Error and "
-        "clearance: medians over the successes; time over all runs.",
+        "entry and a target at 80-120 mm), and the paper's phantom itself (its needle, its five "
+        "point markers), tissue held still; the sampling planners keep no margin beyond the "
+        "radii. Success: within 0.5 mm of the target and clear of every sphere, checked on the "
+        "arcs every 0.05 mm. Error and clearance: medians over the successes; time over all "
+        "runs.",
         "",
-        "| spheres | planner | success | error mm | least clearance mm | median s | p90 s |",
+        "| case | planner | success | error mm | least clearance mm | median s | p90 s |",
         "|---|---|---|---|---|---|---|",
     ]
-    for count in COUNTS:
+    for key in dict.fromkeys(k for k, _, _ in cases):
         for name in planners:
-            r = rows[(count, name)]
+            r = rows[(key, name)]
             ok = np.array([x[0] for x in r])
             err = np.array([x[1] for x in r])[ok]
             clr = np.array([x[2] for x in r])[ok]
             t = np.array([x[3] for x in r])
             lines.append(
-                f"| {count} | {name} | {ok.sum()}/{len(ok)} | {_median(err)} | {_median(clr)} | "
+                f"| {key} | {name} | {ok.sum()}/{len(ok)} | {_median(err)} | {_median(clr)} | "
                 f"{np.median(t):.3g} | {np.percentile(t, 90):.3g} |"
             )
     lines += [

@@ -5,7 +5,10 @@ Run: ``python benchmarks/planners.py [--scenarios 100] [--worlds 3] [--seed 0]``
 Each scenario is drawn by :func:`needlesteer.draws.random_scenario` in the paper phantom
 (a target at 60-130 mm depth inside the entry's reachable set, 2-6 obstacles near the
 straight line and the target's approach). Both planners plan it (the dynamic one twice:
-with the exact aim and with ``planner.aim = "cost"``); each plan is executed by
+with the exact aim and with ``planner.aim = "cost"``), and so does ``rrt`` (the sampling
+planner on OMPL, duty-cycled, in the tissue held still, then checked and re-aimed by its
+full insertion in the planner's model, as ``plan --planner rrt`` does; its spun segments
+are executed at their own curvatures); each plan is executed by
 the tissue model at the scenario's speed, with its pauses and the hold (the executed
 target error is taken when the tip stops, the clearances against the moved obstacles):
 
@@ -49,8 +52,11 @@ from results_file import update_section
 from needlesteer import __version__
 from needlesteer.analysis import executed_outcome
 from needlesteer.draws import random_scenario
-from needlesteer.planning import PlanResult, plan_static
+from needlesteer.planning import PlanningProblem, PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.planning.sampling import SamplingSettings, plan_sampling
+from needlesteer.planning.tissue_predictor import TissuePredictor
+from needlesteer.planning.verify import verified_by_insertion
 from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.tissue.model import TissueModel
@@ -58,11 +64,11 @@ from needlesteer.tissue.travel import base_for_tip_arc
 from needlesteer.world import PERTURBED, scaled_world
 
 HERE = Path(__file__).resolve().parent
-PLANNERS = ("static", "dynamic", "dynamic, aim cost")
+PLANNERS = ("static", "dynamic", "dynamic, aim cost", "rrt")
 
 
 def _execute(world: Scenario, model: TissueModel, plan: PlanResult, base: np.ndarray) -> dict:
-    run = simulate_in_tissue(world, plan.rotations_rad, base, model)
+    run = simulate_in_tissue(world, plan.rotations_rad, base, model, duty_cycle=plan.duty_cycle)
     out = executed_outcome(run)
     clear = [c for c in out["clearance_mm"].values() if c is not None]
     return {
@@ -127,6 +133,14 @@ def main() -> None:
         s_cost = replace(s, planner=replace(s.planner, aim="cost"))
         plans["dynamic, aim cost"] = plan_dynamic(s_cost, model=model)
         timing["dynamic, aim cost"].append(time.perf_counter() - t)
+        # RRT on OMPL (duty-cycled, seed 1) in the tissue held still, then checked and
+        # re-aimed by its full insertion in the model, as `plan --planner rrt` does
+        t = time.perf_counter()
+        problem = PlanningProblem.from_scenario(s)
+        found = plan_sampling(problem, s.obstacle_positions_mm, SamplingSettings(seed=1))
+        full = TissuePredictor(s, model, duty_cycle=found.duty_cycle)
+        plans["rrt"] = verified_by_insertion(found, problem, full)
+        timing["rrt"].append(time.perf_counter() - t)
         worlds = [("own model", s, model, {})]
         for w in rng.choice(args.pool, size=args.worlds, replace=False):
             world = scaled_world(s, pool[w])
@@ -188,7 +202,8 @@ def main() -> None:
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
         f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: '
-        f"{AIMS['cost']}) "
+        f"{AIMS['cost']}; and by `rrt`, OMPL's RRT with duty-cycled spinning in the tissue "
+        "held still, then checked and re-aimed by its full insertion in the model) "
         f"and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "

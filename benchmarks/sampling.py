@@ -10,10 +10,11 @@ margins, 2 mm (the peer's default) and 0.5 mm:
 - ``rrt``: :func:`needlesteer.planning.sampling.plan_sampling` (OMPL's control RRT, the
   tip connected to the target by one duty-cycled arc); and ``rrt, no spinning``, the same
   with every segment at the needle's curvature (the connection two arcs), the needle the
-  peer plans for. The plan must keep ``margin`` beyond the needle's radius from each
-  marker's centre.
+  peer plans for. Both get 5000 iterations, the peer's default budget. The plan must keep
+  ``margin`` beyond the needle's radius from each marker's centre.
 - the peer, ``KinodynamicRRT`` of loganli6225/steerable-needle (``--peer``: the folder
-  holding its ``needlesim`` package, ``src`` of a checkout; skipped without it). It is 2D
+  holding its ``needlesim`` package, ``src`` of a checkout; skipped without it; measured at
+  its commit 8f80b1f of 2026-08-13). It is 2D
   (the XOY plane), on a 0.5 mm occupancy grid in which each marker is a disc of the
   needle's radius, with the margin on top, its goal tolerance 3 mm (its default), its
   other settings its defaults.
@@ -44,13 +45,16 @@ from needlesteer.planning.sampling import SamplingSettings, plan_sampling
 from needlesteer.scenario import load_scenario
 
 RADII_MM = (300.0, 700.0)
+ITERATIONS = 5000  # the peer's default budget (its max_iterations), given to ours too
 MARGINS_MM = (2.0, 0.5)
 
 
 def _ours(problem, obstacles, radius, margin, seed, duty):
     """One run of our RRT: (time s, dense path (N, 3))."""
     p = replace(problem, kappa=1.0 / radius)
-    settings = SamplingSettings(seed=seed, margin_mm=margin, duty_cycling=duty)
+    settings = SamplingSettings(
+        seed=seed, margin_mm=margin, duty_cycling=duty, iterations=ITERATIONS
+    )
     t = time.perf_counter()
     r = plan_sampling(p, obstacles, settings)
     dt = time.perf_counter() - t

@@ -11,7 +11,8 @@ The handful of things a notebook needs, importable from here:
 - scenarios: :func:`load_scenario`, :func:`save_scenario`, :class:`Scenario`,
   :func:`builtin_scenarios`;
 - planning: :func:`plan_static` (the tissue held still), :func:`plan_dynamic` (aiming where
-  the tissue model moves the target), :func:`evaluate_plan`, :class:`PlanResult`;
+  the tissue model moves the target), :func:`plan_rrt` (RRT or AO-RRT on OMPL, by
+  :class:`SamplingSettings`), :func:`evaluate_plan`, :class:`PlanResult`;
 - the tissue: :class:`TissueModel` (built once per tissue, reused),
   :func:`simulate_in_tissue` (a plan inserted at the scenario's speed, with its pauses and
   hold), :func:`base_for_tip_arc` (the base travel that puts the tip at a given arc length:
@@ -48,6 +49,8 @@ _API: dict[str, tuple[str, str]] = {
     "evaluate_plan": ("needlesteer.planning", "evaluate_plan"),
     "plan_static": ("needlesteer.planning", "plan_static"),
     "plan_dynamic": ("needlesteer.planning.rolling", "plan_dynamic"),
+    "plan_rrt": ("needlesteer.planning.sampling", "plan_rrt"),
+    "SamplingSettings": ("needlesteer.planning.sampling", "SamplingSettings"),
     "TissueModel": ("needlesteer.tissue.model", "TissueModel"),
     "simulate_in_tissue": ("needlesteer.simulate", "simulate_in_tissue"),
     "base_for_tip_arc": ("needlesteer.tissue.travel", "base_for_tip_arc"),
@@ -61,6 +64,7 @@ _API: dict[str, tuple[str, str]] = {
 
 __all__ = [
     "PlanResult",
+    "SamplingSettings",
     "Scenario",
     "ScenarioError",
     "TissueModel",
@@ -74,6 +78,7 @@ __all__ = [
     "markers_figure",
     "plan_dynamic",
     "plan_figure",
+    "plan_rrt",
     "plan_static",
     "run_closed_loop",
     "run_open_loop",
@@ -87,6 +92,7 @@ if TYPE_CHECKING:  # the names as a type checker and an editor see them
     from needlesteer.observations import load_observations
     from needlesteer.planning import PlanResult, evaluate_plan, plan_static
     from needlesteer.planning.rolling import plan_dynamic
+    from needlesteer.planning.sampling import SamplingSettings, plan_rrt
     from needlesteer.plot import markers_figure, plan_figure
     from needlesteer.scenario import (
         Scenario,

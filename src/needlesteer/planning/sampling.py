@@ -8,12 +8,15 @@ space instead, through OMPL's control layer (the pieces: :mod:`~needlesteer.plan
   the entry; each new state is also tried for a clear one-arc connection to the target,
   which makes the tip end on the target, not merely near it (Patil and Alterovitz 2010
   connect their tree the same way, with duty-cycled spinning). It stops at the first plan.
-- ``ao-rrt``: asymptotically optimal in the insertion length, by the AO-RRT construction
-  of Hauser and Zhou (2016) on the same RRT: the length is a state coordinate of the
-  tree's metric, and rounds of RRT each accept only plans shorter than the best so far
-  (states whose length plus their straight distance to the target exceeds it are
-  invalid), until the budget is spent. (OMPL's own SST has no Python constructor in its
-  wheels.)
+- ``ao-rrt``: asymptotically optimal in the insertion length (to within the 0.1 % each
+  round must gain), after Hauser and Zhou's AO-RRT (2016) on the same RRT: the length is a
+  state coordinate of the tree's metric, and rounds of RRT, each a fresh tree (restarted as
+  in Ferguson and Stentz's anytime RRT, 2006), accept only plans shorter than the best so
+  far (states whose length plus their straight distance to the target exceeds it are
+  invalid), until the budget is spent or no shorter plan can exist. Each round finds a
+  shorter plan, where there is one, with a probability that goes to 1 with its
+  iterations (RRT's probabilistic completeness in the bounded space). (OMPL's own SST has
+  no Python constructor in its wheels.)
 
 Without duty-cycled spinning the controls are the bevel angle alone and the connection is
 two full-curvature arcs (:func:`~needlesteer.planning.ompl_needle.two_arcs`). The found plan
@@ -32,7 +35,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -52,7 +55,11 @@ from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult, Status
 from needlesteer.se3 import FloatArray
 
-__all__ = ["SamplingPlanner", "SamplingSettings", "plan_sampling"]
+if TYPE_CHECKING:
+    from needlesteer.scenario import Scenario
+    from needlesteer.tissue.model import TissueModel
+
+__all__ = ["SamplingPlanner", "SamplingSettings", "plan_rrt", "plan_sampling"]
 
 SamplingPlanner = Literal["rrt", "ao-rrt"]
 
@@ -176,6 +183,35 @@ def plan_sampling(
             else f"; {s.iterations} iterations spent"
         )
     return _result(problem, obstacles_mm, s, best, note, cut)
+
+
+def plan_rrt(
+    scenario: Scenario,
+    settings: SamplingSettings | None = None,
+    *,
+    model: TissueModel | None = None,
+) -> PlanResult:
+    """A scenario planned by RRT or AO-RRT (``settings``) with the tissue held still; with
+    a tissue ``model`` of the scenario, then checked and re-aimed by its full insertion in
+    it, as ``needlesteer plan --planner rrt`` does
+    (:func:`~needlesteer.planning.verify.verified_by_insertion`).
+
+    Examples
+    --------
+    >>> from needlesteer.scenario import load_scenario
+    >>> result = plan_rrt(load_scenario("paper-phantom"))
+    >>> result.planner, result.status, result.target_error_mm < 1e-6
+    ('rrt', 'reached', True)
+    """
+    from needlesteer.planning.tissue_predictor import TissuePredictor
+    from needlesteer.planning.verify import verified_by_insertion
+
+    problem = PlanningProblem.from_scenario(scenario)
+    result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)
+    if model is None:
+        return result
+    full = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
+    return verified_by_insertion(result, problem, full)
 
 
 def _root(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> _Found | None:

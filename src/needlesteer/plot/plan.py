@@ -174,7 +174,8 @@ def _draw_chosen_path(ax: Axes, scenario: Scenario, result: PlanResult) -> Float
         color=PATH,
         lw=2.0,
         zorder=3,
-        label=f"chosen path ({result.n_segments} segments)",
+        label=f"chosen path ({result.n_segments} segments"
+        + (", spun: duty cycles in plan.json)" if result.duty_cycle is not None else ")"),
     )
     turns = body_curve(
         T0,
