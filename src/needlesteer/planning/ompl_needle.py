@@ -56,6 +56,7 @@ __all__ = [
     "Sweep",
     "control_setup",
     "goal_class",
+    "spin_share",
     "transport_step",
     "two_arcs",
 ]
@@ -66,6 +67,13 @@ SLACK_BOUND = 1e6  # the slack component's bounds (it is never sampled with mean
 def _rz(phi: float) -> FloatArray:
     c, s = math.cos(phi), math.sin(phi)
     return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def spin_share(u: float) -> float:
+    """The spinning share of a control's second coordinate ``u`` (0..1): ``2 u - 1`` above
+    a half, 0 below it, so that half of the tree's motions bend at the needle's full
+    curvature (uniform shares bend at half of it on average, and the tree steers worse)."""
+    return max(0.0, 2.0 * u - 1.0)
 
 
 def transport_step(T: FloatArray, phi: float, kappa: float, length: float) -> FloatArray:
@@ -353,7 +361,7 @@ def control_setup(
     def propagate(state: Any, control: Any, duration: float, result: Any) -> None:
         T = NeedleSpace.frame(state)
         phi = control[0]
-        bend = kappa * (1.0 - control[1]) if c.duty_cycling else kappa
+        bend = kappa * (1.0 - spin_share(control[1])) if c.duty_cycling else kappa
         slack = sweep.slack(sweep.points(T, phi, bend, duration))
         NeedleSpace.set_frame(result, transport_step(T, phi, bend, duration))
         result[2][0] = state[2][0] + duration

@@ -47,6 +47,7 @@ from needlesteer.planning.ompl_needle import (
     NeedleSpace,
     Sweep,
     control_setup,
+    spin_share,
     transport_step,
     two_arcs,
 )
@@ -295,23 +296,32 @@ def _connect(
     sweep: Sweep,
     s: SamplingSettings,
 ) -> tuple[Arc, ...] | None:
-    """A clear connection from the frame ``T`` to the target within ``remaining_mm``."""
+    """A clear connection from the frame ``T`` to the target within ``remaining_mm``: with
+    spinning one arc, without it two arcs at full curvature. (Trying the two arcs too where
+    the one arc is blocked was measured: it found no plan more in the clutter benchmark's
+    hard cases and made the paper's plan five times slower.)"""
+    arcs: tuple[Arc, ...] | None
     if s.duty_cycling:
         arc = arc_to_point(T, target, kappa)
-        arcs: tuple[Arc, ...] | None = None if arc is None else (arc,)
+        arcs = None if arc is None else (arc,)
     else:
         arcs = two_arcs(T, target, kappa, remaining_mm)
-    if arcs is None or sum(a.length_mm for a in arcs) > remaining_mm:
-        return None
+    return arcs if arcs is not None and _clear(T, arcs, remaining_mm, sweep) else None
+
+
+def _clear(T: FloatArray, arcs: tuple[Arc, ...], remaining_mm: float, sweep: Sweep) -> bool:
+    """The arcs from ``T`` fit in ``remaining_mm`` and keep the sweep's slack."""
+    if sum(a.length_mm for a in arcs) > remaining_mm:
+        return False
     frame = T
     for a in arcs:
         if a.length_mm > 0.0:
             pts = sweep.points(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
             # the last sample is the target itself: its slack is the block's and the obstacles'
             if sweep.slack(pts) < 0.0:
-                return None
+                return False
             frame = transport_step(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
-    return arcs
+    return True
 
 
 def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float, T0: FloatArray) -> _Found:
@@ -320,7 +330,7 @@ def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float, T0: Float
     arcs: list[Arc] = []
     for i in range(path.getControlCount()):
         c = path.getControl(i)
-        bend = kappa * (1.0 - c[1]) if s.duty_cycling else kappa
+        bend = kappa * (1.0 - spin_share(c[1])) if s.duty_cycling else kappa
         arcs.append(Arc(c[0], bend, path.getControlDuration(i)))
     last = path.getState(path.getStateCount() - 1)
     tail = goal.connections.get(NeedleSpace.key(last))
