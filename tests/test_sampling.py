@@ -178,14 +178,19 @@ def test_ao_rrt_is_never_longer_than_its_first_round_and_says_how_it_stopped():
     assert first.status != "reached" or result.lengths_mm.sum() <= first.lengths_mm.sum()
 
 
-def test_a_target_behind_the_entry_is_infeasible_with_the_closest_plan_and_no_proof():
+def test_an_unreached_target_is_infeasible_with_the_closest_plan_and_says_if_it_is_a_proof():
     problem, obstacles = _paper(1 / 300)
-    # 2 mm deep and 10 mm across: a curvature of 0.19 /mm would be needed
-    behind = replace(problem, target_mm=np.array([53.0, 2.0, 15.0]))
-    result = plan_sampling(behind, obstacles, SamplingSettings(seed=1, iterations=300))
+    # 2 mm deep and 10 mm across: a curvature of 0.19 /mm would be needed, whatever the plan
+    beyond = replace(problem, target_mm=np.array([53.0, 2.0, 15.0]))
+    result = plan_sampling(beyond, obstacles, SamplingSettings(seed=1, iterations=300))
+    assert result.status == "infeasible"
+    assert "a proof" in result.reason and "not a proof" not in result.reason
+    assert np.isfinite(result.target_error_mm)
+    # reachable, behind a sphere, and a budget too small to find the way round: no proof
+    problem, obstacles = _sphere_across_the_path()
+    result = plan_sampling(problem, obstacles, SamplingSettings(seed=1, iterations=1))
     assert result.status == "infeasible"
     assert "not a proof" in result.reason
-    assert np.isfinite(result.target_error_mm)
 
 
 def test_the_fan_and_rrt_share_the_verification_of_a_plan():

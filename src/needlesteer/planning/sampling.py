@@ -54,6 +54,7 @@ from needlesteer.planning.ompl_needle import (
 from needlesteer.planning.predictor import StaticPredictor
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult, Status
+from needlesteer.reachability import reachability
 from needlesteer.se3 import FloatArray
 
 if TYPE_CHECKING:
@@ -178,7 +179,7 @@ def plan_sampling(
     cut = budget[0] > 0 and time.monotonic() - start >= s.time_limit_s
     note = ""
     if s.planner == "ao-rrt" and best is not None and best.exact:
-        note = f"ao-rrt: the shortest plan of {rounds} round(s), each shorter than the last" + (
+        note = f"ao-rrt: the shortest plan of {rounds} round(s) of search" + (
             f"; within 0.1 % of the straight distance ({straight:.4g} mm): no plan is shorter"
             if bound <= straight
             else f"; {s.iterations} iterations spent"
@@ -339,6 +340,27 @@ def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float, T0: Float
     return _Found(arcs, setup.haveExactSolutionPath())
 
 
+def _no_plan(problem: PlanningProblem, s: SamplingSettings, residual_mm: float) -> str:
+    """Why no plan reached: out of the needle's reach whatever the plan (a bound of its
+    geometry, :func:`~needlesteer.reachability.reachability`: it holds for any curvature up
+    to the needle's, spun or not), or the search's budget spent."""
+    found = (
+        f"{s.planner} found no plan to within {problem.tolerance_mm:g} mm of the target in "
+        f"{s.iterations} iterations (seed {s.seed}; the closest ends {residual_mm:.3g} mm away)"
+    )
+    reach = reachability(
+        problem.T_world_start,
+        problem.target_mm,
+        problem.kappa,
+        problem.nominal_lengths_mm,
+        problem.needle_length_mm,
+        problem.tolerance_mm,
+    )
+    if not reach.more_segments_may_help:
+        return f"{found}; {reach.reason}: a bound of the needle's geometry, a proof"
+    return f"{found}: not a proof that none exists"
+
+
 def _result(
     problem: PlanningProblem,
     obstacles_mm: FloatArray,
@@ -364,11 +386,7 @@ def _result(
     reasons = []
     if ev.residual_mm > problem.tolerance_mm:
         status = "infeasible"
-        reasons.append(
-            f"{s.planner} found no plan to within {problem.tolerance_mm:g} mm of the target in "
-            f"{s.iterations} iterations (seed {s.seed}; the closest ends "
-            f"{ev.residual_mm:.3g} mm away): not a proof that none exists"
-        )
+        reasons.append(_no_plan(problem, s, ev.residual_mm))
     elif np.any(clearance <= needs):
         status = "collision"
         i = int(np.argmin(clearance - needs))
