@@ -5,9 +5,11 @@ clutter it can miss a plan that exists. These planners search the needle's whole
 space instead, through OMPL's control layer (the pieces: :mod:`~needlesteer.planning.ompl_needle`):
 
 - ``rrt``: OMPL's kinodynamic RRT (LaValle and Kuffner 2001) growing a tree of arcs from
-  the entry; each new state is also tried for a clear one-arc connection to the target,
-  which makes the tip end on the target, not merely near it (Patil and Alterovitz 2010
-  connect their tree the same way, with duty-cycled spinning). It stops at the first plan.
+  the entry; the entry and each new state are tried for a clear one-arc connection to the
+  target, which makes the tip end on the target, not merely near it (Patil and Alterovitz
+  2010 connect their tree the same way, with duty-cycled spinning). Half of the tree's
+  motions bend at the needle's full curvature, the others at a uniform spinning share
+  (:func:`~needlesteer.planning.ompl_needle.spin_share`). It stops at the first plan.
 - ``ao-rrt``: asymptotically optimal in the insertion length (to within the 0.1 % each
   round must gain), after Hauser and Zhou's AO-RRT (2016) on the same RRT: the length is a
   state coordinate of the tree's metric, and rounds of RRT, each a fresh tree (restarted as
@@ -27,7 +29,11 @@ Reproducible: OMPL's random numbers are seeded before each plan and the budget i
 iterations (``time_limit_s`` is a guard: a plan it cuts short is not reproducible, and
 says so). Cost: per iteration, one nearest-neighbour query (OMPL's, in C++), the propagation
 steps of one motion and one connection attempt (:mod:`~needlesteer.planning.ompl_needle`);
-AO-RRT keeps iterating to the end of its budget.
+AO-RRT keeps iterating to the end of its budget. Measured (``benchmarks/sampling.py``): the
+paper's phantom at a 300 mm curvature radius and a 0.5 mm margin, 20 of 20 seeds end on the
+target clear of the margin, 8 ms median, where a published Python kinodynamic RRT takes 643 ms
+and ends within 3 mm; in clutter (``benchmarks/clutter.py``) RRT finds plans where the fan
+says "collision".
 """
 
 from __future__ import annotations
