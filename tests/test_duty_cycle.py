@@ -111,3 +111,17 @@ def test_the_spin_commands_keep_the_turn_rate_and_end_near_the_effective_arc():
         # at a curvature (0.02 /mm) forty times the paper needle's
         assert spin_error_mm(40.0, 0.02, duty, cycle) < 0.05
     assert cycle_for(0.0, 5.0) == CYCLE_MM
+
+
+def test_the_robots_schedule_never_turns_faster_than_the_cap():
+    from needlesteer.duty_cycle import MAX_SPIN_RATE_RAD_S, robot_schedule
+
+    rng = np.random.default_rng(4)
+    for _ in range(500):
+        length, duty = rng.uniform(0.5, 80.0), rng.uniform(0.0, 1.0)
+        s = robot_schedule(length, duty, 5.0)
+        assert s.spin_rate_rad_s <= MAX_SPIN_RATE_RAD_S * (1 + 1e-9)
+        assert s.speed_mm_s <= 5.0 and s.cycles >= 1
+        assert abs(s.cycles * s.cycle_mm - length) < 1e-9
+        # the cycle's phases add up: two turns and the still part
+        assert abs(2 * s.spin_mm + s.still_mm - s.cycle_mm) < 1e-9

@@ -230,7 +230,8 @@ def test_plan_with_rrt_writes_the_duty_cycles_and_the_robots_spin_commands(tmp_p
     assert len(plan["duty_cycle"]) == n and all(0 <= d <= 1 for d in plan["duty_cycle"])
     spin = plan["spin"]
     assert len(spin["cycles"]) == n and len(spin["spin_rate_deg_s"]) == n
-    assert max(spin["spin_rate_deg_s"]) <= 1800.0 + 1e-6 or min(spin["cycles"]) == 1
+    assert max(spin["spin_rate_deg_s"]) <= 1800.0 + 1e-6
+    assert len(spin["insertion_speed_mm_s"]) == n and max(spin["insertion_speed_mm_s"]) <= 5.0
     assert max(spin["arc_error_mm"]) < 0.01
     assert "held at their pre-operative positions" in plan["note"]
     assert plan["target_error_mm"] < 1e-6

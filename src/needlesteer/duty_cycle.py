@@ -51,6 +51,7 @@ __all__ = [
     "arc_to_point",
     "cycle_for",
     "effective_curvature",
+    "robot_schedule",
     "spin_error_mm",
     "spin_schedule",
     "spun_transform",
@@ -147,6 +148,24 @@ def cycle_for(duty: float, speed_mm_s: float, max_rate_rad_s: float = MAX_SPIN_R
     if duty <= 0.0:
         return CYCLE_MM
     return max(CYCLE_MM, 4.0 * math.pi * speed_mm_s / (duty * max_rate_rad_s))
+
+
+def robot_schedule(
+    length_mm: float, duty: float, speed_mm_s: float, max_rate_rad_s: float = MAX_SPIN_RATE_RAD_S
+) -> SpinSchedule:
+    """The commands a robot turning at most ``max_rate_rad_s`` gets for a segment: whole
+    cycles no shorter than :func:`cycle_for` asks (so the rate stays within the cap), and,
+    where the segment is shorter than one such cycle, one cycle inserted more slowly than
+    ``speed_mm_s`` so that its turns still keep the cap.
+
+    >>> s = robot_schedule(2.0, 0.05, 5.0)
+    >>> s.cycles, round(s.speed_mm_s, 4), round(s.spin_rate_rad_s, 4)
+    (1, 0.25, 31.4159)
+    """
+    cycles = max(1, math.floor(length_mm / cycle_for(duty, speed_mm_s, max_rate_rad_s) + 1e-9))
+    spin = 0.5 * _check_duty(duty) * length_mm / cycles
+    speed = speed_mm_s if spin <= 0.0 else min(speed_mm_s, max_rate_rad_s * spin / (2 * math.pi))
+    return spin_schedule(length_mm, duty, length_mm / cycles, speed)
 
 
 def spin_error_mm(length_mm: float, kappa: float, duty: float, cycle_mm: float) -> float:

@@ -25,7 +25,7 @@ from typing import Any, get_args
 import numpy as np
 
 from needlesteer import __version__
-from needlesteer.duty_cycle import cycle_for, spin_error_mm, spin_schedule
+from needlesteer.duty_cycle import robot_schedule, spin_error_mm
 from needlesteer.errors import NeedlesteerInputError
 from needlesteer.json_values import finite_or_none, rounded
 from needlesteer.kinematics import wrap_angle
@@ -229,7 +229,7 @@ def _spin(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
     pairs = [
         (float(a), float(b)) for a, b in zip(result.lengths_mm, result.duty_cycles, strict=True)
     ]
-    rows = [spin_schedule(length, duty, cycle_for(duty, v), v) for length, duty in pairs]
+    rows = [robot_schedule(length, duty, v) for length, duty in pairs]
     errors = [
         spin_error_mm(length, kappa, duty, r.cycle_mm)
         for (length, duty), r in zip(pairs, rows, strict=True)
@@ -237,12 +237,14 @@ def _spin(scenario: Scenario, result: PlanResult) -> dict[str, Any]:
     return {
         "duty_cycle": rounded(result.duty_cycles),
         "spin": {
-            "note": "each segment is inserted in cycles of cycle_mm, at insertion_speed_mm_s "
-            "throughout: a full turn forward while inserting spin_mm, still_mm with the bevel "
-            "at the segment's angle, a full turn back while inserting spin_mm, turning at "
-            "spin_rate_deg_s (at most 1800 deg/s: a small share takes longer cycles); its "
-            "curvature is the needle's times 1 - duty_cycle (needlesteer.duty_cycle)",
-            "insertion_speed_mm_s": v,
+            "note": "each segment is inserted in cycles of cycle_mm, at its "
+            "insertion_speed_mm_s throughout: a full turn forward while inserting spin_mm, "
+            "still_mm with the bevel at the segment's angle, a full turn back while inserting "
+            "spin_mm, turning at spin_rate_deg_s (at most 1800 deg/s: a small share takes "
+            "longer cycles, and a segment shorter than one such cycle is inserted more slowly; "
+            "the timeline and the tissue model insert every segment at the scenario's speed); "
+            "its curvature is the needle's times 1 - duty_cycle (needlesteer.duty_cycle)",
+            "insertion_speed_mm_s": rounded(np.array([r.speed_mm_s for r in rows])),
             "cycles": [r.cycles for r in rows],
             "cycle_mm": rounded(np.array([r.cycle_mm for r in rows])),
             "spin_mm": rounded(np.array([r.spin_mm for r in rows])),
