@@ -67,6 +67,22 @@ def test_a_target_the_needle_cannot_follow_makes_the_plan_infeasible_not_silentl
     assert np.isfinite(out.cost) and all(np.isfinite(list(out.clearance_mm.values())))
 
 
+def test_an_obstacle_the_insertion_moves_onto_the_plan_makes_it_a_collision() -> None:
+    """A plan (made with the markers still) whose full insertion finds O5 on its path is not
+    reported reached: the tissue moved it there."""
+    s = load_scenario("paper-phantom")
+    problem = PlanningProblem.from_scenario(s)
+    result = plan_static(s)
+    on_path = forward_kinematics(
+        problem.T_world_start, result.rotations_rad[:2], result.lengths_mm[:2], problem.kappa
+    )[-1][:3, 3]
+    obstacles = s.obstacle_positions_mm.copy()
+    obstacles[4] = on_path  # O5 where the needle's second turn is
+    out = verified_by_insertion(result, problem, StaticPredictor(problem.target_mm, obstacles))
+    assert out.status == "collision"
+    assert "'O5'" in out.reason and "where the tissue moves it" in out.reason
+
+
 @pytest.mark.slow
 def test_with_distributed_loads_the_dynamic_plan_s_error_is_its_full_insertion_s() -> None:
     # the coarse phantom, the target on the needle's line at 80 mm, loads spread over the

@@ -17,8 +17,9 @@ where the planner predicted it, the whole plan is re-aimed from the entry
 (:func:`~needlesteer.planning.aiming.aimed_plans`: inverse kinematics at the target where
 the plan's own full insertion moves it, the planned miss of ``aim = "cost"`` kept as an
 offset, until the aim settles) and the re-aimed plan is kept if its full insertion ends
-nearer the target without a collision. A plan that still ends beyond the tolerance is
-``infeasible``, with both numbers in its reason.
+nearer the target without a collision. A plan whose full insertion meets an obstacle (one
+the tissue moved onto its path) is ``collision``, with the obstacle in its reason; a plan
+that still ends beyond the tolerance is ``infeasible``, with both numbers in its reason.
 
 Cost: one full insertion of the plan (which the plan file's timeline needs anyway); where
 it re-aims, at most four more (one per aiming round and one to score the result).
@@ -87,6 +88,15 @@ def verified_by_insertion(
         notes.append(
             f"inserted in full, the plan ends {ev.residual_mm:.3g} mm from the target, beyond "
             f"its {problem.tolerance_mm:g} mm tolerance"
+        )
+    elif status == "reached" and not np.isfinite(ev.cost):  # an obstacle moved onto it
+        status = "collision"
+        needs = problem.obstacle_radii_mm + problem.needle_radius_mm
+        i = int(np.argmin(ev.clearance_mm - needs))
+        notes.append(
+            f"inserted in full, the plan passes {ev.clearance_mm[i]:.3g} mm from "
+            f"{problem.obstacle_names[i]!r}, within the {needs[i]:.3g} mm it needs, where the "
+            "tissue moves it"
         )
     inserted, _ = plan_clearance(problem, full, rot, lens, bends)
     spun = result.duty_cycle is not None and problem.kappa > 0.0
