@@ -54,6 +54,7 @@ __all__ = [
     "robot_schedule",
     "spin_error_mm",
     "spin_schedule",
+    "spin_shares",
     "spun_transform",
 ]
 
@@ -207,6 +208,15 @@ class Arc:
         if kappa <= 0.0:
             return 0.0
         return min(max(1.0 - self.curvature_per_mm / kappa, 0.0), 1.0)
+
+
+def spin_shares(curvatures: FloatArray, kappa: float) -> FloatArray:
+    """The spinning share (0..1) of each segment at ``curvatures`` on a needle of ``kappa``.
+
+    >>> spin_shares(np.array([0.02, 0.005]), 0.02).tolist()
+    [0.0, 0.75]
+    """
+    return np.asarray(np.clip(1.0 - np.asarray(curvatures) / kappa, 0.0, 1.0))
 
 
 def arc_to_point(

@@ -21,7 +21,7 @@ from needlesteer.cli.common import DEFAULT_FIT, DEFAULT_SCENARIO, EXIT_INPUT, Ou
 from needlesteer.cli.sampling_args import add_sampling_arguments
 from needlesteer.scenario import AIMS, MAX_SEGMENTS
 
-__all__ = ["build_parser", "folder", "int_in", "join_negative_lists", "number_list"]
+__all__ = ["build_parser", "float_in", "folder", "int_in", "join_negative_lists", "number_list"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,17 +29,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"needlesteer: error: {message} (see '{self.prog} --help')\n")
 
 
-def int_in(lo: int, hi: int, what: str) -> Any:
-    def parse(text: str) -> int:
+def _number_in(kind: type, noun: str, lo: float, hi: float, what: str) -> Any:
+    """An argparse type: a ``kind`` within lo..hi (finite), or one line naming what is allowed."""
+
+    def parse(text: str) -> Any:
         try:
-            value = int(text)
+            value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer ({what})") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{value} is not allowed: {what} must be {lo}..{hi}")
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun} ({what})") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            shown = [f"{v:g}" if kind is float else str(v) for v in (value, lo, hi)]
+            raise argparse.ArgumentTypeError(
+                f"{shown[0]} is not allowed: {what} must be {shown[1]}..{shown[2]}"
+            )
         return value
 
     return parse
+
+
+def int_in(lo: int, hi: int, what: str) -> Any:
+    """An argparse type: an integer within lo..hi."""
+    return _number_in(int, "an integer", lo, hi, what)
+
+
+def float_in(lo: float, hi: float, what: str) -> Any:
+    """An argparse type: a finite number within lo..hi."""
+    return _number_in(float, "a number", lo, hi, what)
 
 
 def number_list(text: str) -> list[float]:

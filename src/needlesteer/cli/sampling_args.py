@@ -8,13 +8,12 @@ a flag that would do nothing is a mistake worth saying. Cost: a few argparse cal
 from __future__ import annotations
 
 import argparse
-import math
-from typing import Any, get_args
+from typing import get_args
 
 from needlesteer.cli.common import InputError, SamplingTissue
 from needlesteer.planning.sampling import SamplingSettings
 
-__all__ = ["add_sampling_arguments", "check_sampling_arguments", "float_in"]
+__all__ = ["add_sampling_arguments", "check_sampling_arguments"]
 
 _DEFAULTS = SamplingSettings()
 _FLAGS = {
@@ -26,26 +25,9 @@ _FLAGS = {
 }
 
 
-def float_in(lo: float, hi: float, what: str) -> Any:
-    """An argparse type: a finite number within lo..hi, or one line naming what is allowed."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number ({what})") from None
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise argparse.ArgumentTypeError(
-                f"{value:g} is not allowed: {what} must be {lo:g}..{hi:g}"
-            )
-        return value
-
-    return parse
-
-
 def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
     """The sampling planners' flags (defaults: :class:`SamplingSettings`)."""
-    from needlesteer.cli.parser import int_in
+    from needlesteer.cli.parser import float_in, int_in  # the parser imports this module
 
     group = plan.add_argument_group("sampling planners (--planner rrt or ao-rrt)")
     group.add_argument(

@@ -34,6 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from needlesteer.duty_cycle import spin_shares
 from needlesteer.planning.objective import plan_clearance
 from needlesteer.planning.predictor import MarkerPredictor, StaticPredictor
 from needlesteer.planning.problem import PlanningProblem
@@ -190,7 +191,7 @@ def _result(
         replans=best.steps,
         clearance_method=method,
         tissue="model" if planner == "dynamic" else "still",
-        duty_cycle=None if bends is None else np.clip(1.0 - bends / problem.kappa, 0.0, 1.0),
+        duty_cycle=None if bends is None else spin_shares(bends, problem.kappa),
     )
 
 

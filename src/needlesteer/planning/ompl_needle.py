@@ -34,6 +34,7 @@ inverse kinematics only where spinning is off and the target is in the cone).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -54,6 +55,7 @@ __all__ = [
     "NeedleGoal",
     "NeedleSpace",
     "Sweep",
+    "control_curvature",
     "control_setup",
     "goal_class",
     "spin_share",
@@ -74,6 +76,11 @@ def spin_share(u: float) -> float:
     a half, 0 below it, so that half of the tree's motions bend at the needle's full
     curvature (uniform shares bend at half of it on average, and the tree steers worse)."""
     return max(0.0, 2.0 * u - 1.0)
+
+
+def control_curvature(control: Any, kappa: float, duty_cycling: bool) -> float:
+    """The curvature (1/mm) a control bends at: the needle's, less its spin share."""
+    return kappa * (1.0 - spin_share(control[1])) if duty_cycling else kappa
 
 
 def transport_step(T: FloatArray, phi: float, kappa: float, length: float) -> FloatArray:
@@ -231,6 +238,7 @@ def _quaternion(R: FloatArray) -> tuple[float, float, float, float]:
     return (v[0], v[1], v[2], (R[k, j] - R[j, k]) / s)
 
 
+@functools.cache
 def goal_class(ob: Any) -> type:
     """:class:`NeedleGoal` on OMPL's sampleable goal region (made once OMPL is imported)."""
 
@@ -361,7 +369,7 @@ def control_setup(
     def propagate(state: Any, control: Any, duration: float, result: Any) -> None:
         T = NeedleSpace.frame(state)
         phi = control[0]
-        bend = kappa * (1.0 - spin_share(control[1])) if c.duty_cycling else kappa
+        bend = control_curvature(control, kappa, c.duty_cycling)
         slack = sweep.slack(sweep.points(T, phi, bend, duration))
         NeedleSpace.set_frame(result, transport_step(T, phi, bend, duration))
         result[2][0] = state[2][0] + duration

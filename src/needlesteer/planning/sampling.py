@@ -52,8 +52,8 @@ from needlesteer.planning.ompl_needle import (
     ControlSettings,
     NeedleSpace,
     Sweep,
+    control_curvature,
     control_setup,
-    spin_share,
     transport_step,
     two_arcs,
 )
@@ -283,14 +283,13 @@ def _search(
         ControlSettings(s.duty_cycling, s.step_mm, s.max_steps, s.turn_weight_mm, s.goal_bias),
         length_cost=s.planner == "ao-rrt",
     )
-    T0 = problem.T_world_start
 
     def stop() -> bool:
         budget[0] -= 1
         return budget[0] < 0 or time.monotonic() - started >= s.time_limit_s
 
     setup.solve(ob.PlannerTerminationCondition(stop))
-    found = _extract(setup, goal, s, kappa, T0) if setup.haveSolutionPath() else None
+    found = _extract(setup, goal, s, kappa) if setup.haveSolutionPath() else None
     setup.clear()
     return found
 
@@ -331,13 +330,13 @@ def _clear(T: FloatArray, arcs: tuple[Arc, ...], remaining_mm: float, sweep: Swe
     return True
 
 
-def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float, T0: FloatArray) -> _Found:
+def _extract(setup: Any, goal: Any, s: SamplingSettings, kappa: float) -> _Found:
     """The solution path's motions, with the remembered connection of its last state."""
     path = setup.getSolutionPath()
     arcs: list[Arc] = []
     for i in range(path.getControlCount()):
         c = path.getControl(i)
-        bend = kappa * (1.0 - spin_share(c[1])) if s.duty_cycling else kappa
+        bend = control_curvature(c, kappa, s.duty_cycling)
         arcs.append(Arc(c[0], bend, path.getControlDuration(i)))
     last = path.getState(path.getStateCount() - 1)
     tail = goal.connections.get(NeedleSpace.key(last))

@@ -31,6 +31,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from needlesteer.duty_cycle import spin_shares
 from needlesteer.inverse_kinematics import inverse_kinematics_many
 from needlesteer.kinematics import forward_kinematics
 from needlesteer.planning.aiming import Plan, last_arc_aimed
@@ -102,7 +103,7 @@ def verified_by_insertion(
     spun = result.duty_cycle is not None and problem.kappa > 0.0
     return replace(
         result,
-        duty_cycle=np.clip(1.0 - bends / problem.kappa, 0.0, 1.0) if spun else result.duty_cycle,
+        duty_cycle=spin_shares(bends, problem.kappa) if spun else result.duty_cycle,
         tissue="model",
         status=status,
         reason="; ".join(notes),
