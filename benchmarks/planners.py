@@ -6,9 +6,10 @@ Each scenario is drawn by :func:`needlesteer.draws.random_scenario` in the paper
 (a target at 60-130 mm depth inside the entry's reachable set, 2-6 obstacles near the
 straight line and the target's approach). Both planners plan it (the dynamic one twice:
 with the exact aim and with ``planner.aim = "cost"``), and so does ``rrt`` (the sampling
-planner on OMPL, duty-cycled, in the tissue held still, then checked and re-aimed by its
-full insertion in the planner's model, as ``plan --planner rrt`` does; its spun segments
-are executed at their own curvatures); each plan is executed by
+planner on OMPL, duty-cycled, searched in the tissue held still and then again where the
+planner's model moves the markers, as ``plan --planner rrt`` does,
+:mod:`needlesteer.planning.sampling_tissue`; its spun segments are executed at their own
+curvatures); each plan is executed by
 the tissue model at the scenario's speed, with its pauses and the hold (the executed
 target error is taken when the tip stops, the clearances against the moved obstacles):
 
@@ -54,9 +55,8 @@ from needlesteer.analysis import executed_outcome
 from needlesteer.draws import random_scenario
 from needlesteer.planning import PlanningProblem, PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
-from needlesteer.planning.sampling import SamplingSettings, plan_sampling
-from needlesteer.planning.tissue_predictor import TissuePredictor
-from needlesteer.planning.verify import verified_by_insertion
+from needlesteer.planning.sampling import SamplingSettings
+from needlesteer.planning.sampling_tissue import plan_in_tissue
 from needlesteer.scenario import AIMS, Scenario, load_scenario
 from needlesteer.simulate import simulate_in_tissue
 from needlesteer.tissue.model import TissueModel
@@ -133,13 +133,11 @@ def main() -> None:
         s_cost = replace(s, planner=replace(s.planner, aim="cost"))
         plans["dynamic, aim cost"] = plan_dynamic(s_cost, model=model)
         timing["dynamic, aim cost"].append(time.perf_counter() - t)
-        # RRT on OMPL (duty-cycled, seed 1) in the tissue held still, then checked and
-        # re-aimed by its full insertion in the model, as `plan --planner rrt` does
+        # RRT on OMPL (duty-cycled, seed 1) in the tissue as the model moves it, as
+        # `plan --planner rrt` does
         t = time.perf_counter()
         problem = PlanningProblem.from_scenario(s)
-        found = plan_sampling(problem, s.obstacle_positions_mm, SamplingSettings(seed=1))
-        full = TissuePredictor(s, model, duty_cycle=found.duty_cycle)
-        plans["rrt"] = verified_by_insertion(found, problem, full)
+        plans["rrt"] = plan_in_tissue(s, model, problem, SamplingSettings(seed=1))[0]
         timing["rrt"].append(time.perf_counter() - t)
         worlds = [("own model", s, model, {})]
         for w in rng.choice(args.pool, size=args.worlds, replace=False):

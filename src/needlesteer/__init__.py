@@ -49,7 +49,7 @@ _API: dict[str, tuple[str, str]] = {
     "evaluate_plan": ("needlesteer.planning", "evaluate_plan"),
     "plan_static": ("needlesteer.planning", "plan_static"),
     "plan_dynamic": ("needlesteer.planning.rolling", "plan_dynamic"),
-    "plan_rrt": ("needlesteer.planning.sampling", "plan_rrt"),
+    "plan_rrt": ("needlesteer.planning.sampling_tissue", "plan_rrt"),
     "SamplingSettings": ("needlesteer.planning.sampling", "SamplingSettings"),
     "TissueModel": ("needlesteer.tissue.model", "TissueModel"),
     "simulate_in_tissue": ("needlesteer.simulate", "simulate_in_tissue"),
@@ -92,7 +92,8 @@ if TYPE_CHECKING:  # the names as a type checker and an editor see them
     from needlesteer.observations import load_observations
     from needlesteer.planning import PlanResult, evaluate_plan, plan_static
     from needlesteer.planning.rolling import plan_dynamic
-    from needlesteer.planning.sampling import SamplingSettings, plan_rrt
+    from needlesteer.planning.sampling import SamplingSettings
+    from needlesteer.planning.sampling_tissue import plan_rrt
     from needlesteer.plot import markers_figure, plan_figure
     from needlesteer.scenario import (
         Scenario,

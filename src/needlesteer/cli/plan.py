@@ -118,8 +118,8 @@ def _plan_sampling(
     bar: Progress,
     static: StaticPredictor,
 ) -> _Planned:
-    """RRT or AO-RRT on OMPL with the tissue held still, then (``--tissue model``) checked
-    and re-aimed by its full insertion in the tissue model, as the dynamic plan is."""
+    """RRT or AO-RRT on OMPL with the tissue held still, then (``--tissue model``) in the
+    tissue as it moves (:func:`~needlesteer.planning.sampling_tissue.plan_in_tissue`)."""
     from needlesteer.planning.sampling import SamplingSettings, plan_sampling
 
     settings = SamplingSettings(
@@ -130,19 +130,17 @@ def _plan_sampling(
         duty_cycling=args.duty_cycling == "on",
         margin_mm=args.margin_mm,
     )
-    bar.phase(f"planning ({args.planner}, the tissue held still)")
-    result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)
     if args.tissue == "still":
+        bar.phase(f"planning ({args.planner}, the tissue held still)")
+        result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)
         return _Planned(result, static, None, None)
-    from needlesteer.planning.tissue_predictor import TissuePredictor
-    from needlesteer.planning.verify import verified_by_insertion
+    from needlesteer.planning.sampling_tissue import plan_in_tissue
     from needlesteer.tissue.travel import base_for_tip_arc
 
     bar.phase("building the tissue model")
     model = build_model(scenario, args)
-    bar.phase("checking the plan by its insertion in the tissue model")
-    predictor = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
-    result = verified_by_insertion(result, problem, predictor)
+    bar.phase(f"planning ({args.planner}) and inserting in the tissue model")
+    result, predictor = plan_in_tissue(scenario, model, problem, settings)
     return _Planned(result, predictor, base_for_tip_arc(model, result.insertion_depths_mm), model)
 
 

@@ -21,7 +21,13 @@ layer (Şucan, Moll and Kavraki 2012), kept apart from the planner so each is te
   ends included), less half the spacing. Distances are 1-Lipschitz along the arc, so a
   step with slack >= 0 keeps its whole arc clear: the check is conservative, never
   optimistic. The tip must also stay inside the tissue block (at the samples) and within
-  the needle's length.
+  the needle's length. Where the point obstacles move with the insertion (an
+  :class:`ObstacleTrack` against the tip's arc length: the tissue model's insertion of
+  an earlier plan, :mod:`~needlesteer.planning.sampling_tissue`), each sample meets them
+  where the track has them at its own depth, and each obstacle's distance is lowered
+  further by how far the track moves it within half the spacing of that depth (its
+  path length there): a point of the arc between two samples is within half the spacing
+  of one, and its obstacle within that path length of the sample's.
 - **Goal**: within the tolerance of the target, or a state the target is reachable from by
   one clear arc (:func:`~needlesteer.duty_cycle.arc_to_point`, with spinning; without,
   the first of those arcs at full curvature that the inverse kinematics of two segments
@@ -41,10 +47,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from needlesteer.anatomy import Structure
 from needlesteer.duty_cycle import Arc, arc_to_point
 from needlesteer.kinematics import inverse_kinematics
+from needlesteer.planning.predictor import interpolate_rows
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.se3 import FloatArray
 from needlesteer.segment import segment_transform
@@ -54,6 +62,7 @@ __all__ = [
     "ControlSettings",
     "NeedleGoal",
     "NeedleSpace",
+    "ObstacleTrack",
     "Sweep",
     "control_curvature",
     "control_setup",
@@ -115,6 +124,9 @@ class Sweep:
         The tissue block the tip stays in.
     spacing_mm : float
         Largest distance between the samples of an arc.
+    track : ObstacleTrack, optional
+        The point obstacles move with the insertion (module docstring); None: they stay
+        at ``centres_mm``.
     """
 
     centres_mm: FloatArray
@@ -124,11 +136,27 @@ class Sweep:
     lower_mm: FloatArray
     upper_mm: FloatArray
     spacing_mm: float
+    track: ObstacleTrack | None = None
+
+    def arc_lengths(self, length: float) -> FloatArray:
+        """The samples' arc lengths (N,) along an arc of ``length``, its ends included."""
+        n = max(1, math.ceil(length / self.spacing_mm - 1e-9))
+        return np.arange(n + 1, dtype=np.float64) * (length / n)
 
     def points(self, T: FloatArray, phi: float, kappa: float, length: float) -> FloatArray:
         """Samples (N, 3) of the arc, its ends included."""
-        n = max(1, math.ceil(length / self.spacing_mm - 1e-9))
-        s = np.arange(n + 1) * (length / n)
+        return self.points_at(T, phi, kappa, self.arc_lengths(length))
+
+    def arc_slack(
+        self, T: FloatArray, phi: float, kappa: float, length: float, depth_mm: float = 0.0
+    ) -> float:
+        """The slack of an arc from the frame ``T``, begun ``depth_mm`` into the insertion."""
+        s = self.arc_lengths(length)
+        return self.slack(self.points_at(T, phi, kappa, s), depth_mm + s)
+
+    @staticmethod
+    def points_at(T: FloatArray, phi: float, kappa: float, s: FloatArray) -> FloatArray:
+        """The arc's points (N, 3) at arc lengths ``s`` (N,)."""
         if kappa > 0.0:  # the arc in its plane: no cancellation (sin^2, not 1 - cos)
             half = np.sin(0.5 * kappa * s)
             side, ahead = 2.0 * half * half / kappa, np.sin(kappa * s) / kappa
@@ -138,19 +166,77 @@ class Sweep:
         bend = T[:3, :3] @ np.array([-math.sin(phi), math.cos(phi), 0.0])
         return np.asarray(T[:3, 3] + side[:, None] * bend + ahead[:, None] * T[:3, 2])
 
-    def slack(self, points: FloatArray) -> float:
+    def slack(self, points: FloatArray, depths_mm: FloatArray | None = None) -> float:
         """The smallest distance over ``points`` to an obstacle, less what it needs, less
-        half the spacing (module docstring); or, if smaller, to the block's faces (at the
-        samples: the tip enters through one, and leaving the block is not a collision), less
-        1e-9 mm of rounding."""
+        half the spacing (and, with a track, less each obstacle's motion near the point's
+        depth: module docstring); or, if smaller, to the block's faces (at the samples: the
+        tip enters through one, and leaving the block is not a collision), less 1e-9 mm of
+        rounding. With a track, ``depths_mm`` (N,) are the points' tip arc lengths."""
         inside = float(np.min(np.minimum(points - self.lower_mm, self.upper_mm - points)))
         worst = np.inf
+        half = 0.5 * self.spacing_mm
         if len(self.centres_mm):
-            d = np.sqrt(((points[:, None, :] - self.centres_mm[None]) ** 2).sum(axis=2))
+            if self.track is None:
+                d = np.sqrt(((points[:, None, :] - self.centres_mm[None]) ** 2).sum(axis=2))
+            else:
+                if depths_mm is None:
+                    raise ValueError("a sweep with a track needs the points' depths")
+                centres = self.track.at(depths_mm)
+                d = np.sqrt(((points[:, None, :] - centres) ** 2).sum(axis=2))
+                d = d - self.track.moves(depths_mm, half)
             worst = float((d - self.needs_mm).min())
         for s in self.structures:
             worst = min(worst, float(s.point_distances(points).min()) - self.structure_need_mm)
-        return min(worst - 0.5 * self.spacing_mm, inside + 1e-9)
+        return min(worst - half, inside + 1e-9)
+
+
+class ObstacleTrack:
+    """Point obstacles that move with the insertion: where they are at each tip arc length,
+    and how far they move near it.
+
+    Parameters
+    ----------
+    depth_mm : array_like, shape (S,)
+        Tip arc length of each state, non-decreasing: a depth repeats where the markers
+        move while the tip stays (the indentation before the puncture, a rest).
+    obstacles_mm : array_like, shape (S, K, 3)
+        The obstacles at each state; linear in depth between states.
+
+    Examples
+    --------
+    An obstacle that moves 1 mm across while the tip goes from 10 to 12 mm deep:
+
+    >>> t = ObstacleTrack([0.0, 10.0, 12.0], [[[5.0, 0, 0]], [[5.0, 0, 0]], [[6.0, 0, 0]]])
+    >>> t.at(np.array([11.0])).tolist(), t.moves(np.array([11.0]), 0.5).tolist()
+    ([[[5.5, 0.0, 0.0]]], [[0.5]])
+    """
+
+    def __init__(self, depth_mm: ArrayLike, obstacles_mm: ArrayLike):
+        self.depth_mm = np.array(depth_mm, dtype=np.float64)
+        self.obstacles_mm = np.array(obstacles_mm, dtype=np.float64)
+        steps = np.linalg.norm(np.diff(self.obstacles_mm, axis=0), axis=2)
+        # each obstacle's path length along the states: its motion between two depths
+        self.travelled_mm = np.concatenate([np.zeros((1, steps.shape[1])), np.cumsum(steps, 0)])
+
+    def at(self, depths_mm: FloatArray) -> FloatArray:
+        """The obstacles (N, K, 3) at tip arc lengths (N,) (at a repeated depth, its last
+        state; held beyond the ends)."""
+        return interpolate_rows(depths_mm, self.depth_mm, self.obstacles_mm)
+
+    def moves(self, depths_mm: FloatArray, half_mm: float) -> FloatArray:
+        """How far (N, K) each obstacle moves while the tip is within ``half_mm`` of each
+        depth (N,), the states of a repeated depth inside that window included."""
+        lo = np.asarray(depths_mm, dtype=np.float64) - half_mm
+        q, c = self.depth_mm, self.travelled_mm
+        end = interpolate_rows(lo + 2.0 * half_mm, q, c)  # a repeated depth's last state
+        if len(q) == 1:
+            return np.zeros_like(end)
+        # the window's start at a repeated depth's first state: the earlier sample wins
+        i = np.clip(np.searchsorted(q, lo, side="left") - 1, 0, len(q) - 2)
+        span = q[i + 1] - q[i]
+        w = np.where(span > 0.0, np.clip((lo - q[i]) / np.where(span > 0, span, 1.0), 0, 1), 0.0)
+        start = c[i] + (c[i + 1] - c[i]) * w[:, None]
+        return np.asarray(end - start, dtype=np.float64)
 
 
 class NeedleSpace:
@@ -370,7 +456,7 @@ def control_setup(
         T = NeedleSpace.frame(state)
         phi = control[0]
         bend = control_curvature(control, kappa, c.duty_cycling)
-        slack = sweep.slack(sweep.points(T, phi, bend, duration))
+        slack = sweep.arc_slack(T, phi, bend, duration, state[2][0])
         NeedleSpace.set_frame(result, transport_step(T, phi, bend, duration))
         result[2][0] = state[2][0] + duration
         result[3][0] = slack

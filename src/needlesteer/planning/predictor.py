@@ -5,6 +5,9 @@ from the entry), where the target and the obstacles are at each sampled insertio
 This is the seam through which the tissue model makes planning dynamic: the candidate's
 own insertion is what moves the markers. :class:`StaticPredictor` is the identity (the
 tissue held still, markers at their pre-operative positions): the "traditional" planner.
+:class:`RecordedPredictor` replays one recorded insertion for every plan: the markers
+where that insertion had them at each depth (a world the sampling planner searches in,
+:func:`~needlesteer.planning.sampling.plan_rrt`).
 
 The protocol is :class:`MarkerPredictor` (``predict``); a predictor may offer two
 optional hooks, each an explicit protocol that the planners check with ``isinstance``:
@@ -41,6 +44,7 @@ __all__ = [
     "MarkerKnots",
     "MarkerPredictor",
     "MarkerTrack",
+    "RecordedPredictor",
     "StaticPredictor",
     "SteppingPredictor",
     "interpolate_rows",
@@ -175,3 +179,54 @@ class StaticPredictor:
     def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
         """One knot at the entry: the obstacles never move."""
         return MarkerKnots(np.zeros(1), self._track.obstacles_mm[None].copy())
+
+
+class RecordedPredictor:
+    """The markers as one recorded insertion moved them, whatever the plan: at each depth,
+    where that insertion had them when its tip was there.
+
+    Parameters
+    ----------
+    depth_mm : array_like, shape (S,)
+        Tip arc length of each recorded state, non-decreasing (a rest repeats a depth).
+    markers_mm : array_like, shape (S, 1 + K, 3)
+        The target and the K obstacles at each state.
+
+    Examples
+    --------
+    A target pushed 1 mm ahead over the first 10 mm of insertion:
+
+    >>> p = RecordedPredictor([0.0, 10.0], [[[0, 0, 20.0]], [[0, 0, 21.0]]])
+    >>> p.predict(np.zeros(1), np.full(1, 5.0), np.array([5.0])).final_target_mm.tolist()
+    [0.0, 0.0, 20.5]
+    """
+
+    def __init__(self, depth_mm: ArrayLike, markers_mm: ArrayLike):
+        self.depth_mm = np.array(depth_mm, dtype=np.float64)
+        self.markers_mm = np.array(markers_mm, dtype=np.float64)
+        if self.markers_mm.ndim != 3 or len(self.markers_mm) != len(self.depth_mm):
+            raise ValueError("markers_mm must be (S, 1 + K, 3) for S recorded depths")
+        if np.any(np.diff(self.depth_mm) < 0.0):
+            raise ValueError("the recorded depths must not decrease")
+        # at a repeated depth (a rest) the last state stands for it
+        last = np.append(np.diff(self.depth_mm) > 1e-12, True)
+        self.track_depth_mm = self.depth_mm[last]
+        self.track_mm = self.markers_mm[last]
+
+    @property
+    def final_target_mm(self) -> FloatArray:
+        """Where the recorded insertion left the target, (3,)."""
+        return np.asarray(self.markers_mm[-1, 0], dtype=np.float64)
+
+    def predict(
+        self, rotations_rad: FloatArray, lengths_mm: FloatArray, depths_mm: FloatArray
+    ) -> MarkerTrack:
+        """The recorded markers at ``depths_mm`` (linear between the recorded depths, held
+        beyond them)."""
+        at = interpolate_rows(np.asarray(depths_mm, dtype=np.float64), self.track_depth_mm,
+                              self.track_mm)  # fmt: skip
+        return MarkerTrack(target_mm=at[:, 0], obstacles_mm=at[:, 1:])
+
+    def knots(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> MarkerKnots:
+        """Every recorded state's obstacles, in order."""
+        return MarkerKnots(self.depth_mm.copy(), self.markers_mm[:, 1:].copy())

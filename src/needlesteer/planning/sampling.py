@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -51,23 +51,20 @@ from needlesteer.planning.objective import evaluate_plan, plan_clearance
 from needlesteer.planning.ompl_needle import (
     ControlSettings,
     NeedleSpace,
+    ObstacleTrack,
     Sweep,
     control_curvature,
     control_setup,
     transport_step,
     two_arcs,
 )
-from needlesteer.planning.predictor import StaticPredictor
+from needlesteer.planning.predictor import MarkerPredictor, RecordedPredictor, StaticPredictor
 from needlesteer.planning.problem import PlanningProblem
 from needlesteer.planning.result import PlanResult, Status
 from needlesteer.reachability import reachability
 from needlesteer.se3 import FloatArray
 
-if TYPE_CHECKING:
-    from needlesteer.scenario import Scenario
-    from needlesteer.tissue.model import TissueModel
-
-__all__ = ["SamplingPlanner", "SamplingSettings", "plan_rrt", "plan_sampling"]
+__all__ = ["SamplingPlanner", "SamplingSettings", "plan_sampling"]
 
 SamplingPlanner = Literal["rrt", "ao-rrt"]
 
@@ -139,8 +136,10 @@ def plan_sampling(
     problem: PlanningProblem,
     obstacles_mm: FloatArray,
     settings: SamplingSettings | None = None,
+    moving: RecordedPredictor | None = None,
 ) -> PlanResult:
-    """Plan with RRT or AO-RRT in the tissue held still; see the module docstring.
+    """Plan with RRT or AO-RRT in the tissue held still, or with the point obstacles where
+    a recorded insertion moves them; see the module docstring.
 
     Parameters
     ----------
@@ -148,6 +147,10 @@ def plan_sampling(
     obstacles_mm : ndarray, shape (K_markers, 3)
         The point obstacles' positions.
     settings : SamplingSettings, optional
+    moving : RecordedPredictor, optional
+        The point obstacles move with the insertion as this recorded one moved them: the
+        search checks each sample against them at its own depth, and the plan's cost and
+        clearance are this world's. The target is ``problem.target_mm``.
 
     Returns
     -------
@@ -159,7 +162,8 @@ def plan_sampling(
     ou.RNG.setSeed(int(s.seed))
     start = time.monotonic()
     budget = [s.iterations]
-    best, bound, rounds = _root(problem, obstacles_mm, s), math.inf, 0
+    sweep = _sweep(problem, obstacles_mm, s, moving)
+    best, bound, rounds = _root(problem, sweep, s), math.inf, 0
     if best is not None:  # the tree's root connects: RRT's first plan, AO-RRT's first bound
         bound = sum(a.length_mm for a in best.arcs) * (1.0 - 1e-3)
         rounds = 1
@@ -171,7 +175,7 @@ def plan_sampling(
         and time.monotonic() - start < s.time_limit_s
         and bound > straight
     ):
-        found = _search(ob, oc, problem, obstacles_mm, s, bound, budget, start)
+        found = _search(ob, oc, problem, sweep, s, bound, budget, start)
         rounds += 1
         if found is None:
             break
@@ -190,51 +194,30 @@ def plan_sampling(
             if bound <= straight
             else f"; {s.iterations} iterations spent"
         )
-    return _result(problem, obstacles_mm, s, best, note, cut)
+    world = moving if moving is not None else StaticPredictor(problem.target_mm, obstacles_mm)
+    return _result(problem, world, s, best, note, cut)
 
 
-def plan_rrt(
-    scenario: Scenario,
-    settings: SamplingSettings | None = None,
-    *,
-    model: TissueModel | None = None,
-) -> PlanResult:
-    """A scenario planned by RRT or AO-RRT (``settings``) with the tissue held still; with
-    a tissue ``model`` of the scenario, then checked and re-aimed by its full insertion in
-    it, as ``needlesteer plan --planner rrt`` does
-    (:func:`~needlesteer.planning.verify.verified_by_insertion`).
-
-    Examples
-    --------
-    >>> from needlesteer.scenario import load_scenario
-    >>> result = plan_rrt(load_scenario("paper-phantom"))
-    >>> result.planner, result.status, result.target_error_mm < 1e-6
-    ('rrt', 'reached', True)
-    """
-    from needlesteer.planning.tissue_predictor import TissuePredictor
-    from needlesteer.planning.verify import verified_by_insertion
-
-    problem = PlanningProblem.from_scenario(scenario)
-    result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)
-    if model is None:
-        return result
-    full = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
-    return verified_by_insertion(result, problem, full)
-
-
-def _root(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> _Found | None:
+def _root(problem: PlanningProblem, sweep: Sweep, s: SamplingSettings) -> _Found | None:
     """The entry's own clear connection to the target, if it has one."""
-    sweep = _sweep(problem, obstacles_mm, s)
     target = np.asarray(problem.target_mm, dtype=np.float64)
     arcs = _connect(
-        problem.T_world_start, problem.needle_length_mm, target, problem.kappa, sweep, s
+        problem.T_world_start, 0.0, problem.needle_length_mm, target, problem.kappa, sweep, s
     )
     return None if arcs is None else _Found(list(arcs), True)
 
 
-def _sweep(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettings) -> Sweep:
+def _sweep(
+    problem: PlanningProblem,
+    obstacles_mm: FloatArray,
+    s: SamplingSettings,
+    moving: RecordedPredictor | None = None,
+) -> Sweep:
     k = problem.marker_count
     lower, upper = _box(problem, obstacles_mm)
+    track = None
+    if moving is not None and k:
+        track = ObstacleTrack(moving.depth_mm, moving.markers_mm[:, 1 : 1 + k])
     return Sweep(
         centres_mm=np.asarray(obstacles_mm, dtype=np.float64).reshape(-1, 3)[:k],
         needs_mm=problem.obstacle_radii_mm[:k] + problem.needle_radius_mm + s.margin_mm,
@@ -243,6 +226,7 @@ def _sweep(problem: PlanningProblem, obstacles_mm: FloatArray, s: SamplingSettin
         lower_mm=lower,
         upper_mm=upper,
         spacing_mm=s.spacing_mm,
+        track=track,
     )
 
 
@@ -258,7 +242,7 @@ def _search(
     ob: Any,
     oc: Any,
     problem: PlanningProblem,
-    obstacles_mm: FloatArray,
+    sweep: Sweep,
     s: SamplingSettings,
     bound: float,
     budget: list[int],
@@ -266,12 +250,11 @@ def _search(
 ) -> _Found | None:
     """One RRT round: a plan shorter than ``bound`` (exact: through the target; else the
     closest the tree came), or None; spends ``budget``."""
-    sweep = _sweep(problem, obstacles_mm, s)
     cap = min(problem.needle_length_mm, bound)
     kappa, target = problem.kappa, np.asarray(problem.target_mm, dtype=np.float64)
 
     def connect(state: Any) -> Arc | tuple[Arc, ...] | None:
-        return _connect(NeedleSpace.frame(state), cap - state[2][0], target, kappa, sweep, s)
+        return _connect(NeedleSpace.frame(state), state[2][0], cap, target, kappa, sweep, s)
 
     setup, goal = control_setup(
         ob,
@@ -296,37 +279,43 @@ def _search(
 
 def _connect(
     T: FloatArray,
-    remaining_mm: float,
+    depth_mm: float,
+    cap_mm: float,
     target: FloatArray,
     kappa: float,
     sweep: Sweep,
     s: SamplingSettings,
 ) -> tuple[Arc, ...] | None:
-    """A clear connection from the frame ``T`` to the target within ``remaining_mm``: with
-    spinning one arc, without it two arcs at full curvature. (Trying the two arcs too where
-    the one arc is blocked was measured: it found no plan more in the clutter benchmark's
-    hard cases and made the paper's plan five times slower.)"""
+    """A clear connection from the frame ``T``, ``depth_mm`` into the insertion, to the
+    target within ``cap_mm`` of insertion in all: with spinning one arc, without it two
+    arcs at full curvature. (Trying the two arcs too where the one arc is blocked was
+    measured: it found no plan more in the clutter benchmark's hard cases and made the
+    paper's plan five times slower.)"""
     arcs: tuple[Arc, ...] | None
+    remaining_mm = cap_mm - depth_mm
     if s.duty_cycling:
         arc = arc_to_point(T, target, kappa)
         arcs = None if arc is None else (arc,)
     else:
         arcs = two_arcs(T, target, kappa, remaining_mm)
-    return arcs if arcs is not None and _clear(T, arcs, remaining_mm, sweep) else None
+    return arcs if arcs is not None and _clear(T, arcs, depth_mm, remaining_mm, sweep) else None
 
 
-def _clear(T: FloatArray, arcs: tuple[Arc, ...], remaining_mm: float, sweep: Sweep) -> bool:
-    """The arcs from ``T`` fit in ``remaining_mm`` and keep the sweep's slack."""
+def _clear(
+    T: FloatArray, arcs: tuple[Arc, ...], depth_mm: float, remaining_mm: float, sweep: Sweep
+) -> bool:
+    """The arcs from ``T`` (``depth_mm`` into the insertion) fit in ``remaining_mm`` and
+    keep the sweep's slack."""
     if sum(a.length_mm for a in arcs) > remaining_mm:
         return False
-    frame = T
+    frame, depth = T, depth_mm
     for a in arcs:
         if a.length_mm > 0.0:
-            pts = sweep.points(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
             # the last sample is the target itself: its slack is the block's and the obstacles'
-            if sweep.slack(pts) < 0.0:
+            if sweep.arc_slack(frame, a.phi_rad, a.curvature_per_mm, a.length_mm, depth) < 0.0:
                 return False
             frame = transport_step(frame, a.phi_rad, a.curvature_per_mm, a.length_mm)
+            depth += a.length_mm
     return True
 
 
@@ -368,7 +357,7 @@ def _no_plan(problem: PlanningProblem, s: SamplingSettings, residual_mm: float) 
 
 def _result(
     problem: PlanningProblem,
-    obstacles_mm: FloatArray,
+    predictor: MarkerPredictor,
     s: SamplingSettings,
     best: _Found | None,
     note: str,
@@ -383,7 +372,6 @@ def _result(
     lengths = np.array([a.length_mm for a in arcs])
     bends = np.array([a.curvature_per_mm for a in arcs])
     duty = np.array([a.duty(problem.kappa) for a in arcs]) if s.duty_cycling else None
-    predictor = StaticPredictor(problem.target_mm, obstacles_mm)
     ev = evaluate_plan(problem, predictor, rotations, lengths, bends)
     clearance, method = plan_clearance(problem, predictor, rotations, lengths, bends)
     needs = problem.obstacle_radii_mm + problem.needle_radius_mm

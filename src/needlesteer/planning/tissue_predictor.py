@@ -23,7 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from needlesteer.planning.predictor import MarkerKnots, MarkerTrack, interpolate_rows
+from needlesteer.planning.predictor import (
+    MarkerKnots,
+    MarkerTrack,
+    RecordedPredictor,
+    interpolate_rows,
+)
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.model import TissueModel
@@ -101,6 +106,11 @@ class TissuePredictor:
         one factor, and the tissue is linear)."""
         arc, mk = self._simulated(rotations_rad, lengths_mm)
         return MarkerKnots(arc.copy(), mk[:, 1:].copy())
+
+    def recorded(self, rotations_rad: FloatArray, lengths_mm: FloatArray) -> RecordedPredictor:
+        """The plan's insertion (the one :meth:`predict` reads) as a recorded world."""
+        arc, mk = self._simulated(rotations_rad, lengths_mm)
+        return RecordedPredictor(arc, mk)
 
     def _simulated(
         self, rotations_rad: FloatArray, lengths_mm: FloatArray
