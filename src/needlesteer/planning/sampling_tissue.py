@@ -23,7 +23,9 @@ loop by a fixed point over whole plans:
 
 A plan is right when its own insertion agrees with the world it was planned in; the world
 a search sees is the previous plan's, which is why each new plan is inserted again before
-it is trusted. Structures of real shape stay where they are (the markers move).
+it is trusted. The search moves the point obstacles only: structures of real shape (a
+vessel, a surface, a label) stay where they are in it, and the check by the kept plan's
+insertion (3.) meets them where the tissue moves them.
 
 Cost: per round, one search (milliseconds to a second) and one full insertion of the plan
 (one tissue-model step per 0.42 mm of base travel); at most :data:`WORLD_ROUNDS` of each,
