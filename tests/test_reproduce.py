@@ -68,3 +68,36 @@ def test_reproduce_paper_with_the_cost_aim(exact: tuple[Path, str], tmp_path: Pa
         assert runs["cost"][name]["plan"]["status"] == "reached"
         assert exact["target_error_mm"] < cost["target_error_mm"] <= 0.5
         assert cost["clearance_mm"]["O5"] > exact["clearance_mm"]["O5"]
+
+
+@pytest.mark.slow
+def test_reproduce_paper_with_a_sampling_planner(tmp_path: Path) -> None:
+    """--planner rrt: its plans (duty-cycled) executed at their own curvatures in our model,
+    reaching the target there, and the report says whose plans they are."""
+    argv = ["reproduce", "paper", "--draws", "1", "--no-figure", "--planner", "rrt"]
+    assert main([*argv, "--out", str(tmp_path / "rrt")]) == 0
+    rep = json.loads((tmp_path / "rrt" / "reproduction.json").read_text())
+    assert rep["planner"] == "rrt" and rep["planner_seed"] == 1
+    for name in ("paper-phantom", "paper-phantom-4seg"):
+        plan = rep[name]["plan"]
+        assert plan["planner"] == "rrt" and plan["status"] == "reached"
+        assert len(plan["duty_cycle"]) == len(plan["bevel_deg"])
+        assert rep[name]["executed_own_model"]["target_error_mm"] <= 0.5
+    text = (tmp_path / "rrt" / "reproduction.md").read_text()
+    assert "our rrt plans (OMPL, seed 1" in text and "| duty cycle (spinning share) |" in text
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        (["--planner", "rrt", "--aim", "cost"], "--aim cost is the fan's aim"),
+        (["--iterations", "50"], "add --planner rrt"),
+    ],
+)
+def test_reproduce_refuses_flags_that_would_do_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], says: str
+) -> None:
+    out = tmp_path / "x"
+    assert main(["reproduce", "paper", "--draws", "0", "--out", str(out), *extra]) == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()

@@ -1,6 +1,8 @@
 """The paper's experiment (section 4), reproduced on the calibrated phantom.
 
-For the 3- and 4-segment scenarios: the dynamic plan, executed in the planner's own model
+For the 3- and 4-segment scenarios: the dynamic plan (or, with ``planner``, a sampling
+planner's in the tissue as the model moves it: :mod:`~needlesteer.planning.sampling_tissue`,
+its duty-cycled segments executed at their own curvatures), executed in the planner's own model
 (consistency) and in ``draws`` perturbed worlds (curvature, modulus, friction and axial
 loss each within +-30 %: the honest comparison with the paper's experiments); the paper's
 own published plans (Phi_3D, Phi_4D) executed in our model under both readings of their
@@ -25,8 +27,10 @@ import numpy as np
 
 from needlesteer.analysis import executed_outcome
 from needlesteer.observations import load_observations
-from needlesteer.planning import PlanResult, plan_static
+from needlesteer.planning import PlanningProblem, PlanResult, plan_static
 from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.planning.sampling import SamplingSettings
+from needlesteer.planning.sampling_tissue import plan_in_tissue
 from needlesteer.scenario import AIMS, Aim, Scenario, load_scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import TissueRun, simulate_in_tissue
@@ -78,9 +82,13 @@ class Reproduction:
 
 
 def _execute(
-    scenario: Scenario, rotations: FloatArray, base: FloatArray, model: TissueModel | None
+    scenario: Scenario,
+    rotations: FloatArray,
+    base: FloatArray,
+    model: TissueModel | None,
+    duty_cycle: FloatArray | None = None,
 ) -> tuple[TissueRun, dict[str, Any]]:
-    run = simulate_in_tissue(scenario, rotations, base, model)
+    run = simulate_in_tissue(scenario, rotations, base, model, duty_cycle=duty_cycle)
     return run, executed_outcome(run)
 
 
@@ -106,9 +114,12 @@ def _experiment_summary(
 ) -> dict[str, Any]:
     """One experiment's summary: the paper's numbers, our plan, its executions."""
     errors = [e.outcome["target_error_mm"] for e in runs]
+    spun = {} if result.duty_cycle is None else {"duty_cycle": result.duty_cycles.round(4).tolist()}
     return {
         "paper": ref,
         "plan": {
+            "planner": result.planner,
+            **spun,
             "bevel_deg": np.degrees(result.bevel_rad).round(2).tolist(),
             "rotations_deg": np.degrees(result.rotations_rad).round(2).tolist(),
             "base_travel_mm": np.round(base, 3).tolist(),
@@ -177,17 +188,23 @@ def reproduce_paper(
     progress: Callable[[str], None] | None = None,
     cache: ComplianceCache | None = None,
     dimension: int = 2,
+    sampling: SamplingSettings | None = None,
 ) -> Reproduction:
     """Plan, execute and compare the paper's two experiments; see the module docstring.
 
     ``aim``: the planner's aim (``planner.aim``): ``exact``, as the paper, or ``cost``.
     ``cache``: where the two phantoms' compliance is read from and written to.
     ``dimension``: the tissue model, 2D or 3D (:func:`in_dimension`).
+    ``sampling``: plan with this sampling planner (RRT or AO-RRT, in the tissue as the
+    model moves it) instead of the dynamic fan; ``aim`` is then the fan's and unused.
     """
     say = progress or (lambda _: None)
     rng = np.random.default_rng(seed)
     scenarios, plans, statics, own, perturbed, factors, paper_plans = {}, {}, {}, {}, {}, {}, {}
     summary: dict[str, Any] = {"draws": draws, "seed": seed, "fraction": fraction, "aim": aim}
+    if sampling is not None:
+        summary["planner"] = sampling.planner
+        summary["planner_seed"] = sampling.seed
     if dimension == 3:  # (a 2D reproduction's file is as it was)
         summary["dimension"] = 3
     for name, ref in PAPER.items():
@@ -195,12 +212,16 @@ def reproduce_paper(
         s = replace(s, planner=replace(s.planner, aim=aim))
         scenarios[name] = s
         model = TissueModel.from_scenario(s, cache=cache)
-        say(f"{name}: dynamic plan")
-        result = plan_dynamic(s, model=model)
+        if sampling is None:
+            say(f"{name}: dynamic plan")
+            result = plan_dynamic(s, model=model)
+        else:
+            say(f"{name}: {sampling.planner} plan")
+            result = plan_in_tissue(s, model, PlanningProblem.from_scenario(s), sampling)[0]
         plans[name] = result
         statics[name] = plan_static(s)
         base = np.diff(base_for_tip_arc(model, result.insertion_depths_mm), prepend=0.0)
-        run, outcome = _execute(s, result.rotations_rad, base, model)
+        run, outcome = _execute(s, result.rotations_rad, base, model, result.duty_cycle)
         own[name] = Execution("own model", run, outcome)
         if cache is not None:
             cache.store(model.fingerprint, model.compliance)
@@ -208,7 +229,7 @@ def reproduce_paper(
         for i in range(draws):
             say(f"{name}: perturbed world {i + 1}/{draws}")
             world, f = perturbed_world(s, fraction, rng)
-            run_w, out_w = _execute(world, result.rotations_rad, base, None)
+            run_w, out_w = _execute(world, result.rotations_rad, base, None, result.duty_cycle)
             runs.append(Execution(f"perturbed {i + 1}", run_w, out_w))
             draws_factors.append(f)
         perturbed[name], factors[name] = runs, draws_factors
@@ -253,6 +274,11 @@ def _experiment_lines(name: str, s: dict[str, Any]) -> list[str]:
         f" | {', '.join(f'{v:.2f}' for v in paper['bevel_deg'])} |",
         f"| base travel (mm) | {', '.join(f'{v:.2f}' for v in plan['base_travel_mm'])} | "
         f"{', '.join(f'{v:.0f}' for v in paper['base_travel_mm'])} |",
+        *(
+            [f"| duty cycle (spinning share) | {', '.join(f'{v:.2f}' for v in duty)} | 0 |"]
+            if (duty := plan.get("duty_cycle")) is not None
+            else []
+        ),
         f"| target error, executed in our model (mm) | {own['target_error_mm']:.3f} | "
         f"{paper['target_error_mm']:.2f} (experiment) |",
     ]
@@ -291,6 +317,16 @@ def _experiment_lines(name: str, s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _planner_words(summary: dict[str, Any]) -> str:
+    """Whose plans the reproduction shows."""
+    if "planner" not in summary:
+        return "dynamic plans"
+    return (
+        f"{summary['planner']} plans (OMPL, seed {summary['planner_seed']}, duty-cycled "
+        "spinning where chosen; searched again where the tissue model moves the markers)"
+    )
+
+
 def reproduction_markdown(rep: Reproduction) -> str:
     """``reproduction.md``: the tables, with what each number means."""
     model = "3D" if rep.summary.get("dimension") == 3 else "2D"
@@ -298,13 +334,17 @@ def reproduction_markdown(rep: Reproduction) -> str:
         "# The paper's experiment, reproduced",
         "",
         f"The seed paper's section 4 on the calibrated phantom ({model} tissue model): our "
-        "dynamic plans, executed in "
+        f"{_planner_words(rep.summary)}, executed in "
         "the planner's own tissue model (that shows consistency only) and in "
         f"{rep.summary['draws']} perturbed worlds (curvature, modulus, friction and axial "
         f"loss each within +-{100 * rep.summary['fraction']:.0f} %, seed "
         f"{rep.summary['seed']}: the honest comparison with the paper's experiments). "
         "Clearance: the needle axis to the obstacle's centre, where the tissue moved it. "
-        f"Planner aim: {rep.summary['aim']} ({AIMS[rep.summary['aim']]}).",
+        + (
+            f"Planner aim: {rep.summary['aim']} ({AIMS[rep.summary['aim']]})."
+            if "planner" not in rep.summary
+            else ""
+        ),
         "",
     ]
     for name in PAPER:

@@ -360,7 +360,8 @@ def _add_reproduce_parser(sub: Any) -> None:
         "reproduce",
         help="reproduce the paper's experiment: plans, executions, Table 3, figures",
         description="Run the paper's 3- and 4-segment experiments (section 4) on the "
-        "calibrated phantom: our dynamic plans next to the paper's, executed in our model "
+        "calibrated phantom: our dynamic (or --planner) plans next to the paper's, executed "
+        "in our model "
         "and in perturbed worlds. Writes DIR/reproduction.md, DIR/reproduction.json, the "
         "figures and the marker tracks of the paper's plans in our model.",
     )
@@ -388,6 +389,14 @@ def _add_reproduce_parser(sub: Any) -> None:
         "own, about a minute each: use a few --draws) (default 2)",
     )
     _add_aim_argument(rp, "exact, as the paper")
+    rp.add_argument(
+        "--planner",
+        choices=["dynamic", "rrt", "ao-rrt"],
+        default="dynamic",
+        help="dynamic: the paper's rolling fan (default); rrt, ao-rrt: a sampling planner on "
+        "OMPL, searched again where the tissue model moves the markers",
+    )
+    add_sampling_arguments(rp, tissue=False)
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     _add_cache_arguments(rp)
 

@@ -34,7 +34,7 @@ from needlesteer.cli.common import (
     prepare_out,
 )
 from needlesteer.cli.report import print_json, print_plan
-from needlesteer.cli.sampling_args import check_sampling_arguments
+from needlesteer.cli.sampling_args import check_sampling_arguments, sampling_settings
 from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
@@ -120,16 +120,9 @@ def _plan_sampling(
 ) -> _Planned:
     """RRT or AO-RRT on OMPL with the tissue held still, then (``--tissue model``) in the
     tissue as it moves (:func:`~needlesteer.planning.sampling_tissue.plan_in_tissue`)."""
-    from needlesteer.planning.sampling import SamplingSettings, plan_sampling
+    from needlesteer.planning.sampling import plan_sampling
 
-    settings = SamplingSettings(
-        planner=args.planner,
-        seed=args.planner_seed,
-        iterations=args.iterations,
-        time_limit_s=args.time_limit_s,
-        duty_cycling=args.duty_cycling == "on",
-        margin_mm=args.margin_mm,
-    )
+    settings = sampling_settings(args)
     if args.tissue == "still":
         bar.phase(f"planning ({args.planner}, the tissue held still)")
         result = plan_sampling(problem, scenario.obstacle_positions_mm, settings)

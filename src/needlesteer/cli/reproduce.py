@@ -1,6 +1,7 @@
 """``needlesteer reproduce paper``: the paper's experiment, its tables, tracks and figures.
 
-The computation is :func:`needlesteer.reproduce.reproduce_paper` (two dynamic plans and
+The computation is :func:`needlesteer.reproduce.reproduce_paper` (two dynamic plans, or a
+sampling planner's with ``--planner``, and
 2 x (draws + 4) tissue simulations); this command writes reproduction.md,
 reproduction.json, the marker tracks of the paper's plans in our model and the figures, and
 prints one line per experiment.
@@ -11,8 +12,16 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from needlesteer.cli.common import EXIT_OK, cache, figures, prepare_out, warn_cache
+from needlesteer.cli.common import (
+    EXIT_OK,
+    InputError,
+    cache,
+    figures,
+    prepare_out,
+    warn_cache,
+)
 from needlesteer.cli.report import fmt
+from needlesteer.cli.sampling_args import check_sampling_arguments, sampling_settings
 from needlesteer.progress import Progress
 
 __all__ = ["cmd_reproduce"]
@@ -58,6 +67,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from needlesteer.output import write_json_atomic, write_text_atomic
     from needlesteer.reproduce import PAPER, reproduce_paper, reproduction_markdown
 
+    sampling = None
+    check_sampling_arguments(args)
+    if args.planner != "dynamic":
+        if args.aim is not None:
+            raise InputError(
+                f"--aim {args.aim} is the fan's aim: --planner {args.planner} ends on the target"
+            )
+        sampling = sampling_settings(args)
     names = ["reproduction.md", "reproduction.json", "markers-3rotation.csv"]
     names += ["markers-4rotation.csv"]
     for n in (3, 4):
@@ -72,6 +89,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             progress=bar.phase,
             cache=cache(args),
             dimension=args.dimension,
+            sampling=sampling,
         )
     warn_cache(cache(args))
     out = args.out
@@ -88,8 +106,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         s = rep.summary[name]
         own = s["executed_own_model"]
         pert = s["executed_perturbed"]["target_error_mm"]
+        spun = s["plan"].get("duty_cycle")
         line = (
-            f"{name:20s} ours: bevel [{fmt(s['plan']['bevel_deg'])}] deg, target error "
+            f"{name:20s} ours: bevel [{fmt(s['plan']['bevel_deg'])}] deg"
+            + ("" if spun is None else f", duty cycle [{fmt(spun)}]")
+            + ", target error "
             f"{own['target_error_mm']:.3f} mm in our model"
         )
         if pert is not None:

@@ -1,5 +1,5 @@
-"""``plan``'s arguments for the sampling planners (``--planner rrt`` and ``ao-rrt``), and
-``--duty-cycling`` for every planner.
+"""``plan``'s and ``reproduce``'s arguments for the sampling planners (``--planner rrt`` and
+``ao-rrt``), and ``--duty-cycling`` for every planner.
 
 The sampling flags are refused with the fan's planners (:func:`check_sampling_arguments`):
 a flag that would do nothing is a mistake worth saying. Cost: a few argparse calls.
@@ -13,7 +13,7 @@ from typing import get_args
 from needlesteer.cli.common import InputError, SamplingTissue
 from needlesteer.planning.sampling import SamplingSettings
 
-__all__ = ["add_sampling_arguments", "check_sampling_arguments"]
+__all__ = ["add_sampling_arguments", "check_sampling_arguments", "sampling_settings"]
 
 _DEFAULTS = SamplingSettings()
 _FLAGS = {
@@ -25,8 +25,9 @@ _FLAGS = {
 }
 
 
-def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
-    """The sampling planners' flags (defaults: :class:`SamplingSettings`)."""
+def add_sampling_arguments(plan: argparse.ArgumentParser, tissue: bool = True) -> None:
+    """The sampling planners' flags (defaults: :class:`SamplingSettings`); ``--tissue``
+    where the command may plan with the tissue held still (``tissue``)."""
     from needlesteer.cli.parser import float_in, int_in  # the parser imports this module
 
     group = plan.add_argument_group("sampling planners (--planner rrt or ao-rrt)")
@@ -65,6 +66,8 @@ def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
         help="clearance kept beyond the needle's and each obstacle's radius (default "
         f"{_DEFAULTS.margin_mm:g} mm)",
     )
+    if not tissue:
+        return
     group.add_argument(
         "--tissue",
         choices=list(get_args(SamplingTissue)),
@@ -77,7 +80,7 @@ def add_sampling_arguments(plan: argparse.ArgumentParser) -> None:
 def check_sampling_arguments(args: argparse.Namespace) -> None:
     """Refuse the sampling flags with a fan planner; fill in their defaults otherwise
     (``--duty-cycling`` too: on for a sampling planner, off for the fan)."""
-    given = [flag for key, flag in _FLAGS.items() if getattr(args, key) is not None]
+    given = [flag for key, flag in _FLAGS.items() if getattr(args, key, None) is not None]
     sampling = args.planner in ("rrt", "ao-rrt")
     if args.duty_cycling is None:
         args.duty_cycling = "on" if sampling else "off"
@@ -95,5 +98,18 @@ def check_sampling_arguments(args: argparse.Namespace) -> None:
         ("margin_mm", _DEFAULTS.margin_mm),
         ("tissue", "model"),
     ):
-        if getattr(args, key) is None:
+        if getattr(args, key, None) is None:
             setattr(args, key, value)
+
+
+def sampling_settings(args: argparse.Namespace) -> SamplingSettings:
+    """The sampling planner's settings from checked arguments
+    (:func:`check_sampling_arguments`)."""
+    return SamplingSettings(
+        planner=args.planner,
+        seed=args.planner_seed,
+        iterations=args.iterations,
+        time_limit_s=args.time_limit_s,
+        duty_cycling=args.duty_cycling == "on",
+        margin_mm=args.margin_mm,
+    )

@@ -156,7 +156,13 @@ def anatomy_figure(scenario: Scenario, result: PlanResult, path: Path | None = N
     given."""
     T0, kappa = scenario.entry.pose(), scenario.needle.curvature_per_mm
     paths = [
-        body_curve(T0, c.rotations_rad, c.lengths_mm, kappa, spacing_mm=1.0).points_mm
+        body_curve(
+            T0,
+            c.rotations_rad,
+            c.lengths_mm,
+            kappa if c.curvatures is None else c.curvatures,
+            spacing_mm=1.0,
+        ).points_mm
         for c in result.fan
     ]
     bends = result.curvatures(kappa)

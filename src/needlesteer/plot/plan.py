@@ -152,7 +152,8 @@ def _draw_phantom_and_fan(ax: Axes, scenario: Scenario, result: PlanResult) -> N
         Rectangle((0, 0), size[0], size[1], fill=True, fc="#f6efe6", ec="#8a7a66", lw=1.0, zorder=0)
     )
     for i, cand in enumerate(result.fan):
-        pts = body_curve(T0, cand.rotations_rad, cand.lengths_mm, kappa, spacing_mm=1.0).points_mm
+        bends = kappa if cand.curvatures is None else cand.curvatures  # a spun candidate's
+        pts = body_curve(T0, cand.rotations_rad, cand.lengths_mm, bends, spacing_mm=1.0).points_mm
         ax.plot(
             pts[:, 0],
             pts[:, 1],
