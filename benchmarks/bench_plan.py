@@ -33,6 +33,7 @@ from threadpoolctl import threadpool_limits
 from needlesteer import __version__
 from needlesteer.kinematics import inverse_kinematics, inverse_kinematics_many
 from needlesteer.planning import plan_static
+from needlesteer.planning.sampling_tissue import plan_rrt
 from needlesteer.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -248,6 +249,15 @@ def main() -> None:
         (
             "plan_dynamic(paper-phantom-4seg, aim cost), model built",
             median_s(lambda: plan_dynamic(s4_cost, model=m4), dyn_repeats),
+        ),
+        (
+            "plan_rrt(paper-phantom), tissue held still",
+            median_s(lambda: plan_rrt(s3), args.repeats),
+        ),
+        (
+            "plan_rrt(paper-phantom), model built: searched again where the model moves "
+            "the markers, checked by its insertion",
+            median_s(lambda: plan_rrt(s3, model=m3), dyn_repeats),
         ),
         *rolling_rows,
         (
