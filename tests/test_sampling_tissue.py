@@ -148,3 +148,34 @@ def test_an_obstacle_darting_onto_the_arc_between_two_samples_is_caught():
     assert sweep.arc_slack(np.eye(4), 0.0, 0.0, 5.0, 0.0) < -0.2 + 1e-9
     still = Sweep(obstacles[0], np.array([0.3]), (), 0.0, np.full(3, -9.0), np.full(3, 99.0), 0.5)
     assert still.arc_slack(np.eye(4), 0.0, 0.0, 5.0) > 1.0  # held still it is far away
+
+
+@pytest.mark.slow
+def test_the_closed_loop_starts_from_an_rrt_plan_and_steers_it(tmp_path):
+    import json
+
+    from needlesteer.cli import main
+
+    out = tmp_path / "cl"
+    argv = ["closed-loop", "--planner", "rrt", "--perturb", "0.2", "--seed", "3"]
+    assert main([*argv, "--no-figure", "--out", str(out)]) == 0
+    done = json.loads((out / "closed_loop.json").read_text(encoding="utf-8"))
+    assert done["status"] == "reached" and done["settings"]["planner"] == "rrt"
+    assert done["n_replans"] == len(done["commands"]) - 2  # every segment's turn re-planned
+    assert done["target_error_mm"] <= 0.5
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        (["--planner", "rrt", "--duty-cycling", "on"], "cannot steer a spun one"),
+        (["--iterations", "50"], "add --planner rrt"),
+    ],
+)
+def test_the_closed_loop_refuses_what_it_cannot_steer(tmp_path, capsys, extra, says):
+    from needlesteer.cli import main
+
+    out = tmp_path / "x"
+    assert main(["closed-loop", "--no-figure", "--out", str(out), *extra]) == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()

@@ -32,7 +32,9 @@ from needlesteer.cli.common import (
     prepare_out,
 )
 from needlesteer.cli.report import fmt, print_closed_loop, print_command
+from needlesteer.cli.sampling_args import check_sampling_arguments, sampling_settings
 from needlesteer.cli.worlds import choose_world
+from needlesteer.planning.sampling import SamplingSettings
 from needlesteer.progress import Progress
 from needlesteer.scenario import Scenario
 
@@ -54,17 +56,8 @@ def _closed_loop_settings(args: argparse.Namespace, scenario: Scenario) -> dict[
             problems.append(f"{flag} {value:g} is not allowed: {what}")
     if problems:
         raise InputError(*problems)
-    # the controller must see the needle before the first rotation point
-    ins = scenario.insertion
-    first_s = ins.segment_lengths_mm[0] / ins.speed_mm_s
-    latency_s = args.latency_frames / args.rate_hz
-    if latency_s >= first_s:
-        raise InputError(
-            f"--latency-frames {args.latency_frames} at --rate-hz {args.rate_hz:g} is a "
-            f"{latency_s:.3g} s delay, not less than the {first_s:.3g} s of the first segment: "
-            "the controller would see no frame before it must turn; lower the latency or "
-            "raise the rate"
-        )
+    if args.planner == "dynamic":
+        _check_first_segment(args, scenario, scenario.insertion.segment_lengths_mm[0])
     return {
         "noise_mm": args.noise_mm,
         "rate_hz": args.rate_hz,
@@ -74,6 +67,48 @@ def _closed_loop_settings(args: argparse.Namespace, scenario: Scenario) -> dict[
         "bevel_error_deg": args.bevel_error_deg,
         "seed": args.seed,
     }
+
+
+def _check_first_segment(args: argparse.Namespace, scenario: Scenario, first_mm: float) -> None:
+    """The controller must see the needle before the first rotation point."""
+    first_s = first_mm / scenario.insertion.speed_mm_s
+    latency_s = args.latency_frames / args.rate_hz
+    if latency_s >= first_s:
+        raise InputError(
+            f"--latency-frames {args.latency_frames} at --rate-hz {args.rate_hz:g} is a "
+            f"{latency_s:.3g} s delay, not less than the {first_s:.3g} s of the plan's first "
+            "segment: the controller would see no frame before it must turn; lower the "
+            "latency or raise the rate"
+        )
+
+
+def _open_loop_plan(
+    args: argparse.Namespace, scenario: Scenario, model: Any, sampling: SamplingSettings | None
+) -> Any:
+    """The plan the controller starts from: the dynamic fan's, or the sampling planner's."""
+    from needlesteer.planning.problem import PlanningProblem
+    from needlesteer.planning.rolling import plan_dynamic
+    from needlesteer.planning.sampling_tissue import plan_in_tissue
+
+    if sampling is None:
+        return plan_dynamic(scenario, model=model)
+    problem = PlanningProblem.from_scenario(scenario)
+    plan = plan_in_tissue(scenario, model, problem, sampling)[0]
+    _check_first_segment(args, scenario, float(plan.lengths_mm[0]))
+    return plan
+
+
+def _sampling(args: argparse.Namespace) -> SamplingSettings | None:
+    """The sampling planner's settings for ``--planner rrt``/``ao-rrt`` (None: the fan).
+    Its segments are all at the needle's own curvature: the loop steers no spun one."""
+    if args.duty_cycling == "on":
+        raise InputError(
+            "--duty-cycling on: the closed loop steers every segment at the needle's own "
+            "curvature and cannot steer a spun one yet; leave it off"
+        )
+    args.duty_cycling = "off"
+    check_sampling_arguments(args)
+    return None if args.planner == "dynamic" else sampling_settings(args)
 
 
 def _recording(name: str, scenario: Scenario) -> list[Any]:
@@ -148,12 +183,15 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
         write_summary,
         write_trajectory_csv,
     )
-    from needlesteer.planning.rolling import plan_dynamic
 
     scenario = load(args.scenario)
     if args.seed is None:  # the closed loop's seed also draws the tracker noise
         args.seed = 0
+    sampling = _sampling(args)
     settings = _closed_loop_settings(args, scenario)
+    if sampling is not None:
+        settings |= {"planner": sampling.planner, "planner_seed": sampling.seed,
+                     "iterations": sampling.iterations}  # fmt: skip
     if args.observations is not None and (args.world is not None or args.perturb is not None):
         raise InputError("--observations replays a recording: it takes no --world/--perturb")
     _check_igtl(args)
@@ -169,7 +207,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     bar.phase("building the tissue model")
     model = build_model(scenario, args)
     bar.phase("the open-loop plan")
-    plan = plan_dynamic(scenario, model=model)
+    plan = _open_loop_plan(args, scenario, model, sampling)
     bar.close()
     print(f"open-loop plan: {plan.status}, turns [{fmt(np.degrees(plan.rotations_rad))}] deg")
     if recording is not None:

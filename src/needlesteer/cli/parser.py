@@ -18,7 +18,7 @@ from typing import Any, NoReturn, get_args
 
 from needlesteer import __version__
 from needlesteer.cli.common import DEFAULT_FIT, DEFAULT_SCENARIO, EXIT_INPUT, OutputFormat, Planner
-from needlesteer.cli.sampling_args import add_sampling_arguments
+from needlesteer.cli.sampling_args import add_planner_arguments, add_sampling_arguments
 from needlesteer.scenario import AIMS, MAX_SEGMENTS
 
 __all__ = ["build_parser", "float_in", "folder", "int_in", "join_negative_lists", "number_list"]
@@ -389,14 +389,7 @@ def _add_reproduce_parser(sub: Any) -> None:
         "own, about a minute each: use a few --draws) (default 2)",
     )
     _add_aim_argument(rp, "exact, as the paper")
-    rp.add_argument(
-        "--planner",
-        choices=["dynamic", "rrt", "ao-rrt"],
-        default="dynamic",
-        help="dynamic: the paper's rolling fan (default); rrt, ao-rrt: a sampling planner on "
-        "OMPL, searched again where the tissue model moves the markers",
-    )
-    add_sampling_arguments(rp, tissue=False)
+    add_planner_arguments(rp, "the plans")
     rp.add_argument("--no-figure", action="store_true", help="do not draw the PNG figures")
     _add_cache_arguments(rp)
 
@@ -453,6 +446,11 @@ def _add_closed_loop_parser(sub: Any) -> None:
         metavar="PORT",
         help="serve OpenIGTLink on localhost:PORT for 3D Slicer: the estimated tip "
         "(NeedleTip), the target (TargetEstimate) and the path still to go (NeedlePlan)",
+    )
+    add_planner_arguments(
+        cl,
+        "the open-loop plan the controller starts from (every segment at the needle's own "
+        "curvature: the loop steers no spun segment, --duty-cycling off)",
     )
     _add_out_argument(cl)
     cl.add_argument("--animate", action="store_true", help="also write closed_loop.gif")

@@ -13,7 +13,12 @@ from typing import get_args
 from needlesteer.cli.common import InputError, SamplingTissue
 from needlesteer.planning.sampling import SamplingSettings
 
-__all__ = ["add_sampling_arguments", "check_sampling_arguments", "sampling_settings"]
+__all__ = [
+    "add_planner_arguments",
+    "add_sampling_arguments",
+    "check_sampling_arguments",
+    "sampling_settings",
+]
 
 _DEFAULTS = SamplingSettings()
 _FLAGS = {
@@ -75,6 +80,19 @@ def add_sampling_arguments(plan: argparse.ArgumentParser, tissue: bool = True) -
         help="model: check and re-aim the plan by its insertion in the tissue model "
         "(default); still: the tissue held still",
     )
+
+
+def add_planner_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--planner dynamic|rrt|ao-rrt`` of a command that plans in the tissue model, and the
+    sampling planners' flags (no ``--tissue``); ``what`` the planner makes."""
+    parser.add_argument(
+        "--planner",
+        choices=["dynamic", "rrt", "ao-rrt"],
+        default="dynamic",
+        help=f"{what}: dynamic, the paper's rolling fan (default); rrt, ao-rrt: a sampling "
+        "planner on OMPL, searched again where the tissue model moves the markers",
+    )
+    add_sampling_arguments(parser, tissue=False)
 
 
 def check_sampling_arguments(args: argparse.Namespace) -> None:
