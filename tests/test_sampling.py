@@ -316,11 +316,36 @@ def test_plan_duty_cycling_on_spins_the_fan_and_writes_it(tmp_path):
     assert len(plan["duty_cycle"]) == 3 and "spin" in plan
 
 
-def test_the_loops_refuse_a_duty_cycled_plan_they_cannot_drive():
-    from needlesteer.closed_loop import run_open_loop
+def test_a_spun_segment_of_the_closed_loops_world_bends_at_its_share():
+    from needlesteer.closed_loop.plant import World
+    from needlesteer.kinematics import positions_at_depths
+    from needlesteer.tissue.model import TissueModel
 
-    problem, obstacles = _paper(1 / 300)
-    plan = plan_sampling(problem, obstacles, SamplingSettings(seed=1))
-    assert plan.duty_cycle is not None
-    with pytest.raises(ValueError, match="duty-cycled"):
-        run_open_loop(plan, None, load_scenario("paper-phantom"))  # type: ignore[arg-type]
+    s = load_scenario("paper-phantom")
+    s = replace(
+        s,
+        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
+        interaction=replace(s.interaction, loads="point"),
+    )
+    world = World(s, TissueModel.from_scenario(s))
+    world.turn(0.3, spin=0.6)
+    for base in np.linspace(1.0, 30.0, 30):
+        world.advance(float(base))
+    world.turn(-1.1)
+    for base in np.linspace(31.0, 50.0, 20):
+        world.advance(float(base))
+    kappa = s.needle.curvature_per_mm
+    first = world._starts[1]
+    expected = positions_at_depths(
+        s.entry.pose(),
+        [0.3, -1.1],
+        [first, 200.0],
+        [0.4 * kappa, kappa],
+        [world.state.tip_arc_mm],
+    )[0]
+    np.testing.assert_allclose(world.tip_mm(), expected, atol=1e-9)
+    # not the unspun path: the spin is what moved it
+    unspun = positions_at_depths(
+        s.entry.pose(), [0.3, -1.1], [first, 200.0], kappa, [world.state.tip_arc_mm]
+    )[0]
+    assert np.linalg.norm(world.tip_mm() - unspun) > 0.05

@@ -163,12 +163,31 @@ def test_the_closed_loop_starts_from_an_rrt_plan_and_steers_it(tmp_path):
     assert done["status"] == "reached" and done["settings"]["planner"] == "rrt"
     assert done["n_replans"] == len(done["commands"]) - 2  # every segment's turn re-planned
     assert done["target_error_mm"] <= 0.5
+    # the plan is duty-cycled (the sampling planners' default): its segments are spun
+    spins = [c["spin"] for c in done["commands"] if c["kind"] == "segment"]
+    assert any(0.0 < v < 1.0 for v in spins)
+
+
+@pytest.mark.slow
+def test_a_spun_plan_executed_open_loop_in_its_own_model_ends_where_it_says():
+    from needlesteer.closed_loop import run_open_loop
+    from needlesteer.planning.sampling_tissue import plan_rrt
+    from needlesteer.tissue.model import TissueModel
+
+    s = load_scenario("paper-phantom")
+    model = TissueModel.from_scenario(s)
+    plan = plan_rrt(s, model=model)
+    assert plan.duty_cycle is not None and np.any(plan.duty_cycles > 0.0)
+    run = run_open_loop(plan, model, s, world_model=model)
+    assert run.target_error_mm < 0.05
+    spins = [c.spin for c in run.commands if c.kind == "segment"]
+    np.testing.assert_allclose(spins, plan.duty_cycles)
 
 
 @pytest.mark.parametrize(
     ("extra", "says"),
     [
-        (["--planner", "rrt", "--duty-cycling", "on"], "cannot steer a spun one"),
+        (["--duty-cycling", "on"], "spun plans come from --planner rrt"),
         (["--iterations", "50"], "add --planner rrt"),
     ],
 )

@@ -158,7 +158,7 @@ def _one_arc_guess(
 
 
 def _tips_and_jacobians(
-    T_world_start: FloatArray, rotations: FloatArray, lengths: FloatArray, kappa: float
+    T_world_start: FloatArray, rotations: FloatArray, lengths: FloatArray, kappa: float | FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Tips (M, 3) and Jacobians (M, 3, n + 1) w.r.t. (rotations, last length) of M plans
     (rows of ``rotations`` and ``lengths``, (M, n))."""
@@ -183,7 +183,7 @@ def inverse_kinematics(
     T_world_start: ArrayLike,
     target_mm: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: float | FloatArray,
     rotations0_rad: ArrayLike,
     *,
     last_length_bounds_mm: tuple[float, float] | None = None,
@@ -204,8 +204,8 @@ def inverse_kinematics(
         Point to reach, world frame, mm.
     lengths_mm : array_like, shape (n,)
         Nominal segment lengths, mm; the last one is the initial guess of its length.
-    kappa : float
-        Curvature, 1/mm.
+    kappa : float or ndarray, shape (n,)
+        Curvature, 1/mm, or each segment's (a duty-cycled plan's: :mod:`needlesteer.duty_cycle`).
     rotations0_rad : array_like, shape (n,)
         Initial guess of the relative turns.
     last_length_bounds_mm : (float, float), optional
@@ -265,7 +265,7 @@ def _solve_with_scipy(
     T_world_start: ArrayLike,
     target_mm: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: float | FloatArray,
     rotations0_rad: ArrayLike,
     *,
     last_length_bounds_mm: tuple[float, float] | None,
@@ -285,7 +285,7 @@ def _trust_region(
     T0: FloatArray,
     target: FloatArray,
     lengths: FloatArray,
-    kappa: float,
+    kappa: float | FloatArray,
     x0: FloatArray,
     lo: float,
     hi: float,
@@ -325,7 +325,7 @@ def inverse_kinematics_many(
     T_world_start: ArrayLike,
     targets_mm: ArrayLike,
     lengths_mm: ArrayLike,
-    kappa: float,
+    kappa: float | FloatArray,
     rotations0_rad: ArrayLike,
     *,
     last_length_bounds_mm: tuple[float, float] | None = None,
@@ -348,6 +348,10 @@ def inverse_kinematics_many(
     T0 = np.asarray(T_world_start, dtype=np.float64)
     lengths = np.array(lengths_mm, dtype=np.float64)
     n = len(lengths)
+    if np.ndim(kappa) and np.shape(kappa) != (n,):
+        raise ValueError(
+            f"kappa must be one curvature or one per segment ({n}), not {np.shape(kappa)}"
+        )
     rot0 = np.atleast_2d(np.asarray(rotations0_rad, dtype=np.float64))
     targets = np.broadcast_to(np.asarray(targets_mm, dtype=np.float64), (len(rot0), 3))
     lo, hi = _length_bounds(lengths, last_length_bounds_mm)
@@ -392,7 +396,7 @@ def _start(
     T0: FloatArray,
     target: FloatArray,
     lengths: FloatArray,
-    kappa: float,
+    kappa: float | FloatArray,
     rotations0: FloatArray,
     lo: float,
     hi: float,
@@ -407,8 +411,9 @@ def _start(
         # derivatives are normal to the plane of the path. Nudge it off the plane.
         rot0[1:] += _PLANAR_NUDGE_RAD
     x0 = np.concatenate([rot0, [np.clip(lengths[-1], lo + 1e-6 * span, hi - 1e-6 * span)]])
-    if n == 1 and kappa > 0.0:
-        x0 = _one_arc_guess(T0, target, kappa, x0, lo + 1e-6 * span, hi - 1e-6 * span)
+    last = float(np.asarray(kappa, dtype=np.float64).reshape(-1)[-1])  # the last segment's
+    if n == 1 and last > 0.0:
+        x0 = _one_arc_guess(T0, target, last, x0, lo + 1e-6 * span, hi - 1e-6 * span)
     return x0
 
 
@@ -416,7 +421,7 @@ def _solutions(
     T0: FloatArray,
     targets: FloatArray,
     lengths: FloatArray,
-    kappa: float,
+    kappa: float | FloatArray,
     x: FloatArray,
     nfev: FloatArray,
     tol_mm: float,

@@ -99,15 +99,13 @@ def _open_loop_plan(
 
 
 def _sampling(args: argparse.Namespace) -> SamplingSettings | None:
-    """The sampling planner's settings for ``--planner rrt``/``ao-rrt`` (None: the fan).
-    Its segments are all at the needle's own curvature: the loop steers no spun one."""
-    if args.duty_cycling == "on":
-        raise InputError(
-            "--duty-cycling on: the closed loop steers every segment at the needle's own "
-            "curvature and cannot steer a spun one yet; leave it off"
-        )
-    args.duty_cycling = "off"
+    """The sampling planner's settings for ``--planner rrt``/``ao-rrt`` (None: the fan)."""
     check_sampling_arguments(args)
+    if args.planner == "dynamic" and args.duty_cycling == "on":
+        raise InputError(
+            "--duty-cycling on: the closed loop starts from the dynamic fan's plan, every "
+            "segment at the needle's own curvature; spun plans come from --planner rrt"
+        )
     return None if args.planner == "dynamic" else sampling_settings(args)
 
 

@@ -447,11 +447,7 @@ def _add_closed_loop_parser(sub: Any) -> None:
         help="serve OpenIGTLink on localhost:PORT for 3D Slicer: the estimated tip "
         "(NeedleTip), the target (TargetEstimate) and the path still to go (NeedlePlan)",
     )
-    add_planner_arguments(
-        cl,
-        "the open-loop plan the controller starts from (every segment at the needle's own "
-        "curvature: the loop steers no spun segment, --duty-cycling off)",
-    )
+    add_planner_arguments(cl, "the open-loop plan the controller starts from")
     _add_out_argument(cl)
     cl.add_argument("--animate", action="store_true", help="also write closed_loop.gif")
     cl.add_argument("--no-figure", action="store_true", help="do not draw closed_loop.png")

@@ -206,6 +206,7 @@ def print_command(cmd: Command) -> None:
         print(
             f"t={cmd.t_s:7.2f} s  rotate {math.degrees(cmd.rotate_rad):+8.2f} deg, "
             f"insert {cmd.insert_mm:.2f} mm"
+            + (f", spinning {cmd.spin:.2f} of it" if cmd.spin else "")
             + (f"  (decided in {1e3 * cmd.replan_s:.0f} ms)" if cmd.replan_s else ""),
             flush=True,
         )

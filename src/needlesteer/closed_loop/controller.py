@@ -115,18 +115,17 @@ class ClosedLoop:
             if plan is not None
             else plan_dynamic(scenario, model=self.model, full_insertion_clearance=False)
         )
-        if self.plan.duty_cycle is not None:
-            raise ValueError(
-                "the closed loop steers every segment at the needle's own curvature: a plan "
-                "with duty-cycled segments (plan.duty_cycle) cannot be steered by it yet"
-            )
+        # a duty-cycled plan keeps each segment's spinning share: its turns and last arc
+        # are re-planned at those segments' curvatures (the fitted curvature, less the spin)
+        self._spins = self.plan.duty_cycles.copy()
+        self._spun = self.plan.duty_cycle is not None
         self.rate_hz = rate_hz
         self.latency_s = latency_frames / rate_hz
         self.fit_every = fit_every
         self.precompute_steps = precompute_steps
         self.decision_steps = decision_steps
         self.problem = PlanningProblem.from_scenario(scenario)
-        self.rolling = RollingTissuePredictor(scenario, self.model)
+        self.rolling = RollingTissuePredictor(scenario, self.model, duty_cycle=self.plan.duty_cycle)
         self.needle = NeedleFit.for_scenario(scenario, self.model, noise_mm)
         self.markers = MarkerFilter(self.model.markers_mm, noise_mm)
         self.n_segments = self.plan.n_segments
@@ -206,11 +205,9 @@ class ClosedLoop:
         """
         arcs = self._arcs.copy()
         arcs[-1] += 5.0
-        self.model.prefetch(
-            self.model.needle_path(
-                self.s.entry.pose(), self._turns, arcs, self.s.needle.curvature_per_mm
-            )
-        )
+        kappa = self.s.needle.curvature_per_mm
+        bends = kappa * (1.0 - self._spins) if self._spun else kappa
+        self.model.prefetch(self.model.needle_path(self.s.entry.pose(), self._turns, arcs, bends))
         self.rolling.begin_step(np.zeros(0), np.zeros(0), self._horizon(0))
         turn = float(self._turns[0])
         cmd = self._command(0.0, 0.0, turn, turn)
@@ -238,7 +235,8 @@ class ClosedLoop:
         if k == self.n_segments - 1:
             insert += 5.0
         self._segment_end_base = base_mm + insert
-        self.needle.turned(commanded, base_mm)
+        spin = float(self._spins[k])
+        self.needle.turned(commanded, base_mm, spin)
         self._model_rot.append(model_turn)
         # the model's marker track through this segment (for the marker filter)
         length = min(self._horizon(k), max(self.rolling.basis_length_mm, float(self._arcs[k])))
@@ -248,7 +246,7 @@ class ClosedLoop:
         track = self.rolling.predict(np.asarray(self._model_rot), model_len, depths)
         self._track = (depths, np.concatenate([track.target_mm[:, None], track.obstacles_mm], 1))
         pause = max(0.0, self.s.insertion.pause_after_rotation_s - rested_s)
-        cmd = Command("segment", t_s, commanded, insert, base_mm, pause_s=pause)
+        cmd = Command("segment", t_s, commanded, insert, base_mm, pause_s=pause, spin=spin)
         self.commands.append(cmd)
         return cmd
 
@@ -312,7 +310,10 @@ class ClosedLoop:
         problem = self._replan_problem(base_mm, T, now[0], remaining)
         zero = np.zeros(len(remaining))
         aim = predictor.predict(zero, remaining, np.array([remaining.sum()])).final_target_mm
-        scored = yield from fan_step_steps(problem, predictor, T, [], [], remaining, upper, aim)
+        bends = problem.kappa * (1.0 - self._spins[k:]) if self._spun else None
+        scored = yield from fan_step_steps(
+            problem, predictor, T, [], [], remaining, upper, aim, bends
+        )
         feasible = [it for it in scored if it[0].feasible]
         if feasible:
             cand, ev = min(feasible, key=lambda it: it[0].cost)

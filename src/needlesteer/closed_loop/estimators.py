@@ -131,6 +131,7 @@ class NeedleFit:
     _tips: list[FloatArray] = field(default_factory=list)
     _turns: list[float] = field(default_factory=list)  # commanded
     _turn_bases: list[float] = field(default_factory=list)
+    _spins: list[float] = field(default_factory=list)  # each segment's spinning share
 
     NAMES: ClassVar[tuple[str, ...]] = NeedleEstimate.names()
 
@@ -145,10 +146,21 @@ class NeedleFit:
         sigma = NeedleEstimate(0.3 * k, float(np.radians(5.0)), 0.2, 0.5 * a + 0.005, 1.0)
         return cls(s.entry.pose(), prior, sigma, max(noise_mm, 0.02))
 
-    def turned(self, commanded_rad: float, base_mm: float) -> None:
-        """The base turned by ``commanded_rad`` at base travel ``base_mm``."""
+    def turned(self, commanded_rad: float, base_mm: float, spin: float = 0.0) -> None:
+        """The base turned by ``commanded_rad`` at base travel ``base_mm``, the segment
+        from there spun over the share ``spin`` of its length (:mod:`needlesteer.duty_cycle`:
+        it bends at ``(1 - spin)`` times the fitted curvature)."""
         self._turns.append(float(commanded_rad))
         self._turn_bases.append(float(base_mm))
+        self._spins.append(float(spin))
+
+    def bends(self, e: NeedleEstimate | None = None) -> float | FloatArray:
+        """Each segment's curvature (1/mm) under ``e``: the fitted one, less its spin (one
+        number where none spins)."""
+        e = self.estimate if e is None else e
+        if not any(self._spins):
+            return e.curvature_per_mm
+        return e.curvature_per_mm * (1.0 - np.asarray(self._spins, dtype=np.float64))
 
     def add(self, base_mm: float, tip_mm: FloatArray) -> None:
         """One tip observation, shape (3,) in mm (NaN where unseen), at base travel ``base_mm``."""
@@ -172,7 +184,7 @@ class NeedleFit:
 
     def _predict(self, e: NeedleEstimate, bases: FloatArray) -> FloatArray:
         turns, arcs = self.segments(e)
-        return positions_at_depths(self.T0, turns, arcs, e.curvature_per_mm, e.tip_arc_mm(bases))
+        return positions_at_depths(self.T0, turns, arcs, self.bends(e), e.tip_arc_mm(bases))
 
     def fit(self) -> NeedleEstimate:
         """Refit to every observation so far (warm-started); returns the estimate."""
@@ -211,7 +223,7 @@ class NeedleFit:
         """Estimated tip frame (4, 4) at a base travel (mm)."""
         turns, arcs = self.segments()
         s = float(np.clip(self.tip_arc(base_mm), 0.0, arcs.sum()))
-        return pose_at_depth(self.T0, turns, arcs, self.estimate.curvature_per_mm, s)
+        return pose_at_depth(self.T0, turns, arcs, self.bends(), s)
 
     def base_for_arc(self, arc_mm: float) -> float:
         """Base travel (mm) that puts the tip at arc ``arc_mm`` (mm) under the estimates."""

@@ -109,27 +109,34 @@ class World:
         self.base_mm = 0.0
         self._turns: list[float] = []  # the tip's turns
         self._starts: list[float] = []  # tip arc where each segment starts
+        self._spins: list[float] = []  # each segment's spinning share
         self._path: NeedlePath | None = None
 
-    def turn(self, commanded_rad: float) -> None:
-        """Turn the base; the tip turns by less, and its bevel is off by a constant."""
+    def turn(self, commanded_rad: float, spin: float = 0.0) -> None:
+        """Turn the base; the tip turns by less, and its bevel is off by a constant. The
+        segment from here is spun over the share ``spin`` of its length: it bends at
+        ``(1 - spin)`` times the world's curvature toward the bevel's angle
+        (:mod:`needlesteer.duty_cycle`; the spin's turns forward and back cancel, so the
+        torsion lag leaves the segment's angle as it leaves an unspun one's)."""
         actual = (1.0 - self.errors.torsion_lag) * commanded_rad
         if not self._turns:
             actual += np.radians(self.errors.bevel_error_deg)
         self._turns.append(float(actual))
         self._starts.append(self.state.tip_arc_mm)
+        self._spins.append(float(spin))
         self._path = None
 
-    def _segments(self) -> tuple[FloatArray, FloatArray]:
+    def _segments(self) -> tuple[FloatArray, FloatArray, float | FloatArray]:
         starts = np.asarray(self._starts)
         ends = np.append(starts[1:], self.scenario.needle.length_mm)
-        return np.asarray(self._turns), np.maximum(ends - starts, 1e-9)
+        bends = self.kappa * (1.0 - np.asarray(self._spins)) if any(self._spins) else self.kappa
+        return np.asarray(self._turns), np.maximum(ends - starts, 1e-9), bends
 
     def path(self) -> NeedlePath:
         """The needle's path: executed segments, the current one open to the needle's end."""
         if self._path is None:
-            turns, arcs = self._segments()
-            self._path = self.model.needle_path(self.T0, turns, arcs, self.kappa)
+            turns, arcs, bends = self._segments()
+            self._path = self.model.needle_path(self.T0, turns, arcs, bends)
         return self._path
 
     def advance(self, base_mm: float, dt_s: float = 0.0) -> None:
@@ -142,9 +149,9 @@ class World:
 
     def tip_mm(self) -> FloatArray:
         """The tip's position now (true), (3,) in mm."""
-        turns, arcs = self._segments()
+        turns, arcs, bends = self._segments()
         s = min(self.state.tip_arc_mm, float(arcs.sum()))
-        return positions_at_depths(self.T0, turns, arcs, self.kappa, np.array([s]))[0]
+        return positions_at_depths(self.T0, turns, arcs, bends, np.array([s]))[0]
 
     def markers_mm(self) -> FloatArray:
         """The markers now (true), (m, 3) in mm, target first."""

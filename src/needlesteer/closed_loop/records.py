@@ -26,7 +26,9 @@ class Command:
     ``kind``: "segment" (a new segment), or "stop" (stop the insertion at ``at_base_mm``).
     ``pause_s`` is what is left of the protocol's pause after the rotation: the base has
     rested at the segment's end while the decision was made. ``replan_s``: the computing
-    time the decision took, spread over its frames.
+    time the decision took, spread over its frames. ``spin``: the share of the segment
+    inserted spinning (duty-cycled: :mod:`needlesteer.duty_cycle`; the robot's spin
+    schedule is :func:`~needlesteer.duty_cycle.robot_schedule`'s), 0 for none.
     """
 
     kind: CommandKind
@@ -36,6 +38,7 @@ class Command:
     at_base_mm: float = 0.0
     replan_s: float = 0.0
     pause_s: float = 0.0
+    spin: float = 0.0
 
 
 @dataclass(frozen=True)

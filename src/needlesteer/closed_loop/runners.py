@@ -179,7 +179,7 @@ def _segment(
     came after (0 unless it came during that last rest)."""
     world, rate = rec.world, rec.rate_hz
     ins = world.scenario.insertion
-    world.turn(cmd.rotate_rad)
+    world.turn(cmd.rotate_rad, cmd.spin)
     pause = ins.pause_after_rotation_s
     frames = rest_frames(rec.t, world.base_mm, pause, REST_SAMPLE_S, "accumulated", rate, rested)
     nxt, _ = _follow(rec, frames)
@@ -347,19 +347,13 @@ def run_open_loop(
     """The plan executed without feedback in the same world (the baseline).
 
     Each segment's base travel is the planner's model's (``model``): the base moves on at
-    its end, whatever the world did. The world bends every segment at the needle's own
-    curvature: a duty-cycled plan is refused (ValueError).
+    its end, whatever the world did. A duty-cycled plan's segments are spun as it says.
     """
-    if plan.duty_cycle is not None:
-        raise ValueError(
-            "the open loop drives every segment at the needle's own curvature: a plan with "
-            "duty-cycled segments (plan.duty_cycle) cannot be driven by it yet"
-        )
     world = World(world_scenario, world_model, errors)
     bases = np.diff(base_for_tip_arc(model, plan.insertion_depths_mm), prepend=0.0)
     cmds = [
-        Command("segment", 0.0, float(r), float(b))
-        for r, b in zip(plan.rotations_rad, bases, strict=True)
+        Command("segment", 0.0, float(r), float(b), spin=float(d))
+        for r, b, d in zip(plan.rotations_rad, bases, plan.duty_cycles, strict=True)
     ]
     queue = iter(cmds[1:])
     ends = np.cumsum(bases)

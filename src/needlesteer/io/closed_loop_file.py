@@ -95,6 +95,7 @@ def closed_loop_summary(
     times = run.frame_seconds
     replan_s = [r.seconds for r in run.replans]
     status, reason = closed_loop_outcome(run, scenario) if scenario is not None else (None, None)
+    spun = any(c.spin for c in run.commands)
     out: dict[str, Any] = {
         "needlesteer_version": __version__,
         "status": status,
@@ -114,6 +115,8 @@ def closed_loop_summary(
                 "rotate_deg": finite_or_none(float(np.degrees(c.rotate_rad))),
                 "insert_mm": finite_or_none(c.insert_mm),
                 "at_base_mm": finite_or_none(c.at_base_mm),
+                # a duty-cycled run's: each segment's spinning share
+                **({"spin": finite_or_none(c.spin)} if spun else {}),
             }
             for c in run.commands
         ],

@@ -45,13 +45,16 @@ def aimed_plans(
     goal: FloatArray,
     offsets: FloatArray,
     once: Callable[[list[tuple[FloatArray, FloatArray]]], list[int]] | None = None,
+    curvatures: FloatArray | None = None,
 ) -> Generator[None, None, list[tuple[FloatArray, FloatArray]]]:
     """The whole plans (one per row of ``guesses`` (R, n) and ``offsets`` (R, 3)) whose
     tip ends at its offset from where its insertion moves the target (first expected at
     ``goal``): inverse kinematics from ``T_k``, re-aimed as the target moves, until each
     aim settles (at once for a still tissue); the rows are solved together, one round per
     ``next()``. ``once``, given the first solutions, names the rows to go on with (the
-    fan: one of the starts that reached the same plan); the others keep them."""
+    fan: one of the starts that reached the same plan); the others keep them.
+    ``curvatures`` (len(remaining),): the remaining segments' (duty-cycled ones below the
+    needle's); the needle's by default."""
     goals = np.repeat(np.asarray(goal, dtype=np.float64)[None], len(guesses), axis=0)
     guess = np.asarray(guesses, dtype=np.float64).copy()
     plans: list[tuple[FloatArray, FloatArray]] = [(prefix[0], prefix[1])] * len(guesses)
@@ -61,7 +64,7 @@ def aimed_plans(
             T_k,
             goals[rows] + offsets[rows],
             remaining,
-            problem.kappa,
+            problem.kappa if curvatures is None else curvatures,
             guess[rows],
             last_length_bounds_mm=(MIN_LAST_MM, upper),
             tol_mm=problem.tolerance_mm,

@@ -76,6 +76,7 @@ def fan_step_steps(
     remaining: FloatArray,
     upper: float,
     aim: FloatArray,
+    curvatures: FloatArray | None = None,
 ) -> Generator[None, None, list[tuple[Candidate, Evaluation]]]:
     """:func:`fan_step`, one stage per ``next()`` (a real-time caller spreads the fan over
     its frames): the M inverse kinematics solves, each round of re-aiming, the scoring;
@@ -111,5 +112,6 @@ def fan_step_steps(
     for j in leader:
         (rot, lens), ev = plans[j], evaluations[j]
         feasible = ev.residual_mm <= problem.tolerance_mm and np.isfinite(ev.cost)
-        scored.append((Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible)), ev))
+        cand = Candidate(rot, lens, ev.cost, ev.residual_mm, bool(feasible), curvatures)
+        scored.append((cand, ev))
     return scored

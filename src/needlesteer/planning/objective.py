@@ -216,10 +216,13 @@ def score_plans(
     predictor: MarkerPredictor,
     plans: Sequence[tuple[FloatArray, FloatArray]],
     obstacles: ArrayLike | None = None,
+    curvatures: FloatArray | None = None,
 ) -> list[Evaluation]:
-    """:func:`evaluate_plans` of (turns, arcs) pairs."""
+    """:func:`evaluate_plans` of (turns, arcs) pairs, every one with the segments'
+    ``curvatures`` (n,) where given."""
+    bends = None if curvatures is None else [curvatures] * len(plans)
     return evaluate_plans(
-        problem, predictor, [p[0] for p in plans], [p[1] for p in plans], obstacles
+        problem, predictor, [p[0] for p in plans], [p[1] for p in plans], obstacles, bends
     )
 
 

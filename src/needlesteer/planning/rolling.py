@@ -83,6 +83,11 @@ class RollingTissuePredictor:
     basis_step_mm : float, optional
         Base travel per model step of the next segment's two simulations, mm (default:
         ``step_mm``).
+    duty_cycle : ndarray, shape (n,), optional
+        The spinning share of each segment of the plans it predicts (a duty-cycled plan
+        steered in closed loop: :mod:`needlesteer.duty_cycle`): the executed prefix and the
+        next segment's two simulations are inserted at their segments' curvatures; none by
+        default.
     """
 
     def __init__(
@@ -91,12 +96,16 @@ class RollingTissuePredictor:
         model: TissueModel | None = None,
         step_mm: float = 1.0,
         basis_step_mm: float | None = None,
+        duty_cycle: FloatArray | None = None,
     ):
         self.scenario = scenario
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
         self.step_mm = step_mm
         self.basis_step_mm = step_mm if basis_step_mm is None else basis_step_mm
-        self.full = TissuePredictor(scenario, self.model, step_mm=step_mm)
+        self.duty_cycle = None if duty_cycle is None else np.asarray(duty_cycle, dtype=np.float64)
+        self.full = TissuePredictor(
+            scenario, self.model, step_mm=step_mm, duty_cycle=self.duty_cycle
+        )
         self.n_steps = 0
         self._pause = scenario.insertion.pause_after_rotation_s
         # the rest after a rotation: one look-ahead row at its start, then the whole pause
@@ -192,10 +201,19 @@ class RollingTissuePredictor:
         """How far the next segment's prediction is simulated (0 before it is)."""
         return 0.0 if self._basis is None else float(self._basis[0])
 
+    def _bends(self, n: int) -> float | FloatArray:
+        """The curvature of the first n segments (the needle's, or each spun one's)."""
+        kappa = self.scenario.needle.curvature_per_mm
+        if self.duty_cycle is None:
+            return kappa
+        duty = np.zeros(n)
+        duty[: min(n, len(self.duty_cycle))] = self.duty_cycle[:n]
+        return kappa * (1.0 - duty)
+
     def _path(self, rotations: FloatArray, lengths: FloatArray) -> NeedlePath:
         # the model's own view of the needle: its plane's projection in 2D, the curve in 3D
         return self.model.needle_path(
-            self.scenario.entry.pose(), rotations, lengths, self.scenario.needle.curvature_per_mm
+            self.scenario.entry.pose(), rotations, lengths, self._bends(len(rotations))
         )
 
     def _insert_steps(
@@ -245,10 +263,7 @@ class RollingTissuePredictor:
         """The next segment's turn that bends the needle within the model's plane (to its
         left of the heading); the turn half a turn from it bends it the other way."""
         T_k = forward_kinematics(
-            self.scenario.entry.pose(),
-            self._rot,
-            self._len,
-            self.scenario.needle.curvature_per_mm,
+            self.scenario.entry.pose(), self._rot, self._len, self._bends(len(self._rot))
         )[-1]
         heading = T_k[:3, 2]
         left = np.array([-heading[1], heading[0], 0.0])
