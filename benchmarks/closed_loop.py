@@ -1,12 +1,15 @@
 """Closed loop vs open loop on seeded scenario-and-world draws; writes RESULTS.md.
 
-Run: ``python benchmarks/closed_loop.py [--draws 200] [--noise-mm 0.2] [--rate-hz 12]``.
+Run: ``python benchmarks/closed_loop.py [--draws 200] [--noise-mm 0.2] [--rate-hz 12]
+[--planner dynamic|rrt]``.
 
 Each draw is a random scenario in the paper phantom (:func:`needlesteer.draws.random_scenario`)
 and a world whose curvature, modulus, friction and axial loss are each within +-30 % of the
 planner's (a pool of ``--pool`` worlds drawn once, their tissue models shared by the draws;
 ``--needle-errors`` adds a torsion lag in [0, 0.1] and a bevel error in [-3, 3] deg). The
-dynamic planner plans it; the plan is executed open loop in the world, and the closed loop
+dynamic planner plans it (with ``--planner rrt``, RRT on OMPL, duty-cycled, searched again
+where the planner's model moves the markers: its spun segments are spun in the world and
+steered at their curvatures); the plan is executed open loop in the world, and the closed loop
 steers the same insertion from the camera's noisy frames. Errors are the world's truth when
 the tip stops. Success: target error <= 1 mm and no collision.
 
@@ -38,6 +41,8 @@ from needlesteer.closed_loop import (
 )
 from needlesteer.draws import random_scenario
 from needlesteer.planning.rolling import plan_dynamic
+from needlesteer.planning.sampling import SamplingSettings
+from needlesteer.planning.sampling_tissue import plan_rrt
 from needlesteer.scenario import load_scenario
 from needlesteer.tissue.model import TissueModel
 from needlesteer.world import PERTURBED, scaled_world
@@ -58,6 +63,7 @@ def _arguments() -> argparse.Namespace:
     parser.add_argument("--pool", type=int, default=12)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--needle-errors", action="store_true")
+    parser.add_argument("--planner", choices=["dynamic", "rrt"], default="dynamic")
     return parser.parse_args()
 
 
@@ -110,7 +116,11 @@ def _run_draws(args: argparse.Namespace, tally: _Tally, t_all: float) -> None:
         model = TissueModel.from_scenario(s, share=planner_model)
         world = scaled_world(s, pool[w])
         wmodel = TissueModel.from_scenario(world, share=pool_models[w])
-        plan = plan_dynamic(s, model=model)
+        plan = (
+            plan_dynamic(s, model=model)
+            if args.planner == "dynamic"
+            else plan_rrt(s, SamplingSettings(seed=1), model=model)
+        )
         cl = run_closed_loop(
             s,
             world,
@@ -142,6 +152,7 @@ def _report(args: argparse.Namespace, tally: _Tally, t_all: float) -> str:
         f"Command: `python benchmarks/closed_loop.py --draws {args.draws} --noise-mm "
         f"{args.noise_mm:g} --rate-hz {args.rate_hz:g} --pool {args.pool} --seed {args.seed}"
         + (" --needle-errors" if args.needle_errors else "")
+        + (f" --planner {args.planner}" if args.planner != "dynamic" else "")
         + "`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
@@ -156,7 +167,7 @@ def _report(args: argparse.Namespace, tally: _Tally, t_all: float) -> str:
         "",
         "| loop | target error median | p90 | success | collisions |",
         "|---|---|---|---|---|",
-        "| open (the dynamic plan, no feedback) | "
+        f"| open (the {args.planner} plan, no feedback) | "
         f"{_stats(oe, np.array(tally.open_ok), tally.open_hit)} |",
         f"| closed | {_stats(ce, np.array(tally.closed_ok), tally.closed_hit)} |",
         "",
@@ -179,7 +190,8 @@ def main() -> None:
     t_all = time.perf_counter()
     _run_draws(args, tally, t_all)
     text = _report(args, tally, t_all)
-    update_section("closed-loop" + ("-needle-errors" if args.needle_errors else ""), text)
+    name = "closed-loop" + ("-needle-errors" if args.needle_errors else "")
+    update_section(name + ("" if args.planner == "dynamic" else f"-{args.planner}"), text)
     print(text)
 
 
