@@ -7,7 +7,7 @@ own insertion is what moves the markers. :class:`StaticPredictor` is the identit
 tissue held still, markers at their pre-operative positions): the "traditional" planner.
 :class:`RecordedPredictor` replays one recorded insertion for every plan: the markers
 where that insertion had them at each depth (a world the sampling planner searches in,
-:func:`~needlesteer.planning.sampling.plan_rrt`).
+:func:`~needlesteer.planning.sampling_tissue.plan_rrt`).
 
 The protocol is :class:`MarkerPredictor` (``predict``); a predictor may offer two
 optional hooks, each an explicit protocol that the planners check with ``isinstance``:
