@@ -15,9 +15,13 @@ loop by a fixed point over whole plans:
    (:class:`~needlesteer.planning.predictor.RecordedPredictor`; each sample of the tree's
    arcs is checked against the point obstacles where the model had them when the tip was
    at its depth, :class:`~needlesteer.planning.ompl_needle.ObstacleTrack`, and the goal is
-   the target where the insertion left it), and the new plan is inserted in turn;
+   the target where the insertion left it), and the new plan is inserted in turn. A
+   search that found no plan with the tissue held still goes on the same way from its
+   closest plan: the tissue may move the target where a plan reaches it (pushed ahead of
+   the tip into the needle's cone);
 3. after at most :data:`WORLD_ROUNDS` searches, the plan whose own insertion ends nearest
-   the target with every obstacle clear is kept, and checked and re-aimed by that
+   the target with every obstacle clear is kept (one that reached its search's target
+   first), and checked and re-aimed by that
    insertion (:func:`~needlesteer.planning.verify.verified_by_insertion`), which reports
    what it does: cost, clearances, status.
 
@@ -98,14 +102,16 @@ def plan_in_tissue(
     for round_ in range(WORLD_ROUNDS):
         full, world, miss = _inserted(scenario, model, problem, result)
         tried.append((miss, round_, result, full))
-        if result.status != "reached" or miss <= 0.0 or round_ == WORLD_ROUNDS - 1:
+        # a search that found no plan in the tissue held still goes on too: where the
+        # insertion of its closest plan moves the target, a plan may reach it
+        if miss <= 0.0 or round_ == WORLD_ROUNDS - 1:
             break
         moved = replace(problem, target_mm=world.final_target_mm)
         again = plan_sampling(moved, still, settings, world)
         if again.status != "reached":
             break
         result = replace(again, reason=_replanned(again.reason, round_ + 1))
-    _, _, result, full = min(tried, key=lambda t: (t[0], t[1]))
+    _, _, result, full = min(tried, key=lambda t: (t[2].status != "reached", t[0], t[1]))
     # a recorded world's clearance is not this plan's: its own insertion's alone counts
     result = replace(result, clearance_mm={n: math.inf for n in result.clearance_mm})
     return verified_by_insertion(result, problem, full), full
