@@ -200,8 +200,9 @@ def main() -> None:
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
         f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: '
-        f"{AIMS['cost']}; and by `rrt`, OMPL's RRT with duty-cycled spinning in the tissue "
-        "held still, then checked and re-aimed by its full insertion in the model) "
+        f"{AIMS['cost']}; and by `rrt`, OMPL's RRT with duty-cycled spinning, searched in "
+        "the tissue held still and then again where the model's insertion of its plan moves "
+        "the markers, as `plan --planner rrt` does) "
         f"and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "

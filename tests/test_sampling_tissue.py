@@ -198,3 +198,28 @@ def test_the_closed_loop_refuses_what_it_cannot_steer(tmp_path, capsys, extra, s
     assert main(["closed-loop", "--no-figure", "--out", str(out), *extra]) == 2
     assert says in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_target_the_still_search_misses_is_reached_where_the_tissue_pushes_it():
+    """Scenario 80 of benchmarks/planners.py: near the edge of the paper needle's cone, no
+    plan reaches it with the tissue held still; the insertion of the closest plan pushes
+    it 1.3 mm deeper, into the cone, and the search there reaches it."""
+    from needlesteer.draws import random_scenario
+    from needlesteer.planning.sampling import SamplingSettings, plan_sampling
+    from needlesteer.tissue.model import TissueModel
+    from needlesteer.world import PERTURBED
+
+    base = load_scenario("paper-phantom")
+    rng = np.random.default_rng(0)
+    for _ in range(12):  # the benchmark's pool of worlds, drawn first
+        [rng.uniform(0.7, 1.3) for _ in PERTURBED]
+    for i in range(81):
+        s = random_scenario(base, rng, name=f"draw-{i}")
+        rng.choice(12, size=3, replace=False)
+    problem = PlanningProblem.from_scenario(s)
+    still = plan_sampling(problem, s.obstacle_positions_mm, SamplingSettings(seed=1))
+    assert still.status == "infeasible"
+    result, _ = plan_in_tissue(s, TissueModel.from_scenario(s), problem, SamplingSettings(seed=1))
+    assert result.status == "reached" and "searched again" in result.reason
+    assert result.target_error_mm <= problem.tolerance_mm
