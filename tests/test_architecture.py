@@ -35,6 +35,8 @@ LAYERS: dict[str, int] = {
     "needlesteer.anatomy": 2,
     "needlesteer.tissue": 3,
     "needlesteer.scenario": 4,
+    "needlesteer.parameters": 5,
+    "needlesteer.uncertainty": 5,
     "needlesteer.world": 5,
     "needlesteer.draws": 5,
     "needlesteer.observations": 5,

@@ -20,7 +20,7 @@ from needlesteer.calibration import (
     recording_scenario,
     uncertainty_stated,
 )
-from needlesteer.calibration.parameters import with_values
+from needlesteer.parameters import with_values
 from needlesteer.calibration.prediction import measurement_sigmas
 from needlesteer.observations import Observations, SummaryEntry, load_observations
 from needlesteer.scenario import Scenario, load_scenario

@@ -2,7 +2,7 @@
 
 :func:`calibrate` fits a chosen subset of :data:`PARAMETERS` by bounded least squares and
 returns a :class:`Calibration` (values, standard errors, identifiability, the predictions
-before and after). The parts: :mod:`~needlesteer.calibration.parameters` (what can be
+before and after). The parts: :mod:`~needlesteer.parameters` (what can be
 fitted), :mod:`~needlesteer.calibration.prediction` (the predicted quantities and their
 weights), :mod:`~needlesteer.calibration.forward` (the residual function and its
 Jacobian), :mod:`~needlesteer.calibration.fit` (the fit and its statistics).
@@ -16,7 +16,7 @@ from needlesteer.calibration.fit import (
     fit_statistics,
 )
 from needlesteer.calibration.forward import ForwardModel, jacobian
-from needlesteer.calibration.parameters import PARAMETERS, FitParameter
+from needlesteer.parameters import PARAMETERS, FitParameter
 from needlesteer.calibration.prediction import (
     Prediction,
     missing_uncertainty,

@@ -26,7 +26,7 @@ with events resolve the Jacobian to about a percent. Standard errors are the squ
 of the diagonal of ``(J^T J)^-1``, times the residual variance ``chi^2 / (n - p)`` when the
 recording states no uncertainty.
 
-The parts: the fittable parameters in :mod:`needlesteer.calibration.parameters`, the
+The parts: the fittable parameters in :mod:`needlesteer.parameters`, the
 predicted quantities and their weights in :mod:`needlesteer.calibration.prediction`, the
 residual function and its Jacobian in :mod:`needlesteer.calibration.forward`; this module
 holds the fit and its statistics.
@@ -49,7 +49,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from needlesteer.calibration.forward import ForwardModel, jacobian
-from needlesteer.calibration.parameters import PARAMETERS, FitParameter, with_values
+from needlesteer.parameters import PARAMETERS, FitParameter, with_values
 from needlesteer.calibration.prediction import (
     Prediction,
     measurement_sigmas,

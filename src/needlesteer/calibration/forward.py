@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from needlesteer.calibration.parameters import FitParameter, with_values
+from needlesteer.parameters import FitParameter, with_values
 from needlesteer.calibration.prediction import (
     Prediction,
     predict,

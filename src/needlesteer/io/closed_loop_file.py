@@ -79,6 +79,22 @@ def write_estimates_csv(path: Path, run: ClosedLoopRun) -> None:
             )
 
 
+def _commands(run: ClosedLoopRun) -> list[dict[str, Any]]:
+    """The commands of closed_loop.json; a duty-cycled run's with each segment's spin."""
+    spun = any(c.spin for c in run.commands)
+    return [
+        {
+            "kind": c.kind,
+            "t_s": finite_or_none(c.t_s),
+            "rotate_deg": finite_or_none(float(np.degrees(c.rotate_rad))),
+            "insert_mm": finite_or_none(c.insert_mm),
+            "at_base_mm": finite_or_none(c.at_base_mm),
+            **({"spin": finite_or_none(c.spin)} if spun else {}),
+        }
+        for c in run.commands
+    ]
+
+
 def closed_loop_summary(
     run: ClosedLoopRun,
     open_loop: ClosedLoopRun | None,
@@ -95,7 +111,6 @@ def closed_loop_summary(
     times = run.frame_seconds
     replan_s = [r.seconds for r in run.replans]
     status, reason = closed_loop_outcome(run, scenario) if scenario is not None else (None, None)
-    spun = any(c.spin for c in run.commands)
     out: dict[str, Any] = {
         "needlesteer_version": __version__,
         "status": status,
@@ -108,18 +123,7 @@ def closed_loop_summary(
         "clearance_mm": {k: finite_or_none(v) for k, v in run.clearance_mm.items()},
         "tip_at_stop_mm": rounded(run.tip_mm[-1]),
         "target_at_stop_mm": rounded(run.markers_mm[-1, 0]),
-        "commands": [
-            {
-                "kind": c.kind,
-                "t_s": finite_or_none(c.t_s),
-                "rotate_deg": finite_or_none(float(np.degrees(c.rotate_rad))),
-                "insert_mm": finite_or_none(c.insert_mm),
-                "at_base_mm": finite_or_none(c.at_base_mm),
-                # a duty-cycled run's: each segment's spinning share
-                **({"spin": finite_or_none(c.spin)} if spun else {}),
-            }
-            for c in run.commands
-        ],
+        "commands": _commands(run),
         "replans": [
             {
                 "t_s": finite_or_none(r.t_s),

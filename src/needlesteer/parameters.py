@@ -1,4 +1,5 @@
-"""The scenario values a calibration can fit: where each lives, its unit, bounds and scale.
+"""The scenario's physical parameters a calibration fits and a study draws: where each lives,
+its unit, bounds and scale.
 
 A :class:`FitParameter` reads its value from a scenario and writes it into a copy (O(1));
 :data:`PARAMETERS` names them as ``needlesteer calibrate --fit`` takes them. The bounds of
