@@ -20,9 +20,9 @@ from needlesteer.calibration import (
     recording_scenario,
     uncertainty_stated,
 )
-from needlesteer.parameters import with_values
 from needlesteer.calibration.prediction import measurement_sigmas
 from needlesteer.observations import Observations, SummaryEntry, load_observations
+from needlesteer.parameters import with_values
 from needlesteer.scenario import Scenario, load_scenario
 from needlesteer.simulate import TissueRun, simulate_in_tissue
 

@@ -16,7 +16,6 @@ from needlesteer.calibration.fit import (
     fit_statistics,
 )
 from needlesteer.calibration.forward import ForwardModel, jacobian
-from needlesteer.parameters import PARAMETERS, FitParameter
 from needlesteer.calibration.prediction import (
     Prediction,
     missing_uncertainty,
@@ -24,6 +23,7 @@ from needlesteer.calibration.prediction import (
     recording_scenario,
     uncertainty_stated,
 )
+from needlesteer.parameters import PARAMETERS, FitParameter
 
 __all__ = [
     "COLLINEARITY_LIMIT",

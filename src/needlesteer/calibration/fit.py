@@ -49,7 +49,6 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from needlesteer.calibration.forward import ForwardModel, jacobian
-from needlesteer.parameters import PARAMETERS, FitParameter, with_values
 from needlesteer.calibration.prediction import (
     Prediction,
     measurement_sigmas,
@@ -57,6 +56,7 @@ from needlesteer.calibration.prediction import (
     weighted_residuals,
 )
 from needlesteer.observations import Observations
+from needlesteer.parameters import PARAMETERS, FitParameter, with_values
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 

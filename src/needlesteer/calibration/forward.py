@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from needlesteer.parameters import FitParameter, with_values
 from needlesteer.calibration.prediction import (
     Prediction,
     predict,
@@ -22,6 +21,7 @@ from needlesteer.calibration.prediction import (
     weighted_residuals,
 )
 from needlesteer.observations import Observations
+from needlesteer.parameters import FitParameter, with_values
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 
