@@ -10,9 +10,11 @@ plus or minus a fraction of the planner's values:
   and ``interaction.axial_loss``, each by an independent factor uniform in [1 - f, 1 + f].
 
 Randomness is explicit: the caller passes a ``numpy.random.Generator`` (four uniform draws
-per world, in the order of :data:`PERTURBED`). An overlay is merged into the scenario's
-table and validated as a whole scenario (:func:`needlesteer.scenario.scenario_from_dict`),
-so a world is as valid as a file; both cost one pass over the table.
+per world, in the order of :data:`PERTURBED`). The draw is the uncertainty sampler's
+(:meth:`needlesteer.uncertainty.Uncertainty.perturbation`), the one every study draws from.
+An overlay is merged into the scenario's table and validated as a whole scenario
+(:func:`needlesteer.scenario.scenario_from_dict`), so a world is as valid as a file; both
+cost one pass over the table.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from needlesteer.scenario import Scenario, ScenarioError, scenario_from_dict, scenario_to_dict
+from needlesteer.uncertainty import Uncertainty
 
 __all__ = ["PERTURBED", "perturbed_world", "scaled_world", "world_from_file"]
 
@@ -49,30 +52,18 @@ def perturbed_world(
     """
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"perturbation {fraction:g} is not allowed: must be 0 <= f < 1")
-    factors = {name: float(rng.uniform(1.0 - fraction, 1.0 + fraction)) for name in PERTURBED}
-    return scaled_world(scenario, factors), factors
+    world, drawn = Uncertainty.perturbation(fraction).world(scenario, rng)
+    return world, {name: drawn[_SAMPLER_NAME.get(name, name)] for name in PERTURBED}
+
+
+_SAMPLER_NAME = {"axial_loss": "axial-loss"}  # the sampler's (and calibration's) names
 
 
 def scaled_world(scenario: Scenario, factors: dict[str, float]) -> Scenario:
-    """The scenario with the parameters of :data:`PERTURBED` scaled by the given factors."""
-    ip = scenario.interaction
-    return replace(
-        scenario,
-        needle=replace(
-            scenario.needle,
-            curvature_per_mm=scenario.needle.curvature_per_mm * factors["curvature"],
-        ),
-        tissue=replace(
-            scenario.tissue,
-            youngs_modulus_kpa=scenario.tissue.youngs_modulus_kpa * factors["modulus"],
-        ),
-        interaction=replace(
-            ip,
-            friction_static_n_per_mm=ip.friction_static_n_per_mm * factors["friction"],
-            friction_kinetic_n_per_mm=ip.friction_kinetic_n_per_mm * factors["friction"],
-            axial_loss=min(0.5, ip.axial_loss * factors["axial_loss"]),
-        ),
-    )
+    """The scenario with the parameters of :data:`PERTURBED` scaled by the given factors
+    (each held within its parameter's bounds: :data:`needlesteer.uncertainty.UNCERTAIN`)."""
+    drawn = {_SAMPLER_NAME.get(name, name): factors[name] for name in PERTURBED}
+    return Uncertainty.perturbation(0.0).apply(scenario, drawn)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
