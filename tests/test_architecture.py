@@ -47,6 +47,7 @@ LAYERS: dict[str, int] = {
     "needlesteer.closed_loop": 8,
     "needlesteer.calibration": 8,
     "needlesteer.analysis": 8,
+    "needlesteer.success": 8,
     "needlesteer.recording": 8,
     "needlesteer.io": 9,
     "needlesteer.reproduce": 10,

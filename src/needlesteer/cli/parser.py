@@ -19,6 +19,7 @@ from typing import Any, NoReturn, get_args
 from needlesteer import __version__
 from needlesteer.cli.common import DEFAULT_FIT, DEFAULT_SCENARIO, EXIT_INPUT, OutputFormat, Planner
 from needlesteer.cli.sampling_args import add_planner_arguments, add_sampling_arguments
+from needlesteer.cli.success_args import add_success_arguments
 from needlesteer.scenario import AIMS, MAX_SEGMENTS
 
 __all__ = ["build_parser", "float_in", "folder", "int_in", "join_negative_lists", "number_list"]
@@ -196,6 +197,7 @@ def _add_plan_parser(sub: Any) -> None:
     _add_world_arguments(plan)
     _add_cache_arguments(plan)
     add_sampling_arguments(plan)
+    add_success_arguments(plan)
 
 
 def _add_evaluate_parser(sub: Any) -> None:

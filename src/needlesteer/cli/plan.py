@@ -36,6 +36,11 @@ from needlesteer.cli.common import (
 from needlesteer.cli.report import print_json, print_plan
 from needlesteer.cli.sampling_args import check_sampling_arguments, sampling_settings
 from needlesteer.cli.simulate import execute_and_write
+from needlesteer.cli.success_args import (
+    SUCCESS_FILE,
+    estimate_and_write,
+    uncertainty_from_arguments,
+)
 from needlesteer.cli.worlds import choose_world
 from needlesteer.execute import segment_base_travel
 from needlesteer.io.plan_file import (
@@ -50,6 +55,7 @@ from needlesteer.progress import Progress
 from needlesteer.scenario import Scenario
 from needlesteer.se3 import FloatArray
 from needlesteer.simulate import Timeline, timeline
+from needlesteer.uncertainty import Uncertainty
 
 __all__ = ["SLICER_FILES", "cmd_plan"]
 
@@ -216,11 +222,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
+    uncertainty = uncertainty_from_arguments(args)  # and a bad distribution
     shapes = ("anatomy.png",) if scenario.structures else ()
     models = model_file_names([t.name for t in scenario.structures])
     names = ["plan.json", *SLICER_FILES, *models, *figures(args, "plan.png", *shapes)]
     if args.execute:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
+    if uncertainty is not None:
+        names.append(SUCCESS_FILE)
     prepare_out(args, names)
     bar = Progress("plan")
     entry_search, target_search = None, None
@@ -268,17 +277,36 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print_plan(scenario, result, base_depths, written, entry_search)
+    model = _execute(args, scenario, world, world_info, planned, uncertainty)
+    keep_cache(args, model)
+    return EXIT_OK if result.status == "reached" else EXIT_RESULT
+
+
+def _execute(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    world: Scenario,
+    world_info: dict[str, Any] | None,
+    planned: _Planned,
+    uncertainty: Uncertainty | None,
+) -> Any:
+    """``--execute`` (in the world) and ``--uncertainty N`` (in drawn worlds); the
+    planner's tissue model, built for the drawn worlds where the planner had none."""
+    result, base_depths, model = planned.result, planned.base_depths_mm, planned.model
     if args.execute:
-        lengths = segment_base_travel(result, base_depths)
         same = world_info is None and model is not None
         execute_and_write(
             world,
             np.degrees(result.rotations_rad).tolist(),
-            lengths,
+            segment_base_travel(result, base_depths),
             args,
             model=model if same else None,
             world_info=world_info,
             duty_cycle=None if result.duty_cycle is None else result.duty_cycles.tolist(),
         )
-    keep_cache(args, model)
-    return EXIT_OK if result.status == "reached" else EXIT_RESULT
+    if uncertainty is not None:
+        model = model if model is not None else build_model(scenario, args)
+        base = np.asarray(segment_base_travel(result, base_depths))
+        with Progress("plan") as bar:
+            estimate_and_write(args, scenario, result, model, uncertainty, base, bar)
+    return model
