@@ -158,6 +158,17 @@ class Tube:
         return np.asarray(d.min(axis=-1), dtype=np.float64)
 
     def point_distances(self, x: ArrayLike) -> FloatArray:
-        """Distance (...,) from points x (..., 3) to the tube's surface, mm; negative inside."""
+        """Distance (...,) from points x (..., 3) to the tube's surface, mm; negative inside
+        (the chords' distance of points, by the one-dimensional problem alone).
+
+        >>> t = Tube("v", np.array([[0.0, 0, 0], [10, 0, 0]]), np.array([1.0, 2.0]))
+        >>> x = np.array([[5.0, 4.0, 0.0], [-3.0, 0.0, 4.0]])
+        >>> bool(np.allclose(t.point_distances(x), t.chord_distances(x, x), atol=1e-12))
+        True
+        """
         x = np.asarray(x, dtype=np.float64)
-        return self.chord_distances(x, x)
+        c, r = self.points_mm, self.radii_mm
+        if len(c) == 1:  # a single ball
+            return np.asarray(np.linalg.norm(x - c[0], axis=-1) - r[0], dtype=np.float64)
+        d = point_cone_distance(x[..., None, :], c[:-1], c[1:], r[:-1], r[1:])
+        return np.asarray(d.min(axis=-1), dtype=np.float64)
