@@ -403,3 +403,14 @@ def test_a_safest_target_is_the_point_of_the_region_reached_with_the_widest_clea
     assert aimed.tolerance_mm == chosen.tolerance_mm
     again = scenario_from_dict(scenario_to_dict(s))
     assert again.target_alternatives == s.target_alternatives
+
+
+def test_a_tubes_point_distances_are_its_chord_distances_of_points() -> None:
+    from needlesteer.anatomy.tube import Tube
+
+    rng = np.random.default_rng(8)
+    for _ in range(100):
+        n = int(rng.integers(1, 6))
+        tube = Tube("v", np.cumsum(rng.normal(size=(n, 3)) * 5.0, 0), rng.uniform(0.3, 2.5, n))
+        x = rng.normal(size=(200, 3)) * 10.0
+        np.testing.assert_allclose(tube.point_distances(x), tube.chord_distances(x, x), atol=1e-12)
