@@ -139,3 +139,42 @@ def test_a_calibration_gives_normals_at_its_values_with_its_errors_and_correlati
 def test_a_bad_uncertainty_says_what_is_wrong(distributions, correlation, says):
     with pytest.raises(UncertaintyError, match=says):
         Uncertainty(distributions, None if correlation is None else np.array(correlation))
+
+
+def test_a_scenario_states_its_uncertainty_and_keeps_it_in_its_table():
+    from needlesteer.scenario import ScenarioError, scenario_from_dict, scenario_to_dict
+    from needlesteer.scenario.uncertainty_table import UNCERTAIN_NAMES
+
+    assert tuple(UNCERTAIN) == UNCERTAIN_NAMES  # the file's names are the sampler's
+    d = scenario_to_dict(load_scenario("paper-phantom"))
+    assert "uncertainty" not in d  # written only when there is one
+    d["uncertainty"] = {
+        "modulus": {"kind": "uniform", "low": 0.8, "high": 1.2, "relative": True},
+        "curvature": {"kind": "normal", "mean": 4.8e-4, "sd": 3e-5},
+    }
+    s = scenario_from_dict(d)
+    assert scenario_from_dict(scenario_to_dict(s)) == s
+    u = Uncertainty.from_scenario(s)
+    assert u is not None and u.names == ("modulus", "curvature")
+    assert u.distributions["modulus"] == Distribution("uniform", 0.8, 1.2, relative=True)
+    world, drawn = u.world(s, np.random.default_rng(0))
+    assert world.tissue.youngs_modulus_kpa == s.tissue.youngs_modulus_kpa * drawn["modulus"]
+    assert Uncertainty.from_scenario(load_scenario("paper-phantom")) is None
+    bad = {
+        "stiffness": {"kind": "normal", "mean": 1.0, "sd": 0.1},
+        "modulus": {"kind": "normal", "mean": 30.0, "sd": -2.0},
+        "curvature": {"kind": "uniform", "low": 2e-3, "high": 1e-3},
+        "friction": {"kind": "normal", "low": 0.1, "sd": 0.1, "mean": 0.02},
+        "cutting": {"kind": "beta", "mean": 0.5, "sd": 0.1},
+    }
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict({**d, "uncertainty": bad}, "s.toml")
+    said = "\n".join(err.value.problems)
+    for part in (
+        "uncertainty.stiffness is not a known key",
+        "uncertainty.modulus.sd = -2.0 is not allowed: must be >= 0",
+        "uncertainty.curvature.low = 0.002 is not allowed: must be <= high (0.001)",
+        "uncertainty.friction.low = 0.1 is not allowed: is not a key of a normal distribution",
+        "uncertainty.cutting.kind = 'beta' is not allowed: must be one of uniform, normal",
+    ):
+        assert part in said, part

@@ -250,6 +250,14 @@ class Uncertainty:
         return s
 
     @classmethod
+    def from_scenario(cls, scenario: Scenario) -> Uncertainty | None:
+        """The scenario's own ``[uncertainty]`` table (None where it has none)."""
+        if not scenario.uncertainty:
+            return None
+        own = scenario.uncertainty
+        return cls({p.name: Distribution(p.kind, p.a, p.b, p.relative) for p in own})
+
+    @classmethod
     def perturbation(cls, fraction: float) -> Uncertainty:
         """``--perturb F``: curvature, modulus, friction and axial loss each by a uniform
         factor in ``[1 - F, 1 + F]``, in that order."""

@@ -222,7 +222,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if (args.world is not None or args.perturb is not None) and not args.execute:
         raise InputError("--world and --perturb say where to execute the plan: add --execute")
     world, world_info = choose_world(scenario, args)  # a bad world fails before the planning
-    uncertainty = uncertainty_from_arguments(args)  # and a bad distribution
+    uncertainty = uncertainty_from_arguments(args, scenario)  # and a bad distribution
     shapes = ("anatomy.png",) if scenario.structures else ()
     models = model_file_names([t.name for t in scenario.structures])
     names = ["plan.json", *SLICER_FILES, *models, *figures(args, "plan.png", *shapes)]

@@ -2,10 +2,11 @@
 
 The flags (:func:`add_success_arguments`), their checks and the distribution they say
 (:func:`uncertainty_from_arguments`: ``--uncertainty-fraction F``, uniform factors within
-+-F as ``--perturb``, or ``--uncertainty-from calibration.json``, normals at its fitted values
-with its standard errors and correlation), and the run (:func:`estimate_and_write`: the
-estimate by :func:`needlesteer.success.success_probability`, ``success.json``, one line
-printed). Cost: the checks a file read; the run N tissue-model insertions.
++-F as ``--perturb``, or ``--uncertainty-from calibration.json``, normals at its fitted
+values with its standard errors and correlation, or the scenario's ``[uncertainty]`` table),
+and the run (:func:`estimate_and_write`: the estimate by
+:func:`needlesteer.success.success_probability`, ``success.json``, one line printed). Cost:
+the checks a file read; the run N tissue-model insertions.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def add_success_arguments(plan: argparse.ArgumentParser) -> None:
         type=float_in(0.0, 0.99, "--uncertainty-fraction"),
         metavar="F",
         help="curvature, modulus, friction and axial loss each by a uniform factor within "
-        "+-F, as --perturb (default 0.3)",
+        "+-F, as --perturb (default: the scenario's [uncertainty] table, else 0.3)",
     )
     group.add_argument(
         "--uncertainty-from",
@@ -67,9 +68,11 @@ def add_success_arguments(plan: argparse.ArgumentParser) -> None:
     )
 
 
-def uncertainty_from_arguments(args: argparse.Namespace) -> Uncertainty | None:
-    """The distribution the flags say (None without ``--uncertainty``); refuses flags that
-    would do nothing and a file that is not a calibration, by name."""
+def uncertainty_from_arguments(args: argparse.Namespace, scenario: Scenario) -> Uncertainty | None:
+    """The distribution the flags say (None without ``--uncertainty``): a calibration's
+    (``--uncertainty-from``), uniform factors (``--uncertainty-fraction``), else the
+    scenario's ``[uncertainty]`` table, else factors within +-30 %. Refuses flags that would
+    do nothing and a file that is not a calibration, by name."""
     from needlesteer.uncertainty import Uncertainty, UncertaintyError
 
     given = [
@@ -88,6 +91,9 @@ def uncertainty_from_arguments(args: argparse.Namespace) -> Uncertainty | None:
     if args.uncertainty_fraction is not None and args.uncertainty_from is not None:
         raise InputError("--uncertainty-fraction and --uncertainty-from: give one of them")
     if args.uncertainty_from is None:
+        own = Uncertainty.from_scenario(scenario)
+        if own is not None and args.uncertainty_fraction is None:
+            return own  # the scenario's [uncertainty] table
         fraction = 0.3 if args.uncertainty_fraction is None else args.uncertainty_fraction
         return Uncertainty.perturbation(fraction)
     path = args.uncertainty_from

@@ -32,6 +32,7 @@ from needlesteer.scenario.read_tissue import (
 from needlesteer.scenario.structures import read_structures
 from needlesteer.scenario.table import MISSING, TableReader, nan_to, tuple3
 from needlesteer.scenario.target_region import read_alternatives
+from needlesteer.scenario.uncertainty_table import read_uncertainty
 from needlesteer.scenario.values import (
     AIMS,
     FORMAT_VERSION,
@@ -67,6 +68,7 @@ TOP_KEYS = [
     "interaction",
     "mesh",
     "regions",
+    "uncertainty",
 ]
 """The sections (and top-level keys) of a scenario file, in the order they are written."""
 
@@ -131,6 +133,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "scenario") -> Scenar
         frame=frame,
         structures=structures,
         target_alternatives=read_alternatives(data.get("target", {}), problems),
+        uncertainty=read_uncertainty(data.get("uncertainty", {}), problems),
     )
     if not problems:
         problems.extend(cross_check(scenario))

@@ -29,6 +29,7 @@ from needlesteer.scenario.read import scenario_from_dict
 from needlesteer.scenario.read_tissue import INTERACTION_FIELDS
 from needlesteer.scenario.structures import check_anatomy, resolve_files, structure_table
 from needlesteer.scenario.target_region import with_label_target
+from needlesteer.scenario.uncertainty_table import uncertainty_table
 from needlesteer.scenario.values import FORMAT_VERSION, Marker, Scenario, ScenarioError
 from needlesteer.tissue.params import Region
 
@@ -204,6 +205,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             ),
             **({"roller_faces": list(s.mesh.roller_faces)} if s.mesh.roller_faces else {}),
         },
+        # written only when there is one, so that older files keep their digests
+        **({"uncertainty": uncertainty_table(s.uncertainty)} if s.uncertainty else {}),
     }
 
 

@@ -41,6 +41,8 @@ __all__ = [
     "ScenarioError",
     "StructureKind",
     "StructureSpec",
+    "UncertainKind",
+    "UncertainParameter",
 ]
 
 FORMAT_VERSION = 1
@@ -221,6 +223,25 @@ class PlannerSettings:
     aim: Aim = "exact"
 
 
+UncertainKind = Literal["uniform", "normal"]
+
+
+@dataclass(frozen=True)
+class UncertainParameter:
+    """One uncertain parameter as the scenario's ``[uncertainty]`` table states it
+    (:mod:`needlesteer.scenario.uncertainty_table`; drawn by :mod:`needlesteer.uncertainty`).
+
+    ``a, b``: ``low, high`` of a uniform, ``mean, sd`` of a normal; ``relative``: of a
+    factor on the scenario's value.
+    """
+
+    name: str
+    kind: UncertainKind
+    a: float
+    b: float
+    relative: bool = False
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything a planner needs; valid by construction (see :func:`scenario_from_dict`)."""
@@ -242,6 +263,7 @@ class Scenario:
     frame: Frame = "RAS"
     structures: tuple[StructureSpec, ...] = ()
     target_alternatives: tuple[tuple[tuple[float, float, float], float], ...] = ()
+    uncertainty: tuple[UncertainParameter, ...] = ()
 
     @property
     def obstacle_positions_mm(self) -> FloatArray:
