@@ -71,11 +71,13 @@ def test_each_draw_is_the_plan_executed_in_that_world_directly():
         )
         run = simulate_in_tissue(world, plan.rotations_rad, base, TissueModel.from_scenario(world))
         out = executed_outcome(run)
-        assert o.target_error_mm == pytest.approx(out["target_error_mm"], abs=1e-9)
+        # the draw's model is the planner's scaled (needlesteer.tissue.scaled): the same
+        # to a rounding, which the friction's stick and slip carry to some 1e-5 mm
+        assert o.target_error_mm == pytest.approx(out["target_error_mm"], abs=1e-4)
         need = {m.name: m.radius_mm + s.needle.radius_mm for m in s.obstacles}
         least = min(c - need[k] for k, c in out["clearance_mm"].items())
-        assert o.clearance_mm == pytest.approx(least, abs=1e-9)
-        assert o.success == (o.target_error_mm <= s.tolerance_mm and least > 0.0)
+        assert o.clearance_mm == pytest.approx(least, abs=1e-4)
+        assert o.success == (o.target_error_mm <= s.tolerance_mm and o.clearance_mm > 0.0)
     again = execute_draw(plan, s, model, u, draws[0], base)
     assert again == est.outcomes[0]
     assert est.successes == sum(o.success for o in est.outcomes)

@@ -18,10 +18,10 @@ each, Spearman's rank correlation of its drawn value with the target error, and 
 failures' values sit from the successes' (the difference of the means in standard
 deviations of the whole draw; 0 where all succeed or all fail).
 
-Cost: per draw one tissue-model insertion, plus a model of the world where the draw changes
-the tissue (its modulus or Poisson ratio: assembly, factorisation and the compliance of the
-plan's elements, some seconds in 2D); a draw of the needle and the interaction alone shares
-the planner's model.
+Cost: per draw one tissue-model insertion. A world of another modulus lends the planner's
+model's factorisation and compliance, scaled (:mod:`needlesteer.tissue.scaled`); one of
+another Poisson ratio or modulus pattern builds its own (assembly, factorisation and the
+compliance of the plan's elements, some seconds in 2D).
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ def execute_draw(
     """The plan executed in one drawn world (a pure function of its arguments: the same
     draw gives the same outcome wherever it runs)."""
     world = uncertainty.apply(scenario, drawn)
-    wmodel = TissueModel.from_scenario(world, share=model)
+    wmodel = TissueModel.from_scenario(world, share=model, scaled_share=True)
     run = simulate_in_tissue(
         world, plan.rotations_rad, base_travel_mm, wmodel, duty_cycle=plan.duty_cycle
     )

@@ -74,7 +74,6 @@ second BLAS thread to help. Measured times: ``benchmarks/RESULTS.md``.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from functools import cached_property
 from pathlib import Path
@@ -101,6 +100,7 @@ from needlesteer.tissue.mesh3d import block_mesh_3d, corridor_mesh_3d
 from needlesteer.tissue.needle_loads import NeedleLoads
 from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region
 from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.scaled import ScaledCompliance, ScaledElastic, stiffness_key
 from needlesteer.tissue.schedule import Trajectory, run
 from needlesteer.tissue.state import TissueState, initial_state
 from needlesteer.tissue.step import step
@@ -157,7 +157,10 @@ class TissueModel:
         A model of the same tissue (same :attr:`fingerprint`: mesh, material, supports):
         its factored stiffness and compliance cache are shared, not rebuilt, so a new
         target, new obstacles or another interaction in the same phantom cost only the
-        markers' location. Ignored when the tissue differs.
+        markers' location. Ignored when the tissue differs, unless ``scaled_share`` and
+        it differs in its modulus alone: then both are lent scaled
+        (:mod:`needlesteer.tissue.scaled`; exact, but rounded differently from a model
+        built afresh, which is why it is asked for, not the default).
     cache : ComplianceCache, optional
         Where a compliance block of this tissue computed by an earlier run is read from
         (before any column is solved: a run that needs no new column never factorises the
@@ -195,6 +198,7 @@ class TissueModel:
         share: TissueModel | None = None,
         cache: ComplianceCache | None = None,
         needle_radius_mm: float = 0.29,
+        scaled_share: bool = False,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -220,13 +224,20 @@ class TissueModel:
         for r in regions:  # later regions win where they overlap
             factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
         self.modulus_factor = factor
-        # a model of the same tissue lends its factorisation and compliance cache
-        source = share if share is not None and share.fingerprint == self.fingerprint else None
+        # a model of the same tissue lends its factorisation and compliance cache, one of
+        # another modulus alone both scaled by s (:mod:`needlesteer.tissue.scaled`)
+        same = share is not None and (
+            share.stiffness_pattern == self.stiffness_pattern
+            if scaled_share
+            else share.fingerprint == self.fingerprint
+        )
+        lender = share if same else None
+        s = 1.0 if lender is None else lender.youngs_modulus_kpa / youngs_modulus_kpa
         self.elastic: ElasticModel
         self.compliance: Compliance
-        if source is not None:
-            self.mesh = source.mesh
-            self.elastic = source.elastic
+        if lender is not None:
+            self.mesh = lender.mesh
+            self.elastic = lender.elastic if s == 1.0 else ScaledElastic(lender.elastic, s)
         else:
             self.elastic = ElasticModel(
                 self.mesh, lam, mu, ms.fixed_edges, ms.order, factor, ms.roller_faces
@@ -237,8 +248,9 @@ class TissueModel:
         self.marker_points = self.elastic.locate(self.markers_mm[:, : self.dim])
         self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
-        if source is not None:
-            self.compliance = source.compliance
+        if lender is not None:
+            c = lender.compliance
+            self.compliance = c if s == 1.0 else ScaledCompliance(c, s)
         else:
             self.compliance = Compliance(self.elastic, np.zeros(0, dtype=np.int64))
             if cache is not None:
@@ -264,13 +276,15 @@ class TissueModel:
         s: Scenario,
         share: TissueModel | None = None,
         cache: ComplianceCache | None = None,
+        scaled_share: bool = False,
     ) -> TissueModel:
         """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
         Markers are the target first, then the obstacles in order, then the points that
         track the structures of real shape (``@NAME:k``). ``share``: a model of
         the same tissue whose factorisation and compliance cache to reuse, ``cache`` a
-        persistent cache to read its compliance from (see the class).
+        persistent cache to read its compliance from, ``scaled_share`` whether a share of
+        another modulus alone lends them scaled (see the class).
 
         Raises
         ------
@@ -301,6 +315,7 @@ class TissueModel:
             share=share,
             cache=cache,
             needle_radius_mm=s.needle.radius_mm,
+            scaled_share=scaled_share,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:
@@ -332,22 +347,13 @@ class TissueModel:
     @property
     def fingerprint(self) -> str:
         """A hash of everything the stiffness depends on (mesh, material, order, supports)."""
-        h = hashlib.sha256()
-        for a in (self.mesh.p, self.mesh.t, self.modulus_factor):
-            h.update(np.ascontiguousarray(a).tobytes())
-        h.update(
-            repr(
-                (
-                    self.youngs_modulus_kpa,
-                    self._material,
-                    self.mesh_settings.order,
-                    tuple(self.mesh_settings.fixed_edges),
-                )
-            ).encode()
-        )
-        if self.mesh_settings.roller_faces:  # (so that a model without rollers keeps its key)
-            h.update(repr(("rollers", *self.mesh_settings.roller_faces)).encode())
-        return h.hexdigest()
+        return stiffness_key(self, (self.youngs_modulus_kpa,))
+
+    @property
+    def stiffness_pattern(self) -> str:
+        """:attr:`fingerprint` less the modulus: models that agree in it have stiffnesses
+        that are multiples of each other (:mod:`needlesteer.tissue.scaled`)."""
+        return stiffness_key(self, ())
 
     def save(self, folder: Path) -> None:
         """Save the compliance block (the expensive part of the model) in a cache folder."""
