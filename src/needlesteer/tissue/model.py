@@ -100,7 +100,7 @@ from needlesteer.tissue.mesh3d import block_mesh_3d, corridor_mesh_3d
 from needlesteer.tissue.needle_loads import NeedleLoads
 from needlesteer.tissue.params import InteractionParameters, MeshSettings, Region
 from needlesteer.tissue.path import NeedlePath
-from needlesteer.tissue.scaled import ScaledCompliance, ScaledElastic, stiffness_key
+from needlesteer.tissue.scaled import stiffness, stiffness_key
 from needlesteer.tissue.schedule import Trajectory, run
 from needlesteer.tissue.state import TissueState, initial_state
 from needlesteer.tissue.step import step
@@ -224,37 +224,19 @@ class TissueModel:
         for r in regions:  # later regions win where they overlap
             factor[r.contains(centroids)] = r.youngs_modulus_kpa / youngs_modulus_kpa
         self.modulus_factor = factor
-        # a model of the same tissue lends its factorisation and compliance cache, one of
-        # another modulus alone both scaled by s (:mod:`needlesteer.tissue.scaled`)
-        same = share is not None and (
-            share.stiffness_pattern == self.stiffness_pattern
-            if scaled_share
-            else share.fingerprint == self.fingerprint
-        )
-        lender = share if same else None
-        s = 1.0 if lender is None else lender.youngs_modulus_kpa / youngs_modulus_kpa
         self.elastic: ElasticModel
         self.compliance: Compliance
-        if lender is not None:
-            self.mesh = lender.mesh
-            self.elastic = lender.elastic if s == 1.0 else ScaledElastic(lender.elastic, s)
-        else:
-            self.elastic = ElasticModel(
-                self.mesh, lam, mu, ms.fixed_edges, ms.order, factor, ms.roller_faces
-            )
+        self.mesh, self.elastic, self.compliance, built = stiffness(
+            self, lam, mu, share, scaled_share
+        )
+        if built and cache is not None:  # a lent compliance is the lender's
+            cache.restore(self.fingerprint, self.compliance)
         self.marker_names = tuple(marker_names)
         self.markers_mm = np.asarray(markers_mm, dtype=np.float64).reshape(-1, 3)
         self._lo, self._hi = self.mesh.p.min(axis=1), self.mesh.p.max(axis=1)
         self.marker_points = self.elastic.locate(self.markers_mm[:, : self.dim])
         self.marker_probes = self.marker_points.csr()
         self.marker_dofs = np.unique(self.marker_probes.indices)
-        if lender is not None:
-            c = lender.compliance
-            self.compliance = c if s == 1.0 else ScaledCompliance(c, s)
-        else:
-            self.compliance = Compliance(self.elastic, np.zeros(0, dtype=np.int64))
-            if cache is not None:
-                cache.restore(self.fingerprint, self.compliance)
         self.compliance.ensure(self.marker_dofs)
         self.poisson_ratio, self.plane = poisson_ratio, plane
         self.needle_loads = loads = NeedleLoads(self, needle_radius_mm)

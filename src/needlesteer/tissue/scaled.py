@@ -33,7 +33,32 @@ if TYPE_CHECKING:
     from needlesteer.se3 import FloatArray
     from needlesteer.tissue.probes import PointProbes
 
-__all__ = ["ScaledCompliance", "ScaledElastic", "stiffness_key"]
+__all__ = ["ScaledCompliance", "ScaledElastic", "stiffness", "stiffness_key"]
+
+
+def stiffness(
+    model: Any, lam: float, mu: float, share: Any, scaled_share: bool
+) -> tuple[Any, ElasticModel, Compliance, bool]:
+    """A tissue model's mesh, elastic model and compliance, and whether they were built:
+    lent by ``share`` where it is a model of the same tissue (or, with ``scaled_share``, of
+    another modulus alone: both scaled, see the module), else built on its mesh (the
+    compliance empty, for the caller to fill from a cache)."""
+    same = share is not None and (
+        share.stiffness_pattern == model.stiffness_pattern
+        if scaled_share
+        else share.fingerprint == model.fingerprint
+    )
+    if same:
+        s = share.youngs_modulus_kpa / model.youngs_modulus_kpa
+        if s == 1.0:
+            return share.mesh, share.elastic, share.compliance, False
+        lent = ScaledElastic(share.elastic, s), ScaledCompliance(share.compliance, s)
+        return share.mesh, *lent, False
+    ms = model.mesh_settings
+    elastic = ElasticModel(
+        model.mesh, lam, mu, ms.fixed_edges, ms.order, model.modulus_factor, ms.roller_faces
+    )
+    return model.mesh, elastic, Compliance(elastic, np.zeros(0, dtype=np.int64)), True
 
 
 def stiffness_key(model: Any, modulus: tuple[float, ...]) -> str:
