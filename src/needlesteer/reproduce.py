@@ -12,9 +12,9 @@ Table 3 (:data:`PAPER`).
 
 Cost: two dynamic plans, and one tissue simulation per execution (2 x (draws + 4): the
 plan in its own model, ``draws`` perturbed worlds, the paper's plan under both readings and
-the static plan), each perturbed world with a model of its own (its modulus differs, so its
-compliance is computed afresh); the two phantoms' compliance is read from the cache when
-there is one.
+the static plan); a perturbed world's tissue is the planner's model scaled to its modulus
+(:mod:`needlesteer.tissue.scaled`: no factorisation or compliance column of its own); the
+two phantoms' compliance is read from the cache when there is one.
 """
 
 from __future__ import annotations
@@ -229,7 +229,9 @@ def reproduce_paper(
         for i in range(draws):
             say(f"{name}: perturbed world {i + 1}/{draws}")
             world, f = perturbed_world(s, fraction, rng)
-            run_w, out_w = _execute(world, result.rotations_rad, base, None, result.duty_cycle)
+            # the world's tissue: the planner's model scaled to its modulus
+            wmodel = TissueModel.from_scenario(world, share=model, scaled_share=True)
+            run_w, out_w = _execute(world, result.rotations_rad, base, wmodel, result.duty_cycle)
             runs.append(Execution(f"perturbed {i + 1}", run_w, out_w))
             draws_factors.append(f)
         perturbed[name], factors[name] = runs, draws_factors
