@@ -332,6 +332,23 @@ def test_every_random_reachable_target_is_solved_to_a_micrometre_fraction(
     assert missed == []
 
 
+def test_targets_of_plans_with_a_curvature_per_segment_are_solved_too() -> None:
+    """A duty-cycled plan's segments bend each at its own curvature (the closed loop
+    re-plans them so): 200 of 200 random reachable targets solved to 1e-6 mm."""
+    rng = np.random.default_rng(5)
+    missed = []
+    for k in range(200):
+        n = int(rng.integers(1, 5))
+        kappa = rng.uniform(0.0, 0.03, n)
+        lengths = rng.uniform(10.0, 30.0, n)
+        tip = forward_kinematics(np.eye(4), rng.uniform(-np.pi, np.pi, n), lengths, kappa)
+        if _fan_solve(tip[-1][:3, 3], lengths, kappa) > 1e-6:  # type: ignore[arg-type]
+            missed.append(k)
+    assert missed == []
+    with pytest.raises(ValueError, match="one per segment"):
+        inverse_kinematics_many(np.eye(4), [0, 0, 10], [10.0, 5.0], np.ones(3), [[0.0, 0.0]])
+
+
 def test_unknown_solver_is_refused() -> None:
     with pytest.raises(ValueError, match="solver"):
         inverse_kinematics(np.eye(4), [0, 0, 10], [10.0], 0.0, [0.0], solver="newton")
