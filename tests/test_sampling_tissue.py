@@ -223,3 +223,31 @@ def test_a_target_the_still_search_misses_is_reached_where_the_tissue_pushes_it(
     result, _ = plan_in_tissue(s, TissueModel.from_scenario(s), problem, SamplingSettings(seed=1))
     assert result.status == "reached" and "searched again" in result.reason
     assert result.target_error_mm <= problem.tolerance_mm
+
+
+def test_the_fan_step_solves_and_scores_spun_segments_at_their_curvatures():
+    """The closed loop re-plans a duty-cycled plan's turns at its segments' curvatures:
+    the candidates must end on the target there, not at the needle's own curvature."""
+    from needlesteer.kinematics import forward_kinematics
+    from needlesteer.planning import StaticPredictor
+    from needlesteer.planning.aiming import drained
+    from needlesteer.planning.candidate_fan import fan_step_steps
+
+    s = load_scenario("paper-phantom")
+    problem = PlanningProblem.from_scenario(s)
+    still = StaticPredictor(problem.target_mm, s.obstacle_positions_mm)
+    remaining = np.asarray(problem.nominal_lengths_mm, dtype=float)
+    bends = problem.kappa * np.array([0.5, 0.3, 0.6])
+    scored = drained(
+        fan_step_steps(
+            problem, still, problem.T_world_start, [], [], remaining, 100.0, problem.target_mm,
+            bends,
+        )
+    )  # fmt: skip
+    reached = [(c, e) for c, e in scored if c.feasible]
+    assert reached
+    for cand, ev in reached:
+        np.testing.assert_allclose(cand.curvatures, bends)
+        tip = forward_kinematics(problem.T_world_start, cand.rotations_rad, cand.lengths_mm, bends)
+        assert np.linalg.norm(tip[-1][:3, 3] - problem.target_mm) < 1e-6
+        np.testing.assert_allclose(ev.tip_mm, tip[-1][:3, 3], atol=1e-9)  # scored there too

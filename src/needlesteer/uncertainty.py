@@ -241,8 +241,8 @@ class Uncertainty:
 
     def apply(self, scenario: Scenario, drawn: Mapping[str, float]) -> Scenario:
         """The scenario with a draw put in: a relative parameter's factor scales every
-        field it stands for (friction: static and kinetic by one factor; a value beyond the
-        parameter's bounds is held at them), an absolute one's value replaces it."""
+        field it stands for (a value beyond the parameter's bounds held at them; friction's
+        static and kinetic by one factor, as drawn), an absolute one's value replaces it."""
         s = scenario
         for name, x in drawn.items():
             p = UNCERTAIN[name]

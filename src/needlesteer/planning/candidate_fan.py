@@ -100,13 +100,14 @@ def fan_step_steps(
         return sorted(set(leader))
 
     offsets = np.zeros((len(phis), 3))
+    # a duty-cycled plan's remaining segments are solved and scored at their curvatures
+    ahead = None if curvatures is None else np.asarray(curvatures)[len(prefix[0]) :]
     plans = yield from aimed_plans(
-        problem, predictor, T_k, prefix, remaining, upper, guesses, aim, offsets, once
+        problem, predictor, T_k, prefix, remaining, upper, guesses, aim, offsets, once, ahead
     )
     rows = sorted(set(leader))
-    evaluations = dict(
-        zip(rows, score_plans(problem, predictor, [plans[j] for j in rows]), strict=True)
-    )
+    scores = score_plans(problem, predictor, [plans[j] for j in rows], None, curvatures)
+    evaluations = dict(zip(rows, scores, strict=True))
     yield
     scored = []
     for j in leader:
