@@ -4,16 +4,38 @@ Hypothesis draws the same examples on every run (``derandomize``): a commit that
 tests passes them again on a clean clone, so CI judges the change, not the draw. To look for
 cases the fixed draw misses, draw new and more examples:
 ``pytest --hypothesis-profile explore tests/test_kinematics.py tests/test_se3.py``.
+
+OpenBLAS picks its kernels by the CPU, and an AVX-512 kernel sums in another order than an
+AVX2 one: the goldens (``tests/test_golden.py``, 1e-9 relative, through an optimiser that
+carries the last bits to 1e-6) were written with the AVX2 (Haswell) kernels, so on an x86
+CPU that has them the tests ask OpenBLAS for those (``OPENBLAS_CORETYPE``, read when numpy
+and scipy load their OpenBLAS: before any import of them, here, and inherited by the
+xdist workers).
 """
 
 import os
+import platform
 from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-from hypothesis import settings
 
-from needlesteer.tissue.cache import CACHE_ENV
+def _pin_openblas_kernels() -> None:
+    if platform.machine() not in ("x86_64", "AMD64") or "OPENBLAS_CORETYPE" in os.environ:
+        return
+    try:
+        flags = Path("/proc/cpuinfo").read_text(encoding="utf-8").split()
+    except OSError:
+        return
+    if "avx2" in flags and "fma" in flags:
+        os.environ["OPENBLAS_CORETYPE"] = "Haswell"
+
+
+_pin_openblas_kernels()
+
+import pytest  # noqa: E402 (after the kernels are pinned)
+from hypothesis import settings  # noqa: E402
+
+from needlesteer.tissue.cache import CACHE_ENV  # noqa: E402
 
 # no test depends on the machine's speed: no deadline
 settings.register_profile("repeatable", derandomize=True, deadline=None)
