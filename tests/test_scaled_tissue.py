@@ -62,3 +62,36 @@ def test_another_pattern_is_built_afresh():
         ScaledElastic(base.elastic, 0.0)
     with pytest.raises(TypeError, match="restore the base"):
         ScaledCompliance(base.compliance, 2.0).restore(np.zeros(0, int), np.zeros((0, 0)))
+
+
+def test_a_private_share_leaves_the_lender_as_it_was_and_sees_none_of_the_others_work():
+    from dataclasses import replace as _replace
+
+    import numpy as _np
+
+    from needlesteer.planning import plan_static
+    from needlesteer.scenario import load_scenario
+    from needlesteer.simulate import simulate_in_tissue
+    from needlesteer.tissue.model import TissueModel
+
+    s = load_scenario("paper-phantom")
+    s = _replace(
+        s,
+        mesh=_replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
+        interaction=_replace(s.interaction, loads="point"),
+    )
+    plan = plan_static(s)
+    other = _replace(s, needle=_replace(s.needle, curvature_per_mm=0.8 * s.needle.curvature_per_mm))
+    base = _np.diff(TissueModel.from_scenario(s).base_for_tip_arc(plan.insertion_depths_mm),
+                    prepend=0.0)  # fmt: skip
+
+    def run(model: TissueModel, world=s):
+        return simulate_in_tissue(world, plan.rotations_rad, base, model).markers_mm
+
+    lender = TissueModel.from_scenario(s)
+    size = lender.compliance.size
+    first = run(TissueModel.from_scenario(s, share=lender, private=True))
+    run(TissueModel.from_scenario(other, share=lender, private=True), other)  # another's work
+    again = run(TissueModel.from_scenario(s, share=lender, private=True))
+    assert lender.compliance.size == size  # the lender computed nothing
+    assert _np.array_equal(first, again)  # the same bits, whatever ran in between

@@ -19,9 +19,10 @@ failures' values sit from the successes' (the difference of the means in standar
 deviations of the whole draw; 0 where all succeed or all fail).
 
 Cost: per draw one tissue-model insertion. A world of another modulus lends the planner's
-model's factorisation and compliance, scaled (:mod:`needlesteer.tissue.scaled`); one of
-another Poisson ratio or modulus pattern builds its own (assembly, factorisation and the
-compliance of the plan's elements, some seconds in 2D).
+model's factorisation and a copy of its compliance, scaled (:mod:`needlesteer.tissue.scaled`;
+a copy, so that no draw sees another's columns: a draw's outcome depends on the draw alone,
+in any order, on any worker); one of another Poisson ratio or modulus pattern builds its own
+(assembly, factorisation and the compliance of the plan's elements, some seconds in 2D).
 """
 
 from __future__ import annotations
@@ -153,7 +154,7 @@ def execute_draw(
     """The plan executed in one drawn world (a pure function of its arguments: the same
     draw gives the same outcome wherever it runs)."""
     world = uncertainty.apply(scenario, drawn)
-    wmodel = TissueModel.from_scenario(world, share=model, scaled_share=True)
+    wmodel = TissueModel.from_scenario(world, share=model, scaled_share=True, private=True)
     run = simulate_in_tissue(
         world, plan.rotations_rad, base_travel_mm, wmodel, duty_cycle=plan.duty_cycle
     )

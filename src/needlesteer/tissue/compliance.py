@@ -88,6 +88,18 @@ class Compliance:
         self._dofs = dofs_all
         self._pos[new] = n0 + np.arange(k)
 
+    def copy(self) -> Compliance:
+        """A compliance of the same model holding a copy of this block: what either
+        computes next is its own. Cost: one copy of the |S|^2 block."""
+        new = Compliance.__new__(Compliance)
+        new.model = self.model
+        new._pos = self._pos.copy()
+        new._dofs = self._dofs.copy()
+        new._buf = self._block.copy()
+        new.n_solves = 0
+        new._element_nodes = self._element_nodes
+        return new
+
     def export(self) -> tuple[np.ndarray, FloatArray]:
         """The cached dofs (S,) and block (S, S), to save."""
         return self._dofs.copy(), self._block.copy()

@@ -161,6 +161,15 @@ class TissueModel:
         it differs in its modulus alone: then both are lent scaled
         (:mod:`needlesteer.tissue.scaled`; exact, but rounded differently from a model
         built afresh, which is why it is asked for, not the default).
+    private : bool
+        With ``share``: lend the factorisation but a copy of the compliance block, so
+        that what this model computes stays its own and ``share`` is left as it was. The
+        entries of the block are each one column solve's, and which of the two columns
+        of a pair gives an entry depends on the order the dofs were added, so two models
+        that share one block see each other's history in the last bits; a plan's fan is
+        chaotic enough to turn those into another plan. Private copies of an untouched
+        lender make each model's results depend on its own work alone (a study's tasks,
+        the worlds of a probability of success), at one copy of the block each.
     cache : ComplianceCache, optional
         Where a compliance block of this tissue computed by an earlier run is read from
         (before any column is solved: a run that needs no new column never factorises the
@@ -199,6 +208,7 @@ class TissueModel:
         cache: ComplianceCache | None = None,
         needle_radius_mm: float = 0.29,
         scaled_share: bool = False,
+        private: bool = False,
     ):
         self.interaction = interaction or InteractionParameters()
         self.mesh_settings = mesh or MeshSettings()
@@ -227,7 +237,7 @@ class TissueModel:
         self.elastic: ElasticModel
         self.compliance: Compliance
         self.mesh, self.elastic, self.compliance, built = stiffness(
-            self, lam, mu, share, scaled_share
+            self, lam, mu, share, scaled_share, private
         )
         if built and cache is not None:  # a lent compliance is the lender's
             cache.restore(self.fingerprint, self.compliance)
@@ -259,6 +269,7 @@ class TissueModel:
         share: TissueModel | None = None,
         cache: ComplianceCache | None = None,
         scaled_share: bool = False,
+        private: bool = False,
     ) -> TissueModel:
         """The model of a scenario: its tissue, mesh settings (or mesh file) and interaction.
 
@@ -298,6 +309,7 @@ class TissueModel:
             cache=cache,
             needle_radius_mm=s.needle.radius_mm,
             scaled_share=scaled_share,
+            private=private,
         )
 
     def probe(self, xy_mm: FloatArray) -> sp.csr_matrix:

@@ -37,12 +37,13 @@ __all__ = ["ScaledCompliance", "ScaledElastic", "stiffness", "stiffness_key"]
 
 
 def stiffness(
-    model: Any, lam: float, mu: float, share: Any, scaled_share: bool
+    model: Any, lam: float, mu: float, share: Any, scaled_share: bool, private: bool = False
 ) -> tuple[Any, ElasticModel, Compliance, bool]:
     """A tissue model's mesh, elastic model and compliance, and whether they were built:
     lent by ``share`` where it is a model of the same tissue (or, with ``scaled_share``, of
     another modulus alone: both scaled, see the module), else built on its mesh (the
-    compliance empty, for the caller to fill from a cache)."""
+    compliance empty, for the caller to fill from a cache). ``private``: the compliance
+    lent is a copy of ``share``'s (:meth:`Compliance.copy`)."""
     same = share is not None and (
         share.stiffness_pattern == model.stiffness_pattern
         if scaled_share
@@ -50,9 +51,10 @@ def stiffness(
     )
     if same:
         s = share.youngs_modulus_kpa / model.youngs_modulus_kpa
+        compliance = share.compliance.copy() if private else share.compliance
         if s == 1.0:
-            return share.mesh, share.elastic, share.compliance, False
-        lent = ScaledElastic(share.elastic, s), ScaledCompliance(share.compliance, s)
+            return share.mesh, share.elastic, compliance, False
+        lent = ScaledElastic(share.elastic, s), ScaledCompliance(compliance, s)
         return share.mesh, *lent, False
     ms = model.mesh_settings
     elastic = ElasticModel(
@@ -137,6 +139,10 @@ class ScaledCompliance(Compliance):
     def ensure(self, dofs: np.ndarray) -> None:
         """Add the dofs the base does not cache yet."""
         self.base.ensure(dofs)
+
+    def copy(self) -> ScaledCompliance:
+        """The same scale of a copy of the base's block."""
+        return ScaledCompliance(self.base.copy(), self.scale)
 
     def export(self) -> tuple[np.ndarray, FloatArray]:
         """The cached dofs and this tissue's block (the base's, scaled)."""
