@@ -74,6 +74,7 @@ nav:
       - Outputs a robot can trust: how-to/outputs.md
       - Simulating and planning in 3D: how-to/three-d.md
       - Planning in anatomy: how-to/anatomy.md
+      - Running a study on Dask: how-to/studies.md
   - Explanation:
       - How the planner works: explanation/planner.md
       - The tissue model: explanation/tissue-model.md
@@ -89,6 +90,7 @@ nav:
           - needlesteer.tissue: reference/api/tissue.md
           - needlesteer.simulate: reference/api/simulate.md
           - needlesteer.closed_loop: reference/api/closed_loop.md
+          - needlesteer.study: reference/api/study.md
           - needlesteer.calibration: reference/api/calibration.md
           - needlesteer.io: reference/api/io.md
           - needlesteer.kinematics: reference/api/kinematics.md

@@ -48,9 +48,11 @@ LAYERS: dict[str, int] = {
     "needlesteer.calibration": 8,
     "needlesteer.analysis": 8,
     "needlesteer.success": 8,
+    "needlesteer.robust": 8,
     "needlesteer.recording": 8,
     "needlesteer.io": 9,
     "needlesteer.reproduce": 10,
+    "needlesteer.study": 10,
     "needlesteer.plot": 11,
     "needlesteer.cli": 12,
     "needlesteer": 13,  # the package's __init__: the public API

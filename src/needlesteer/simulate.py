@@ -229,6 +229,7 @@ def simulate_in_tissue(
     progress: Callable[[int, int], None] | None = None,
     retract: bool = False,
     duty_cycle: FloatArray | None = None,
+    protocol: InsertionProtocol | None = None,
 ) -> TissueRun:
     """Insert a plan into the tissue model at the scenario's speed, with its pauses and hold.
 
@@ -249,13 +250,16 @@ def simulate_in_tissue(
     duty_cycle : ndarray, shape (n,), optional
         Each segment's spinning share (:mod:`needlesteer.duty_cycle`): its curvature is
         the needle's times ``1 - duty``.
+    protocol : InsertionProtocol, optional
+        How the insertion is sampled, in place of :func:`protocol_of` (coarser steps for a
+        quick estimate: :mod:`needlesteer.robust`).
     """
     from needlesteer.tissue.model import TissueModel as _TissueModel
     from needlesteer.tissue.schedule import run_from
 
     tm = model if model is not None else _TissueModel.from_scenario(scenario)
     segments = Segments.from_lengths(base_lengths_mm)
-    schedule = insertion_schedule(segments, protocol_of(scenario, retract))
+    schedule = insertion_schedule(segments, protocol or protocol_of(scenario, retract))
     ends = np.array([tm.tip_arc_for_base(float(b)) for b in segments.ends_mm])
     arcs = np.diff(ends, prepend=0.0)
     arcs = np.maximum(arcs, 1e-9)

@@ -6,7 +6,7 @@ collision: the plan file still says why), 2 bad input (one line per problem, no 
 
 The argument tree is :mod:`needlesteer.cli.parser`; each command is a module (``plan``,
 ``simulate``, ``calibrate``, ``closed_loop``, ``reach`` with ``evaluate``, ``reproduce``,
-``scenarios``) whose ``cmd_<name>(args) -> int`` reads the flags, calls the library and
+``scenarios``, ``study``) whose ``cmd_<name>(args) -> int`` reads the flags, calls the library and
 writes the files; :mod:`needlesteer.cli.report` prints the tables and
 :mod:`needlesteer.cli.common` holds what they share. ``python -m needlesteer.cli`` runs
 :func:`main`.
@@ -36,6 +36,7 @@ from needlesteer.cli.reach import cmd_evaluate, cmd_reach
 from needlesteer.cli.reproduce import cmd_reproduce
 from needlesteer.cli.scenarios import cmd_scenarios
 from needlesteer.cli.simulate import cmd_simulate
+from needlesteer.cli.study import cmd_study
 
 __all__ = [
     "COMMANDS",
@@ -56,6 +57,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "reproduce": cmd_reproduce,
     "closed-loop": cmd_closed_loop,
     "scenarios": cmd_scenarios,
+    "study": cmd_study,
 }
 """The command each subcommand name runs."""
 

@@ -473,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce_parser(sub)
     _add_closed_loop_parser(sub)
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    from needlesteer.cli.study import add_study_parser
+
+    add_study_parser(sub)
     return p
 
 

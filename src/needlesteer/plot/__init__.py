@@ -12,6 +12,7 @@ to a file (atomically) only when given a path:
 - :func:`closed_loop_figure`, :func:`closed_loop_frames`, :func:`closed_loop_animation`
   (:mod:`.closed_loop`): a closed loop in the plane and over time; its animation, drawn
   from the tissue fields :func:`needlesteer.tissue.snapshots.snapshot_fields` computes.
+- :func:`study_figure` (:mod:`.study`): a study's target errors and success rates.
 
 The shared drawing lives in :mod:`.canvas` (the figure outside pyplot, the atomic write),
 :mod:`.marks` (colours, the d0 circles), :mod:`.labels` (marker names placed without
@@ -29,6 +30,7 @@ from needlesteer.plot.closed_loop import (
 from needlesteer.plot.labels import LABEL_LIMIT
 from needlesteer.plot.paths import paths_figure
 from needlesteer.plot.plan import plan_figure
+from needlesteer.plot.study import study_figure
 from needlesteer.plot.tissue import field_figure, markers_figure
 
 __all__ = [
@@ -41,4 +43,5 @@ __all__ = [
     "markers_figure",
     "paths_figure",
     "plan_figure",
+    "study_figure",
 ]
