@@ -79,7 +79,7 @@ def study(args: argparse.Namespace) -> dict:
         "count": args.scenarios,
         "tolerance_mm": 1.0,
         "worlds": {"pool": args.pool, "per_scenario": args.worlds, "fraction": args.fraction},
-        "planners": {"names": args.planners.split(","), "sampling_seed": 1},
+        "planners": {"names": list(args.planners), "sampling_seed": 1},
     }
 
 
@@ -95,7 +95,10 @@ def _arguments() -> argparse.Namespace:
     parser.add_argument("--serial", action="store_true", help="the tasks in this process")
     parser.add_argument("--out", type=Path, help="the study's folder (default: a temporary one)")
     parser.add_argument(
-        "--planners", default=",".join(PLANNERS), help="comma-separated (default: all five)"
+        "--planners",
+        type=lambda text: [p.strip() for p in text.split(";")],
+        default=list(PLANNERS),
+        help="semicolon-separated (default: all five)",
     )
     return parser.parse_args()
 

@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    four = "static,dynamic,dynamic, aim cost,rrt"  # the comparison without the robust one
+    four = ["static", "dynamic", "dynamic, aim cost", "rrt"]  # without the robust one
     table = study(argparse.Namespace(scenarios=args.scenarios, worlds=3, pool=12,
                                      fraction=0.3, seed=args.seed, planners=four))  # fmt: skip
     spec = study_from_dict(table)
