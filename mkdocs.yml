@@ -90,7 +90,7 @@ nav:
           - needlesteer.tissue: reference/api/tissue.md
           - needlesteer.simulate: reference/api/simulate.md
           - needlesteer.closed_loop: reference/api/closed_loop.md
-          - needlesteer.study: reference/api/study.md
+          - needlesteer.study, needlesteer.robust: reference/api/study.md
           - needlesteer.calibration: reference/api/calibration.md
           - needlesteer.io: reference/api/io.md
           - needlesteer.kinematics: reference/api/kinematics.md

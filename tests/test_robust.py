@@ -86,3 +86,38 @@ def test_a_robust_plan_is_its_best_candidate():
     assert all(0.0 <= c.success <= 1.0 and 0.0 <= c.collision <= 1.0 for c in r.candidates)
     with pytest.raises(ValueError, match="candidates"):
         plan_robust(s, model, u, candidates=("magic",))
+
+
+@pytest.mark.slow
+def test_plan_robust_writes_the_chosen_plan_and_every_candidates_risk(tmp_path):
+    import json
+
+    from needlesteer.cli import main
+    from needlesteer.scenario import save_scenario
+
+    path = tmp_path / "coarse.toml"
+    s = _coarse()
+    save_scenario(replace(s, interaction=replace(s.interaction, constraint_spacing_mm=4.0)), path)
+    argv = ["plan", str(path), "--robust", "--uncertainty-fraction", "0.2", "--no-figure"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) in (0, 1)
+    robust = json.loads((tmp_path / "a" / "robust.json").read_text())
+    plan = json.loads((tmp_path / "a" / "plan.json").read_text())
+    assert [c["name"] for c in robust["candidates"]] == [
+        "dynamic", "dynamic, aim cost", "dynamic, one segment more", "dynamic, duty-cycled", "rrt"
+    ]  # fmt: skip
+    best = max(robust["candidates"], key=lambda c: (c["success"], -c["mean_error_mm"]))
+    assert robust["chosen"] == best["name"] and robust["objective"] == "success"
+    assert plan["rotations_deg"] == pytest.approx(best["rotations_deg"], abs=1e-5)
+
+
+def test_robust_flags_that_do_not_fit_are_one_line_and_exit_2(tmp_path, capsys):
+    from needlesteer.cli import main
+
+    for argv, expected in (
+        (["plan", "--max-collision", "0.01"], "add --robust"),
+        (["plan", "--robust", "--planner", "rrt"], "makes its own candidates"),
+        (["plan", "--uncertainty-seed", "3"], "add --uncertainty N or --robust"),
+    ):
+        assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expected in err[0], err

@@ -34,6 +34,7 @@ from needlesteer.cli.common import (
     prepare_out,
 )
 from needlesteer.cli.report import print_json, print_plan
+from needlesteer.cli.robust_args import ROBUST_FILE, check_robust_arguments
 from needlesteer.cli.sampling_args import check_sampling_arguments, sampling_settings
 from needlesteer.cli.simulate import execute_and_write
 from needlesteer.cli.success_args import (
@@ -75,6 +76,24 @@ class _Planned:
     predictor: Any
     base_depths_mm: FloatArray | None
     model: Any
+
+
+def _plan_robust(
+    scenario: Scenario, args: argparse.Namespace, bar: Progress, uncertainty: Uncertainty
+) -> tuple[_Planned, dict[str, Any]]:
+    """``--robust``: the robust planner's choice, its timeline's predictor, robust.json."""
+    from needlesteer.cli.robust_args import plan_robustly, robust_content
+    from needlesteer.planning.tissue_predictor import TissuePredictor
+    from needlesteer.tissue.travel import base_for_tip_arc
+
+    bar.phase("building the tissue model")
+    model = build_model(scenario, args)
+    bar.phase("planning five candidates and predicting their risks in drawn worlds")
+    robust = plan_robustly(scenario, model, uncertainty, args)
+    result = robust.plan
+    predictor = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
+    base = base_for_tip_arc(model, result.insertion_depths_mm)
+    return _Planned(result, predictor, base, model), robust_content(robust, args)
 
 
 def _plan(
@@ -216,6 +235,7 @@ def _write_structures(
 def cmd_plan(args: argparse.Namespace) -> int:
     """Run ``needlesteer plan``; the exit code."""
     check_sampling_arguments(args)
+    check_robust_arguments(args)
     scenario = load(args.scenario)
     if args.aim is not None:
         scenario = replace(scenario, planner=replace(scenario.planner, aim=args.aim))
@@ -228,8 +248,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     names = ["plan.json", *SLICER_FILES, *models, *figures(args, "plan.png", *shapes)]
     if args.execute:
         names += [*SIMULATION_FILES, *figures(args, *SIMULATION_FIGURES)]
-    if uncertainty is not None:
+    if args.uncertainty is not None:
         names.append(SUCCESS_FILE)
+    if args.robust:
+        names.append(ROBUST_FILE)
     prepare_out(args, names)
     bar = Progress("plan")
     entry_search, target_search = None, None
@@ -244,7 +266,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         bar.phase("searching the entry region")
         scenario, entry_search = search_entry(scenario)
     problem = PlanningProblem.from_scenario(scenario)
-    planned = _plan(scenario, problem, args, bar)
+    robust = None
+    if args.robust and uncertainty is not None:
+        planned, robust = _plan_robust(scenario, args, bar, uncertainty)
+    else:
+        planned = _plan(scenario, problem, args, bar)
     result, base_depths, model = planned.result, planned.base_depths_mm, planned.model
     bar.phase("the plan's timeline")
     tl = _timeline(scenario, problem, planned)
@@ -256,6 +282,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
     plan_path = args.out / "plan.json"
     write_plan(plan_path, content)
     written = [str(plan_path), *_write_for_slicer(args.out, scenario, problem, result, tl)]
+    if robust is not None:
+        from needlesteer.output import write_json_atomic
+
+        write_json_atomic(args.out / ROBUST_FILE, robust)
+        written.append(str(args.out / ROBUST_FILE))
     if scenario.structures:
         written += _write_structures(args.out, problem, planned, scenario.frame)
     if not args.no_figure:
@@ -277,7 +308,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print_plan(scenario, result, base_depths, written, entry_search)
-    model = _execute(args, scenario, world, world_info, planned, uncertainty)
+    drawn = uncertainty if args.uncertainty is not None else None
+    model = _execute(args, scenario, world, world_info, planned, drawn)
     keep_cache(args, model)
     return EXIT_OK if result.status == "reached" else EXIT_RESULT
 

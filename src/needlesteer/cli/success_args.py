@@ -66,11 +66,14 @@ def add_success_arguments(plan: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seed of the drawn worlds (default 0): the same seed, the same success.json",
     )
+    from needlesteer.cli.robust_args import add_robust_arguments
+
+    add_robust_arguments(plan)
 
 
 def uncertainty_from_arguments(args: argparse.Namespace, scenario: Scenario) -> Uncertainty | None:
-    """The distribution the flags say (None without ``--uncertainty``): a calibration's
-    (``--uncertainty-from``), uniform factors (``--uncertainty-fraction``), else the
+    """The distribution the flags say (None without ``--uncertainty`` or ``--robust``): a
+    calibration's (``--uncertainty-from``), uniform factors (``--uncertainty-fraction``), else the
     scenario's ``[uncertainty]`` table, else factors within +-30 %. Refuses flags that would
     do nothing and a file that is not a calibration, by name."""
     from needlesteer.uncertainty import Uncertainty, UncertaintyError
@@ -84,9 +87,11 @@ def uncertainty_from_arguments(args: argparse.Namespace, scenario: Scenario) -> 
         )
         if value is not None
     ]
-    if args.uncertainty is None:
+    if args.uncertainty is None and not getattr(args, "robust", False):
         if given:
-            raise InputError(f"{', '.join(given)} set(s) the drawn worlds: add --uncertainty N")
+            raise InputError(
+                f"{', '.join(given)} set(s) the drawn worlds: add --uncertainty N or --robust"
+            )
         return None
     if args.uncertainty_fraction is not None and args.uncertainty_from is not None:
         raise InputError("--uncertainty-fraction and --uncertainty-from: give one of them")
