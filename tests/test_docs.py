@@ -78,6 +78,7 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
                 "regions": regions,
                 "mesh": mesh3d,
                 "interaction": interaction,
+                "needle": {**builtin["needle"], "bevel_offset_deg": 2.0, "torsion_lag": 0.05},
                 "entry": {**builtin["entry"], "region_mm": [[-6.0, 6.0], [-2.0, 2.0]]},
                 "target": {
                     **builtin["target"],

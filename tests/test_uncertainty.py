@@ -178,3 +178,50 @@ def test_a_scenario_states_its_uncertainty_and_keeps_it_in_its_table():
         "uncertainty.cutting.kind = 'beta' is not allowed: must be one of uniform, normal",
     ):
         assert part in said, part
+
+
+def test_the_needles_bevel_offset_and_torsion_lag_are_drawn_as_values_and_executed():
+    from dataclasses import replace
+
+    from needlesteer.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+
+    s = load_scenario("paper-phantom")
+    u = Uncertainty(
+        {
+            "bevel-offset": Distribution("normal", 0.0, 3.0),
+            "torsion-lag": Distribution("uniform", 0.0, 0.1),
+        }
+    )
+    world, drawn = u.world(s, np.random.default_rng(2))
+    assert world.needle.bevel_offset_deg == drawn["bevel-offset"] != 0.0
+    assert world.needle.torsion_lag == drawn["torsion-lag"]
+    turns = world.needle.tip_turns(np.radians([10.0, 180.0]))
+    lag, offset = drawn["torsion-lag"], drawn["bevel-offset"]
+    assert np.allclose(np.degrees(turns), [(1 - lag) * 10.0 + offset, (1 - lag) * 180.0])
+    again = scenario_from_dict(scenario_to_dict(world))  # the file keeps them
+    assert again.needle == world.needle
+    assert "bevel_offset_deg" not in scenario_to_dict(s)["needle"]  # 0: not written
+    with pytest.raises(UncertaintyError, match="relative is not allowed"):
+        Uncertainty({"torsion-lag": Distribution("uniform", 0.9, 1.1, relative=True)})
+    assert replace(s.needle).tip_turns(np.array([0.5])) == pytest.approx([0.5])
+
+
+def test_a_world_needles_errors_are_executed_as_the_tips_turns():
+    from dataclasses import replace
+
+    from needlesteer.simulate import simulate_in_tissue
+    from needlesteer.tissue.model import TissueModel
+
+    s = load_scenario("paper-phantom")
+    s = replace(
+        s,
+        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
+        interaction=replace(s.interaction, loads="point"),
+    )
+    world = replace(s, needle=replace(s.needle, bevel_offset_deg=4.0, torsion_lag=0.08))
+    rotations, base = np.radians([-10.0, 150.0, 170.0]), np.array([34.0, 33.0, 33.0])
+    erred = simulate_in_tissue(world, rotations, base, TissueModel.from_scenario(world))
+    turns = (1 - 0.08) * rotations + np.radians([4.0, 0.0, 0.0])
+    direct = simulate_in_tissue(s, turns, base, TissueModel.from_scenario(s))
+    assert np.array_equal(erred.tip_mm, direct.tip_mm)
+    assert np.array_equal(erred.markers_mm, direct.markers_mm)

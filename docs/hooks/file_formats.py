@@ -62,6 +62,14 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "curvature kappa = 1 / bending radius",
         ">= 0; 0 only if the target is on the straight line",
     ),
+    "needle.bevel_offset_deg": (
+        "a world's needle: its tip's bevel off the base's, degrees (the planner commands as if 0)",
+        "-180..180, default 0, written when not 0",
+    ),
+    "needle.torsion_lag": (
+        "a world's needle: the share of each base turn its tip misses",
+        "0 <= lag < 1, default 0, written when not 0",
+    ),
     "entry.start_mm": ("entry point", "on a face of the block"),
     "entry.direction": (
         "insertion direction (body z)",
@@ -393,6 +401,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
                 "regions": DOC_REGIONS,
                 "mesh": mesh3d,
                 "interaction": interaction,
+                "needle": {**builtin["needle"], "bevel_offset_deg": 2.0, "torsion_lag": 0.05},
             },
             source="docs",
         )

@@ -267,11 +267,12 @@ def simulate_in_tissue(
     kappa: Curvature = scenario.needle.curvature_per_mm
     if duty_cycle is not None:
         kappa = scenario.needle.curvature_per_mm * (1.0 - np.asarray(duty_cycle, dtype=float))
-    path = tm.needle_path(T0, np.asarray(rotations_rad, dtype=np.float64), arcs, kappa)
+    turns = scenario.needle.tip_turns(rotations_rad)  # the world's needle's (its errors)
+    path = tm.needle_path(T0, turns, arcs, kappa)
     tm.prefetch(path)
     traj = run_from(tm, path, tm.initial_state(), schedule, progress)
     markers, tips, state = traj.markers_mm, traj.tip_arc_mm, traj.final
-    tip_xyz = positions_at_depths(T0, rotations_rad, arcs, kappa, np.minimum(tips, arcs.sum()))
+    tip_xyz = positions_at_depths(T0, turns, arcs, kappa, np.minimum(tips, arcs.sum()))
     return TissueRun(
         schedule.t_s,
         schedule.base_mm,

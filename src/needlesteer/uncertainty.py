@@ -47,8 +47,14 @@ __all__ = ["UNCERTAIN", "Distribution", "Uncertainty", "UncertaintyError"]
 UNCERTAIN: dict[str, FitParameter] = {
     **PARAMETERS,
     "poisson": FitParameter("poisson", "tissue.poisson_ratio", "", 0.0, 0.4999, 0.45),
+    "bevel-offset": FitParameter("bevel-offset", "needle.bevel_offset_deg", "deg", -180, 180, 1),
+    "torsion-lag": FitParameter("torsion-lag", "needle.torsion_lag", "", 0.0, 0.99, 0.05),
 }
-"""The parameters an :class:`Uncertainty` may draw: the calibration's, and Poisson's ratio."""
+"""The parameters an :class:`Uncertainty` may draw: the calibration's, Poisson's ratio, and
+the needle's bevel offset and torsion lag (:class:`needlesteer.scenario.Needle`; 0 in the
+planner's model, so they are drawn as values, not as factors)."""
+
+_ABSOLUTE = ("bevel-offset", "torsion-lag")  # 0 nominally: a factor on them would be 0
 
 _MAX_TRIES = 1000  # redraws of a value outside its parameter's bounds
 
@@ -134,6 +140,11 @@ class Uncertainty:
                     f"uncertainty: {name!r} is not a parameter; allowed: {', '.join(UNCERTAIN)}"
                 )
             problems += d.problems(name)
+            if name in _ABSOLUTE and d.relative:
+                problems.append(
+                    f"uncertainty {name}: relative is not allowed (its value is 0 in the "
+                    "planner's model): give its distribution as values"
+                )
         if self.correlation is not None:
             problems += self._correlation_problems(np.asarray(self.correlation, dtype=float))
         if problems:

@@ -91,18 +91,20 @@ class World:
     model : TissueModel, optional
         The world's tissue model (built when not given).
     errors : NeedleErrors
-        How the world's needle differs from the commanded one.
+        How the world's needle differs from the commanded one; by default the world
+        needle's own (its ``bevel_offset_deg`` and ``torsion_lag``, 0 unless drawn).
     """
 
     def __init__(
         self,
         scenario: Scenario,
         model: TissueModel | None = None,
-        errors: NeedleErrors = NeedleErrors(),
+        errors: NeedleErrors | None = None,
     ):
         self.scenario = scenario
         self.model = model if model is not None else TissueModel.from_scenario(scenario)
-        self.errors = errors
+        needle = scenario.needle
+        self.errors = errors or NeedleErrors(needle.torsion_lag, needle.bevel_offset_deg)
         self.T0 = scenario.entry.pose()
         self.kappa = scenario.needle.curvature_per_mm
         self.state = initial_state(self.model)

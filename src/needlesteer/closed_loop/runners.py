@@ -47,7 +47,6 @@ __all__ = ["ClosedLoopRun", "run_closed_loop", "run_open_loop"]
 
 _WAIT_S = 5.0  # a world at a segment's end waits this long for a command, then stops
 
-_EXACT_NEEDLE = NeedleErrors()
 _DEFAULT_CAMERA = ObservationSettings()
 
 Snapshot = tuple[int, np.ndarray, FloatArray]
@@ -261,7 +260,7 @@ def run_closed_loop(
     model: TissueModel | None = None,
     world_model: TissueModel | None = None,
     plan: PlanResult | None = None,
-    errors: NeedleErrors = _EXACT_NEEDLE,
+    errors: NeedleErrors | None = None,
     observation: ObservationSettings = _DEFAULT_CAMERA,
     on_command: Callable[[Command], None] | None = None,
     on_frame: Callable[[ClosedLoop], None] | None = None,
@@ -280,8 +279,8 @@ def run_closed_loop(
         The controller's and the world's tissue models (built when not given).
     plan : PlanResult, optional
         The open-loop plan to start from (planned when not given).
-    errors : NeedleErrors
-        How the world's needle differs from the commanded one.
+    errors : NeedleErrors, optional
+        How the world's needle differs from the commanded one (default: its own).
     observation : ObservationSettings
         The camera.
     on_command : callable, optional
@@ -341,7 +340,7 @@ def run_open_loop(
     world_scenario: Scenario,
     *,
     world_model: TissueModel | None = None,
-    errors: NeedleErrors = _EXACT_NEEDLE,
+    errors: NeedleErrors | None = None,
     rate_hz: float = 12.0,
 ) -> ClosedLoopRun:
     """The plan executed without feedback in the same world (the baseline).

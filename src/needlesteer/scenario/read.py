@@ -166,7 +166,14 @@ def _read_needle(data: Any, problems: list[str]) -> Needle:
         data,
         "needle",
         problems,
-        ["diameter_mm", "length_mm", "bevel_angle_deg", "curvature_per_mm"],
+        [
+            "diameter_mm",
+            "length_mm",
+            "bevel_angle_deg",
+            "curvature_per_mm",
+            "bevel_offset_deg",
+            "torsion_lag",
+        ],
     )
     needle = Needle(
         diameter_mm=sec.number("diameter_mm", "mm, a needle: at most 10", gt=0.0, le=10.0),
@@ -178,7 +185,15 @@ def _read_needle(data: Any, problems: list[str]) -> Needle:
             ge=0.0,
             le=0.2,
         ),
-    )
+        bevel_offset_deg=sec.number(
+            "bevel_offset_deg", "degrees, the tip's bevel off the base's", default=0.0,
+            ge=-180.0, le=180.0,
+        ),
+        torsion_lag=sec.number(
+            "torsion_lag", "the share of each base turn the tip misses", default=0.0,
+            ge=0.0, lt=1.0,
+        ),
+    )  # fmt: skip
     sec.finish()
     return needle
 

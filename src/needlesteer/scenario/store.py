@@ -129,6 +129,19 @@ def _with_anatomy(scenario: Scenario, source: str) -> Scenario:
     return scenario
 
 
+def _needle_table(s: Scenario) -> dict[str, Any]:
+    """The ``[needle]`` table; a world's needle errors only where they are not 0."""
+    n = s.needle
+    errors = {k: getattr(n, k) for k in ("bevel_offset_deg", "torsion_lag") if getattr(n, k)}
+    return {
+        "diameter_mm": n.diameter_mm,
+        "length_mm": n.length_mm,
+        "bevel_angle_deg": n.bevel_angle_deg,
+        "curvature_per_mm": n.curvature_per_mm,
+        **errors,
+    }
+
+
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
     """The TOML table of a scenario (the inverse of :func:`scenario_from_dict`)."""
 
@@ -152,12 +165,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "poisson_ratio": s.tissue.poisson_ratio,
             "plane": s.tissue.plane,
         },
-        "needle": {
-            "diameter_mm": s.needle.diameter_mm,
-            "length_mm": s.needle.length_mm,
-            "bevel_angle_deg": s.needle.bevel_angle_deg,
-            "curvature_per_mm": s.needle.curvature_per_mm,
-        },
+        "needle": _needle_table(s),
         "entry": _entry_table(s),
         "insertion": {
             "speed_mm_s": s.insertion.speed_mm_s,

@@ -33,6 +33,8 @@ UNCERTAIN_NAMES = (
     "relaxation-time",
     "modulus",
     "poisson",
+    "bevel-offset",
+    "torsion-lag",
 )
 """The parameters an ``[uncertainty]`` table may name (those of
 :data:`needlesteer.uncertainty.UNCERTAIN`)."""

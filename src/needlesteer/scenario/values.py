@@ -83,12 +83,27 @@ class ScenarioError(NeedlesteerInputError):
 
 @dataclass(frozen=True)
 class Needle:
-    """The needle: diameter and length in mm, bevel angle in degrees, curvature in 1/mm."""
+    """The needle: diameter and length in mm, bevel angle in degrees, curvature in 1/mm.
+
+    ``bevel_offset_deg`` and ``torsion_lag``: how the tip's bevel follows the base's turns
+    in this world (the tip at the base's angle plus the offset, turning ``1 - lag`` times
+    each base turn; the planner commands base turns as if both were 0). They are what an
+    executed world may get wrong (:data:`needlesteer.uncertainty.UNCERTAIN`), 0 by default.
+    """
 
     diameter_mm: float
     length_mm: float
     bevel_angle_deg: float
     curvature_per_mm: float
+    bevel_offset_deg: float = 0.0
+    torsion_lag: float = 0.0
+
+    def tip_turns(self, rotations_rad: FloatArray) -> FloatArray:
+        """The tip's relative turns for the base's (the offset in the first)."""
+        turns = (1.0 - self.torsion_lag) * np.asarray(rotations_rad, dtype=np.float64)
+        if len(turns):
+            turns[0] += np.radians(self.bevel_offset_deg)
+        return turns
 
     @property
     def radius_mm(self) -> float:

@@ -182,7 +182,8 @@ def _loop_task(spec: StudySpec, task: Task, cache_dir: Path | None) -> list[dict
     model = TissueModel.from_scenario(task.scenario, share=planner_model, private=True)
     world, wmodel = _world_model(spec, task, 0, cache_dir)
     plan = plan_with(task.planner, task.scenario, model, spec)
-    errors = NeedleErrors(*task.needle_errors)
+    # the drawn needle errors, else the world needle's own (drawn by the uncertainty, or 0)
+    errors = NeedleErrors(*task.needle_errors) if spec.options["needle_errors"] else None
     rate = float(spec.options["rate_hz"])
     closed = run_closed_loop(
         task.scenario,
