@@ -40,7 +40,7 @@ so that the two differ only in where they expect the markers: that is the compar
 
 Success: executed target error <= 1 mm and no collision (clearance above the needle's
 radius). Writes the table to RESULTS.md (section ``planners``) and every run to
-``benchmarks/planners-runs.csv``.
+``benchmarks/SECTION-runs.csv`` (``--section``, default ``planners``).
 """
 
 from __future__ import annotations
@@ -100,14 +100,15 @@ def _arguments() -> argparse.Namespace:
         default=list(PLANNERS),
         help="semicolon-separated (default: all five)",
     )
+    parser.add_argument("--section", default="planners", help="RESULTS.md section to write")
     return parser.parse_args()
 
 
-def _write_csv(rows: list[dict]) -> None:
+def _write_csv(rows: list[dict], section: str) -> None:
     fields = ["scenario", "planner", "status", "segments", "where", "error_mm",
               "clearance_mm", "collision", "success",
               *(f"factor_{k.replace('-', '_')}" for k in FACTORS)]  # fmt: skip
-    with (HERE / "planners-runs.csv").open("w", newline="", encoding="utf-8") as fh:
+    with (HERE / f"{section}-runs.csv").open("w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         for r in rows:
@@ -149,7 +150,7 @@ def main() -> None:
                                         file=sys.stderr),
         )  # fmt: skip
     whole = time.perf_counter() - t_all
-    _write_csv(run.rows)
+    _write_csv(run.rows, args.section)
     cold = _cold(spec, args.cold)
     engine = "serially" if args.serial else f"on a LocalCluster of {args.workers} workers"
     lines = [
@@ -158,6 +159,12 @@ def main() -> None:
         f"Command: `python benchmarks/planners.py --scenarios {args.scenarios} "
         f"--worlds {args.worlds} --pool {args.pool} --seed {args.seed}"
         + (" --serial" if args.serial else f" --workers {args.workers}")
+        + (
+            f" --planners '{';'.join(args.planners)}'"
+            if list(args.planners) != list(PLANNERS)
+            else ""
+        )
+        + (f" --section {args.section}" if args.section != "planners" else "")
         + "`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
@@ -180,7 +187,8 @@ def main() -> None:
         "loss, so they differ only in the marker prediction. Success: executed target "
         "error <= 1 mm and no collision; the interval is Wilson's. Run on the study engine "
         "(`needlesteer.study`, one task per scenario and planner, each with a private copy of "
-        "the shared model's compliance). Every run: `benchmarks/planners-runs.csv`.",
+        "the shared model's compliance). "
+        f"Every run: `benchmarks/{args.section}-runs.csv`.",
         "",
         summary_tables("planners", run.rows).rstrip(),
         "",
@@ -191,7 +199,7 @@ def main() -> None:
         "included, in this process after the study).",
     ]
     text = "\n".join(lines) + "\n"
-    update_section("planners", text)
+    update_section(args.section, text)
     print(text)
 
 
