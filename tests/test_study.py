@@ -200,7 +200,7 @@ def test_a_study_killed_mid_way_resumes_to_the_uninterrupted_table(coarse: Path,
     assert main(["study", str(study), "--serial", "--out", str(tmp_path / "whole")]) == 0
     env = {**os.environ, "NEEDLESTEER_PROGRESS_SECONDS": "0"}
     cmd = [sys.executable, "-m", "needlesteer.cli", "study", str(study), "--workers", "2",
-           "--no-cache", "--out", str(tmp_path / "cut")]  # fmt: skip
+           "--out", str(tmp_path / "cut")]  # fmt: skip
     with subprocess.Popen(
         cmd, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True
     ) as proc:

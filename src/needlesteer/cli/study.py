@@ -6,7 +6,10 @@ this study's runs is resumed (only the tasks without runs are run); one that hol
 study's, or files that are not a study's, is refused (exit 2). The tasks run on a new
 LocalCluster (``--workers``, default one per core), on an existing cluster
 (``--scheduler ADDRESS``: one that does not answer in ``--scheduler-timeout`` seconds is
-exit 2), or in this process (``--serial``). Each finished task's runs are in
+exit 2), or in this process (``--serial``). The workers keep their tissue models (the
+factorisations) for the study's life but read no persistent compliance cache: a cached
+block holds the columns of whatever ran before in its own order, and a task's outcome
+would depend on it (:mod:`needlesteer.study.runner`). Each finished task's runs are in
 ``OUT/runs/`` at once; when all are done, ``OUT/summary.md`` and ``OUT/study.png`` (the
 study's summary, rewritten by every run of the study) are written and the tables printed.
 """
@@ -60,15 +63,6 @@ def add_study_parser(sub: Any) -> None:
         metavar="S",
         help="seconds to wait for --scheduler to answer (default 10)",
     )
-    cache = st.add_mutually_exclusive_group()
-    cache.add_argument(
-        "--cache",
-        type=folder("--cache"),
-        metavar="DIR",
-        help="the compliance cache the workers read and write (default: each worker's "
-        "user cache folder)",
-    )
-    cache.add_argument("--no-cache", action="store_true", help="no compliance cache")
     st.add_argument("--no-figure", action="store_true", help="do not draw study.png")
 
 
@@ -90,7 +84,6 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise InputError(f"--scheduler-timeout {args.scheduler_timeout:g}: must be > 0 seconds")
     spec = _spec(args.study)
     out = args.out or Path(f"{args.study.stem}-out")
-    cache_dir: Path | str | None = None if args.no_cache else (args.cache or "default")
     with Progress("study", unit="task") as bar:
         try:
             run = run_study(
@@ -98,7 +91,6 @@ def cmd_study(args: argparse.Namespace) -> int:
                 out,
                 scheduler="serial" if args.serial else args.scheduler,
                 workers=args.workers,
-                cache_dir=cache_dir,
                 timeout_s=args.scheduler_timeout,
                 progress=lambda done, total: bar.update(done, total=total),
             )

@@ -6,14 +6,17 @@ It is a pure function of the study and the task, with one BLAS thread (a worker 
 core's process; the serial loop keeps to one thread too, so that both compute the same
 bits).
 
-The models. Building a tissue model costs an assembly; its factorisation and compliance
-columns cost more, and fill as plans use them. A process keeps, per study, the planner's
-model of the base scenario and one model per world of the pool (:data:`_KEPT`), built on
-its first task (its compliance read from the persistent cache when the study has one) and
-shared by every later task's scenario model (``TissueModel.from_scenario(share=...)``), as
-the serial benchmarks share them; :func:`keep_models` writes what they added back to the
-cache when the study ends. A column does not depend on which task computed it, so the
-order tasks meet a worker does not change an outcome.
+The models. Building a tissue model costs an assembly and its factorisation more. A
+process keeps, per study, the planner's model of the base scenario and one model per world
+of the pool (:data:`_KEPT`), built on its first task and lent to every later task's
+scenario model (``TissueModel.from_scenario(share=..., private=True)``): the factorisation
+is shared, the compliance block is copied, so that what a task computes stays its own and
+a task's outcome does not depend on which tasks its worker ran before (which of a pair's
+two column solves gives a block entry depends on the order the dofs were added, and the
+planner's fan can turn those last bits into another plan). For the same reason a kept
+model reads a persistent compliance cache only when the caller gives one (``cache_dir``):
+a block cached by other runs makes the outcomes depend on that history. :func:`keep_models`
+writes the kept models' blocks back at the end.
 
 Cost per task: one plan (``planners``: the named planner; ``closed-loop``: the planner's
 plan and both loops), then one tissue-model insertion per execution.
