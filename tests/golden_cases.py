@@ -3,7 +3,9 @@
 Each case is a command line (its output files are compared number by number) or an API call
 (its result compared at full float precision). ``python tests/golden_cases.py`` rewrites the
 golden files; do that only for a change that is meant to change behaviour, and say so in the
-commit.
+commit. The goldens are written with OpenBLAS's AVX2 kernels: on an AVX-512 machine, write
+them as ``OPENBLAS_CORETYPE=Haswell python tests/golden_cases.py`` (the tests pin the same,
+``conftest.py``).
 """
 
 from __future__ import annotations
