@@ -29,6 +29,25 @@ from results_file import update_section
 from needlesteer import __version__
 from needlesteer.study import run_study, study_from_dict
 
+_SPIN = (
+    "import time\nt = time.perf_counter()\nx = 0\nfor i in range(30_000_000):\n"
+    "    x += i * i\nprint(time.perf_counter() - t)"
+)
+
+
+def _ceiling(workers: int) -> float:
+    """The machine's own speed-up on independent work: one pure-Python loop alone, then
+    ``workers`` copies at once (the work per copy the same), the ratio of the throughputs."""
+    import subprocess
+
+    alone = float(subprocess.check_output([sys.executable, "-c", _SPIN], text=True))
+    procs = [
+        subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE, text=True)
+        for _ in range(workers)
+    ]
+    together = max(float(p.communicate()[0]) for p in procs)
+    return workers * alone / together
+
 
 def _outcomes(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if not k.endswith("_seconds")} for r in rows]
@@ -54,6 +73,7 @@ def main() -> None:
             print(f"{name}: {times[name]:.0f} s, {len(run.rows)} runs", file=sys.stderr)
     same = runs["serial"] == runs["engine"]
     ratio = times["serial"] / times["engine"]
+    ceiling = _ceiling(args.workers)
     text = "\n".join(
         [
             "## The planner comparison on the study engine",
@@ -77,7 +97,9 @@ def main() -> None:
             f"| {len(runs['engine'])} |",
             "",
             f"Speed-up {ratio:.2f}x; the runs are "
-            + ("identical (every column but the timings)." if same else "NOT identical."),
+            + ("identical (every column but the timings)." if same else "NOT identical.")
+            + f" The machine's own speed-up on {args.workers} independent pure-Python loops "
+            f"(each the same work, run alone and then together): {ceiling:.2f}x.",
         ]
     )
     update_section("study-scale", text + "\n")
