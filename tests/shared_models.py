@@ -40,6 +40,17 @@ POINT_LOAD_CALIBRATION = {
 for tests written around a case those values make (with the curvature 4.55e-4 /mm)."""
 
 
+def coarse_phantom() -> Scenario:
+    """The paper phantom on a coarse P1 mesh (8 mm, 2 mm in the corridor) with point loads:
+    the quick model the success, robust, study and shared-compliance tests run in."""
+    s = load_scenario("paper-phantom")
+    return replace(
+        s,
+        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
+        interaction=replace(s.interaction, loads="point"),
+    )
+
+
 def coarse_short_scenario() -> Scenario:
     """The paper phantom cut short for the closed loop's tests: two segments to a target
     40 mm deep, no obstacles, a coarse P1 mesh, and the paper's point loads with the

@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from shared_models import coarse_phantom
 
 from needlesteer.planning import plan_static
 from needlesteer.robust import CandidateRisk, _choose, _outcome, outcome_model, plan_robust
@@ -14,12 +15,7 @@ from needlesteer.uncertainty import Distribution, Uncertainty
 
 
 def _coarse():
-    s = load_scenario("paper-phantom")
-    return replace(
-        s,
-        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
-        interaction=replace(s.interaction, loads="point"),
-    )
+    return coarse_phantom()
 
 
 def _direct(s, model, u, plan, base, point):

@@ -68,18 +68,13 @@ def test_a_private_share_leaves_the_lender_as_it_was_and_sees_none_of_the_others
     from dataclasses import replace as _replace
 
     import numpy as _np
+    from shared_models import coarse_phantom
 
     from needlesteer.planning import plan_static
-    from needlesteer.scenario import load_scenario
     from needlesteer.simulate import simulate_in_tissue
     from needlesteer.tissue.model import TissueModel
 
-    s = load_scenario("paper-phantom")
-    s = _replace(
-        s,
-        mesh=_replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
-        interaction=_replace(s.interaction, loads="point"),
-    )
+    s = coarse_phantom()
     plan = plan_static(s)
     other = _replace(s, needle=_replace(s.needle, curvature_per_mm=0.8 * s.needle.curvature_per_mm))
     base = _np.diff(TissueModel.from_scenario(s).base_for_tip_arc(plan.insertion_depths_mm),

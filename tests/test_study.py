@@ -12,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_models import coarse_phantom
 
 from needlesteer.cli import main
 from needlesteer.draws import random_scenario
-from needlesteer.scenario import load_scenario, save_scenario
+from needlesteer.scenario import save_scenario
 from needlesteer.study import (
     StudyError,
     StudyStore,
@@ -33,12 +34,8 @@ from needlesteer.world import PERTURBED
 @pytest.fixture(scope="module")
 def coarse(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A coarse paper phantom's file (the tests' studies plan in it)."""
-    s = load_scenario("paper-phantom")
-    s = replace(
-        s,
-        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
-        interaction=replace(s.interaction, loads="point", constraint_spacing_mm=4.0),
-    )
+    s = coarse_phantom()
+    s = replace(s, interaction=replace(s.interaction, constraint_spacing_mm=4.0))
     path = tmp_path_factory.mktemp("study") / "coarse.toml"
     save_scenario(s, path)
     return path

@@ -209,15 +209,12 @@ def test_the_needles_bevel_offset_and_torsion_lag_are_drawn_as_values_and_execut
 def test_a_world_needles_errors_are_executed_as_the_tips_turns():
     from dataclasses import replace
 
+    from shared_models import coarse_phantom
+
     from needlesteer.simulate import simulate_in_tissue
     from needlesteer.tissue.model import TissueModel
 
-    s = load_scenario("paper-phantom")
-    s = replace(
-        s,
-        mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=2.0, order=1),
-        interaction=replace(s.interaction, loads="point"),
-    )
+    s = coarse_phantom()
     world = replace(s, needle=replace(s.needle, bevel_offset_deg=4.0, torsion_lag=0.08))
     rotations, base = np.radians([-10.0, 150.0, 170.0]), np.array([34.0, 33.0, 33.0])
     erred = simulate_in_tissue(world, rotations, base, TissueModel.from_scenario(world))
