@@ -24,6 +24,7 @@ from needlesteer.study import (
     read_study,
     run_study,
     study_from_dict,
+    summary_tables,
 )
 from needlesteer.study.runner import study_plan
 from needlesteer.success import success_probability
@@ -264,3 +265,25 @@ def test_the_shipped_example_study_is_a_valid_study():
     spec = read_study(Path(__file__).resolve().parents[1] / "examples" / "planners-study.toml")
     assert (spec.kind, spec.count, spec.tolerance_mm) == ("planners", 10, 1.0)
     assert len(expand(spec)) == 20
+
+
+def test_the_planners_summary_pairs_each_planner_with_the_first_in_the_same_worlds():
+    def rows(name: str, ok: list[bool]) -> list[dict]:
+        return [{"planner": name, "where": "own model", "scenario": 0, "success": True,
+                 "status": "reached", "error_mm": 0.1, "clearance_mm": 1.0,
+                 "collision": False, "plan_seconds": 1.0}] + [
+            {"planner": name, "where": "perturbed", "scenario": i // 2, "success": s,
+             "status": "reached", "error_mm": 0.5, "clearance_mm": 1.0,
+             "collision": False, "plan_seconds": 1.0}
+            for i, s in enumerate(ok)
+        ]  # fmt: skip
+
+    ref = [True, True, False, False, True, False, True, True]
+    other = [True, False, True, True, True, True, True, False]
+    table = summary_tables("planners", rows("dynamic", ref) + rows("robust", other))
+    line = next(x for x in table.splitlines() if x.startswith("| robust | 8 |"))
+    # both 3 (runs 0, 4, 6); only robust 3 (2, 3, 5); only dynamic 2 (1, 7); neither 0;
+    # exact McNemar: two-sided binomial of 3 in 5 at one half, P = 1
+    assert line == "| robust | 8 | 3 | 3 | 2 | 0 | 1.000 |"
+    lopsided = summary_tables("planners", rows("dynamic", [False] * 8) + rows("b", [True] * 8))
+    assert "| b | 8 | 0 | 8 | 0 | 0 | 0.008 |" in lopsided  # 2 / 2^8

@@ -32,11 +32,15 @@ expansion is checked against direct executions in ``tests/test_robust.py``; its 
 what stands between the predicted and the executed success rates, which
 ``benchmarks/planners.py`` measures (the robust planner's perturbed rows).
 
-Cost: the candidates' plans (a few seconds each with the tissue model; their compliance
-is the model's, shared), then ``1 + 2 p + p (p - 1) / 2`` insertions a candidate for ``p``
-parameters (15 for the four of ``--perturb``; each
-world lends the planner's factorisation, scaled where it differs in its modulus alone), and
-O(draws p) arithmetic.
+Cost: the candidates' plans (a few seconds each with the tissue model), then
+``1 + 2 p + p (p - 1) / 2`` insertions a candidate for ``p`` parameters (15 for the four
+of ``--perturb``; each world lends the planner's factorisation, scaled where it differs in
+its modulus alone), and O(draws p) arithmetic. Every plan and world of one search runs on
+one private copy of the model's compliance, in a fixed order, so each finds the columns
+the earlier ones computed (the paths are near each other) and the search's outcome does
+not depend on what ran before it; on the paper phantom's scenarios this halves the time
+of a private copy per candidate and world. ``benchmarks/robust.py`` measures a search
+against the nominal dynamic plan.
 """
 
 from __future__ import annotations
@@ -170,25 +174,30 @@ def outcome_model(
     uncertainty: Uncertainty,
     base_travel_mm: FloatArray,
     protocol: InsertionProtocol | None = None,
+    private: bool = True,
 ) -> OutcomeModel:
     """The plan's outcome expanded around the nominal world (module docstring), each world
     inserted as ``protocol`` samples it (default: as
-    :func:`~needlesteer.simulate.simulate_in_tissue` does)."""
+    :func:`~needlesteer.simulate.simulate_in_tissue` does). ``private``: the worlds' new
+    compliance columns go to a copy of ``model``'s block (``model`` is left as it was);
+    False: to ``model``'s own, for the caller's next use."""
     names = tuple(n for n in uncertainty.names if _spread(uncertainty, n) > 0.0)
     x0 = np.array([_nominal(uncertainty, scenario, n) for n in names])
     h = np.array([_spread(uncertainty, n) for n in names])
 
     nominal = dict(zip(names, x0.tolist(), strict=True))
     world = uncertainty.apply(scenario, nominal)
-    # the nominal insertion fills a private copy with the path's columns; every world
-    # lends a copy of that (scaled where its modulus differs): few new columns each
-    warm = TissueModel.from_scenario(world, share=model, scaled_share=True, private=True)
+    # one compliance block carries every world's columns to the next (scaled where a
+    # world's modulus differs): the worlds' paths are near each other, so each needs few
+    # new columns. The worlds run in a fixed order, so what a world finds cached is the
+    # same in every run
+    warm = TissueModel.from_scenario(world, share=model, scaled_share=True, private=private)
     y, obstacles, needs = _outcome(world, warm, plan, base_travel_mm, protocol)
     y0 = np.concatenate([y[:3], y[3:] ** 2])  # squared distances: smooth (docstring)
 
     def at(point: dict[str, float]) -> FloatArray:
         world = uncertainty.apply(scenario, point)
-        wmodel = TissueModel.from_scenario(world, share=warm, scaled_share=True, private=True)
+        wmodel = TissueModel.from_scenario(world, share=warm, scaled_share=True)
         y, _, _ = _outcome(world, wmodel, plan, base_travel_mm, protocol)
         return np.concatenate([y[:3], y[3:] ** 2])
 
@@ -287,8 +296,11 @@ def plan_robust(
     quick = replace(protocol_of(scenario), travel="grid", step_mm=QUICK_STEP_MM, rest_sample_s=2.0)
     risks: list[CandidateRisk] = []
     seen: dict[bytes, CandidateRisk] = {}
+    # one private copy for the whole search, its columns carried from each candidate and
+    # world to the next in a fixed order: deterministic, and a third of the column solves
+    work = _private(scenario, model)
     for name in candidates:
-        plan = CANDIDATES[name](scenario, _private(scenario, model))
+        plan = CANDIDATES[name](scenario, work)
         key = b"".join(
             np.ascontiguousarray(a, dtype=np.float64).tobytes()
             for a in (plan.rotations_rad, plan.lengths_mm, plan.duty_cycles)
@@ -296,8 +308,8 @@ def plan_robust(
         if key in seen:  # the same commands as an earlier candidate: the same risk
             risks.append(replace(seen[key], name=name, plan=plan))
             continue
-        base = np.diff(model.base_for_tip_arc(plan.insertion_depths_mm), prepend=0.0)
-        m = outcome_model(plan, scenario, model, uncertainty, base, quick)
+        base = np.diff(work.base_for_tip_arc(plan.insertion_depths_mm), prepend=0.0)
+        m = outcome_model(plan, scenario, work, uncertainty, base, quick, private=False)
         x = np.array([[d[n] for n in m.names] for d in drawn]).reshape(draws, len(m.names))
         tol = scenario.tolerance_mm if tolerance_mm is None else tolerance_mm
         risks.append(_risk(name, plan, m, x, tol))

@@ -72,7 +72,7 @@ def _spec(path: Path) -> Any:
     try:
         return read_study(path)
     except StudyError as exc:
-        raise input_error(exc, f"{path}: ") from None
+        raise input_error(exc) from None
 
 
 def cmd_study(args: argparse.Namespace) -> int:

@@ -145,16 +145,20 @@ def read_study(path: Path) -> StudySpec:
     Raises
     ------
     StudyError
-        An unreadable file, malformed TOML, or any field that is not allowed (all at once).
+        An unreadable file, malformed TOML, or any field that is not allowed (all at once,
+        each line beginning with the file's name).
     """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise StudyError([f"study {str(path)!r} cannot be read: {exc.strerror or exc}"]) from None
+        raise StudyError([f"{path}: cannot be read: {exc.strerror or exc}"]) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise StudyError([f"study {str(path)!r} is not valid TOML: {exc}"]) from None
-    return study_from_dict(data, path.parent)
+        raise StudyError([f"{path}: not valid TOML: {exc}"]) from None
+    try:
+        return study_from_dict(data, path.parent)
+    except StudyError as exc:
+        raise StudyError([f"{path}: {p}" for p in exc.problems]) from None
 
 
 def study_from_dict(data: dict[str, Any], folder: Path = Path(".")) -> StudySpec:

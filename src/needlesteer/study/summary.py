@@ -7,7 +7,11 @@ and returns the Markdown of the kind:
 - ``planners``: per planner and where it was executed (its own model, the perturbed
   worlds), the runs, the success rate with its Wilson interval, the target error's median
   and 90th percentile, the median least clearance and the collisions; then per planner the
-  plans' statuses and the planning time (median and 90th percentile);
+  plans' statuses and the planning time (median and 90th percentile); then each planner
+  paired with the first one in the same perturbed worlds (the runs of one scenario in the
+  order its worlds were drawn): how often only one of the two succeeds, and the exact
+  McNemar test's two-sided p-value (a binomial test of the discordant pairs: the
+  comparison the same worlds allow, tighter than two intervals side by side);
 - ``closed-loop``: the open and the closed loop's target error, success and collisions;
   the controller's time per frame and per re-plan;
 - ``success``: the probability of success of the study's plan with its interval, the
@@ -26,6 +30,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import binomtest
 
 from needlesteer.success import DrawOutcome, SuccessEstimate, wilson_interval
 
@@ -73,6 +78,43 @@ def _planners(rows: Rows, level: float) -> list[str]:
         st = ", ".join(f"{k} {v}" for k, v in sorted(status.items()))
         ts = np.array([r["plan_seconds"] for r in own]) * 1e3
         lines.append(f"| {name} | {st} | {np.median(ts):.0f} ms ({np.percentile(ts, 90):.0f}) |")
+    return lines + _paired(rows, names)
+
+
+def _perturbed(rows: Rows, name: str) -> dict[tuple[int, int], bool]:
+    """A planner's perturbed successes by (scenario, k-th world of the scenario)."""
+    out: dict[tuple[int, int], bool] = {}
+    seen: dict[int, int] = {}
+    for r in rows:
+        if r["planner"] == name and r["where"] == "perturbed":
+            k = seen[r["scenario"]] = seen.get(r["scenario"], -1) + 1
+            out[(r["scenario"], k)] = bool(r["success"])
+    return out
+
+
+def _paired(rows: Rows, names: list[str]) -> list[str]:
+    """Each planner against the first in the same worlds (module docstring)."""
+    ref = _perturbed(rows, names[0]) if names else {}
+    if len(names) < 2 or not ref:
+        return []
+    lines = [
+        "",
+        f"| planner | paired runs (same worlds as {names[0]}) | both succeed | only this one "
+        f"| only {names[0]} | neither | exact McNemar p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in names[1:]:
+        mine = _perturbed(rows, name)
+        keys = sorted(ref.keys() & mine.keys())
+        if not keys:
+            continue
+        a = sum(mine[k] and not ref[k] for k in keys)
+        b = sum(ref[k] and not mine[k] for k in keys)
+        both = sum(mine[k] and ref[k] for k in keys)
+        p = binomtest(a, a + b).pvalue if a + b else 1.0
+        lines.append(
+            f"| {name} | {len(keys)} | {both} | {a} | {b} | {len(keys) - a - b - both} | {p:.3f} |"
+        )
     return lines
 
 
