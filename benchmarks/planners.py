@@ -65,7 +65,8 @@ from needlesteer.study import expand, run_study, study_from_dict, summary_tables
 from needlesteer.tissue.model import TissueModel
 
 HERE = Path(__file__).resolve().parent
-PLANNERS = ("static", "dynamic", "dynamic, aim cost", "rrt", "robust")
+PLANNERS = ("dynamic", "static", "dynamic, aim cost", "rrt", "robust")
+"""The first is the one every other is paired with in the same worlds (the last table)."""
 FACTORS = ("curvature", "modulus", "friction", "axial-loss")
 
 
@@ -185,7 +186,9 @@ def main() -> None:
         f"each within +-{args.fraction:.0%}; both plans meet the same worlds). Both planners' "
         "arc lengths are commanded as base travel through the model's puncture and axial "
         "loss, so they differ only in the marker prediction. Success: executed target "
-        "error <= 1 mm and no collision; the interval is Wilson's. Run on the study engine "
+        "error <= 1 mm and no collision; the interval is Wilson's. The last table pairs "
+        f"each planner with `{args.planners[0]}` in the same worlds: the runs only one of "
+        "the two gets right, and the exact McNemar test of those. Run on the study engine "
         "(`needlesteer.study`, one task per scenario and planner, each with a private copy of "
         "the shared model's compliance). "
         f"Every run: `benchmarks/{args.section}-runs.csv`.",

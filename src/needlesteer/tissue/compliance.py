@@ -124,7 +124,9 @@ class Compliance:
             # of a 3D step; point probes keep the order below, as fast for them). Only the
             # probes decide the order, never the cache's size: the same step gives the
             # same bits whatever was cached before it (each column's sum is over nb alone)
-            full = np.take(self._buf, places, axis=0)[:, : self.size].reshape(n, d, nb, -1)
+            # (rows of the used corner only: a take of the buffer's rows copies its spare
+            # room too, and the slice of them is copied again by the reshape)
+            full = self._block[places].reshape(n, d, nb, -1)
             weighed = np.matmul(a.weights[:, None, None, :], full).reshape(d * n, -1)
             return np.take(weighed, cols, axis=1)
         # rows, then columns: two takes cost a third of one np.ix_ gather
