@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
-from results_file import update_section
+from results_file import load_note, update_section
 
 from needlesteer import __version__
 from needlesteer.study import run_study, study_from_dict, summary_tables
@@ -78,6 +78,7 @@ def main() -> None:
     args = _arguments()
     spec = study_from_dict(study(args))
     t_all = time.perf_counter()
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         run = run_study(
             spec,
@@ -101,7 +102,7 @@ def main() -> None:
         f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
         f"scipy {scipy.__version__}; needlesteer {__version__}  ",
         f"Date: {time.strftime('%Y-%m-%d')}; the draws {engine} in "
-        f"{time.perf_counter() - t_all:.0f} s",
+        f"{time.perf_counter() - t_all:.0f} s; {load_note(load)}",
         "",
         f"{args.draws} draws: a random scenario in the paper phantom and a world within "
         f"+-30 % of the planner's parameters (pool of {args.pool})"

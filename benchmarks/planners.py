@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy
-from results_file import update_section
+from results_file import load_note, update_section
 
 from needlesteer import __version__
 from needlesteer.planning.rolling import plan_dynamic
@@ -67,6 +67,17 @@ from needlesteer.tissue.model import TissueModel
 HERE = Path(__file__).resolve().parent
 PLANNERS = ("dynamic", "static", "dynamic, aim cost", "rrt", "robust")
 """The first is the one every other is paired with in the same worlds (the last table)."""
+ABOUT = {
+    "dynamic": "the paper's rolling planner on the tissue model",
+    "static": "the paper's static planner (the tissue held still)",
+    "dynamic, aim cost": 'the dynamic planner with `planner.aim = "cost"`: ' + AIMS["cost"],
+    "rrt": "OMPL's RRT with duty-cycled spinning, searched in the tissue held still and then "
+    "again where the model's insertion of its plan moves the markers, as `plan --planner rrt` "
+    "does",
+    "robust": "of five candidate plans the one of the highest predicted probability of "
+    "success in worlds drawn from the perturbed worlds' distribution (`needlesteer.robust`)",
+}
+"""What each planner is, for the section's prose."""
 FACTORS = ("curvature", "modulus", "friction", "axial-loss")
 
 
@@ -140,6 +151,7 @@ def main() -> None:
     args = _arguments()
     spec = study_from_dict(study(args))
     t_all = time.perf_counter()
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.out or Path(tmp) / "planners"
         run = run_study(
@@ -155,7 +167,7 @@ def main() -> None:
     cold = _cold(spec, args.cold)
     engine = "serially" if args.serial else f"on a LocalCluster of {args.workers} workers"
     lines = [
-        "## Dynamic vs static planner on random scenarios",
+        f"## Planners on random scenarios: {', '.join(args.planners)}",
         "",
         f"Command: `python benchmarks/planners.py --scenarios {args.scenarios} "
         f"--worlds {args.worlds} --pool {args.pool} --seed {args.seed}"
@@ -170,22 +182,19 @@ def main() -> None:
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}; Python {platform.python_version()}, numpy {np.__version__}, "
         f"scipy {scipy.__version__}; needlesteer {__version__}  ",
-        f"Date: {time.strftime('%Y-%m-%d')}; the study {engine} in {whole:.0f} s"
+        f"Date: {time.strftime('%Y-%m-%d')}; the study {engine} in {whole:.0f} s; "
+        f"{load_note(load)}"
         + (f" ({run.resumed} of {run.tasks} tasks resumed)" if run.resumed else ""),
         "",
         f"{args.scenarios} scenarios drawn in the paper phantom (`needlesteer.draws`), each "
-        f'planned by both planners (the dynamic one also with `planner.aim = "cost"`: '
-        f"{AIMS['cost']}; and by `rrt`, OMPL's RRT with duty-cycled spinning, searched in "
-        "the tissue held still and then again where the model's insertion of its plan moves "
-        "the markers, as `plan --planner rrt` does; and by `robust`, which of five candidate "
-        "plans keeps the one of the highest predicted probability of success in worlds drawn "
-        "from the perturbed worlds' distribution, `needlesteer.robust`) "
-        f"and executed in the planner's own model (consistency only: "
+        "planned by "
+        + "; ".join(f"`{name}`, {ABOUT[name]}" for name in args.planners)
+        + f"; and executed in the planner's own model (consistency only: "
         f"the dynamic planner predicts with that model) and in {args.worlds} perturbed worlds "
         f"per scenario, from a pool of {args.pool} (curvature, modulus, friction, axial loss "
-        f"each within +-{args.fraction:.0%}; both plans meet the same worlds). Both planners' "
-        "arc lengths are commanded as base travel through the model's puncture and axial "
-        "loss, so they differ only in the marker prediction. Success: executed target "
+        f"each within +-{args.fraction:.0%}; every plan of a scenario meets the same worlds). "
+        "Every planner's arc lengths are commanded as base travel through the model's "
+        "puncture and axial loss. Success: executed target "
         "error <= 1 mm and no collision; the interval is Wilson's. The last table pairs "
         f"each planner with `{args.planners[0]}` in the same worlds: the runs only one of "
         "the two gets right, and the exact McNemar test of those. Run on the study engine "

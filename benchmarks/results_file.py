@@ -34,3 +34,11 @@ def machine_line() -> str:
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, {platform.system()} "
         f"{platform.release()}, Python {platform.python_version()}; {time.strftime('%Y-%m-%d')}"
     )
+
+
+def load_note(at_start: float) -> str:
+    """The machine's 1-minute load average at a run's start and end (2 is both cores of
+    this machine busy: times are then longer; ratios measured in one run are not)."""
+    import os
+
+    return f"load average {at_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"

@@ -22,7 +22,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from results_file import machine_line, update_section
+from results_file import load_note, machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 from needlesteer.planning.rolling import plan_dynamic
@@ -101,9 +101,7 @@ def main() -> None:
         "",
         f"Command: `python benchmarks/robust.py --scenarios {args.scenarios} "
         f"--checks {args.checks}`  ",
-        machine_line()
-        + f"; load average {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
-        "(2 is both cores busy: the times are then longer, their ratio is not)",
+        f"{machine_line()}; {load_note(load_before)}",
         "",
         f"{args.scenarios} scenarios of the planner comparison (`benchmarks/planners.py`'s "
         "draws, seed 0), each planned by the dynamic planner and by `plan_robust` (five "

@@ -75,8 +75,11 @@ def test_a_robust_plan_is_its_best_candidate():
     s = _coarse()
     model = TissueModel.from_scenario(s)
     u = Uncertainty.perturbation(0.3)
-    r = plan_robust(s, model, u, candidates=("dynamic", "dynamic, aim cost"), draws=300)
+    calls: list[tuple[int, int, str]] = []
+    r = plan_robust(s, model, u, candidates=("dynamic", "dynamic, aim cost"), draws=300,
+                    progress=lambda i, n, name: calls.append((i, n, name)))  # fmt: skip
     assert [c.name for c in r.candidates] == ["dynamic", "dynamic, aim cost"]
+    assert calls == [(0, 2, "dynamic"), (1, 2, "dynamic, aim cost"), (2, 2, r.chosen)]
     best = max(r.candidates, key=lambda c: (c.success, -c.mean_error_mm))
     assert r.chosen == best.name and r.plan is best.plan
     assert all(0.0 <= c.success <= 1.0 and 0.0 <= c.collision <= 1.0 for c in r.candidates)

@@ -279,12 +279,14 @@ def plan_robust(
     objective: Objective = "success",
     max_collision: float = 0.01,
     tolerance_mm: float | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> RobustPlan:
     """The candidate plan of the best predicted risk (module docstring).
 
     ``model``: the scenario's tissue model (its factorisation lent to every world; its
     compliance copied, never changed). ``draws`` worlds drawn with ``seed``; a success is
     the tip within ``tolerance_mm`` (default: the target's tolerance) and no collision.
+    ``progress(done, total, name)``: called as each candidate begins and once at the end.
     """
     unknown = [c for c in candidates if c not in CANDIDATES]
     if unknown or not candidates:
@@ -299,7 +301,9 @@ def plan_robust(
     # one private copy for the whole search, its columns carried from each candidate and
     # world to the next in a fixed order: deterministic, and a third of the column solves
     work = _private(scenario, model)
-    for name in candidates:
+    for i, name in enumerate(candidates):
+        if progress is not None:
+            progress(i, len(candidates), name)
         plan = CANDIDATES[name](scenario, work)
         key = b"".join(
             np.ascontiguousarray(a, dtype=np.float64).tobytes()
@@ -315,4 +319,6 @@ def plan_robust(
         risks.append(_risk(name, plan, m, x, tol))
         seen[key] = risks[-1]
     best = _choose(risks, objective, max_collision)
+    if progress is not None:
+        progress(len(candidates), len(candidates), risks[best].name)
     return RobustPlan(risks[best].plan, risks[best].name, tuple(risks), objective)

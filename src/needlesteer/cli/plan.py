@@ -89,7 +89,9 @@ def _plan_robust(
     bar.phase("building the tissue model")
     model = build_model(scenario, args)
     bar.phase("planning five candidates and predicting their risks in drawn worlds")
-    robust = plan_robustly(scenario, model, uncertainty, args)
+    robust = plan_robustly(
+        scenario, model, uncertainty, args, lambda i, n, name: bar.update(i, name, total=n)
+    )
     result = robust.plan
     predictor = TissuePredictor(scenario, model, duty_cycle=result.duty_cycle)
     base = base_for_tip_arc(model, result.insertion_depths_mm)

@@ -12,6 +12,7 @@ which objective). Cost: the robust planner's (module docstring of :mod:`needlest
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -66,9 +67,13 @@ def check_robust_arguments(args: argparse.Namespace) -> None:
 
 
 def plan_robustly(
-    scenario: Scenario, model: TissueModel, uncertainty: Uncertainty, args: argparse.Namespace
+    scenario: Scenario,
+    model: TissueModel,
+    uncertainty: Uncertainty,
+    args: argparse.Namespace,
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> RobustPlan:
-    """The robust plan the flags ask for."""
+    """The robust plan the flags ask for (``progress`` as :func:`plan_robust` calls it)."""
     from needlesteer.robust import plan_robust
 
     seed = 0 if args.uncertainty_seed is None else args.uncertainty_seed
@@ -81,6 +86,7 @@ def plan_robustly(
         seed=seed,
         objective="chance" if chance else "success",
         max_collision=args.max_collision if chance else 0.01,
+        progress=progress,
     )
 
 
