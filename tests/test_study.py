@@ -272,7 +272,8 @@ def test_the_planners_summary_pairs_each_planner_with_the_first_in_the_same_worl
         return [{"planner": name, "where": "own model", "scenario": 0, "success": True,
                  "status": "reached", "error_mm": 0.1, "clearance_mm": 1.0,
                  "collision": False, "plan_seconds": 1.0}] + [
-            {"planner": name, "where": "perturbed", "scenario": i // 2, "success": s,
+            {"planner": name, "where": "perturbed", "scenario": i // 2, "world": 5 + i % 2,
+             "success": s,
              "status": "reached", "error_mm": 0.5, "clearance_mm": 1.0,
              "collision": False, "plan_seconds": 1.0}
             for i, s in enumerate(ok)

@@ -299,7 +299,7 @@ def plan_robust(
     risks: list[CandidateRisk] = []
     seen: dict[bytes, CandidateRisk] = {}
     # one private copy for the whole search, its columns carried from each candidate and
-    # world to the next in a fixed order: deterministic, and a third of the column solves
+    # world to the next in a fixed order: deterministic, and few columns solved twice
     work = _private(scenario, model)
     for i, name in enumerate(candidates):
         if progress is not None:

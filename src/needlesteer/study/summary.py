@@ -8,8 +8,8 @@ and returns the Markdown of the kind:
   worlds), the runs, the success rate with its Wilson interval, the target error's median
   and 90th percentile, the median least clearance and the collisions; then per planner the
   plans' statuses and the planning time (median and 90th percentile); then each planner
-  paired with the first one in the same perturbed worlds (the runs of one scenario in the
-  order its worlds were drawn): how often only one of the two succeeds, and the exact
+  paired with the first one in the same perturbed worlds (a run is named by its scenario
+  and its world's index in the pool): how often only one of the two succeeds, and the exact
   McNemar test's two-sided p-value (a binomial test of the discordant pairs: the
   comparison the same worlds allow, tighter than two intervals side by side);
 - ``closed-loop``: the open and the closed loop's target error, success and collisions;
@@ -82,14 +82,13 @@ def _planners(rows: Rows, level: float) -> list[str]:
 
 
 def _perturbed(rows: Rows, name: str) -> dict[tuple[int, int], bool]:
-    """A planner's perturbed successes by (scenario, k-th world of the scenario)."""
-    out: dict[tuple[int, int], bool] = {}
-    seen: dict[int, int] = {}
-    for r in rows:
-        if r["planner"] == name and r["where"] == "perturbed":
-            k = seen[r["scenario"]] = seen.get(r["scenario"], -1) + 1
-            out[(r["scenario"], k)] = bool(r["success"])
-    return out
+    """A planner's perturbed successes by (scenario, the world's index in the pool: a
+    scenario draws its worlds without replacement, so the pair names one run)."""
+    return {
+        (int(r["scenario"]), int(r["world"])): bool(r["success"])
+        for r in rows
+        if r["planner"] == name and r["where"] == "perturbed"
+    }
 
 
 def _paired(rows: Rows, names: list[str]) -> list[str]:
