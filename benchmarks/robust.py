@@ -19,15 +19,13 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import replace
 
 import numpy as np
 from results_file import load_note, machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 from needlesteer.planning.rolling import plan_dynamic
-from needlesteer.robust import QUICK_STEP_MM, _outcome, outcome_model, plan_robust
-from needlesteer.simulate import protocol_of
+from needlesteer.robust import _outcome, outcome_model, plan_robust, quick_protocol
 from needlesteer.study import expand, study_from_dict
 from needlesteer.tissue.model import TissueModel
 
@@ -48,7 +46,7 @@ def _spec(n: int):
 
 def _model_errors(s, model, u, plan, draws) -> list[tuple[float, float]]:
     """The outcome model's error (tip-to-target vector, worst clearance) in drawn worlds."""
-    quick = replace(protocol_of(s), travel="grid", step_mm=QUICK_STEP_MM, rest_sample_s=2.0)
+    quick = quick_protocol(s)
     base = np.diff(model.base_for_tip_arc(plan.insertion_depths_mm), prepend=0.0)
     m = outcome_model(plan, s, model, u, base, quick)
     out = []

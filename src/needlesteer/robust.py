@@ -66,13 +66,26 @@ if TYPE_CHECKING:
     from needlesteer.scenario import Scenario
     from needlesteer.se3 import FloatArray
 
-__all__ = ["CANDIDATES", "CandidateRisk", "OutcomeModel", "RobustPlan", "plan_robust"]
+__all__ = [
+    "CANDIDATES",
+    "CandidateRisk",
+    "OutcomeModel",
+    "RobustPlan",
+    "plan_robust",
+    "quick_protocol",
+]
 
 Objective = Literal["success", "chance"]
 
 QUICK_STEP_MM = 2.0
 """The base travel per step of the candidates' insertions (the rests sampled every 2 s):
 some hundredths of a millimetre from the camera-rate insertion, at a fifth of its steps."""
+
+
+def quick_protocol(scenario: Scenario) -> InsertionProtocol:
+    """The scenario's protocol as the outcome model inserts its worlds: the base every
+    :data:`QUICK_STEP_MM`, the rests sampled every 2 s."""
+    return replace(protocol_of(scenario), travel="grid", step_mm=QUICK_STEP_MM, rest_sample_s=2.0)
 
 
 def _dynamic(s: Scenario, model: TissueModel) -> PlanResult:
@@ -295,7 +308,7 @@ def plan_robust(
         raise ValueError(f"objective {objective!r}: allowed success, chance")
     rng = np.random.default_rng(seed)
     drawn = [uncertainty.draw(scenario, rng) for _ in range(draws)]
-    quick = replace(protocol_of(scenario), travel="grid", step_mm=QUICK_STEP_MM, rest_sample_s=2.0)
+    quick = quick_protocol(scenario)
     risks: list[CandidateRisk] = []
     seen: dict[bytes, CandidateRisk] = {}
     # one private copy for the whole search, its columns carried from each candidate and

@@ -93,8 +93,8 @@ def _perturbed(rows: Rows, name: str) -> dict[tuple[int, int], bool]:
 
 def _paired(rows: Rows, names: list[str]) -> list[str]:
     """Each planner against the first in the same worlds (module docstring)."""
-    ref = _perturbed(rows, names[0]) if names else {}
-    if len(names) < 2 or not ref:
+    ref = _perturbed(rows, names[0]) if len(names) > 1 else {}
+    if not ref:
         return []
     lines = [
         "",
