@@ -40,7 +40,10 @@ def test_a_model_of_another_modulus_is_the_shared_one_scaled_and_answers_as_if_b
     rot, travel = np.radians([0.2, 178.7, -179.1]), np.array([34.0, 33.0, 33.0])
     a = simulate_in_tissue(world, rot, travel, lent)
     b = simulate_in_tissue(world, rot, travel, built)
-    np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-8)
+    # equal but for the rounding, which a near tie of a point's stick or slip can grow (to
+    # 5e-8 mm at one step of this insertion on one BLAS, 6e-9 on another; the module says
+    # how far a decision taken the other way can go)
+    np.testing.assert_allclose(a.markers_mm, b.markers_mm, rtol=0, atol=1e-6)
     np.testing.assert_allclose(a.tip_mm, b.tip_mm, rtol=0, atol=1e-8)
     # the field (a full solve) and the stiffness a direct solve uses are the world's
     f = np.zeros(built.elastic.n_dofs)

@@ -2,10 +2,19 @@
 
 :class:`Compliance` holds ``K^-1[S, S]`` for a growing set S (the markers' dofs and every
 dof a constraint or force has touched), one batched column solve per new dof, and gives
-the real-time step its dense blocks ``P_a K^-1 P_b^T`` between probe sets. Cost of a
-block: O(Pa nb Pb nb) for point probes of nb dofs; a patch probe's rows are weighed over
-the block's width first, O(Pa nb |S| + Pa Pb nb). Memory: |S|^2 floats, independent of
-the mesh.
+the real-time step its dense blocks ``P_a K^-1 P_b^T`` between probe sets. Memory: |S|^2
+floats, independent of the mesh.
+
+A block between probe sets is read from the kept rows of its column probes: each probe
+b's row ``P_b K^-1`` over the cached dofs, weighed once (O(d nb |S|)) and kept by the
+probe's content, so that a step asks only for the new probes' rows. The block is then
+the kept rows gathered at a's dofs and weighed, O(Pa Pb d^2 nb). A step of the needle
+lays at most one or two shaft points and cuts at one new point: its block against the M
+points on the shaft costs O(M d^2 nb) and the new shaft points' rows, where the cut's own
+row (O(d nb |S|), the step's largest cost before) is never formed. The rows of a probe
+are the same bits however large the block was when they were weighed, and the block
+between two sets depends only on their probes: a step gives the same result whatever
+was cached before it.
 """
 
 from __future__ import annotations
@@ -20,10 +29,17 @@ from needlesteer.tissue.probes import PointProbes
 if TYPE_CHECKING:
     from needlesteer.tissue.fe import ElasticModel
 
-__all__ = ["BATCH_BYTES", "Compliance"]
+__all__ = ["BATCH_BYTES", "CHUNK", "ROWS_BYTES", "Compliance"]
 
 BATCH_BYTES = 64 * 2**20
 """The memory a batch of full columns may take (N x batch floats)."""
+
+CHUNK = 256
+"""The columns a probe's rows are weighed in at a time (:meth:`Compliance._weighed`)."""
+
+ROWS_BYTES = 256 * 2**20
+"""The memory the kept probe rows may take; past it they are dropped (and weighed again
+when asked for: the same bits)."""
 
 
 class Compliance:
@@ -48,7 +64,7 @@ class Compliance:
         self._dofs = np.zeros(0, dtype=np.int64)
         self._buf = np.zeros((0, 0))  # capacity grows by half; the block is its corner
         self.n_solves = 0
-        self._element_nodes = model.basis.element_dofs.shape[0] // model.dim
+        self._kept = _KeptRows(model.dim)
         self.ensure(np.asarray(watch_dofs, dtype=np.int64))
 
     @property
@@ -97,7 +113,7 @@ class Compliance:
         new._dofs = self._dofs.copy()
         new._buf = self._block.copy()
         new.n_solves = 0
-        new._element_nodes = self._element_nodes
+        new._kept = _KeptRows(self.model.dim)
         return new
 
     def export(self) -> tuple[np.ndarray, FloatArray]:
@@ -110,6 +126,7 @@ class Compliance:
         self._buf = np.asarray(block, dtype=np.float64).copy()
         self._pos[:] = -1
         self._pos[self._dofs] = np.arange(len(self._dofs))
+        self._kept = _KeptRows(self.model.dim)
 
     def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
         """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows x0,
@@ -118,38 +135,66 @@ class Compliance:
         n, nb = a.weights.shape
         d = a.dim
         places = self._pos[a.dofs.ravel()]
-        if nb > self._element_nodes:
-            # a's probes are patches (wider than one element) and b's columns repeated:
-            # weigh a's rows over the block's whole width first, then gather (half the time
-            # of a 3D step; point probes keep the order below, as fast for them). Only the
-            # probes decide the order, never the cache's size: the same step gives the
-            # same bits whatever was cached before it (each column's sum is over nb alone)
-            # (rows of the used corner only: a take of the buffer's rows copies its spare
-            # room too, and the slice of them is copied again by the reshape)
-            full = self._block[places].reshape(n, d, nb, -1)
-            weighed = np.matmul(a.weights[:, None, None, :], full).reshape(d * n, -1)
-            return np.take(weighed, cols, axis=1)
-        # rows, then columns: two takes cost a third of one np.ix_ gather
-        rows = np.take(np.take(self._buf, places, axis=0), cols, axis=1)
-        rows = rows.reshape(n, d, nb, -1)
+        rows = self._gathered(places, cols).reshape(n, d, nb, -1)
         return np.einsum("pcjs,pj->pcs", rows, a.weights).reshape(d * n, -1)
 
     def cross_points(self, a: PointProbes, *bs: PointProbes) -> FloatArray:
         """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb) for each b, side by side, rows and columns
-        x0, y0, (z0,) x1, ...; a's rows gathered once for all. Cost: O(Pa nb Pb nb)."""
-        r = a.dim * len(a)
+        x0, y0, (z0,) x1, ...: b's kept rows (weighed for the probes that have none yet)
+        gathered at a's dofs. Cost: O(Pa Pb d^2 nb), and O(d nb |S|) for each new b probe.
+        """
+        d, r = a.dim, a.dim * len(a)
         flat = np.concatenate([b.dofs.ravel() for b in bs]) if bs else np.zeros(0, np.int64)
         if not r or not len(flat):
             return np.zeros((r, sum(a.dim * len(b) for b in bs)))
-        self.ensure(flat)
-        at = np.cumsum([b.dofs.size for b in bs])[:-1]
-        rows = np.split(self._rows(a, self._pos[flat]), at, axis=1)
-        return np.hstack(
-            [
-                np.einsum("rqcj,qj->rqc", g.reshape(r, *b.dofs.shape), b.weights).reshape(r, -1)
-                for g, b in zip(rows, bs, strict=True)
-            ]
+        self.ensure(np.concatenate([a.dofs.ravel(), flat]))
+        places = self._pos[a.dofs].ravel()  # (Pa d nb,)
+        out = []
+        for b in bs:
+            if not len(b):
+                out.append(np.zeros((r, 0)))
+                continue
+            rows = self._kept.rows(self, b)  # (d Pb,) rows of the kept block
+            pool = self._kept.pool
+            g = np.take(pool.ravel(), rows[:, None] * pool.shape[1] + places[None, :])
+            g = g.reshape(len(b), d, len(a), d, -1)
+            out.append(np.einsum("qepcj,pj->pcqe", g, a.weights).reshape(r, -1))
+        return np.hstack(out)
+
+    def self_block(self, a: PointProbes) -> FloatArray:
+        """Dense ``P_a K^-1 P_a^T`` (d Pa, d Pa) from a's dofs alone (for probes asked for
+        once, whose rows are not worth keeping). Cost: O((Pa d nb)^2)."""
+        self.ensure(a.dofs.ravel())
+        places = self._pos[a.dofs].ravel()
+        g = self._gathered(places, places)
+        n, nb = a.weights.shape
+        g = g.reshape(n, a.dim, nb, n, a.dim, nb)
+        return np.einsum("pcjqek,pj,qk->pcqe", g, a.weights, a.weights).reshape(
+            a.dim * n, a.dim * n
         )
+
+    def _gathered(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
+        """The block's entries (len(rows), len(cols)) at places ``rows`` x ``cols``: one
+        take of the buffer's flat entries (taking whole rows first copies the buffer's
+        width, the block's and its spare room, for each row)."""
+        flat = rows[:, None] * self._buf.shape[1] + cols[None, :]
+        return np.take(self._buf.ravel(), flat)
+
+    def _weighed(self, dofs: np.ndarray, weights: FloatArray, start: int) -> FloatArray:
+        """One probe's rows ``P K^-1`` (d, |S| - start) at the block's columns from
+        ``start`` (a multiple of :data:`CHUNK`) on: the probe's rows of the block weighed
+        in chunks of :data:`CHUNK` columns, each chunk one product of the same shape, so
+        that a column's bits never depend on the block's size."""
+        n, (d, k) = self.size, dofs.shape
+        g = self._block[self._pos[dofs].ravel(), start:]
+        out = np.empty((d, n - start))
+        chunk = np.zeros((d, k, CHUNK))
+        for c0 in range(0, n - start, CHUNK):
+            c1 = min(c0 + CHUNK, n - start)
+            chunk[:, :, : c1 - c0] = g[:, c0:c1].reshape(d, k, -1)
+            chunk[:, :, c1 - c0 :] = 0.0
+            out[:, c0:c1] = np.matmul(weights[None, None, :], chunk)[:, 0, : c1 - c0]
+        return out
 
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """Displacement (Pa, d) at points under a load (dofs, values) on cached dofs."""
@@ -164,3 +209,62 @@ class Compliance:
         cols = np.asarray(cols, dtype=np.int64)
         self.ensure(np.concatenate([rows, cols]))
         return self._block[np.ix_(self._pos[rows], self._pos[cols])]
+
+
+class _KeptRows:
+    """Probes' rows ``P K^-1`` over a compliance's cached dofs, found by the probe's content.
+
+    A pool of rows, d per probe (x, y, (z)), each filled up to its own width and widened
+    when the block has grown; a probe is its dofs and weights without the padding of
+    :meth:`~needlesteer.tissue.probes.PointProbes.widened` (trailing zero weights), so
+    the same probe padded to another width finds its rows. Past :data:`ROWS_BYTES` the
+    pool is emptied and refilled as asked for.
+    """
+
+    def __init__(self, dim: int):
+        self.dim = dim
+        self.slots: dict[bytes, int] = {}
+        self.probes: list[tuple[np.ndarray, FloatArray]] = []  # each slot's dofs, weights
+        self.pool = np.zeros((0, 0))
+        self.filled = np.zeros(0, dtype=np.int64)  # each slot's columns weighed so far
+
+    def rows(self, c: Compliance, b: PointProbes) -> np.ndarray:
+        """The pool's rows (d Pb,) of b's probes, x0, y0, (z0,), x1, ...: weighed for the
+        probes met for the first time, widened for those weighed on a smaller block."""
+        d, n = self.dim, c.size
+        if (len(self.probes) + len(b)) * d * max(n, self.pool.shape[1]) * 8 > ROWS_BYTES:
+            self.__init__(d)  # type: ignore[misc]
+        w = b.weights
+        ends = w.shape[1] - np.argmax(w[:, ::-1] != 0.0, axis=1)
+        ends[~w.any(axis=1)] = 0
+        slots = np.empty(len(b), dtype=np.int64)
+        for i, k in enumerate(ends.tolist()):
+            dofs, wk = b.dofs[i, :, :k], w[i, :k]
+            key = dofs.tobytes() + wk.tobytes()
+            slot = self.slots.get(key)
+            if slot is None:
+                slot = self.slots[key] = len(self.probes)
+                self.probes.append((np.ascontiguousarray(dofs), wk.copy()))
+            slots[i] = slot
+        self._fill(c, slots)
+        return (d * slots[:, None] + np.arange(d)).ravel()
+
+    def _fill(self, c: Compliance, slots: np.ndarray) -> None:
+        """Weigh the slots' rows up to the block's size (from the chunk each stopped in)."""
+        d, n = self.dim, c.size
+        (rows, cols), needed = self.pool.shape, d * len(self.probes)
+        if needed > rows or n > cols:  # amortised growth, as the block's
+            grown = np.zeros(
+                (rows if needed <= rows else max(needed, 3 * rows // 2),
+                 cols if n <= cols else max(n, 3 * cols // 2))
+            )  # fmt: skip
+            grown[:rows, :cols] = self.pool
+            self.pool = grown
+        if len(self.filled) < len(self.probes):
+            new = np.zeros(len(self.probes) - len(self.filled), dtype=np.int64)
+            self.filled = np.concatenate([self.filled, new])
+        for slot in np.unique(slots[self.filled[slots] < n]).tolist():
+            start = int(self.filled[slot]) // CHUNK * CHUNK
+            dofs, w = self.probes[slot]
+            self.pool[d * slot : d * slot + d, start:n] = c._weighed(dofs, w, start)
+            self.filled[slot] = n

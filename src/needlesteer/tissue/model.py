@@ -65,9 +65,11 @@ and solves the friction QP, warm-started from the last step (usually one or two 
 Cholesky solves of the free rows): O(M^3 + M |D|) for |D| touched dofs, independent of the
 mesh. The points are kept as dense probes (each point's element dofs and shape-function
 weights, :class:`needlesteer.tissue.fe.PointProbes`), so a step does no sparse-matrix
-bookkeeping: the Delassus rows of the new points come from the cached block by a gather
-and a weighted sum, and the operator of the points already on the shaft is carried over
-from the previous step. At the paper's sizes a step is bound by the count of its small
+bookkeeping: the Delassus rows of the new points and of the cut come from the kept rows
+of the points on the shaft and of the markers (each probe's row of the cached block,
+weighed once, when it is laid: :mod:`needlesteer.tissue.compliance`) by a gather and a
+weighted sum, and the operator of the points already on the shaft is carried over from
+the previous step. At the paper's sizes a step is bound by the count of its small
 numpy calls rather than by its arithmetic, and its dense algebra is too small for a
 second BLAS thread to help. Measured times: ``benchmarks/RESULTS.md``.
 """

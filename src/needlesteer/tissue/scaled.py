@@ -157,6 +157,10 @@ class ScaledCompliance(Compliance):
         """Dense ``P_a K^-1 P_b^T`` for each b (the base's, scaled)."""
         return self.base.cross_points(a, *bs) * self.scale
 
+    def self_block(self, a: PointProbes) -> FloatArray:
+        """Dense ``P_a K^-1 P_a^T`` (the base's, scaled)."""
+        return self.base.self_block(a) * self.scale
+
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """Displacement (Pa, d) at points under a load (the base's, scaled)."""
         return self.base.displacement(a, dofs, load) * self.scale

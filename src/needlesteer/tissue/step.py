@@ -341,24 +341,24 @@ def _delassus(
             k2 = np.ravel(np.column_stack([d * kept_old + c for c in range(d)]))
             B[:o, :o] = B_old[np.ix_(k2, k2)]
             Q[:, :o] = Q_old[:, k2]
-    # the new rows (new points, the cutting point) against everything, in one product
+    # the new rows (new points, the cutting point) against the points and the markers, read
+    # from their kept rows (the cutting point's own row, asked for once, is never formed)
     n_new = d * (len(X) - n_old)
     Bc, Qc, Bcc = np.zeros((d * len(X), d)), np.zeros((K2, d)), np.zeros((d, d))
     if n_new or cut_probe is not None:
         rows = pp.take(np.arange(n_old, len(X)))
         if cut_probe is not None:
             rows = rows.concat(cut_probe)
-        columns = pp.concat(*(() if cut_probe is None else (cut_probe,)))
         # the markers apart: patches (distributed loads) would pad their probes to theirs
-        W = model.compliance.cross_points(rows, columns, model.marker_points)
+        W = model.compliance.cross_points(rows, pp, model.marker_points)
         m2 = d * len(X)
-        mc = m2 + (0 if cut_probe is None else d)
         if n_new:
             B[o:, :] = W[:n_new, :m2]
             B[:o, o:] = B[o:, :o].T
-            Q[:, o:] = W[:n_new, mc:].T
+            Q[:, o:] = W[:n_new, m2:].T
         if cut_probe is not None:
-            Bc, Qc, Bcc = W[n_new:, :m2].T, W[n_new:, mc:].T, W[n_new:, m2:mc]
+            Bc, Qc = W[n_new:, :m2].T, W[n_new:, m2:].T
+            Bcc = model.compliance.self_block(cut_probe)
     return Delassus(B, Q, Bc, Qc, Bcc)
 
 
