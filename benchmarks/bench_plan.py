@@ -20,7 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -56,14 +56,18 @@ def median_of(fn: Callable[[], float], repeats: int) -> tuple[float, float, floa
     return statistics.median(times), min(times), max(times)
 
 
-def dynamic_plan_seconds(repeats: int) -> dict[str, float]:
-    """Median wall time of ``plan_dynamic`` on both paper scenarios, the model built and its
-    compliance columns cached, on one BLAS thread: names only old and new code both have."""
+PAPER_NAMES = ("paper-phantom", "paper-phantom-4seg")
+
+
+def dynamic_plan_seconds(repeats: int, names: Sequence[str] = PAPER_NAMES) -> dict[str, float]:
+    """Median wall time of ``plan_dynamic`` on the named scenarios (both paper scenarios by
+    default), the model built and its compliance columns cached, on one BLAS thread: names
+    only old and new code both have."""
     from needlesteer.planning.rolling import plan_dynamic
     from needlesteer.tissue.model import TissueModel
 
     out = {}
-    for name in ("paper-phantom", "paper-phantom-4seg"):
+    for name in names:
         s = load_scenario(name)
         model = TissueModel.from_scenario(s)
         plan_dynamic(s, model=model)  # the compliance columns of the region, once
@@ -73,19 +77,24 @@ def dynamic_plan_seconds(repeats: int) -> dict[str, float]:
     return out
 
 
-def against(rev: str, repeats: int) -> None:
-    """The dynamic plan, this tree against ``rev`` in turns; a RESULTS.md section."""
+def against(rev: str, repeats: int, names: Sequence[str] = PAPER_NAMES) -> None:
+    """The dynamic plan, this tree against ``rev`` in turns; a RESULTS.md section (its own
+    for scenarios other than the paper's two)."""
     import json
 
     from against import old_against_new, table
 
-    keys = [f"plan_dynamic({n}) s" for n in ("paper-phantom", "paper-phantom-4seg")]
-    rows = old_against_new(__file__, ["--one-dynamic", "3"], rev, repeats, keys)
+    keys = [f"plan_dynamic({n}) s" for n in names]
+    named = [] if tuple(names) == PAPER_NAMES else ["--names", ",".join(names)]
+    rows = old_against_new(__file__, ["--one-dynamic", "3", *named], rev, repeats, keys)
     text = "\n".join(
         [
-            "## The dynamic plan, this code against an earlier revision",
+            "## The dynamic plan, this code against an earlier revision"
+            + ("" if not named else f" ({', '.join(names)})"),
             "",
-            f"Command: `python benchmarks/bench_plan.py --against {rev} --repeats {repeats}`  ",
+            f"Command: `python benchmarks/bench_plan.py --against {rev} --repeats {repeats}"
+            + ("" if not named else f" --names {','.join(names)}")
+            + "`  ",
             machine_line(),
             "",
             f"Old: `git archive {rev}`; new: this tree. Each run is a fresh process timing "
@@ -96,7 +105,7 @@ def against(rev: str, repeats: int) -> None:
             *table(rows, "s"),
         ]
     )
-    update_section("planner-against", text)
+    update_section("planner-against" + ("" if not named else "-" + "-".join(names)), text)
     print(text)
     print(json.dumps({k: r for k, _, _, r, _ in rows}))
 
@@ -105,15 +114,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--against", metavar="REV", help="time the dynamic plan against REV")
+    parser.add_argument(
+        "--names",
+        default=",".join(PAPER_NAMES),
+        help="with --against: the scenarios to plan (e.g. paper-phantom-3d)",
+    )
     parser.add_argument("--one-dynamic", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    names = tuple(n.strip() for n in args.names.split(",") if n.strip())
     if args.one_dynamic:
         import json
 
-        print(json.dumps(dynamic_plan_seconds(args.one_dynamic)))
+        print(json.dumps(dynamic_plan_seconds(args.one_dynamic, names)))
         return
     if args.against:
-        against(args.against, args.repeats)
+        against(args.against, args.repeats, names)
         return
     s3 = load_scenario("paper-phantom")
     s4 = load_scenario("paper-phantom-4seg")

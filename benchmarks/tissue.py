@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -23,7 +24,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
-from results_file import machine_line, update_section
+from results_file import load_note, machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 HERE = Path(__file__).resolve().parent
@@ -100,7 +101,7 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         # the same insertion again, three times: the compliance of every element it touches
         # is cached now (the regime of a planner predicting again and again in one region);
         # the median of the three passes' medians
-        warm_medians = []
+        warm_medians, warm_worst = [], 0.0
         for _ in range(3):
             warm = []
             state_w = initial_state(model)
@@ -111,6 +112,7 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
                 warm.append(time.perf_counter() - t1)
                 t_prev = float(ti)
             warm_medians.append(statistics.median(warm))
+            warm_worst = max(warm_worst, max(warm))
     # the same steps as full sparse re-solves, from mid-insertion
     ref = []
     state = mid_state
@@ -133,6 +135,7 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         "step_median_ms": 1e3 * statistics.median(times),
         "step_worst_ms": 1e3 * max(times),
         "warm_step_median_ms": 1e3 * statistics.median(warm_medians),
+        "warm_step_worst_ms": 1e3 * warm_worst,
         "reference_step_median_ms": 1e3 * statistics.median(ref) if ref else float("nan"),
         "same_steps_fast_median_ms": 1e3 * statistics.median(fast_same),
         "peak_rss_mb": peak_mb,
@@ -277,6 +280,7 @@ def three_d(args: argparse.Namespace) -> None:
     """The 3D rows: one fresh process per corridor size; a RESULTS.md section."""
     sizes = "2.5,1.5" if args.sizes == "5000,20000,100000,400000" else args.sizes
     rows = []
+    load_at_start = os.getloadavg()[0]
     for h in [float(v) for v in sizes.split(",")]:
         cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3"]
         # the full KKT re-solve (SuperLU) of a finer mesh does not finish in minutes
@@ -308,10 +312,14 @@ def three_d(args: argparse.Namespace) -> None:
         "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "
         "factorisation alone takes over 5 minutes: the solver table below). Reload: the model "
         "rebuilt from the scenario (mesh, markers) with every column read from a persisted "
-        "cache, so that it steps without factorising. Measured while other jobs ran.",
+        "cache, so that it steps without factorising. First pass: the steps of the insertion "
+        "after the prefetch (its worst steps compute the few columns the prefetch missed); "
+        "cached: three more passes of the same insertion, every column cached. "
+        f"The machine's {load_note(load_at_start)}.",
         "",
         "| corridor | nodes | dofs | build | prefetch (columns) | reload from the cache | "
-        "step median / worst | step median, cached | reference step | ratio | peak RSS |",
+        "step median / worst, first pass | step median / worst, cached | reference step | "
+        "ratio | peak RSS |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -323,7 +331,7 @@ def three_d(args: argparse.Namespace) -> None:
             f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
             f"{reload} | "
             f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "
-            f"{r['warm_step_median_ms']:.2f} ms | {ref} | "
+            f"{r['warm_step_median_ms']:.2f} / {r['warm_step_worst_ms']:.1f} ms | {ref} | "
             f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | {r['peak_rss_mb']:.0f} MB |"
         )
     update_section("tissue-3d", "\n".join(lines))
