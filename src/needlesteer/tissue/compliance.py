@@ -34,6 +34,10 @@ __all__ = ["BATCH_BYTES", "CHUNK", "ROWS_BYTES", "Compliance"]
 BATCH_BYTES = 64 * 2**20
 """The memory a batch of full columns may take (N x batch floats)."""
 
+GROWTH_ROOM = 64
+"""The fewest spare dofs the block's buffer keeps when it grows (it keeps an eighth of its
+size where that is more)."""
+
 CHUNK = 256
 """The columns a probe's rows are weighed in at a time (:meth:`Compliance._weighed`)."""
 
@@ -48,7 +52,7 @@ class Compliance:
     The set holds the watched dofs (markers) and every dof a constraint or force has
     touched. Adding a dof costs one column solve; because K^-1 is symmetric that column
     is also the new dof's row against every cached dof, so the cached block is always the
-    full square ``K^-1[S, S]``. Memory: |S|^2 floats (up to 2.25 |S|^2 with the room it
+    full square ``K^-1[S, S]``. Memory: |S|^2 floats (up to 1.27 |S|^2 with the room it
     grows into), independent of the mesh size.
 
     Parameters
@@ -89,7 +93,9 @@ class Compliance:
         n0, k = len(self._dofs), len(new)
         dofs_all = np.concatenate([self._dofs, new])
         if n0 + k > len(self._buf):  # amortised growth: a step adding a few dofs copies nothing
-            buf = np.empty((max(n0 + k, 3 * len(self._buf) // 2),) * 2)
+            # room of an eighth (not a half: a 16k block grown by half took 4.8 GB more, for
+            # the few columns a step adds after the prefetch), and at least a few steps' worth
+            buf = np.empty((n0 + k + max(GROWTH_ROOM, (n0 + k) // 8),) * 2)
             buf[:n0, :n0] = self._block
             self._buf = buf
         C = self._buf[: n0 + k, : n0 + k]
