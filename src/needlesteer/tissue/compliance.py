@@ -132,7 +132,7 @@ class Compliance:
         self._buf = np.asarray(block, dtype=np.float64).copy()
         self._pos[:] = -1
         self._pos[self._dofs] = np.arange(len(self._dofs))
-        self._kept = _KeptRows(self.model.dim)
+        self._kept.clear()
 
     def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
         """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows x0,
@@ -229,6 +229,10 @@ class _KeptRows:
 
     def __init__(self, dim: int):
         self.dim = dim
+        self.clear()
+
+    def clear(self) -> None:
+        """Drop every kept row (they are weighed again as asked for, to the same bits)."""
         self.slots: dict[bytes, int] = {}
         self.probes: list[tuple[np.ndarray, FloatArray]] = []  # each slot's dofs, weights
         self.pool = np.zeros((0, 0))
@@ -239,7 +243,7 @@ class _KeptRows:
         probes met for the first time, widened for those weighed on a smaller block."""
         d, n = self.dim, c.size
         if (len(self.probes) + len(b)) * d * max(n, self.pool.shape[1]) * 8 > ROWS_BYTES:
-            self.__init__(d)  # type: ignore[misc]
+            self.clear()
         w = b.weights
         ends = w.shape[1] - np.argmax(w[:, ::-1] != 0.0, axis=1)
         ends[~w.any(axis=1)] = 0
