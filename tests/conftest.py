@@ -60,7 +60,8 @@ def _one_blas_thread_per_worker() -> Iterator[None]:
 def _session_tissue_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """The CLI's persistent tissue cache in a folder of the session, not the user's: tests
     never write into the user's cache folder, and the commands of one session share one
-    (a cached column is the same bits as a computed one, so no result depends on it)."""
+    (a run replays a cached block only as far as it was built by the same history, so no
+    result depends on what ran before it)."""
     folder = tmp_path_factory.mktemp("tissue-cache")
     mp = pytest.MonkeyPatch()
     mp.setenv(CACHE_ENV, str(folder))

@@ -64,7 +64,8 @@ def test_another_pattern_is_built_afresh():
     with pytest.raises(ValueError, match="must be > 0"):
         ScaledElastic(base.elastic, 0.0)
     with pytest.raises(TypeError, match="restore the base"):
-        ScaledCompliance(base.compliance, 2.0).restore(np.zeros(0, int), np.zeros((0, 0)))
+        empty = np.zeros(0, int)
+        ScaledCompliance(base.compliance, 2.0).restore(empty, np.zeros((0, 0)), empty)
 
 
 def test_a_private_share_leaves_the_lender_as_it_was_and_sees_none_of_the_others_work():

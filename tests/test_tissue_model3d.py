@@ -202,9 +202,11 @@ def test_a_3d_model_reloaded_from_the_persisted_cache_steps_without_factorising(
         cache=ComplianceCache(tmp_path),
     )  # fmt: skip
     assert again.fingerprint == first.fingerprint
-    assert again.compliance.size == first.compliance.size
+    # the same calls replay the file's history: every column from the file, in its order
+    again.prefetch(again.needle_path(T_ENTRY, *plan))
     repeat = _insert(again, *plan, depth=8.0)
     assert not again.elastic.factorised  # every column came from the file
+    assert again.compliance.history == first.compliance.history
     for a, b in zip(states, repeat, strict=True):
         np.testing.assert_array_equal(a.markers_mm, b.markers_mm)
 

@@ -359,7 +359,8 @@ def _simulate_argv(tmp_path: Path, cache: Path, out: str) -> list[str]:
 
 
 @pytest.mark.parametrize(
-    "damage", ["truncated", "garbage", "another-model", "bad-shape", "changed-numbers"]
+    "damage",
+    ["truncated", "garbage", "another-model", "bad-shape", "bad-history", "changed-numbers"],
 )
 def test_a_damaged_cache_is_rebuilt_with_one_warning(
     damage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
@@ -376,19 +377,26 @@ def test_a_damaged_cache_is_rebuilt_with_one_warning(
     else:
         with np.load(entry) as data:
             key, dofs, block = str(data["key"]), data["dofs"], data["block"]
-            checksum = str(data["checksum"])
+            history, checksum = data["history"], str(data["checksum"])
         if damage == "another-model":
             key = "0" * 64
         elif damage == "bad-shape":
             block = block[:-1]
+        elif damage == "bad-history":  # batches that do not add up to the dofs
+            history = history[:-1]
         else:  # right key and shape, other numbers (a flipped bit, another writer)
             block = 2.0 * block
-        np.savez(entry, key=np.array(key), dofs=dofs, block=block, checksum=np.array(checksum))
+        np.savez(
+            entry, key=np.array(key), dofs=dofs, block=block, history=history,
+            checksum=np.array(checksum),
+        )  # fmt: skip
     rc, _, err = _run(_simulate_argv(tmp_path, cache, "b"), capsys)
     assert rc == 0, err
     warnings = [line for line in err.splitlines() if "cache" in line]
     assert len(warnings) == 1 and warnings[0].startswith("needlesteer: warning:"), err
     assert "rebuilding" in warnings[0]
+    if damage not in ("truncated", "garbage"):  # the reason, not a failure to read
+        assert "cannot be read" not in warnings[0], warnings[0]
     assert (tmp_path / "a" / "markers.csv").read_bytes() == (
         tmp_path / "b" / "markers.csv"
     ).read_bytes()

@@ -7,6 +7,13 @@ column costs a sparse Cholesky solve, and the first one the factorisation itself
 run of the same tissue starts with every column it used before and, when it needs no new
 one, never assembles or factorises the stiffness at all.
 
+History. An entry holds the block's history (the batches its dofs joined in) with it, and
+a run replays it only while the run asks for the same batches (:class:`Compliance`): what
+the run computes is then the same bits whichever command, of whichever scenario of this
+tissue, left the entry. One history is kept per model: a run that leaves it writes its
+own in its place (two commands that take turns on one tissue recompute what follows the
+point where their histories part).
+
 Keys. An entry is keyed by everything the block depends on: the model's fingerprint (mesh,
 material, element order, supports; :attr:`TissueModel.fingerprint`), the package version
 and the cache format. The key names the file and is stored inside it, so an entry of
@@ -41,7 +48,7 @@ __all__ = ["CACHE_ENV", "MAX_CACHED_DOFS", "ComplianceCache", "default_cache_dir
 
 log = logging.getLogger(__name__)
 
-CACHE_FORMAT = 2  # 2: a checksum of the arrays
+CACHE_FORMAT = 3  # 2: a checksum of the arrays; 3: the block's history
 CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
 # an entry of 11000 dofs is 968 MB: larger ones are not written (a 3D model at a 1.5 mm
 # corridor holds about 6000 along the paper's path)
@@ -69,7 +76,7 @@ class ComplianceCache:
 
     folder: Path
     warnings: list[str] = field(default_factory=list)
-    _loaded: dict[str, int] = field(default_factory=dict)
+    _loaded: dict[str, int] = field(default_factory=dict)  # n_solves when read or written
 
     @staticmethod
     def key(fingerprint: str) -> str:
@@ -94,35 +101,42 @@ class ComplianceCache:
                 stored = str(data["key"])
                 dofs = np.asarray(data["dofs"])
                 block = np.asarray(data["block"])
+                history = np.asarray(data["history"])
                 checksum = str(data["checksum"])
-            problem = _check(stored, key, dofs, block, n_dofs)
-            if not problem and checksum != _checksum(dofs, block):
+            problem = _check(stored, key, dofs, block, n_dofs) or _check_history(history, dofs)
+            if not problem and checksum != _checksum(dofs, block, history):
                 problem = "its numbers do not match its checksum"
         except Exception as exc:  # a cache must never stop a run: any failure is a rebuild
             problem = f"it cannot be read ({type(exc).__name__}: {exc})"
         if problem:
             self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
             return False
-        compliance.restore(dofs.astype(np.int64), block.astype(np.float64))
-        self._loaded[fingerprint] = len(dofs)
+        if not compliance.restore(dofs.astype(np.int64), block.astype(np.float64), history):
+            self.warnings.append(
+                f"tissue cache {path} was built in another order than this model's columns "
+                "so far; not used"
+            )
+            return False
+        self._loaded[fingerprint] = compliance.n_solves
         return True
 
     def store(self, fingerprint: str, compliance: Compliance) -> None:
-        """Write the model's entry if the run added columns to what was read."""
-        if compliance.size <= self._loaded.get(fingerprint, 0):
+        """Write the model's entry if the compliance solved columns since it was read (or
+        last written): a run that only replayed the entry leaves it as it is."""
+        if compliance.n_solves <= self._loaded.get(fingerprint, 0) or not compliance.cacheable:
             return
         if compliance.size > MAX_CACHED_DOFS:
             log.info(
                 "compliance of %d dofs not cached (limit %d)", compliance.size, MAX_CACHED_DOFS
             )
             return
-        dofs, block = compliance.export()
+        dofs, block, history = compliance.export()
         path = self.path(fingerprint)
         key = np.array(self.key(fingerprint))
-        checksum = np.array(_checksum(dofs, block))
+        checksum = np.array(_checksum(dofs, block, history))
 
         def write(tmp: Path) -> None:
-            np.savez(tmp, key=key, dofs=dofs, block=block, checksum=checksum)
+            np.savez(tmp, key=key, dofs=dofs, block=block, history=history, checksum=checksum)
 
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -130,14 +144,30 @@ class ComplianceCache:
         except OSError as exc:
             self.warnings.append(f"tissue cache {path} could not be written ({exc.strerror})")
             return
-        self._loaded[fingerprint] = compliance.size
+        self._loaded[fingerprint] = compliance.n_solves
 
 
-def _checksum(dofs: np.ndarray, block: np.ndarray) -> str:
+def _checksum(dofs: np.ndarray, block: np.ndarray, history: np.ndarray) -> str:
     """SHA-256 of an entry's arrays, as stored: a changed bit is a rebuilt entry."""
     h = hashlib.sha256(np.ascontiguousarray(dofs, dtype=np.int64).tobytes())
     h.update(np.ascontiguousarray(block, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(history, dtype=np.int64).tobytes())
     return h.hexdigest()
+
+
+def _check_history(history: np.ndarray, dofs: np.ndarray) -> str:
+    """What makes an entry's history unusable, or "" if nothing does: batch sizes that
+    are positive integers adding up to the dofs, each batch in increasing order (as
+    :meth:`Compliance.ensure` lays it)."""
+    if history.ndim != 1 or not np.issubdtype(history.dtype, np.integer):
+        return "its history is not a list of integers"
+    if np.any(history <= 0) or int(history.sum()) != len(dofs):
+        return "its history does not add up to its dofs"
+    starts = np.cumsum(history)[:-1]
+    rises = np.diff(dofs) > 0
+    if len(dofs) > 1 and not np.all(np.delete(rises, starts - 1)):
+        return "its history's batches are not in order"
+    return ""
 
 
 def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: int) -> str:

@@ -12,9 +12,20 @@ the kept rows gathered at a's dofs and weighed, O(Pa Pb d^2 nb). A step of the n
 lays at most one or two shaft points and cuts at one new point: its block against the M
 points on the shaft costs O(M d^2 nb) and the new shaft points' rows, where the cut's own
 row (O(d nb |S|), the step's largest cost before) is never formed. The rows of a probe
-are the same bits however large the block was when they were weighed, and the block
-between two sets depends only on their probes: a step gives the same result whatever
-was cached before it.
+are the same bits however large the block was when they were weighed.
+
+History. An entry ``K^-1[i, j]`` of the block comes from the solve of whichever of i and j
+joined the set later, and a column's bits depend on the batch it was solved in: solves of
+the same matrix agree to rounding, not to the bit (K^-1 is symmetric, its computed
+columns are not quite). So the block is a function of the order and the batches the dofs
+joined in, its *history* (:attr:`Compliance.history`), and a run gives the same bits as
+another only where both built the block by the same history. A block restored from a
+cache (:meth:`Compliance.restore`) therefore holds its batches *ahead* of the run: each
+is revealed when the run asks for exactly that batch next, as the run that computed it
+did; the first batch asked for that is not the next one ends the replay, and the run
+computes from there as a cold run would (what followed in the restored history belongs
+to another run). A run then gives the same bits from a cold start, from its own cache
+and from a cache another command left, which is what makes its output files the same.
 """
 
 from __future__ import annotations
@@ -62,19 +73,31 @@ class Compliance:
         Dofs whose displacement is always wanted (the markers' dofs).
     """
 
+    cacheable = True
+    """Its block is what a cold run of its model computes (by the same history), and so
+    may be written to the model's cache entry."""
+
     def __init__(self, model: ElasticModel, watch_dofs: np.ndarray):
         self.model = model
         self._pos = np.full(model.n_dofs, -1, dtype=np.int64)  # dof -> place in the block
         self._dofs = np.zeros(0, dtype=np.int64)
         self._buf = np.zeros((0, 0))  # capacity grows by half; the block is its corner
-        self.n_solves = 0
+        self.n_solves = 0  # columns solved since the compliance was made
         self._kept = _KeptRows(model.dim)
+        self._batches: list[int] = []  # the sizes of the batches S joined in, in order
+        self._ahead: list[np.ndarray] = []  # restored batches not asked for yet
         self.ensure(np.asarray(watch_dofs, dtype=np.int64))
 
     @property
     def size(self) -> int:
         """Number of dofs in the cached block."""
         return len(self._dofs)
+
+    @property
+    def history(self) -> tuple[int, ...]:
+        """The sizes of the batches the cached dofs joined in, in order (the block's
+        order): two blocks of the same history hold the same bits."""
+        return tuple(self._batches)
 
     @property
     def _block(self) -> FloatArray:
@@ -89,8 +112,11 @@ class Compliance:
         if not missing.any():
             return
         new = np.unique(dofs[missing])
-        self.n_solves += len(new)
         n0, k = len(self._dofs), len(new)
+        if self._ahead and self._replayed(new):
+            return
+        self.n_solves += k
+        self._batches.append(k)
         dofs_all = np.concatenate([self._dofs, new])
         if n0 + k > len(self._buf):  # amortised growth: a step adding a few dofs copies nothing
             # room of an eighth (not a half: a 16k block grown by half took 4.8 GB more, for
@@ -110,29 +136,65 @@ class Compliance:
         self._dofs = dofs_all
         self._pos[new] = n0 + np.arange(k)
 
+    def _replayed(self, new: np.ndarray) -> bool:
+        """Reveal the next restored batch if it is ``new`` (its columns are already in
+        the buffer, where a cold run would have put them); else end the replay."""
+        if not np.array_equal(self._ahead[0], new):
+            self._ahead = []  # another history from here: its columns are overwritten
+            return False
+        n0 = len(self._dofs)
+        self._dofs = np.concatenate([self._dofs, new])
+        self._pos[new] = n0 + np.arange(len(new))
+        self._batches.append(len(new))
+        self._ahead.pop(0)
+        return True
+
+    def _held(self) -> int:
+        """The dofs the buffer holds columns of: the cached ones and those ahead."""
+        return len(self._dofs) + sum(len(a) for a in self._ahead)
+
     def copy(self) -> Compliance:
-        """A compliance of the same model holding a copy of this block: what either
-        computes next is its own. Cost: one copy of the |S|^2 block."""
+        """A compliance of the same model holding a copy of this block and history
+        (the batches ahead too): what either computes next is its own. Cost: one copy of
+        the |S|^2 block."""
         new = Compliance.__new__(Compliance)
         new.model = self.model
         new._pos = self._pos.copy()
         new._dofs = self._dofs.copy()
-        new._buf = self._block.copy()
+        n = self._held()
+        new._buf = self._buf[:n, :n].copy()
         new.n_solves = 0
         new._kept = _KeptRows(self.model.dim)
+        new._batches = list(self._batches)
+        new._ahead = [a.copy() for a in self._ahead]
         return new
 
-    def export(self) -> tuple[np.ndarray, FloatArray]:
-        """The cached dofs (S,) and block (S, S), to save."""
-        return self._dofs.copy(), self._block.copy()
+    def export(self) -> tuple[np.ndarray, FloatArray, np.ndarray]:
+        """The dofs (S,), block (S, S) and history (batch sizes) to save: the cached
+        ones and, after them, those still ahead of a replay."""
+        n = self._held()
+        dofs = np.concatenate([self._dofs, *self._ahead])
+        sizes = self._batches + [len(a) for a in self._ahead]
+        return dofs, self._buf[:n, :n].copy(), np.array(sizes, dtype=np.int64)
 
-    def restore(self, dofs: np.ndarray, block: FloatArray) -> None:
-        """Replace the cache by a saved one (of the same model: the caller checks that)."""
-        self._dofs = np.asarray(dofs, dtype=np.int64).copy()
+    def restore(self, dofs: np.ndarray, block: FloatArray, history: np.ndarray) -> bool:
+        """Take a saved block (of the same model: the caller checks that) whose history
+        begins with this one's: the batches that follow are ahead, each revealed when
+        asked for in turn. False (nothing changed) if the histories part before this
+        one's end (the saved bits are then not what this compliance would compute).
+        ``history`` (the batch sizes) must add up to the dofs, each batch sorted."""
+        dofs = np.asarray(dofs, dtype=np.int64)
+        ends = np.cumsum(np.asarray(history, dtype=np.int64))
+        saved = np.split(dofs, ends[:-1]) if len(dofs) else []
+        mine = np.split(self._dofs, np.cumsum(self._batches)[:-1]) if self._batches else []
+        if len(mine) > len(saved) or any(
+            not np.array_equal(a, b) for a, b in zip(mine, saved, strict=False)
+        ):
+            return False
+        self._ahead = [a.copy() for a in saved[len(mine) :]]
         self._buf = np.asarray(block, dtype=np.float64).copy()
-        self._pos[:] = -1
-        self._pos[self._dofs] = np.arange(len(self._dofs))
         self._kept.clear()
+        return True
 
     def _rows(self, a: PointProbes, cols: np.ndarray) -> FloatArray:
         """``P_a K^-1`` at the block's columns ``cols`` (places), (d Pa, len(cols)), rows x0,

@@ -121,6 +121,10 @@ class ScaledCompliance(Compliance):
     it).
     """
 
+    cacheable = False
+    """Its block is another model's scaled, not what a cold run of its own model computes
+    (to rounding only): it is never written as this model's cache entry."""
+
     def __init__(self, base: Compliance, scale: float):
         self.base = base
         self.scale = float(scale)
@@ -144,12 +148,17 @@ class ScaledCompliance(Compliance):
         """The same scale of a copy of the base's block."""
         return ScaledCompliance(self.base.copy(), self.scale)
 
-    def export(self) -> tuple[np.ndarray, FloatArray]:
-        """The cached dofs and this tissue's block (the base's, scaled)."""
-        dofs, block = self.base.export()
-        return dofs, block * self.scale
+    @property
+    def history(self) -> tuple[int, ...]:
+        """The base's history."""
+        return self.base.history
 
-    def restore(self, dofs: np.ndarray, block: FloatArray) -> None:
+    def export(self) -> tuple[np.ndarray, FloatArray, np.ndarray]:
+        """The cached dofs, this tissue's block (the base's, scaled) and the history."""
+        dofs, block, history = self.base.export()
+        return dofs, block * self.scale, history
+
+    def restore(self, dofs: np.ndarray, block: FloatArray, history: np.ndarray) -> bool:
         """Refused: a scaled compliance holds nothing of its own."""
         raise TypeError("a scaled compliance is its base's: restore the base instead")
 
