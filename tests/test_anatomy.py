@@ -242,6 +242,30 @@ def test_moving_distances_are_the_direct_minimum_over_every_earlier_chord():
             assert got_label[u, j] == pytest.approx(at_j, abs=1e-12)
 
 
+def test_a_long_tubes_moving_distances_keep_only_cones_that_can_be_nearest():
+    """A vessel of many cones: each pair's cones are pruned by their distance at rest,
+    and the result is still the direct minimum over every cone, to the bit."""
+    rng = np.random.default_rng(11)
+    s = np.linspace(0.0, 1.0, 25)
+    line = np.stack([30.0 * s, 6.0 * np.sin(6.0 * s), 4.0 * np.cos(5.0 * s)], axis=1)
+    tube = Tube("v", line, 0.8 + 0.4 * s)
+    p = np.cumsum(rng.normal(size=(2, 40, 3)) * 0.5, axis=1) + np.array([0.0, 3.0, 0.0])
+    p[:, :, 0] += np.linspace(0.0, 30.0, 40)
+    tracks = line[None, None] + np.cumsum(rng.normal(size=(2, 40, 25, 3)) * 0.04, axis=1)
+    got = moving_prefix_distances(tube, p, tracks)
+    for u in range(2):
+        for j in range(40):
+            a = np.concatenate([p[u, :1], p[u, :j]])
+            direct = moved(tube, tracks[u, j]).chord_distances(a, p[u, : j + 1]).min()
+            assert got[u, j] == direct
+    one = Tube("b", line[:1], np.array([1.0]))  # one ball: a cone of equal ends
+    got_one = moving_prefix_distances(one, p, tracks[:, :, :1])
+    a = np.concatenate([p[0, :1], p[0, :-1]])
+    assert got_one[0, -1] == pytest.approx(
+        moved(one, tracks[0, -1, :1]).chord_distances(a, p[0]).min(), abs=1e-12
+    )
+
+
 def test_moving_clearance_is_the_least_over_the_samples_less_the_motion_between_them():
     tube, label, p, walk = _moving_case(np.random.default_rng(8))
     for s, points, track in (

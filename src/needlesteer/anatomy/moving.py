@@ -210,15 +210,7 @@ def moving_prefix_distances(
     rest_points = tracking_points(structure) if rest is None else np.asarray(rest, dtype=float)
     reach = np.linalg.norm(track - rest_points, axis=-1).max(axis=(1, 2))  # (U,)
     if isinstance(structure, Tube):
-        # chord i joins samples i - 1 and i; "chord" 0 is the first sample alone
-        a = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
-        rest = structure.chord_distances(a, p)
-        uu, jj, ii = _pairs(rest, reach)
-        c = track[uu, jj]  # (P, M, 3): the centre line at sample j
-        r = structure.radii_mm
-        d = chord_cone_distance(
-            a[uu, ii][:, None], p[uu, ii][:, None], c[:, :-1], c[:, 1:], r[:-1], r[1:]
-        ).min(axis=1)
+        uu, jj, d = _tube_pairs(structure, p, track, reach)
     else:
         rest = structure.point_distances(p)
         uu, jj, ii = _pairs(rest, reach)
@@ -227,6 +219,32 @@ def moving_prefix_distances(
     out = np.full(u * n, np.inf)
     np.minimum.at(out, uu * n + jj, d)
     return out.reshape(u, n)
+
+
+def _tube_pairs(
+    tube: Tube, p: FloatArray, track: FloatArray, reach: FloatArray
+) -> tuple[np.ndarray, np.ndarray, FloatArray]:
+    """(u, j, distance) of the pruned pairs of :func:`moving_prefix_distances` for a tube:
+    chord i (samples i - 1 and i; "chord" 0 the first sample alone) against the cones
+    where the centre line is at sample j. Pruned twice, exactly: the pairs as
+    :func:`_pairs` prunes them, and each pair's cones to those whose distance at rest is
+    within ``2 reach`` of the nearest cone's (a cone moved by at most ``reach`` changes
+    its distance to a chord by at most that, so no cone pruned is the nearest)."""
+    a = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
+    cones = tube.cone_distances(a, p)  # (U, N, C) at rest
+    rest = cones.min(axis=-1)
+    uu, jj, ii = _pairs(rest, reach)
+    at_rest = cones[uu, ii]  # (P, C)
+    near = at_rest <= rest[uu, ii][:, None] + 2.0 * reach[uu][:, None] + 1e-9
+    pair, k = np.nonzero(near)
+    u, j, i = uu[pair], jj[pair], ii[pair]
+    (k0, k1), r = tube.cone_ends, tube.radii_mm
+    d = chord_cone_distance(
+        a[u, i], p[u, i], track[u, j, k0[k]], track[u, j, k1[k]], r[k0[k]], r[k1[k]]
+    )  # the centre line at sample j
+    out = np.full(len(uu), np.inf)
+    np.minimum.at(out, pair, d)
+    return uu, jj, out
 
 
 def moving_polyline_clearance(

@@ -154,8 +154,25 @@ class Tube:
         c, r = self.points_mm, self.radii_mm
         if len(c) == 1:  # a single ball
             return segment_distance(c[0], a, b) - r[0]
-        d = chord_cone_distance(a[..., None, :], b[..., None, :], c[:-1], c[1:], r[:-1], r[1:])
-        return np.asarray(d.min(axis=-1), dtype=np.float64)
+        return np.asarray(self.cone_distances(a, b).min(axis=-1), dtype=np.float64)
+
+    def cone_distances(self, a: ArrayLike, b: ArrayLike) -> FloatArray:
+        """Distance (..., C) from the chords a b (..., 3) to each of the tube's C cones,
+        mm: cone i joins the centre line's points ``cone_ends[0][i]`` and
+        ``cone_ends[1][i]`` (i and i + 1; a tube of one point is one ball, a cone of equal
+        ends)."""
+        a = np.asarray(a, dtype=np.float64)[..., None, :]
+        b = np.asarray(b, dtype=np.float64)[..., None, :]
+        i, j = self.cone_ends
+        c, r = self.points_mm, self.radii_mm
+        return chord_cone_distance(a, b, c[i], c[j], r[i], r[j])
+
+    @property
+    def cone_ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """The centre line points each cone joins (two index arrays, (C,) each)."""
+        n = len(self.points_mm)
+        first = np.arange(max(n - 1, 1))
+        return first, np.minimum(first + 1, n - 1)
 
     def point_distances(self, x: ArrayLike) -> FloatArray:
         """Distance (...,) from points x (..., 3) to the tube's surface, mm; negative inside
