@@ -42,11 +42,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from functools import cache
 from itertools import pairwise
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
+from threadpoolctl import ThreadpoolController
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.clock import REST_SAMPLE_S, camera_samples, rest_frames
@@ -365,12 +367,25 @@ def run_schedule(
 
     A look-ahead row's state is yielded and dropped (the next row steps from the last
     carried state). Any :class:`~needlesteer.tissue.protocol.TissueSimulator` will do.
+
+    Each step runs on one BLAS thread: its dense algebra is small (a few hundred rows),
+    where a second thread costs more than it gives (synthetic-liver's 3D dynamic plan
+    about 10 % faster, measured), and a step's bits then do not depend on the machine's
+    cores.
     """
+    blas = _threads()
     for b, dt, ahead in zip(schedule.base_mm, schedule.dt_s, schedule.lookahead, strict=True):
-        new = model.step(path, state, float(b), float(dt), solver)
+        with blas.limit(limits=1, user_api="blas"):
+            new = model.step(path, state, float(b), float(dt), solver)
         if not ahead:
             state = new
         yield new
+
+
+@cache
+def _threads() -> ThreadpoolController:
+    """The process's thread pools (found once: a limit through it costs microseconds)."""
+    return ThreadpoolController()
 
 
 @dataclass(frozen=True)
