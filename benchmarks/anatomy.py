@@ -186,7 +186,7 @@ def _three_d_rows() -> list[tuple[str, tuple[float, float, float]]]:
     t = time.perf_counter()
     plan_dynamic(s3, model=model)
     cold = time.perf_counter() - t
-    warm = _timed(lambda: plan_dynamic(s3, model=model), 2)
+    warm = _timed(lambda: plan_dynamic(s3, model=model), 5)
     n = model.mesh.p.shape[1]
     return [
         (f"synthetic-liver in 3D ({n} vertices, P2): the model built", (built,) * 3),
