@@ -92,3 +92,25 @@ def test_a_plan_is_the_same_file_whatever_ran_before_it_on_the_tissue(
     assert list((tmp_path / "shared").glob("compliance-*.npz"))
     assert plan("shared", "after") == alone
     assert plan("shared", "again") == alone  # and from the plan's own entry
+
+
+def test_a_replayed_model_is_saved_elsewhere_and_not_rewritten_where_it_came_from(
+    tmp_path: Path,
+) -> None:
+    from test_tissue_model import _insert, _model
+
+    first = _model()
+    _insert(first, 10.0)
+    first.save(tmp_path / "a")
+    (entry,) = (tmp_path / "a").glob("compliance-*.npz")
+    written = entry.stat().st_mtime_ns
+    again = _model()
+    built = again.compliance.n_solves  # the columns its build solved, before the load
+    assert again.load(tmp_path / "a")
+    _insert(again, 10.0)  # a pure replay
+    assert again.compliance.n_solves == built
+    again.save(tmp_path / "a")  # the same entry: left as it is
+    assert entry.stat().st_mtime_ns == written
+    again.save(tmp_path / "b")  # another folder: written there
+    (copy,) = (tmp_path / "b").glob("compliance-*.npz")
+    assert copy.read_bytes() == entry.read_bytes()

@@ -24,7 +24,9 @@ arrays. An entry that cannot be used (truncated, not an ``.npz``, another key in
 arrays of the wrong shape, with non-finite values or that do not match the checksum) is
 ignored with a one-line warning and rebuilt by the run; it never
 stops the run. Cost: reading is one ``np.load`` of |S|^2 floats; writing happens only when
-the run added columns, and an entry is not written past :data:`MAX_CACHED_DOFS` dofs.
+the folder's entry does not already hold the same dofs by the same history (its history
+and dofs are read to tell, not its block), and an entry is not written past
+:data:`MAX_CACHED_DOFS` dofs.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ class ComplianceCache:
 
     folder: Path
     warnings: list[str] = field(default_factory=list)
-    _loaded: dict[str, int] = field(default_factory=dict)  # n_solves when read or written
+    _unusable: set[Path] = field(default_factory=set)  # entries found unusable: rewritten
 
     @staticmethod
     def key(fingerprint: str) -> str:
@@ -110,6 +112,7 @@ class ComplianceCache:
             problem = f"it cannot be read ({type(exc).__name__}: {exc})"
         if problem:
             self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
+            self._unusable.add(path)
             return False
         if not compliance.restore(dofs.astype(np.int64), block.astype(np.float64), history):
             self.warnings.append(
@@ -117,21 +120,24 @@ class ComplianceCache:
                 "so far; not used"
             )
             return False
-        self._loaded[fingerprint] = compliance.n_solves
         return True
 
     def store(self, fingerprint: str, compliance: Compliance) -> None:
-        """Write the model's entry if the compliance solved columns since it was read (or
-        last written): a run that only replayed the entry leaves it as it is."""
-        if compliance.n_solves <= self._loaded.get(fingerprint, 0) or not compliance.cacheable:
+        """Write the model's entry unless the folder's entry already holds the same dofs by
+        the same history (a run that only replayed it leaves it as it is; a model saved to
+        another folder is written there)."""
+        if not compliance.cacheable:
             return
-        if compliance.size > MAX_CACHED_DOFS:
-            log.info(
-                "compliance of %d dofs not cached (limit %d)", compliance.size, MAX_CACHED_DOFS
-            )
+        held, sizes = compliance.held()
+        if not len(held):
+            return
+        if len(held) > MAX_CACHED_DOFS:
+            log.info("compliance of %d dofs not cached (limit %d)", len(held), MAX_CACHED_DOFS)
+            return
+        path = self.path(fingerprint)
+        if path not in self._unusable and self._holds(path, self.key(fingerprint), held, sizes):
             return
         dofs, block, history = compliance.export()
-        path = self.path(fingerprint)
         key = np.array(self.key(fingerprint))
         checksum = np.array(_checksum(dofs, block, history))
 
@@ -144,7 +150,23 @@ class ComplianceCache:
         except OSError as exc:
             self.warnings.append(f"tissue cache {path} could not be written ({exc.strerror})")
             return
-        self._loaded[fingerprint] = compliance.n_solves
+        self._unusable.discard(path)
+
+    @staticmethod
+    def _holds(path: Path, key: str, dofs: np.ndarray, history: np.ndarray) -> bool:
+        """The entry at ``path`` is of ``key`` and holds ``dofs`` by ``history`` (read
+        without its block; an entry that cannot be read holds nothing)."""
+        if not path.is_file():
+            return False
+        try:
+            with path.open("rb") as fh, np.load(fh, allow_pickle=False) as data:
+                return bool(
+                    str(data["key"]) == key
+                    and np.array_equal(data["history"], history)
+                    and np.array_equal(data["dofs"], dofs)
+                )
+        except Exception:  # unreadable: written afresh
+            return False
 
 
 def _checksum(dofs: np.ndarray, block: np.ndarray, history: np.ndarray) -> str:

@@ -169,13 +169,18 @@ class Compliance:
         new._ahead = [a.copy() for a in self._ahead]
         return new
 
+    def held(self) -> tuple[np.ndarray, np.ndarray]:
+        """The dofs and history :meth:`export` would give, without copying the block."""
+        dofs = np.concatenate([self._dofs, *self._ahead])
+        sizes = self._batches + [len(a) for a in self._ahead]
+        return dofs, np.array(sizes, dtype=np.int64)
+
     def export(self) -> tuple[np.ndarray, FloatArray, np.ndarray]:
         """The dofs (S,), block (S, S) and history (batch sizes) to save: the cached
         ones and, after them, those still ahead of a replay."""
         n = self._held()
-        dofs = np.concatenate([self._dofs, *self._ahead])
-        sizes = self._batches + [len(a) for a in self._ahead]
-        return dofs, self._buf[:n, :n].copy(), np.array(sizes, dtype=np.int64)
+        dofs, sizes = self.held()
+        return dofs, self._buf[:n, :n].copy(), sizes
 
     def restore(self, dofs: np.ndarray, block: FloatArray, history: np.ndarray) -> bool:
         """Take a saved block (of the same model: the caller checks that) whose history

@@ -153,6 +153,10 @@ class ScaledCompliance(Compliance):
         """The base's history."""
         return self.base.history
 
+    def held(self) -> tuple[np.ndarray, np.ndarray]:
+        """The base's dofs and history."""
+        return self.base.held()
+
     def export(self) -> tuple[np.ndarray, FloatArray, np.ndarray]:
         """The cached dofs, this tissue's block (the base's, scaled) and the history."""
         dofs, block, history = self.base.export()

@@ -384,7 +384,10 @@ def run_schedule(
 
 @cache
 def _threads() -> ThreadpoolController:
-    """The process's thread pools (found once: a limit through it costs microseconds)."""
+    """The process's thread pools (found once: a limit through it costs microseconds),
+    scipy's BLAS among them (the friction QP's, loaded with ``scipy.linalg``)."""
+    import scipy.linalg  # noqa: F401  (its BLAS loaded before the pools are found)
+
     return ThreadpoolController()
 
 
