@@ -114,7 +114,8 @@ class ComplianceCache:
             self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
             self._unusable.add(path)
             return False
-        if not compliance.restore(dofs.astype(np.int64), block.astype(np.float64), history):
+        block = block.astype(np.float64, copy=False)  # restore() takes its own copy
+        if not compliance.restore(dofs.astype(np.int64), block, history):
             self.warnings.append(
                 f"tissue cache {path} was built in another order than this model's columns "
                 "so far; not used"

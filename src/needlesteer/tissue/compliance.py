@@ -81,7 +81,7 @@ class Compliance:
         self.model = model
         self._pos = np.full(model.n_dofs, -1, dtype=np.int64)  # dof -> place in the block
         self._dofs = np.zeros(0, dtype=np.int64)
-        self._buf = np.zeros((0, 0))  # capacity grows by half; the block is its corner
+        self._buf = np.zeros((0, 0))  # capacity grows by an eighth; the block is its corner
         self.n_solves = 0  # columns solved since the compliance was made
         self._kept = _KeptRows(model.dim)
         self._batches: list[int] = []  # the sizes of the batches S joined in, in order
@@ -149,7 +149,7 @@ class Compliance:
         self._ahead.pop(0)
         return True
 
-    def _held(self) -> int:
+    def _n_held(self) -> int:
         """The dofs the buffer holds columns of: the cached ones and those ahead."""
         return len(self._dofs) + sum(len(a) for a in self._ahead)
 
@@ -161,7 +161,7 @@ class Compliance:
         new.model = self.model
         new._pos = self._pos.copy()
         new._dofs = self._dofs.copy()
-        n = self._held()
+        n = self._n_held()
         new._buf = self._buf[:n, :n].copy()
         new.n_solves = 0
         new._kept = _KeptRows(self.model.dim)
@@ -178,7 +178,7 @@ class Compliance:
     def export(self) -> tuple[np.ndarray, FloatArray, np.ndarray]:
         """The dofs (S,), block (S, S) and history (batch sizes) to save: the cached
         ones and, after them, those still ahead of a replay."""
-        n = self._held()
+        n = self._n_held()
         dofs, sizes = self.held()
         return dofs, self._buf[:n, :n].copy(), sizes
 
@@ -188,10 +188,8 @@ class Compliance:
         asked for in turn. False (nothing changed) if the histories part before this
         one's end (the saved bits are then not what this compliance would compute).
         ``history`` (the batch sizes) must add up to the dofs, each batch sorted."""
-        dofs = np.asarray(dofs, dtype=np.int64)
-        ends = np.cumsum(np.asarray(history, dtype=np.int64))
-        saved = np.split(dofs, ends[:-1]) if len(dofs) else []
-        mine = np.split(self._dofs, np.cumsum(self._batches)[:-1]) if self._batches else []
+        saved = _split(np.asarray(dofs, dtype=np.int64), np.asarray(history, dtype=np.int64))
+        mine = _split(self._dofs, np.asarray(self._batches, dtype=np.int64))
         if len(mine) > len(saved) or any(
             not np.array_equal(a, b) for a, b in zip(mine, saved, strict=False)
         ):
@@ -282,6 +280,11 @@ class Compliance:
         cols = np.asarray(cols, dtype=np.int64)
         self.ensure(np.concatenate([rows, cols]))
         return self._block[np.ix_(self._pos[rows], self._pos[cols])]
+
+
+def _split(dofs: np.ndarray, sizes: np.ndarray) -> list[np.ndarray]:
+    """The batches (views of ``dofs``) of a history's batch ``sizes``."""
+    return np.split(dofs, np.cumsum(sizes)[:-1]) if len(sizes) else []
 
 
 class _KeptRows:
