@@ -92,3 +92,35 @@ def test_rows_dropped_past_the_budget_are_weighed_again_to_the_same_bits(
     for b, w in zip(bs * 2, want * 2, strict=True):
         np.testing.assert_array_equal(c.cross_points(a, b), w)
         assert len(c._kept.probes) <= 6
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_load_of_point_forces_displaces_as_the_same_load_spread_on_its_dofs(dim: int) -> None:
+    """The capture of new points reads the displacement of a load of point forces through
+    the points' kept rows: the same, to rounding, as the load spread on its dofs, and the
+    dofs it caches are the same batches."""
+    from needlesteer.tissue.probes import PointLoad
+
+    model = _block(dim)
+    rng = np.random.default_rng(dim)
+    pts, cut = _patches(model, 4), _patches(model, 1, y0=6.5)
+    load = PointLoad(pts, rng.normal(size=(4, dim)), cut, rng.normal(size=dim))
+    at = model.locate(
+        model.entry_mm + np.array([[0.3, 2.0 + 0.9 * k, -0.2][:dim] for k in range(3)])
+    )
+    c = model.compliance
+    got = c.load_displacement(at, load)
+    dofs, values = load.spread()
+    want = c.displacement(at, dofs, values)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.abs(want).max())
+    dense = _dense(model, at, pts.concat(cut)) @ np.vstack([load.forces, load.extra_force]).ravel()
+    np.testing.assert_allclose(got.ravel(), dense, rtol=1e-10, atol=1e-13 * np.abs(dense).max())
+    assert abs(got).max() > 0
+    # no cut: the points alone
+    alone = c.load_displacement(at, PointLoad(pts, load.forces))
+    np.testing.assert_allclose(
+        alone,
+        c.displacement(at, *pts.spread(load.forces)),
+        rtol=1e-12,
+        atol=1e-14 * np.abs(want).max(),
+    )

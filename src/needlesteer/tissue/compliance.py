@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from needlesteer.se3 import FloatArray
-from needlesteer.tissue.probes import PointProbes
+from needlesteer.tissue.probes import PointLoad, PointProbes
 
 if TYPE_CHECKING:
     from needlesteer.tissue.fe import ElasticModel
@@ -55,6 +55,9 @@ CHUNK = 256
 ROWS_BYTES = 256 * 2**20
 """The memory the kept probe rows may take; past it they are dropped (and weighed again
 when asked for: the same bits)."""
+
+_RECENT = 4
+"""Probe sets whose slots the kept rows remember (a step asks for the same few again)."""
 
 
 class Compliance:
@@ -236,13 +239,29 @@ class Compliance:
         """Dense ``P_a K^-1 P_a^T`` (d Pa, d Pa) from a's dofs alone (for probes asked for
         once, whose rows are not worth keeping). Cost: O((Pa d nb)^2)."""
         self.ensure(a.dofs.ravel())
-        places = self._pos[a.dofs].ravel()
-        g = self._gathered(places, places)
-        n, nb = a.weights.shape
-        g = g.reshape(n, a.dim, nb, n, a.dim, nb)
-        return np.einsum("pcjqek,pj,qk->pcqe", g, a.weights, a.weights).reshape(
-            a.dim * n, a.dim * n
+        return self._gathered_block(a, a)
+
+    def _gathered_block(self, a: PointProbes, b: PointProbes) -> FloatArray:
+        """Dense ``P_a K^-1 P_b^T`` (d Pa, d Pb) gathered at both probes' (cached) dofs."""
+        g = self._gathered(self._pos[a.dofs].ravel(), self._pos[b.dofs].ravel())
+        (n, nb), (m, mb), d = a.weights.shape, b.weights.shape, a.dim
+        g = g.reshape(n, d, nb, m, d, mb)
+        return np.einsum("pcjqek,pj,qk->pcqe", g, a.weights, b.weights).reshape(d * n, d * m)
+
+    def load_displacement(self, a: PointProbes, load: PointLoad) -> FloatArray:
+        """Displacement (Pa, d) at points under a load of point forces: the load's points'
+        kept rows gathered at a's dofs, and the extra probe's block with a. The same as
+        :meth:`displacement` of the load spread on its dofs, to rounding. Cost:
+        O(Pa d nb (d M + d nb_extra)) for M points, not O(Pa d nb |load dofs|)."""
+        dofs = [load.points.dofs.ravel()] + (
+            [] if load.extra is None else [load.extra.dofs.ravel()]
         )
+        self.ensure(np.concatenate(dofs))  # as the load's dofs are, before a's
+        self.ensure(a.dofs.ravel())
+        u = self.cross_points(a, load.points) @ load.forces.ravel()
+        if load.extra is not None and load.extra_force is not None:
+            u = u + self._gathered_block(a, load.extra) @ load.extra_force
+        return u.reshape(-1, a.dim)
 
     def _gathered(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """The block's entries (len(rows), len(cols)) at places ``rows`` x ``cols``: one
@@ -307,6 +326,7 @@ class _KeptRows:
         self.probes: list[tuple[np.ndarray, FloatArray]] = []  # each slot's dofs, weights
         self.pool = np.zeros((0, 0))
         self.filled = np.zeros(0, dtype=np.int64)  # each slot's columns weighed so far
+        self._recent: list[tuple[PointProbes, np.ndarray]] = []  # probe sets met, their slots
 
     def rows(self, c: Compliance, b: PointProbes) -> np.ndarray:
         """The pool's rows (d Pb,) of b's probes, x0, y0, (z0,), x1, ...: weighed for the
@@ -315,10 +335,11 @@ class _KeptRows:
         if (len(self.probes) + len(b)) * d * max(n, self.pool.shape[1]) * 8 > ROWS_BYTES:
             self.clear()
         w = b.weights
-        ends = w.shape[1] - np.argmax(w[:, ::-1] != 0.0, axis=1)
-        ends[~w.any(axis=1)] = 0
         slots = np.empty(len(b), dtype=np.int64)
-        for i, k in enumerate(ends.tolist()):
+        known = self._known(b, slots)
+        ends = w.shape[1] - np.argmax(w[known:, ::-1] != 0.0, axis=1)
+        ends[~w[known:].any(axis=1)] = 0
+        for i, k in enumerate(ends.tolist(), start=known):
             dofs, wk = b.dofs[i, :, :k], w[i, :k]
             key = dofs.tobytes() + wk.tobytes()
             slot = self.slots.get(key)
@@ -326,8 +347,25 @@ class _KeptRows:
                 slot = self.slots[key] = len(self.probes)
                 self.probes.append((np.ascontiguousarray(dofs), wk.copy()))
             slots[i] = slot
+        self._recent = [(b, slots), *self._recent[: _RECENT - 1]]
         self._fill(c, slots)
         return (d * slots[:, None] + np.arange(d)).ravel()
+
+    def _known(self, b: PointProbes, slots: np.ndarray) -> int:
+        """How many of b's first probes are those of a probe set met lately (the same
+        object, or one b begins with: the last step's points, the markers), their slots
+        written to ``slots``: the slots their content would find, without the look-up."""
+        for seen, seen_slots in self._recent:
+            n = len(seen)
+            if seen is b or (
+                n <= len(b)
+                and seen.dofs.shape[1:] == b.dofs.shape[1:]
+                and np.array_equal(seen.weights, b.weights[:n])
+                and np.array_equal(seen.dofs, b.dofs[:n])
+            ):
+                slots[:n] = seen_slots
+                return n
+        return 0
 
     def _fill(self, c: Compliance, slots: np.ndarray) -> None:
         """Weigh the slots' rows up to the block's size (from the chunk each stopped in)."""

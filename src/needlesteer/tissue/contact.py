@@ -38,6 +38,7 @@ import scipy.sparse as sp
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import ConstraintSet, PointProbes, solve_condensed, solve_direct
 from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.probes import PointLoad
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -76,6 +77,9 @@ class Solved:
         Displacement of the markers (in the plane, in 2D), mm.
     load_dofs, load : ndarray
         The load on the tissue (applied plus constraint forces), dofs and N/mm.
+    forces : PointLoad or None
+        The same load as forces at the points (and the cut), where the solve has them
+        (the Delassus solve), for the displacement elsewhere at the points' cost.
     """
 
     lam: FloatArray
@@ -83,6 +87,7 @@ class Solved:
     u_markers: FloatArray
     load_dofs: np.ndarray
     load: FloatArray
+    forces: PointLoad | None = None
 
 
 @dataclass(frozen=True)
@@ -127,11 +132,20 @@ def normal_frames(t: FloatArray) -> FloatArray:
     """
     if t.shape[1] == 2:
         return normals(t)[:, None, :]
-    helper = np.zeros_like(t)
-    helper[np.arange(len(t)), np.argmin(np.abs(t), axis=1)] = 1.0
-    n1 = helper - np.einsum("ij,ij->i", helper, t)[:, None] * t
-    n1 /= np.linalg.norm(n1, axis=1, keepdims=True)
-    return np.stack([n1, np.cross(t, n1)], axis=1)
+    # written out component by component: these are small arrays, met in every step, where
+    # np.cross and np.linalg.norm cost more in their set-up than in their arithmetic
+    rows = np.arange(len(t))
+    axis = np.argmin(np.abs(t), axis=1)
+    n1 = -t[rows, axis][:, None] * t
+    n1[rows, axis] += 1.0
+    n1 /= np.sqrt(n1[:, 0] * n1[:, 0] + n1[:, 1] * n1[:, 1] + n1[:, 2] * n1[:, 2])[:, None]
+    (a, b, c), (x, y, z) = t.T, n1.T
+    out = np.empty((len(t), 2, 3))
+    out[:, 0] = n1
+    out[:, 1, 0] = b * z - c * y
+    out[:, 1, 1] = c * x - a * z
+    out[:, 1, 2] = a * y - b * x
+    return out
 
 
 def reference_equilibrium(
@@ -334,7 +348,7 @@ def delassus_equilibrium(
     fc = np.zeros(d) if cut_force_n is None else cut_force_n / thick
     B, Bc = contact.B, contact.Bc
     u0 = (B @ F0.ravel() + Bc @ fc).reshape(M, d)
-    A = directional_block(B, pts, dirs)
+    A = directional_block(B, pts, dirs, (M, d - 1))
     rhs = g - np.einsum("ij,ij->i", dirs, u0[pts])
     c_pts = (
         np.full(M, model.constraint_compliance) if point_compliance is None else point_compliance
@@ -353,18 +367,55 @@ def delassus_equilibrium(
     return response(contact, points, cut_probe if cut_force_n is not None else None, F, fc, mu)
 
 
-def directional_block(B: FloatArray, pts: np.ndarray, dirs: FloatArray) -> FloatArray:
+def directional_block(
+    B: FloatArray, pts: np.ndarray, dirs: FloatArray, tiles: tuple[int, int] = (0, 0)
+) -> FloatArray:
     """``A = D^T B D`` (m, m): the operator B (dM, dM) between rows that each take one
-    point's displacement along one direction (``pts`` (m,), ``dirs`` (m, d)). O(m^2 d)."""
+    point's displacement along one direction (``pts`` (m,), ``dirs`` (m, d)). O(m^2 d).
+
+    ``tiles`` (n, G): the first G n rows are G groups of the points 0 .. n - 1 in order
+    (a direction of every point, group by group), read through strided views of B rather
+    than gathered; the rest is gathered. The same sums in the same order either way.
+    """
     d = dirs.shape[1]
-    cols = [d * pts + c for c in range(d)]
-    BD = B[:, cols[0]] * dirs[:, 0]
-    for c in range(1, d):
-        BD = BD + B[:, cols[c]] * dirs[:, c]  # (dM, m)
-    A = BD[cols[0]] * dirs[:, 0:1]
-    for c in range(1, d):
-        A = A + BD[cols[c]] * dirs[:, c : c + 1]
-    return np.asarray(A)
+    n, groups = tiles
+    head = n * groups
+    if head and not np.array_equal(pts[:head], np.tile(np.arange(n), groups)):
+        raise ValueError(f"directional_block: the first {head} points are not {groups} runs")
+    BD = np.empty((len(B), len(pts)))
+    Bv = B.reshape(len(B), -1, d)[:, :n]  # (dM, n, d): the columns of points 0 .. n - 1
+    for g in range(groups):
+        BD[:, g * n : (g + 1) * n] = _along_last(Bv, dirs[g * n : (g + 1) * n])
+    if head < len(pts):
+        rest, cols = dirs[head:], d * pts[head:]
+        acc = B[:, cols] * rest[:, 0]
+        for c in range(1, d):
+            acc = acc + B[:, cols + c] * rest[:, c]
+        BD[:, head:] = acc
+    A = np.empty((len(pts), len(pts)))
+    Rv = BD.reshape(-1, d, len(pts))[:n]  # (n, d, m): the rows of points 0 .. n - 1
+    for g in range(groups):
+        D = dirs[g * n : (g + 1) * n]
+        acc = Rv[:, 0] * D[:, 0:1]
+        for c in range(1, d):
+            acc = acc + Rv[:, c] * D[:, c : c + 1]
+        A[g * n : (g + 1) * n] = acc
+    if head < len(pts):
+        rest, rows = dirs[head:], d * pts[head:]
+        acc = BD[rows] * rest[:, 0:1]
+        for c in range(1, d):
+            acc = acc + BD[rows + c] * rest[:, c : c + 1]
+        A[head:] = acc
+    return A
+
+
+def _along_last(V: FloatArray, D: FloatArray) -> FloatArray:
+    """``sum_c V[:, :, c] * D[:, c]`` (R, n) in the order c = 0, 1, ..., V (R, n, d),
+    D (n, d): of each of n points, its d components taken along its direction."""
+    acc = V[:, :, 0] * D[:, 0]
+    for c in range(1, D.shape[1]):
+        acc = acc + V[:, :, c] * D[:, c]
+    return np.asarray(acc)
 
 
 def response(
@@ -381,8 +432,6 @@ def response(
     u_points = (contact.B @ Ff + contact.Bc @ fc).reshape(M, d)
     u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, d)
     # the load on the tissue (N/mm), for the capture of new points and the full field
-    if cut_probe is not None:
-        load_dofs, load = points.concat(cut_probe).spread(np.vstack([F, fc[None, :]]))
-    else:
-        load_dofs, load = points.spread(F)
-    return Solved(lam, u_points, u_markers, load_dofs, load)
+    forces = PointLoad(points, F, cut_probe, fc) if cut_probe is not None else PointLoad(points, F)
+    load_dofs, load = forces.spread()
+    return Solved(lam, u_points, u_markers, load_dofs, load, forces)

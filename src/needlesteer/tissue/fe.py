@@ -76,6 +76,7 @@ EDGES = ("x_min", "x_max", "y_min", "y_max")
 FACES = (*EDGES, "z_min", "z_max")
 """The 3D block's faces."""
 _CANDIDATES = 6  # elements tried per point by the locator, nearest centroids first
+_WIDER = 64  # then, for the points none of those holds (a graded mesh's coarse elements)
 
 
 @BilinearForm
@@ -224,7 +225,8 @@ class ElasticModel:
 
         The element is found among the ``_CANDIDATES`` elements with the nearest centroids
         (a k-d tree built once), by its barycentric coordinates; a point none of them holds
-        (a badly graded mesh) is searched in every element. The weights are the Lagrange
+        (a graded mesh's coarse elements) among the ``_WIDER`` nearest, and failing those in
+        every element (see :meth:`_find`). The weights are the Lagrange
         shape functions written out in scikit-fem's local order (vertices, then the edges'
         midpoints), so a marker's displacement is interpolated inside its element, not
         snapped to a node. Cost: O(P log n_elements).
@@ -250,30 +252,33 @@ class ElasticModel:
         return self._find(np.asarray(points_mm, dtype=np.float64).reshape(-1, self.dim))[0]
 
     def _find(self, pts: FloatArray) -> tuple[np.ndarray, FloatArray]:
-        """Elements holding the points (P,) and the points' reference coordinates (d, P)."""
-        d = self.dim
+        """Elements holding the points (P,) and the points' reference coordinates (d, P).
+
+        Among the ``_CANDIDATES`` elements of the nearest centroids, the one the point is
+        deepest in (its least barycentric coordinate the largest); a point none of them
+        holds is looked for among ``_WIDER`` nearest, taken from there only if it lies
+        strictly inside one (there is then no other), else among every element.
+        """
         if self._tree is None:
             p, t = self.mesh.p, self.mesh.t
-            nb = self.basis.element_dofs.shape[0] // d
+            nb = self.basis.element_dofs.shape[0] // self.dim
             self._dofs_by_point = np.ascontiguousarray(
-                self.basis.element_dofs.reshape(nb, d, -1).transpose(2, 1, 0)
+                self.basis.element_dofs.reshape(nb, self.dim, -1).transpose(2, 1, 0)
             )  # (E, d, nb)
             self._tree = cKDTree(p[:, t].mean(axis=1).T)
-            # affine maps x = A xi + b, inverted once: xi = invA (x - b)
-            self._inv_a = inverse_maps(p, t)  # (d, d, E)
-            self._origin = p[:, t[0]]
-        k = min(_CANDIDATES, self.mesh.t.shape[1])
-        cand = self._tree.query(pts, k)[1].reshape(len(pts), k)
-        xi = self._reference(pts, cand)  # (d, P, k)
-        worst = np.minimum(xi.min(axis=0), first_barycentric(xi))  # (P, k)
-        best = np.argmax(worst, axis=1)
-        rows = np.arange(len(pts))
-        tol = -1e-12
-        lost = np.flatnonzero(worst[rows, best] < tol)
-        cells = cand[rows, best]
-        found = xi[:, rows, best]  # (d, P)
-        for i in lost:  # not among the nearest: every element
-            every = np.arange(self.mesh.t.shape[1])[None, :]
+            # affine maps x = A xi + b, inverted once: xi = invA (x - b), element by element
+            self._inv_a = np.ascontiguousarray(inverse_maps(p, t).transpose(2, 0, 1))  # (E, d, d)
+            self._origin = np.ascontiguousarray(p[:, t[0]].T)  # (E, d)
+        n_elements = self.mesh.t.shape[1]
+        cells, found, worst = self._deepest(pts, min(_CANDIDATES, n_elements))
+        lost = np.flatnonzero(worst < -1e-12)
+        if len(lost) and n_elements > _CANDIDATES:  # not among the nearest: more of them
+            c, x, w = self._deepest(pts[lost], min(_WIDER, n_elements))
+            inside = w > 1e-12
+            cells[lost[inside]], found[:, lost[inside]] = c[inside], x[:, inside]
+            lost = lost[~inside]
+        for i in lost:  # every element
+            every = np.arange(n_elements)[None, :]
             xe = self._reference(pts[i : i + 1], every)
             we = np.minimum(xe.min(axis=0), first_barycentric(xe))[0]
             if we.max() < -1e-9:
@@ -283,14 +288,25 @@ class ElasticModel:
             found[:, i] = xe[:, 0, cells[i]]
         return cells, found
 
+    def _deepest(self, pts: FloatArray, k: int) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """Among the k elements of the nearest centroids, the one each point (P, d) is
+        deepest in (P,), its reference coordinates there (d, P) and its least barycentric
+        coordinate there (P,): negative if none of them holds the point."""
+        cand = self._tree.query(pts, k)[1].reshape(len(pts), k)  # type: ignore[union-attr]
+        xi = self._reference(pts, cand)  # (d, P, k)
+        worst = np.minimum(xi.min(axis=0), first_barycentric(xi))  # (P, k)
+        best = np.argmax(worst, axis=1)
+        rows = np.arange(len(pts))
+        return cand[rows, best], xi[:, rows, best], worst[rows, best]
+
     def _reference(self, pts: FloatArray, cells: np.ndarray) -> FloatArray:
         """Reference coordinates (d, P, k) of points (P, d) in elements ``cells`` (P, k)."""
-        dx = pts.T[:, :, None] - self._origin[:, cells]  # (d, P, k)
-        inv = self._inv_a[:, :, cells]  # (d, d, P, k)
-        out = inv[:, 0] * dx[0]
+        dx = pts[:, None, :] - self._origin[cells]  # (P, k, d)
+        inv = self._inv_a[cells]  # (P, k, d, d), each element's block contiguous
+        out = inv[..., 0] * dx[..., 0, None]
         for j in range(1, self.dim):
-            out = out + inv[:, j] * dx[j]
-        return np.asarray(out)
+            out = out + inv[..., j] * dx[..., j, None]
+        return np.asarray(out.transpose(2, 0, 1))
 
     def free_solve_columns(self, dofs: np.ndarray) -> FloatArray:
         """Columns (N, k) of K^-1 for the given dofs (zero for fixed dofs), in batches."""

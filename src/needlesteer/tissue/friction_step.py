@@ -173,7 +173,7 @@ def _qp_rows(
         compliance = np.append(compliance, model.constraint_compliance + sub.cut)
         lo, hi = np.append(lo, 0.0), np.append(hi, ip.cutting_force_n / thick)
         warm = np.append(warm, 1.0)
-    A = directional_block(B, pts, dirs)
+    A = directional_block(B, pts, dirs, (M, d))
     A.flat[:: len(A) + 1] += compliance
     r = g - np.einsum("ij,ij->i", dirs, u0[pts])
     return A, r, lo, hi, warm

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["PointProbes"]
+__all__ = ["PointLoad", "PointProbes"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +106,35 @@ class PointProbes:
     def interpolate(self, u: FloatArray) -> FloatArray:
         """Displacement (P, d) at the points from a full dof vector (N,)."""
         return np.asarray(np.einsum("pcj,pj->pc", u[self.dofs], self.weights))
+
+
+@dataclass(frozen=True)
+class PointLoad:
+    """A load on the tissue as forces at probed points, before it is spread on the dofs:
+    the shaft's points, and the cut's or the hold's patch while the tip has one.
+
+    The displacement it makes at other points is a product with the points' rows of the
+    compliance, which the step keeps (:meth:`~needlesteer.tissue.compliance.Compliance.
+    load_displacement`), O(d M) per probed dof instead of O(|load dofs|).
+
+    Attributes
+    ----------
+    points : PointProbes
+    forces : ndarray, shape (M, d)
+        N/mm (the tissue model's units).
+    extra : PointProbes or None
+        One more probe (the cut's patch).
+    extra_force : ndarray, shape (d,)
+    """
+
+    points: PointProbes
+    forces: FloatArray
+    extra: PointProbes | None = None
+    extra_force: FloatArray | None = None
+
+    def spread(self) -> tuple[np.ndarray, FloatArray]:
+        """The load on the dofs: (sorted dofs, values), as :meth:`PointProbes.spread`."""
+        if self.extra is None or self.extra_force is None:
+            return self.points.spread(self.forces)
+        both = self.points.concat(self.extra)
+        return both.spread(np.vstack([self.forces, self.extra_force[None, :]]))

@@ -31,7 +31,7 @@ from needlesteer.tissue.fe import ElasticModel
 
 if TYPE_CHECKING:
     from needlesteer.se3 import FloatArray
-    from needlesteer.tissue.probes import PointProbes
+    from needlesteer.tissue.probes import PointLoad, PointProbes
 
 __all__ = ["ScaledCompliance", "ScaledElastic", "stiffness", "stiffness_key"]
 
@@ -177,6 +177,10 @@ class ScaledCompliance(Compliance):
     def displacement(self, a: PointProbes, dofs: np.ndarray, load: FloatArray) -> FloatArray:
         """Displacement (Pa, d) at points under a load (the base's, scaled)."""
         return self.base.displacement(a, dofs, load) * self.scale
+
+    def load_displacement(self, a: PointProbes, load: PointLoad) -> FloatArray:
+        """Displacement (Pa, d) at points under point forces (the base's, scaled)."""
+        return self.base.load_displacement(a, load) * self.scale
 
     def block(self, rows: np.ndarray, cols: np.ndarray) -> FloatArray:
         """Dense ``K^-1[rows, cols]`` (the base's, scaled)."""

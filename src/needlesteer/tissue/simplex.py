@@ -20,6 +20,11 @@ EDGE_PAIRS = {
 }
 """The edges of a triangle and a tetrahedron in scikit-fem's local order (P2's edge dofs)."""
 
+_EDGE_ENDS = {
+    d: (np.array([i for i, _ in pairs]), np.array([j for _, j in pairs]))
+    for d, pairs in EDGE_PAIRS.items()
+}
+
 
 def shape_count(dim: int, order: int) -> int:
     """Shape functions of a P1 or P2 simplex: its vertices, and for P2 its edges.
@@ -59,8 +64,8 @@ def lagrange_weights(xi: FloatArray, order: int) -> FloatArray:
         return np.ascontiguousarray(lam.T)
     w = np.empty((xi.shape[1], shape_count(d, 2)))
     w[:, : d + 1] = (lam * (2 * lam - 1)).T
-    for k, (i, j) in enumerate(EDGE_PAIRS[d]):
-        w[:, d + 1 + k] = 4 * lam[i] * lam[j]
+    i, j = _EDGE_ENDS[d]
+    w[:, d + 1 :] = (4 * lam[i] * lam[j]).T
     return w
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import PointProbes
+from needlesteer.tissue.probes import PointLoad
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -44,6 +45,9 @@ class TissueState:
     load_dofs, load : ndarray
         The current load on the tissue (constraint and applied forces), dofs and N/mm:
         the displacement anywhere is ``C[:, load_dofs] @ load``.
+    load_forces : PointLoad or None
+        The same load as the forces at the points and the cut that make it, where the
+        step's solve has them (None before the puncture and after a sparse solve).
     pause_s : float
         Time since the base stopped (0 while it moves), s.
     pause_forces_n : ndarray, shape (M,)
@@ -79,6 +83,7 @@ class TissueState:
     probes: PointProbes | None = field(default=None, repr=False)
     delassus_points: FloatArray | None = field(default=None, repr=False)
     delassus_markers: FloatArray | None = field(default=None, repr=False)
+    load_forces: PointLoad | None = field(default=None, repr=False)
 
     @property
     def punctured(self) -> bool:

@@ -34,6 +34,7 @@ from needlesteer.tissue.contact import Delassus, Solved, Solver, equilibrium, re
 from needlesteer.tissue.fe import PointProbes
 from needlesteer.tissue.friction_step import friction_step
 from needlesteer.tissue.path import NeedlePath
+from needlesteer.tissue.probes import PointLoad
 from needlesteer.tissue.state import TissueState
 from needlesteer.tissue.travel import tip_arc_for_base
 
@@ -159,6 +160,7 @@ def step(
         probes=shaft.probes,
         delassus_points=contact.B,
         delassus_markers=contact.Q,
+        load_forces=interface.solved.forces,
     )
 
 
@@ -186,6 +188,7 @@ def _indented(
         markers_mm=_moved(model, sol.u_markers),
         load_dofs=sol.load_dofs,
         load=sol.load,
+        load_forces=None,
     )
 
 
@@ -278,11 +281,11 @@ def _captured_points(
     h = ip.constraint_spacing_mm
     d_tip = s_tip - state.tip_arc_mm
     # the indentation springs back when the tip cuts in: the first cut sees the tissue at rest
-    load_dofs, load = (
-        (state.load_dofs, state.load)
-        if state.punctured
-        else (np.zeros(0, dtype=np.int64), np.zeros(0))
+    load: PointLoad | tuple[np.ndarray, FloatArray] = (
+        (state.load_dofs, state.load) if state.load_forces is None else state.load_forces
     )
+    if not state.punctured:
+        load = (np.zeros(0, dtype=np.int64), np.zeros(0))
     p_new = shaft.p_new
     at_mm, iterations = [p_new], [np.full(len(p_new), 2 if ip.capture_deformed else 0)]
     cut_point = False
@@ -293,11 +296,11 @@ def _captured_points(
             holding = state.tip_contact_xy if not moving else None
             at_mm.append(p_tip if holding is None else holding[None, :])
             iterations.append(np.array([1 if holding is None and ip.capture_deformed else 0]))
-    X_touched, touched = _captured(
-        model, np.vstack(at_mm), np.concatenate(iterations), load_dofs, load
-    )
+    X_touched = _captured(model, np.vstack(at_mm), np.concatenate(iterations), load)
     n_new_points = len(p_new)
-    if ip.loads != "point":  # the loads over the needle's size: each point's patch
+    if ip.loads == "point":
+        touched = model.locate(X_touched)
+    else:  # the loads over the needle's size: each point's patch
         _, t_new = path.at(shaft.s[len(shaft.s) - n_new_points :])
         touched = model.needle_loads.probes(X_touched[:n_new_points], t_new, "shaft")
         if cut_point:
@@ -420,10 +423,10 @@ def _captured(
     model: TissueModel,
     p: FloatArray,
     iterations: np.ndarray,
-    load_dofs: np.ndarray,
-    load: FloatArray,
-) -> tuple[FloatArray, PointProbes]:
-    """Material points X (P, d) now displaced to ``p`` (P, d) under the load, and their probes.
+    load: PointLoad | tuple[np.ndarray, FloatArray],
+) -> FloatArray:
+    """Material points X (P, d) now displaced to ``p`` (P, d) under the load (as point
+    forces, or on dofs).
 
     X = p - u(X), by ``iterations`` (P,) fixed-point iterations per point (0: X = p), all
     points of an iteration located and interpolated together.
@@ -431,9 +434,12 @@ def _captured(
     X = p.copy()
     for k in range(int(iterations.max(initial=0))):
         active = np.flatnonzero(iterations > k)
-        u = model.displacement_at(X[active], load_dofs, load)
+        if isinstance(load, PointLoad):
+            u = model.compliance.load_displacement(model.locate(X[active]), load)
+        else:
+            u = model.displacement_at(X[active], *load)
         X[active] = model.clamp(p[active] - u)
-    return X, model.locate(X)
+    return X
 
 
 def _moved(model: TissueModel, u_markers: FloatArray) -> FloatArray:
