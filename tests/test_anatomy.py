@@ -303,3 +303,31 @@ def test_a_label_deforms_with_its_box_and_a_translation_is_exact():
     mid = (rest[0] + rest[7]) / 2.0
     np.testing.assert_allclose(bent.displacement(mid[None])[0], [0.5, 0.0, 0.0])
     assert (np.abs(bent.displacement(x)) <= 1.0 + 1e-12).all()
+
+
+def test_the_cone_problem_and_the_norms_are_the_stacked_numpy_forms_to_the_bit() -> None:
+    """``_line_min`` picks among t = 0, 1 and the root as an argmin over the stacked three
+    would, and ``norms3`` sums as ``np.linalg.norm``: the written-out forms change no bit."""
+    from needlesteer.anatomy.tube import _dot, _line_min
+    from needlesteer.clearance import norms3
+
+    def stacked(e: np.ndarray, f: np.ndarray, dr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        big_f, g, big_e = _dot(f, f), _dot(e, f), _dot(e, e)
+        steep = big_f > dr * dr
+        safe = np.where(steep, big_f - dr * dr, 1.0)
+        u = np.sign(dr) * np.abs(dr) * np.sqrt(np.maximum(big_e * big_f - g * g, 0.0) / safe)
+        root = np.where(steep & (big_f > 0.0), (g + u) / np.where(big_f > 0.0, big_f, 1.0), 0.0)
+        ts = np.stack([np.zeros_like(dr), np.ones_like(dr), np.clip(root, 0.0, 1.0)])
+        values = np.linalg.norm(e[None] - ts[..., None] * f[None], axis=-1) - dr[None] * ts
+        i = np.argmin(values, axis=0)[None]
+        return np.take_along_axis(values, i, 0)[0], np.take_along_axis(ts, i, 0)[0]
+
+    rng = np.random.default_rng(12)
+    for n in (1, 9, 400):
+        e, f, dr = 40 * rng.normal(size=(n, 3)), 8 * rng.normal(size=(n, 3)), rng.normal(size=n)
+        f[::4], dr[::5] = 0.0, 0.0  # a ball; equal radii
+        e[::3] = 0.4 * f[::3]  # on the axis
+        for got, want in zip(_line_min(e, f, dr), stacked(e, f, dr), strict=True):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(norms3(e), np.linalg.norm(e, axis=-1))
+    np.testing.assert_array_equal(norms3(np.ones((4, 2))), np.sqrt(2.0) * np.ones(4))

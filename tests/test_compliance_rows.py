@@ -110,7 +110,7 @@ def test_a_load_of_point_forces_displaces_as_the_same_load_spread_on_its_dofs(di
     )
     c = model.compliance
     got = c.load_displacement(at, load)
-    dofs, values = load.spread()
+    dofs, values = load.on_dofs
     want = c.displacement(at, dofs, values)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14 * np.abs(want).max())
     dense = _dense(model, at, pts.concat(cut)) @ np.vstack([load.forces, load.extra_force]).ravel()

@@ -422,7 +422,17 @@ def _origin_segment_distance(a: FloatArray, b: FloatArray) -> FloatArray:
     ab = b - a
     den = _dot(ab, ab)
     t = np.clip(-_dot(a, ab) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
-    return np.asarray(np.linalg.norm(a + t[..., None] * ab, axis=-1), dtype=np.float64)
+    return norms3(a + t[..., None] * ab)
+
+
+def norms3(v: FloatArray) -> FloatArray:
+    """|v| (...,) of vectors v (..., 3), summed as ``np.linalg.norm`` sums them (x, y, z,
+    so the same bits) without its set-up, which dominates on the many small arrays of a
+    planner's clearances (other lengths: ``np.linalg.norm``)."""
+    if v.shape[-1] != 3:
+        return np.asarray(np.linalg.norm(v, axis=-1), dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.asarray(np.sqrt(x * x + y * y + z * z), dtype=np.float64)
 
 
 # A triangle or a pair of segments this flat (|cross|^2 under this share of the product of

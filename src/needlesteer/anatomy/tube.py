@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from needlesteer.clearance import norms3 as _norm
 from needlesteer.clearance import segment_distance
 from needlesteer.se3 import FloatArray
 
@@ -56,11 +57,13 @@ def _line_min(e: FloatArray, f: FloatArray, dr: FloatArray) -> tuple[FloatArray,
     safe = np.where(steep, big_f - dr * dr, 1.0)
     u = np.sign(dr) * np.abs(dr) * np.sqrt(np.maximum(big_e * big_f - g * g, 0.0) / safe)
     root = np.where(steep & (big_f > 0.0), (g + u) / np.where(big_f > 0.0, big_f, 1.0), 0.0)
-    ts = np.stack([np.zeros_like(dr), np.ones_like(dr), np.clip(root, 0.0, 1.0)])
-    values = np.linalg.norm(e[None] - ts[..., None] * f[None], axis=-1) - dr[None] * ts
-    i = np.argmin(values, axis=0)
-    pick = np.take_along_axis
-    return pick(values, i[None], 0)[0], pick(ts, i[None], 0)[0]
+    # h at t = 0, 1 and the clipped root, the first least kept (as argmin keeps it)
+    t = np.clip(root, 0.0, 1.0)
+    best, at = _norm(e), np.zeros_like(t)
+    for value, where in ((_norm(e - f) - dr, 1.0), (_norm(e - t[..., None] * f) - dr * t, t)):
+        lower = value < best
+        best, at = np.where(lower, value, best), np.where(lower, where, at)
+    return best, at
 
 
 def point_cone_distance(

@@ -38,7 +38,7 @@ import scipy.sparse as sp
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import ConstraintSet, PointProbes, solve_condensed, solve_direct
 from needlesteer.tissue.path import NeedlePath
-from needlesteer.tissue.probes import PointLoad
+from needlesteer.tissue.probes import PointLoad, load_on_dofs
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -75,19 +75,30 @@ class Solved:
         Displacement of the constraint points, mm.
     u_markers : ndarray, shape (K, d)
         Displacement of the markers (in the plane, in 2D), mm.
-    load_dofs, load : ndarray
-        The load on the tissue (applied plus constraint forces), dofs and N/mm.
+    on_dofs : (ndarray, ndarray) or None
+        The load on the tissue (applied plus constraint forces), dofs and N/mm, where the
+        solve made it on the dofs (the sparse solves).
     forces : PointLoad or None
-        The same load as forces at the points (and the cut), where the solve has them
-        (the Delassus solve), for the displacement elsewhere at the points' cost.
+        The load as forces at the points (and the cut), where the solve has them (the
+        Delassus solve), for the displacement elsewhere at the points' cost; spread on
+        the dofs only when asked for (:attr:`load_dofs`, :attr:`load`).
     """
 
     lam: FloatArray
     u_points: FloatArray
     u_markers: FloatArray
-    load_dofs: np.ndarray
-    load: FloatArray
-    forces: PointLoad | None = None
+    on_dofs: tuple[np.ndarray, FloatArray] | None = field(default=None, repr=False)
+    forces: PointLoad | None = field(default=None, repr=False)
+
+    @property
+    def load_dofs(self) -> np.ndarray:
+        """The dofs the load is on (sorted)."""
+        return load_on_dofs(self.on_dofs, self.forces)[0]
+
+    @property
+    def load(self) -> FloatArray:
+        """The load's values on :attr:`load_dofs`, N/mm."""
+        return load_on_dofs(self.on_dofs, self.forces)[1]
 
 
 @dataclass(frozen=True)
@@ -227,7 +238,7 @@ def reference_equilibrium(
     # the load on the tissue: applied forces plus constraint forces G^T lambda
     load_vec = f + (G.T @ lam if G.shape[0] else 0.0)
     load_dofs = np.flatnonzero(load_vec)
-    return Solved(lam, u_points, u_markers, load_dofs, load_vec[load_dofs])
+    return Solved(lam, u_points, u_markers, on_dofs=(load_dofs, load_vec[load_dofs]))
 
 
 def _along(P: tuple[sp.csr_matrix, ...], direction: FloatArray) -> sp.csr_matrix:
@@ -433,5 +444,4 @@ def response(
     u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, d)
     # the load on the tissue (N/mm), for the capture of new points and the full field
     forces = PointLoad(points, F, cut_probe, fc) if cut_probe is not None else PointLoad(points, F)
-    load_dofs, load = forces.spread()
-    return Solved(lam, u_points, u_markers, load_dofs, load, forces)
+    return Solved(lam, u_points, u_markers, forces=forces)

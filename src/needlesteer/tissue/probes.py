@@ -11,13 +11,14 @@ the direct solves.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["PointLoad", "PointProbes"]
+__all__ = ["NO_LOAD", "PointLoad", "PointProbes", "load_on_dofs"]
 
 
 @dataclass(frozen=True)
@@ -132,9 +133,24 @@ class PointLoad:
     extra: PointProbes | None = None
     extra_force: FloatArray | None = None
 
-    def spread(self) -> tuple[np.ndarray, FloatArray]:
-        """The load on the dofs: (sorted dofs, values), as :meth:`PointProbes.spread`."""
+    @cached_property
+    def on_dofs(self) -> tuple[np.ndarray, FloatArray]:
+        """The load on the dofs: (sorted dofs, values), as :meth:`PointProbes.spread`;
+        spread when first asked for (a step needs it only for the full field)."""
         if self.extra is None or self.extra_force is None:
             return self.points.spread(self.forces)
         both = self.points.concat(self.extra)
         return both.spread(np.vstack([self.forces, self.extra_force[None, :]]))
+
+
+NO_LOAD: tuple[np.ndarray, FloatArray] = (np.zeros(0, dtype=np.int64), np.zeros(0))
+"""No load on any dof: (dofs, values)."""
+
+
+def load_on_dofs(
+    on_dofs: tuple[np.ndarray, FloatArray] | None, forces: PointLoad | None
+) -> tuple[np.ndarray, FloatArray]:
+    """A load held on its dofs, or as point forces (spread once), or none."""
+    if forces is not None:
+        return forces.on_dofs
+    return NO_LOAD if on_dofs is None else on_dofs

@@ -15,7 +15,7 @@ import numpy as np
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import PointProbes
-from needlesteer.tissue.probes import PointLoad
+from needlesteer.tissue.probes import PointLoad, load_on_dofs
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -44,10 +44,13 @@ class TissueState:
         Marker positions.
     load_dofs, load : ndarray
         The current load on the tissue (constraint and applied forces), dofs and N/mm:
-        the displacement anywhere is ``C[:, load_dofs] @ load``.
+        the displacement anywhere is ``C[:, load_dofs] @ load`` (properties: the load is
+        held as ``on_dofs`` or as ``load_forces``, spread on the dofs when first asked for).
+    on_dofs : (ndarray, ndarray) or None
+        The load on its dofs, where a sparse solve made it so (the indentation).
     load_forces : PointLoad or None
-        The same load as the forces at the points and the cut that make it, where the
-        step's solve has them (None before the puncture and after a sparse solve).
+        The load as the forces at the points and the cut that make it, where the step's
+        solve has them (None before the puncture and after a sparse solve).
     pause_s : float
         Time since the base stopped (0 while it moves), s.
     pause_forces_n : ndarray, shape (M,)
@@ -73,8 +76,6 @@ class TissueState:
     stick: np.ndarray
     tangential_n: FloatArray
     markers_mm: FloatArray
-    load_dofs: np.ndarray = field(repr=False)
-    load: FloatArray = field(repr=False)
     pause_s: float = 0.0
     pause_forces_n: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     points_born_mm: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
@@ -83,7 +84,18 @@ class TissueState:
     probes: PointProbes | None = field(default=None, repr=False)
     delassus_points: FloatArray | None = field(default=None, repr=False)
     delassus_markers: FloatArray | None = field(default=None, repr=False)
+    on_dofs: tuple[np.ndarray, FloatArray] | None = field(default=None, repr=False)
     load_forces: PointLoad | None = field(default=None, repr=False)
+
+    @property
+    def load_dofs(self) -> np.ndarray:
+        """The dofs the load is on (sorted)."""
+        return load_on_dofs(self.on_dofs, self.load_forces)[0]
+
+    @property
+    def load(self) -> FloatArray:
+        """The load's values on :attr:`load_dofs`, N/mm."""
+        return load_on_dofs(self.on_dofs, self.load_forces)[1]
 
     @property
     def punctured(self) -> bool:
@@ -101,6 +113,4 @@ def initial_state(model: TissueModel) -> TissueState:
         stick=np.zeros(0, dtype=bool),
         tangential_n=np.zeros(0),
         markers_mm=model.markers_mm.copy(),
-        load_dofs=np.zeros(0, dtype=np.int64),
-        load=np.zeros(0),
     )

@@ -150,8 +150,7 @@ def step(
         stick=interface.stick,
         tangential_n=interface.tang,
         markers_mm=_moved(model, interface.solved.u_markers),
-        load_dofs=interface.solved.load_dofs,
-        load=interface.solved.load,
+        on_dofs=interface.solved.on_dofs,
         pause_s=shaft.pause_s,
         pause_forces_n=interface.pause_forces,
         points_born_mm=shaft.born,
@@ -186,8 +185,7 @@ def _indented(
         state,
         base_mm=base_mm,
         markers_mm=_moved(model, sol.u_markers),
-        load_dofs=sol.load_dofs,
-        load=sol.load,
+        on_dofs=(sol.load_dofs, sol.load),
         load_forces=None,
     )
 
