@@ -156,7 +156,10 @@ def reload_seconds(model: object, s: object) -> float:
         t0 = time.perf_counter()
         again = TissueModel.from_scenario(s, cache=ComplianceCache(Path(folder)))  # type: ignore[arg-type]
         seconds = time.perf_counter() - t0
-    if again.compliance.size != model.compliance.size:  # type: ignore[attr-defined]
+    # what the reload holds (a restored block is revealed batch by batch as the steps ask
+    # for it, so its size is 0 until they do; what it holds is all of it)
+    held, saved = again.compliance.held()[0], model.compliance.held()[0]  # type: ignore[attr-defined]
+    if len(held) != len(saved):
         return float("nan")  # the cache did not keep it (tissue.cache.MAX_CACHED_DOFS)
     return seconds
 
