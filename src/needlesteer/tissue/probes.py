@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["NO_LOAD", "PointLoad", "PointProbes", "load_on_dofs"]
+__all__ = ["PointLoad", "PointProbes", "load_on_dofs"]
 
 
 @dataclass(frozen=True)
@@ -143,14 +143,11 @@ class PointLoad:
         return both.spread(np.vstack([self.forces, self.extra_force[None, :]]))
 
 
-NO_LOAD: tuple[np.ndarray, FloatArray] = (np.zeros(0, dtype=np.int64), np.zeros(0))
-"""No load on any dof: (dofs, values)."""
-
-
 def load_on_dofs(
     on_dofs: tuple[np.ndarray, FloatArray] | None, forces: PointLoad | None
 ) -> tuple[np.ndarray, FloatArray]:
-    """A load held on its dofs, or as point forces (spread once), or none."""
+    """A load held on its dofs, or as point forces (spread once), or none (new empty
+    arrays: a caller may write into what it is given)."""
     if forces is not None:
         return forces.on_dofs
-    return NO_LOAD if on_dofs is None else on_dofs
+    return (np.zeros(0, dtype=np.int64), np.zeros(0)) if on_dofs is None else on_dofs
