@@ -94,7 +94,7 @@ def test_rows_dropped_past_the_budget_are_weighed_again_to_the_same_bits(
         assert len(c._kept.probes) <= 6
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [2, pytest.param(3, marks=pytest.mark.slow)])
 def test_a_load_of_point_forces_displaces_as_the_same_load_spread_on_its_dofs(dim: int) -> None:
     """The capture of new points reads the displacement of a load of point forces through
     the points' kept rows: the same, to rounding, as the load spread on its dofs, and the
