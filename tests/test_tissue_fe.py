@@ -273,3 +273,37 @@ def test_the_warm_started_friction_qp_equals_bounded_least_squares(seed: int) ->
     np.testing.assert_allclose(w[st == 0], 0.0, atol=1e-9)
     assert np.all(w[st == 1] <= 1e-9) and np.all(w[st == -1] >= -1e-9)
     assert (st != 0).any() and (st == 0).any()  # a real mix of stick and slip
+
+
+@pytest.mark.parametrize("layout", ["prefix", "interleaved", "one-sided", "all-boxed", "all-free"])
+def test_the_friction_qp_eliminating_its_free_rows_equals_the_plain_active_set(
+    layout: str,
+) -> None:
+    from needlesteer.tissue.friction import _active_set, box_qp, box_qp_reference
+
+    rng = np.random.default_rng(11)
+    m = 24
+    R = rng.normal(size=(m, m))
+    A = R @ R.T + 0.1 * np.eye(m)
+    r = rng.normal(size=m) * 3.0
+    limit = rng.uniform(0.1, 1.0, m)
+    free = {
+        "prefix": np.arange(m) < 16,
+        "interleaved": np.arange(m) % 3 != 2,
+        "one-sided": np.arange(m) % 2 == 0,
+        "all-boxed": np.zeros(m, bool),
+        "all-free": np.ones(m, bool),
+    }[layout]
+    lo = np.where(free, -np.inf, -limit)
+    hi = np.where(free, np.inf, np.inf if layout == "one-sided" else limit)
+    warm = np.where(free, 0, rng.integers(-1, 2, m)).astype(np.int8)
+    x, st = box_qp(A, r, lo, hi, warm)
+    tol = 1e-12 * float(np.abs(r).max())
+    x_plain, st_plain = _active_set(A, r, lo, hi, warm, 25, tol)
+    x_ref, st_ref = box_qp_reference(A, r, lo, hi)
+    np.testing.assert_array_equal(st, st_plain)
+    np.testing.assert_array_equal(st, st_ref)
+    np.testing.assert_allclose(x, x_plain, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(x, x_ref, rtol=1e-8, atol=1e-9)
+    if layout in ("prefix", "interleaved"):
+        assert (st != 0).any() and (st[~free] == 0).any()  # a real mix of stick and slip
