@@ -13,6 +13,8 @@ Run: ``python benchmarks/tissue.py [--sizes 5000,20000,100000,400000] [--referen
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import os
 import resource
@@ -20,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -30,14 +33,14 @@ from threadpoolctl import threadpool_limits
 HERE = Path(__file__).resolve().parent
 
 
-def mesh_for(target: float, dimension: int) -> tuple[object, float]:
+def mesh_for(target: float, dimension: int, far_mm: float = 10.0) -> tuple[object, float]:
     """The scenario's mesh settings: 2D, a uniform P2 grid of about ``target`` nodes; 3D,
-    gmsh's corridor mesh with corridor elements of ``target`` mm (10 mm far away)."""
+    gmsh's corridor mesh with corridor elements of ``target`` mm (``far_mm`` far away)."""
     from needlesteer.scenario import MeshSettings
 
     if dimension == 3:
         settings = MeshSettings(
-            element_size_mm=10.0,
+            element_size_mm=far_mm,
             corridor_half_width_mm=3.0,
             corridor_element_size_mm=target,
             dimension=3,
@@ -48,7 +51,9 @@ def mesh_for(target: float, dimension: int) -> tuple[object, float]:
     return MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0), h
 
 
-def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[str, float]:
+def one(
+    target_nodes: float, reference_steps: int, dimension: int = 2, far_mm: float = 10.0
+) -> dict[str, float]:
     from needlesteer.scenario import MeshSettings, load_scenario
 
     try:
@@ -59,7 +64,7 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
     from needlesteer.tissue.path import NeedlePath
 
     s = load_scenario("paper-phantom")
-    settings, h = mesh_for(target_nodes, dimension) if dimension == 3 else (None, 0.0)
+    settings, h = mesh_for(target_nodes, dimension, far_mm) if dimension == 3 else (None, 0.0)
     if settings is None:  # (a revision before the 3D model has no mesh_for's fields)
         h = float(np.sqrt(4 * 80 * 150 / target_nodes))
         settings = MeshSettings(element_size_mm=h, corridor_half_width_mm=0.0)
@@ -68,7 +73,8 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         # in 3D the needle's loads are spread over its size (a 3D scenario's default)
         s = replace(s, interaction=replace(s.interaction, loads="distributed"))
     t0 = time.perf_counter()
-    model = TissueModel.from_scenario(s)
+    with timed_factorisation() as factor:
+        model = TissueModel.from_scenario(s)
     build = time.perf_counter() - t0
     rot = np.diff(np.radians([0.20, 178.86, -0.24]), prepend=0.0)
     base_len = np.array([34.0, 33.0, 33.0])
@@ -128,7 +134,9 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         "nodes": int(model.elastic.n_dofs // getattr(model, "dim", 2)),
         "dofs": int(model.elastic.n_dofs),
         "element_mm": h,
+        "far_mm": far_mm,
         "build_s": build,
+        "factorisation_s": factor.get("seconds", float("nan")),
         "prefetch_s": prefetch,
         "compliance_columns": int(model.compliance.n_solves),
         "steps": len(times),
@@ -141,6 +149,35 @@ def one(target_nodes: float, reference_steps: int, dimension: int = 2) -> dict[s
         "peak_rss_mb": peak_mb,
         "reload_s": reload,
     }
+
+
+@contextlib.contextmanager
+def timed_factorisation() -> Iterator[dict[str, float]]:
+    """The seconds of the stiffness's sparse Cholesky factorisation while in the block
+    (``["seconds"]``; absent if none happened or the revision factors elsewhere): any full
+    re-solve of a step factors at least this much, so it bounds the reference below."""
+    from needlesteer.tissue import fe
+
+    prop = getattr(getattr(fe, "ElasticModel", None), "_chol", None)
+    out: dict[str, float] = {}
+    if not isinstance(prop, functools.cached_property):
+        yield out
+        return
+    plain = prop.func
+
+    def timed(self: object) -> object:
+        t0 = time.perf_counter()
+        chol = plain(self)
+        out["seconds"] = time.perf_counter() - t0
+        return chol
+
+    patched = functools.cached_property(timed)
+    patched.__set_name__(fe.ElasticModel, "_chol")
+    fe.ElasticModel._chol = patched  # type: ignore[method-assign]
+    try:
+        yield out
+    finally:
+        fe.ElasticModel._chol = prop  # type: ignore[method-assign]
 
 
 def reload_seconds(model: object, s: object) -> float:
@@ -209,9 +246,10 @@ def main() -> None:
         default=2,
         choices=(2, 3),
         help="3: the 3D model on gmsh corridor meshes; --sizes are then corridor element "
-        "sizes in mm (default 2.5,1.5)",
+        "sizes in mm, each optionally /far-field size (default 2.5,1.5; far 10 mm)",
     )
     parser.add_argument("--one", type=float, help=argparse.SUPPRESS)
+    parser.add_argument("--far-mm", type=float, default=10.0, help=argparse.SUPPRESS)
     parser.add_argument("--against", metavar="REV", help="time the step against REV")
     parser.add_argument("--repeats", type=int, default=5, help="processes per version")
     args = parser.parse_args()
@@ -219,7 +257,7 @@ def main() -> None:
         against(args.against, int(args.sizes.split(",")[0]), args.repeats)
         return
     if args.one:
-        print(json.dumps(one(args.one, args.reference_steps, args.dimension)))
+        print(json.dumps(one(args.one, args.reference_steps, args.dimension, args.far_mm)))
         return
     if args.dimension == 3:
         three_d(args)
@@ -284,8 +322,9 @@ def three_d(args: argparse.Namespace) -> None:
     sizes = "2.5,1.5" if args.sizes == "5000,20000,100000,400000" else args.sizes
     rows = []
     load_at_start = os.getloadavg()[0]
-    for h in [float(v) for v in sizes.split(",")]:
-        cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3"]
+    for size in sizes.split(","):
+        h, far = (float(v) for v in (size.split("/") if "/" in size else (size, "10")))
+        cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3", "--far-mm", str(far)]
         # the full KKT re-solve (SuperLU) of a finer mesh does not finish in minutes
         reference = args.reference_steps if h >= 2.0 else 0
         out = subprocess.run(
@@ -307,35 +346,44 @@ def three_d(args: argparse.Namespace) -> None:
         machine_line(),
         "",
         "P2 tetrahedra, gmsh's corridor mesh: elements of the corridor size within 3 mm of the "
-        "straight insertion line, 10 mm far from it. The paper's phantom with its 2D-calibrated "
-        "interaction, the needle's loads distributed (the timing, not the physics: "
+        "straight insertion line, of the far size away from it. The paper's phantom with its "
+        "2D-calibrated interaction, the needle's loads distributed (the timing, not the physics: "
         "`paper-phantom-3d` is the phantom calibrated in 3D). Columns as in the 2D "
         "table: the prefetch along the path, then those the steps add. Step and reference as in "
         "the 2D table, the reference a full sparse KKT re-solve (scipy SuperLU) from "
         "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "
-        "factorisation alone takes over 5 minutes: the solver table below). Reload: the model "
+        "factorisation alone takes over 5 minutes: the solver table below); where it is not "
+        "run, the ratio is bounded below by the build's sparse Cholesky factorisation "
+        "(in brackets after the build), which any re-solve of a step repeats. Reload: the model "
         "rebuilt from the scenario (mesh, markers) with every column read from a persisted "
         "cache, so that it steps without factorising. First pass: the steps of the insertion "
         "after the prefetch (its worst steps compute the few columns the prefetch missed); "
         "cached: three more passes of the same insertion, every column cached. "
         f"The machine's {load_note(load_at_start)}.",
         "",
-        "| corridor | nodes | dofs | build | prefetch (columns) | reload from the cache | "
+        "| corridor / far | nodes | dofs | build (factorisation) | prefetch (columns) | "
+        "reload from the cache | "
         "step median / worst, first pass | step median / worst, cached | reference step | "
         "ratio | peak RSS |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = r["reference_step_median_ms"] / r["same_steps_fast_median_ms"]
+        factor = r.get("factorisation_s", float("nan"))
         ref = f"{r['reference_step_median_ms']:.0f} ms" if ratio == ratio else "not run"
+        if ratio != ratio and factor == factor:
+            ratio_text = f"at least {1e3 * factor / r['same_steps_fast_median_ms']:.0f}x"
+        else:
+            ratio_text = f"{ratio:.0f}x" if ratio == ratio else "-"
         reload = f"{r['reload_s']:.1f} s" if r["reload_s"] == r["reload_s"] else "not cached"
         lines.append(
-            f"| {r['element_mm']:g} mm | {r['nodes']} | {r['dofs']} | {r['build_s']:.1f} s | "
+            f"| {r['element_mm']:g} / {r.get('far_mm', 10.0):g} mm | {r['nodes']} | {r['dofs']} "
+            f"| {r['build_s']:.1f} s ({factor:.1f} s) | "
             f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
             f"{reload} | "
             f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "
             f"{r['warm_step_median_ms']:.2f} / {r['warm_step_worst_ms']:.1f} ms | {ref} | "
-            f"{f'{ratio:.0f}x' if ratio == ratio else '-'} | {r['peak_rss_mb']:.0f} MB |"
+            f"{ratio_text} | {r['peak_rss_mb']:.0f} MB |"
         )
     update_section("tissue-3d", "\n".join(lines))
     print("\n".join(lines))

@@ -38,7 +38,7 @@ import scipy.sparse as sp
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import ConstraintSet, PointProbes, solve_condensed, solve_direct
 from needlesteer.tissue.path import NeedlePath
-from needlesteer.tissue.probes import PointLoad, load_on_dofs
+from needlesteer.tissue.probes import HeldLoad, PointLoad
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -64,7 +64,7 @@ sparse KKT system of the mesh (slow: the reference the tests and benchmarks use)
 
 
 @dataclass(frozen=True)
-class Solved:
+class Solved(HeldLoad):
     """One equilibrium: the constraint forces and what they do.
 
     Attributes
@@ -78,7 +78,7 @@ class Solved:
     on_dofs : (ndarray, ndarray) or None
         The load on the tissue (applied plus constraint forces), dofs and N/mm, where the
         solve made it on the dofs (the sparse solves).
-    forces : PointLoad or None
+    load_forces : PointLoad or None
         The load as forces at the points (and the cut), where the solve has them (the
         Delassus solve), for the displacement elsewhere at the points' cost; spread on
         the dofs only when asked for (:attr:`load_dofs`, :attr:`load`).
@@ -88,17 +88,7 @@ class Solved:
     u_points: FloatArray
     u_markers: FloatArray
     on_dofs: tuple[np.ndarray, FloatArray] | None = field(default=None, repr=False)
-    forces: PointLoad | None = field(default=None, repr=False)
-
-    @property
-    def load_dofs(self) -> np.ndarray:
-        """The dofs the load is on (sorted)."""
-        return load_on_dofs(self.on_dofs, self.forces)[0]
-
-    @property
-    def load(self) -> FloatArray:
-        """The load's values on :attr:`load_dofs`, N/mm."""
-        return load_on_dofs(self.on_dofs, self.forces)[1]
+    load_forces: PointLoad | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -444,4 +434,4 @@ def response(
     u_markers = (contact.Q @ Ff + contact.Qc @ fc).reshape(-1, d)
     # the load on the tissue (N/mm), for the capture of new points and the full field
     forces = PointLoad(points, F, cut_probe, fc) if cut_probe is not None else PointLoad(points, F)
-    return Solved(lam, u_points, u_markers, forces=forces)
+    return Solved(lam, u_points, u_markers, load_forces=forces)

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from needlesteer.se3 import FloatArray
 
-__all__ = ["PointLoad", "PointProbes", "load_on_dofs"]
+__all__ = ["HeldLoad", "PointLoad", "PointProbes"]
 
 
 @dataclass(frozen=True)
@@ -143,11 +143,29 @@ class PointLoad:
         return both.spread(np.vstack([self.forces, self.extra_force[None, :]]))
 
 
-def load_on_dofs(
-    on_dofs: tuple[np.ndarray, FloatArray] | None, forces: PointLoad | None
-) -> tuple[np.ndarray, FloatArray]:
-    """A load held on its dofs, or as point forces (spread once), or none (new empty
-    arrays: a caller may write into what it is given)."""
-    if forces is not None:
-        return forces.on_dofs
-    return (np.zeros(0, dtype=np.int64), np.zeros(0)) if on_dofs is None else on_dofs
+class HeldLoad:
+    """What holds a load on the tissue, on its dofs (``on_dofs``) or as point forces
+    (``load_forces``, spread once, when first asked for): the load's :attr:`load_dofs` and
+    :attr:`load` either way. A mixin of frozen dataclasses that have both fields."""
+
+    on_dofs: tuple[np.ndarray, FloatArray] | None
+    load_forces: PointLoad | None
+
+    @property
+    def load_dofs(self) -> np.ndarray:
+        """The dofs the load is on (sorted)."""
+        return self._on_dofs()[0]
+
+    @property
+    def load(self) -> FloatArray:
+        """The load's values on :attr:`load_dofs`, N/mm."""
+        return self._on_dofs()[1]
+
+    def _on_dofs(self) -> tuple[np.ndarray, FloatArray]:
+        """The load on its dofs, or none (new empty arrays: a caller may write into what
+        it is given)."""
+        if self.load_forces is not None:
+            return self.load_forces.on_dofs
+        if self.on_dofs is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return self.on_dofs

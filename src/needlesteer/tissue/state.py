@@ -15,7 +15,7 @@ import numpy as np
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.fe import PointProbes
-from needlesteer.tissue.probes import PointLoad, load_on_dofs
+from needlesteer.tissue.probes import HeldLoad, PointLoad
 
 if TYPE_CHECKING:
     from needlesteer.tissue.model import TissueModel
@@ -24,7 +24,7 @@ __all__ = ["TissueState", "initial_state"]
 
 
 @dataclass(frozen=True)
-class TissueState:
+class TissueState(HeldLoad):
     """The cheap state one step writes.
 
     Attributes
@@ -86,16 +86,6 @@ class TissueState:
     delassus_markers: FloatArray | None = field(default=None, repr=False)
     on_dofs: tuple[np.ndarray, FloatArray] | None = field(default=None, repr=False)
     load_forces: PointLoad | None = field(default=None, repr=False)
-
-    @property
-    def load_dofs(self) -> np.ndarray:
-        """The dofs the load is on (sorted)."""
-        return load_on_dofs(self.on_dofs, self.load_forces)[0]
-
-    @property
-    def load(self) -> FloatArray:
-        """The load's values on :attr:`load_dofs`, N/mm."""
-        return load_on_dofs(self.on_dofs, self.load_forces)[1]
 
     @property
     def punctured(self) -> bool:

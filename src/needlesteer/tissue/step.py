@@ -159,7 +159,7 @@ def step(
         probes=shaft.probes,
         delassus_points=contact.B,
         delassus_markers=contact.Q,
-        load_forces=interface.solved.forces,
+        load_forces=interface.solved.load_forces,
     )
 
 
