@@ -2,6 +2,7 @@
 the same answers as a model built for it, without a factorisation or a column of its own."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +25,9 @@ def _coarse(modulus: float | None = None):
     return s
 
 
-def test_a_model_of_another_modulus_is_the_shared_one_scaled_and_answers_as_if_built():
+def test_a_model_of_another_modulus_is_the_shared_one_scaled_and_answers_as_if_built(
+    tmp_path: Path,
+) -> None:
     base = TissueModel.from_scenario(_coarse())
     world = _coarse(1.37 * base.youngs_modulus_kpa)
     lent = TissueModel.from_scenario(world, share=base, scaled_share=True)
@@ -53,6 +56,10 @@ def test_a_model_of_another_modulus_is_the_shared_one_scaled_and_answers_as_if_b
     # and the softer or stiffer world moves the markers differently from the base
     c = simulate_in_tissue(_coarse(), rot, travel, base)
     assert np.abs(c.markers_mm - a.markers_mm).max() > 1e-3
+    # a lent compliance is never written as the world's cache entry, nor filled from one
+    folder = tmp_path / "cache"
+    built.save(folder)
+    assert lent.load(folder) is False and built.load(folder) is True
 
 
 def test_another_pattern_is_built_afresh():

@@ -91,9 +91,17 @@ class ComplianceCache:
         return self.folder / f"compliance-{self.key(fingerprint)[:32]}.npz"
 
     def restore(self, fingerprint: str, compliance: Compliance) -> bool:
-        """Fill ``compliance`` from the model's entry; False if there is none usable."""
+        """Fill ``compliance`` from the model's entry; False if there is none usable, or if
+        the compliance is another model's lent to this one (scaled: it holds nothing of
+        its own to fill, :mod:`~needlesteer.tissue.scaled`)."""
         path = self.path(fingerprint)
         if not path.is_file():
+            return False
+        if not compliance.cacheable:
+            self.warnings.append(
+                f"tissue cache {path} not read: this model's compliance is lent by another "
+                "model (scaled), whose own cache entry is the one to restore"
+            )
             return False
         key = self.key(fingerprint)
         n_dofs = compliance.model.n_dofs
