@@ -52,9 +52,11 @@ log = logging.getLogger(__name__)
 
 CACHE_FORMAT = 3  # 2: a checksum of the arrays; 3: the block's history
 CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
-# an entry of 11000 dofs is 968 MB: larger ones are not written (a 3D model at a 1.5 mm
-# corridor holds about 6000 along the paper's path)
-MAX_CACHED_DOFS = 11000
+# an entry of n dofs is 8 n^2 bytes: 24000 is 4.6 GB; larger ones are not written. A 3D
+# model of the paper's phantom holds about 7,200 dofs along the paper's path at a 2.5 mm
+# corridor (0.4 GB) and 16,300 at 1.5 mm (2.1 GB), which a reload reads in seconds where
+# recomputing them takes a quarter of an hour (benchmarks/RESULTS.md)
+MAX_CACHED_DOFS = 24000
 
 
 def default_cache_dir() -> Path:
@@ -122,8 +124,8 @@ class ComplianceCache:
             self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
             self._unusable.add(path)
             return False
-        block = block.astype(np.float64, copy=False)  # restore() takes its own copy
-        if not compliance.restore(dofs.astype(np.int64), block, history):
+        block = block.astype(np.float64, copy=False)  # read here: restore() may keep it
+        if not compliance.restore(dofs.astype(np.int64), block, history, copy=False):
             self.warnings.append(
                 f"tissue cache {path} was built in another order than this model's columns "
                 "so far; not used"

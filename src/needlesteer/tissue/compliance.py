@@ -185,12 +185,16 @@ class Compliance:
         dofs, sizes = self.held()
         return dofs, self._buf[:n, :n].copy(), sizes
 
-    def restore(self, dofs: np.ndarray, block: FloatArray, history: np.ndarray) -> bool:
+    def restore(
+        self, dofs: np.ndarray, block: FloatArray, history: np.ndarray, copy: bool = True
+    ) -> bool:
         """Take a saved block (of the same model: the caller checks that) whose history
         begins with this one's: the batches that follow are ahead, each revealed when
         asked for in turn. False (nothing changed) if the histories part before this
         one's end (the saved bits are then not what this compliance would compute).
-        ``history`` (the batch sizes) must add up to the dofs, each batch sorted."""
+        ``history`` (the batch sizes) must add up to the dofs, each batch sorted;
+        ``copy=False`` keeps ``block`` itself (a float64 array no one else holds: one just
+        read from a file), not a copy of it."""
         saved = _split(np.asarray(dofs, dtype=np.int64), np.asarray(history, dtype=np.int64))
         mine = _split(self._dofs, np.asarray(self._batches, dtype=np.int64))
         if len(mine) > len(saved) or any(
@@ -198,7 +202,7 @@ class Compliance:
         ):
             return False
         self._ahead = [a.copy() for a in saved[len(mine) :]]
-        self._buf = np.asarray(block, dtype=np.float64).copy()
+        self._buf = np.array(block, dtype=np.float64) if copy else np.asarray(block, np.float64)
         self._kept.clear()
         return True
 

@@ -162,7 +162,9 @@ class ScaledCompliance(Compliance):
         dofs, block, history = self.base.export()
         return dofs, block * self.scale, history
 
-    def restore(self, dofs: np.ndarray, block: FloatArray, history: np.ndarray) -> bool:
+    def restore(
+        self, dofs: np.ndarray, block: FloatArray, history: np.ndarray, copy: bool = True
+    ) -> bool:
         """Refused: a scaled compliance holds nothing of its own."""
         raise TypeError("a scaled compliance is its base's: restore the base instead")
 
