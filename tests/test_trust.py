@@ -3,6 +3,7 @@ contract, no user file is lost, and a cache cannot poison a later run."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -340,6 +341,15 @@ def test_a_warm_cache_needs_no_factorisation_and_gives_the_same_plan(tmp_path: P
     assert warm.compliance.n_solves == 0
     np.testing.assert_array_equal(plan_warm.rotations_rad, plan_cold.rotations_rad)
     np.testing.assert_array_equal(plan_warm.lengths_mm, plan_cold.lengths_mm)
+    # the entry's checksum is the SHA-256 of its arrays' bytes in order, as entries written
+    # before hold it (hashed in place now, not through a copy): they stay usable
+    (entry,) = (tmp_path / "c").glob("compliance-*.npz")
+    with np.load(entry) as data:
+        digest = hashlib.sha256()
+        for name in ("dofs", "block", "history"):
+            digest.update(data[name].tobytes())
+        assert str(data["checksum"]) == digest.hexdigest()
+        assert data["block"].shape == (len(data["dofs"]),) * 2 and len(data["dofs"]) > 0
 
 
 def _simulate_argv(tmp_path: Path, cache: Path, out: str) -> list[str]:

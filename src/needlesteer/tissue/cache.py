@@ -181,10 +181,12 @@ class ComplianceCache:
 
 
 def _checksum(dofs: np.ndarray, block: np.ndarray, history: np.ndarray) -> str:
-    """SHA-256 of an entry's arrays, as stored: a changed bit is a rebuilt entry."""
-    h = hashlib.sha256(np.ascontiguousarray(dofs, dtype=np.int64).tobytes())
-    h.update(np.ascontiguousarray(block, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(history, dtype=np.int64).tobytes())
+    """SHA-256 of an entry's arrays, as stored: a changed bit is a rebuilt entry. The
+    arrays' memory is hashed in place (``tobytes`` would copy a block of gigabytes first);
+    the digest is the same."""
+    h = hashlib.sha256()
+    for a, dtype in ((dofs, np.int64), (block, np.float64), (history, np.int64)):
+        h.update(np.ascontiguousarray(a, dtype=dtype).reshape(-1).view(np.uint8).data)
     return h.hexdigest()
 
 
@@ -211,6 +213,10 @@ def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: i
         return "its dofs are not a list of integers"
     if len(dofs) and (dofs.min() < 0 or dofs.max() >= n_dofs or len(np.unique(dofs)) < len(dofs)):
         return "its dofs do not fit the model"
-    if block.shape != (len(dofs), len(dofs)) or not np.all(np.isfinite(block)):
-        return "its block has the wrong shape or non-finite values"
+    if block.shape != (len(dofs), len(dofs)):
+        return "its block has the wrong shape"
+    # one NaN or infinity makes the sum non-finite (compliances are far from overflowing
+    # it): a pass over the block, not a boolean array of its size
+    if not (np.issubdtype(block.dtype, np.floating) and np.isfinite(block.sum())):
+        return "its block has non-finite values"
     return ""

@@ -135,24 +135,46 @@ class ElasticModel:
         element = ElementVector(scalar())
         self.mesh = mesh
         self.order = order
-        self.basis = Basis(mesh, element, intorder=2 * order)
+        self._element = element
+        # the dofs (numbering, supports, element dofs) need no quadrature: a one-point rule
+        # gives them without evaluating every basis function at every quadrature point of
+        # every element (2 of the 3 s of a 50k-node P2 model's set-up); :attr:`basis`,
+        # with the full rule, is built when something integrates
+        centroid = np.full((self.dim, 1), 1.0 / (self.dim + 1))
+        self._dofs = Basis(mesh, element, quadrature=(centroid, np.ones(1)))
         factor = np.ones(mesh.t.shape[1]) if modulus_factor is None else modulus_factor
         self._lame = (lam_mpa, mu_mpa, np.asarray(factor, dtype=np.float64))
         fixed: list[np.ndarray] = [
-            self.basis.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
+            self._dofs.get_dofs(_edge_selector(mesh, e)).all() for e in fixed_edges
         ]
         # a roller holds only the displacement normal to its face (the face slides)
         fixed += [
-            self.basis.get_dofs(_edge_selector(mesh, e)).all([f"u^{'xyz'.index(e[0]) + 1}"])
+            self._dofs.get_dofs(_edge_selector(mesh, e)).all([f"u^{'xyz'.index(e[0]) + 1}"])
             for e in roller_faces
         ]
         self.fixed = np.unique(np.concatenate(fixed)) if fixed else np.zeros(0, dtype=np.int64)
-        self.free = np.setdiff1d(np.arange(self.basis.N), self.fixed)
+        self.free = np.setdiff1d(np.arange(self._dofs.N), self.fixed)
         self._tree: cKDTree | None = None
         self._dofs_by_point = np.zeros((0, self.dim, 0), dtype=np.int64)
         self._inv_a = self._origin = np.zeros(0)
-        self._free_pos = np.full(self.basis.N, -1, dtype=np.int64)
+        self._free_pos = np.full(self._dofs.N, -1, dtype=np.int64)
         self._free_pos[self.free] = np.arange(len(self.free))
+
+    @cached_property
+    def basis(self) -> Basis:
+        """scikit-fem's basis of the vector element on the mesh, with the quadrature rule of
+        degree 2 x order (built when first used: the stiffness, loads and norms)."""
+        return Basis(self.mesh, self._element, intorder=2 * self.order)
+
+    @property
+    def element_dofs(self) -> np.ndarray:
+        """Each element's dofs (d nb, E), scikit-fem's local order (:attr:`basis`'s)."""
+        return np.asarray(self._dofs.element_dofs)
+
+    @property
+    def nodal_dofs(self) -> np.ndarray:
+        """Each mesh vertex's dofs (d, n_vertices), x, y (, z) (:attr:`basis`'s)."""
+        return np.asarray(self._dofs.nodal_dofs)
 
     @cached_property
     def K(self) -> sp.csr_matrix:  # noqa: N802 (the stiffness is K in every text)
@@ -167,7 +189,7 @@ class ElasticModel:
         """
         lam, mu, factor = self._lame
         exact = max(1, 2 * (self.order - 1))
-        basis = self.basis if self.dim == 2 else Basis(self.mesh, self.basis.elem, intorder=exact)
+        basis = self.basis if self.dim == 2 else Basis(self.mesh, self._element, intorder=exact)
         field = np.repeat(factor[:, None], basis.X.shape[1], axis=1)
         return asm(_elasticity, basis, lam=lam * field, mu=mu * field).tocsr()
 
@@ -199,7 +221,7 @@ class ElasticModel:
     @property
     def n_dofs(self) -> int:
         """Number of displacement degrees of freedom (2 or 3 per node of the element)."""
-        return int(self.basis.N)
+        return int(self._dofs.N)
 
     def solve(self, f: FloatArray, u_fixed: FloatArray | None = None) -> FloatArray:
         """Displacement (N,) for a force vector (N,) in N, with u = ``u_fixed`` on fixed dofs."""
@@ -261,9 +283,9 @@ class ElasticModel:
         """
         if self._tree is None:
             p, t = self.mesh.p, self.mesh.t
-            nb = self.basis.element_dofs.shape[0] // self.dim
+            nb = self.element_dofs.shape[0] // self.dim
             self._dofs_by_point = np.ascontiguousarray(
-                self.basis.element_dofs.reshape(nb, self.dim, -1).transpose(2, 1, 0)
+                self.element_dofs.reshape(nb, self.dim, -1).transpose(2, 1, 0)
             )  # (E, d, nb)
             self._tree = cKDTree(p[:, t].mean(axis=1).T)
             # affine maps x = A xi + b, inverted once: xi = invA (x - b), element by element

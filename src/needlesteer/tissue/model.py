@@ -368,7 +368,7 @@ class TissueModel:
 
     def vertex_displacements(self, u: FloatArray) -> FloatArray:
         """Displacement at the mesh vertices, (n_vertices, d), from a full dof vector."""
-        return np.asarray(u[self.elastic.basis.nodal_dofs].T, dtype=np.float64)
+        return np.asarray(u[self.elastic.nodal_dofs].T, dtype=np.float64)
 
     def prefetch(
         self, path: NeedlePath, spacing_mm: float = 0.25, radius_mm: float | None = None

@@ -194,7 +194,7 @@ def _probes_of(model: TissueModel, state: TissueState) -> PointProbes:
     if state.probes is not None:
         return state.probes
     e = model.elastic
-    return PointProbes.empty(e.n_dofs, e.basis.element_dofs.shape[0] // e.dim, e.dim)
+    return PointProbes.empty(e.n_dofs, e.element_dofs.shape[0] // e.dim, e.dim)
 
 
 def _advanced(model: TissueModel, path: NeedlePath, state: TissueState, s_tip: float) -> _Shaft:
