@@ -31,9 +31,10 @@ from results_file import load_note, machine_line, update_section
 from threadpoolctl import threadpool_limits
 
 HERE = Path(__file__).resolve().parent
+FAR_MM = 10.0  # the 3D meshes' element size away from the corridor, unless a size says
 
 
-def mesh_for(target: float, dimension: int, far_mm: float = 10.0) -> tuple[object, float]:
+def mesh_for(target: float, dimension: int, far_mm: float = FAR_MM) -> tuple[object, float]:
     """The scenario's mesh settings: 2D, a uniform P2 grid of about ``target`` nodes; 3D,
     gmsh's corridor mesh with corridor elements of ``target`` mm (``far_mm`` far away)."""
     from needlesteer.scenario import MeshSettings
@@ -52,7 +53,7 @@ def mesh_for(target: float, dimension: int, far_mm: float = 10.0) -> tuple[objec
 
 
 def one(
-    target_nodes: float, reference_steps: int, dimension: int = 2, far_mm: float = 10.0
+    target_nodes: float, reference_steps: int, dimension: int = 2, far_mm: float = FAR_MM
 ) -> dict[str, float]:
     from needlesteer.scenario import MeshSettings, load_scenario
 
@@ -249,7 +250,7 @@ def main() -> None:
         "sizes in mm, each optionally /far-field size (default 2.5,1.5; far 10 mm)",
     )
     parser.add_argument("--one", type=float, help=argparse.SUPPRESS)
-    parser.add_argument("--far-mm", type=float, default=10.0, help=argparse.SUPPRESS)
+    parser.add_argument("--far-mm", type=float, default=FAR_MM, help=argparse.SUPPRESS)
     parser.add_argument("--against", metavar="REV", help="time the step against REV")
     parser.add_argument("--repeats", type=int, default=5, help="processes per version")
     args = parser.parse_args()
@@ -323,7 +324,7 @@ def three_d(args: argparse.Namespace) -> None:
     rows = []
     load_at_start = os.getloadavg()[0]
     for size in sizes.split(","):
-        h, far = (float(v) for v in (size.split("/") if "/" in size else (size, "10")))
+        h, far = (float(v) for v in (size.split("/") if "/" in size else (size, FAR_MM)))
         cmd = [sys.executable, __file__, "--one", str(h), "--dimension", "3", "--far-mm", str(far)]
         # the full KKT re-solve (SuperLU) of a finer mesh does not finish in minutes
         reference = args.reference_steps if h >= 2.0 else 0
@@ -377,7 +378,7 @@ def three_d(args: argparse.Namespace) -> None:
             ratio_text = f"{ratio:.0f}x" if ratio == ratio else "-"
         reload = f"{r['reload_s']:.1f} s" if r["reload_s"] == r["reload_s"] else "not cached"
         lines.append(
-            f"| {r['element_mm']:g} / {r.get('far_mm', 10.0):g} mm | {r['nodes']} | {r['dofs']} "
+            f"| {r['element_mm']:g} / {r.get('far_mm', FAR_MM):g} mm | {r['nodes']} | {r['dofs']} "
             f"| {r['build_s']:.1f} s ({factor:.1f} s) | "
             f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
             f"{reload} | "

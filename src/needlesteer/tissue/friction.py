@@ -30,8 +30,9 @@ cycle, or a block that is not numerically positive definite, it hands over to
 :func:`box_qp_reference`, scipy's bounded-variable least squares (``lsq_linear``, method
 ``bvls``) on the Cholesky factor, which the tests use as the reference.
 
-Over a 3D plan of ``paper-phantom-3d`` (1,034 QPs of up to 303 rows) the elimination takes
-the QPs from 0.55 to 0.27 s, to the same bound states and the same solution to 1e-15.
+Over a 3D plan of ``paper-phantom-3d`` (1,034 QPs of up to 303 rows, replayed alone) the
+elimination takes the QPs from 0.73 to 0.28 s, to the same bound states and the same
+solution to 1e-15.
 """
 
 from __future__ import annotations
