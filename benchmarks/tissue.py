@@ -138,6 +138,8 @@ def one(
         "far_mm": far_mm,
         "build_s": build,
         "factorisation_s": factor.get("seconds", float("nan")),
+        # the factorisation's library (tissue/factor.py; cholespy's CHOLMOD before it)
+        "sparse_solver": getattr(model.elastic, "sparse_solver", "cholmod"),
         "prefetch_s": prefetch,
         "compliance_columns": int(model.compliance.n_solves),
         "steps": len(times),
@@ -152,6 +154,9 @@ def one(
     }
 
 
+SOLVER_NAMES = {"cholmod": "CHOLMOD", "pardiso": "PARDISO"}
+
+
 @contextlib.contextmanager
 def timed_factorisation() -> Iterator[dict[str, float]]:
     """The seconds of the stiffness's sparse Cholesky factorisation while in the block
@@ -159,11 +164,18 @@ def timed_factorisation() -> Iterator[dict[str, float]]:
     re-solve of a step factors at least this much, so it bounds the reference below."""
     from needlesteer.tissue import fe
 
-    prop = getattr(getattr(fe, "ElasticModel", None), "_chol", None)
     out: dict[str, float] = {}
-    if not isinstance(prop, functools.cached_property):
+    # "_factor" since the factorisation seam (tissue/factor.py), "_chol" before it
+    cls = getattr(fe, "ElasticModel", None)
+    found = [
+        (name, getattr(cls, name))
+        for name in ("_factor", "_chol")
+        if isinstance(getattr(cls, name, None), functools.cached_property)
+    ]
+    if not found:
         yield out
         return
+    name, prop = found[0]
     plain = prop.func
 
     def timed(self: object) -> object:
@@ -173,12 +185,12 @@ def timed_factorisation() -> Iterator[dict[str, float]]:
         return chol
 
     patched = functools.cached_property(timed)
-    patched.__set_name__(fe.ElasticModel, "_chol")
-    fe.ElasticModel._chol = patched  # type: ignore[method-assign]
+    patched.__set_name__(fe.ElasticModel, name)
+    setattr(fe.ElasticModel, name, patched)
     try:
         yield out
     finally:
-        fe.ElasticModel._chol = prop  # type: ignore[method-assign]
+        setattr(fe.ElasticModel, name, prop)
 
 
 def reload_seconds(model: object, s: object) -> float:
@@ -355,7 +367,8 @@ def three_d(args: argparse.Namespace) -> None:
         "mid-insertion, run for corridors of 2 mm and coarser only (finer, SuperLU's "
         "factorisation alone takes over 5 minutes: the solver table below); where it is not "
         "run, the ratio is bounded below by the build's sparse Cholesky factorisation "
-        "(in brackets after the build), which any re-solve of a step repeats. Reload: the model "
+        "(in brackets after the build, with the library: `mesh.sparse_solver`), which any "
+        "re-solve of a step repeats. Reload: the model "
         "rebuilt from the scenario (mesh, markers) with every column read from a persisted "
         "cache, so that it steps without factorising. First pass: the steps of the insertion "
         "after the prefetch (its worst steps compute the few columns the prefetch missed); "
@@ -377,9 +390,10 @@ def three_d(args: argparse.Namespace) -> None:
         else:
             ratio_text = f"{ratio:.0f}x" if ratio == ratio else "-"
         reload = f"{r['reload_s']:.1f} s" if r["reload_s"] == r["reload_s"] else "not cached"
+        library = SOLVER_NAMES[r.get("sparse_solver", "cholmod")]
         lines.append(
             f"| {r['element_mm']:g} / {r.get('far_mm', FAR_MM):g} mm | {r['nodes']} | {r['dofs']} "
-            f"| {r['build_s']:.1f} s ({factor:.1f} s) | "
+            f"| {r['build_s']:.1f} s ({factor:.1f} s, {library}) | "
             f"{r['prefetch_s']:.1f} s ({r['compliance_columns']}) | "
             f"{reload} | "
             f"{r['step_median_ms']:.2f} / {r['step_worst_ms']:.1f} ms | "

@@ -67,7 +67,13 @@ def test_the_scenario_table_lists_every_key_the_code_writes_and_no_other():
         },
         {"shape": "box", "youngs_modulus_kpa": 45.0, "min_mm": [0.0, 120.0], "max_mm": [80, 150]},
     ]
-    mesh3d = {**builtin["mesh"], "dimension": 3, "element_size_mm": 10.0, "roller_faces": ["z_max"]}
+    mesh3d = {
+        **builtin["mesh"],
+        "dimension": 3,
+        "element_size_mm": 10.0,
+        "roller_faces": ["z_max"],
+        "sparse_solver": "cholmod",
+    }
     interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(
         scenario_from_dict(

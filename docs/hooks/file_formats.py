@@ -234,6 +234,13 @@ SCENARIO_KEYS: dict[str, tuple[str, str]] = {
         "`structured`, a graded tensor grid of tetrahedra, symmetric about the needle's planes",
         "`gmsh` or `structured`, default `gmsh` (3D only)",
     ),
+    "mesh.sparse_solver": (
+        "the stiffness's sparse factorisation: `auto`, MKL PARDISO (a supernodal Cholesky, 28 "
+        "times CHOLMOD's speed on a 147k-dof 3D stiffness) in 3D where it is installed, else "
+        "CHOLMOD; `cholmod` (cholespy, everywhere); `pardiso` (pypardiso, installed with "
+        "needlesteer on Linux and Windows on x86-64). The columns agree to about 1e-13",
+        "`auto`, `cholmod` or `pardiso`, default `auto` (written when not `auto`)",
+    ),
     "mesh.file": (
         "a mesh file (gmsh, VTK, ... through meshio) instead of the block, relative to the "
         "scenario",
@@ -383,6 +390,7 @@ def documentation_scenario() -> tuple[dict[str, Any], dict[str, Any]]:
         "mesher": "gmsh",
         "element_size_mm": 10.0,
         "roller_faces": ["z_max"],
+        "sparse_solver": "cholmod",
     }
     interaction = {**builtin["interaction"], "loads": "distributed"}
     with_regions = scenario_to_dict(

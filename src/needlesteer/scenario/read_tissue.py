@@ -15,6 +15,7 @@ from typing import Any, cast, get_args
 import numpy as np
 
 from needlesteer.scenario.table import TableReader, nan_to, tuple3
+from needlesteer.tissue.factor import PARDISO_MISSING, pardiso_installed
 from needlesteer.tissue.params import (
     InteractionParameters,
     Loads,
@@ -24,6 +25,7 @@ from needlesteer.tissue.params import (
     Plane,
     Region,
     RegionShape,
+    SparseSolver,
     Tissue,
 )
 
@@ -180,6 +182,7 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         "dimension",
         "mesher",
         "roller_faces",
+        "sparse_solver",
     ]
     sec = TableReader(data, "mesh", problems, keys)
     d = MeshSettings()
@@ -231,6 +234,7 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         sec.string("mesher", "the 3D block's mesher", default=d.mesher, choices=get_args(Mesher))
         or d.mesher
     )
+    solver = _sparse_solver(sec, d.sparse_solver)
     sec.finish()
     return MeshSettings(
         element_size_mm=nan_to(size, d.element_size_mm),
@@ -242,4 +246,15 @@ def read_mesh_settings(data: Any, problems: list[str]) -> MeshSettings:
         dimension=dim,
         mesher=cast(Mesher, mesher),
         roller_faces=cast(tuple[MeshEdge, ...], tuple(dict.fromkeys(rollers))),
+        sparse_solver=solver,
     )
+
+
+def _sparse_solver(sec: TableReader, default: SparseSolver) -> SparseSolver:
+    """``mesh.sparse_solver``: one of the factorisations, and one that is installed."""
+    what = "the stiffness's sparse factorisation"
+    name = sec.string("sparse_solver", what, default=default, choices=get_args(SparseSolver))
+    if name == "pardiso" and not pardiso_installed():
+        sec.problem("mesh.sparse_solver", name, PARDISO_MISSING)
+        return default
+    return cast(SparseSolver, name or default)

@@ -212,6 +212,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
                 else {}
             ),
             **({"roller_faces": list(s.mesh.roller_faces)} if s.mesh.roller_faces else {}),
+            **({"sparse_solver": s.mesh.sparse_solver} if s.mesh.sparse_solver != "auto" else {}),
         },
         # written only when there is one, so that older files keep their digests
         **({"uncertainty": uncertainty_table(s.uncertainty)} if s.uncertainty else {}),

@@ -7,9 +7,10 @@ Model (built once per scenario, after pinocchio's model/data split):
    default (P1 locks as nu -> 0.5), an optional modulus factor per element (inclusions,
    layers). Cost: O(N) for N dofs. The dimension is the mesh's: nothing below it is 2D or
    3D only.
-2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky
-   (cholespy: K_ff is symmetric positive definite), several times cheaper per batched
-   column solve than scipy's SuperLU, whose LU fills in far more (``benchmarks/RESULTS.md``).
+2. Fix the chosen edges (u = 0) and factor the free block once, by sparse Cholesky (K_ff
+   is symmetric positive definite): CHOLMOD, or MKL PARDISO in 3D where it is installed
+   (:mod:`needlesteer.tissue.factor`). Either is several times cheaper per batched column
+   solve than scipy's SuperLU, whose LU fills in far more (``benchmarks/RESULTS.md``).
 3. Compliance, lazily: the columns ``K^-1 e_j`` for the dofs j that constraints or forces
    touch, computed in batches of triangular solves and cached, keeping only the rows at the
    touched and the markers' dofs: memory grows with the needle, not with the mesh. K^-1 is
@@ -33,7 +34,6 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-from cholespy import CholeskySolverD, MatrixType
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 from skfem import (
@@ -52,6 +52,7 @@ from skfem.helpers import ddot, sym_grad, trace
 
 from needlesteer.se3 import FloatArray
 from needlesteer.tissue.compliance import BATCH_BYTES, Compliance
+from needlesteer.tissue.factor import Factor, factorise, resolve_solver
 from needlesteer.tissue.probes import PointProbes
 from needlesteer.tissue.simplex import (
     first_barycentric,
@@ -113,6 +114,9 @@ class ElasticModel:
     roller_faces : sequence of str
         Edges or faces where only the displacement normal to them is held (they slide:
         ``z_min`` and ``z_max`` of a slab make it plane strain).
+    sparse_solver : {"auto", "cholmod", "pardiso"}
+        The sparse factorisation of the stiffness (:mod:`needlesteer.tissue.factor`);
+        :attr:`sparse_solver` is the one used.
     """
 
     def __init__(
@@ -124,8 +128,10 @@ class ElasticModel:
         order: int = 2,
         modulus_factor: FloatArray | None = None,
         roller_faces: Sequence[str] = (),
+        sparse_solver: str = "auto",
     ):
         self.dim = 3 if isinstance(mesh, MeshTet) else 2
+        self.sparse_solver = resolve_solver(sparse_solver, self.dim)
         scalar = {
             (2, 1): ElementTriP1,
             (2, 2): ElementTriP2,
@@ -194,29 +200,19 @@ class ElasticModel:
         return asm(_elasticity, basis, lam=lam * field, mu=mu * field).tocsr()
 
     @cached_property
-    def _chol(self) -> CholeskySolverD:
+    def _factor(self) -> Factor:
         """The sparse Cholesky factor of K over the free dofs: computed at the first solve,
         so a model whose every compliance column is cached never factorises."""
-        K_ff = self.K[self.free][:, self.free].tocoo()
-        return CholeskySolverD(
-            len(self.free),
-            K_ff.row.astype(np.int32),
-            K_ff.col.astype(np.int32),
-            K_ff.data.astype(np.float64),
-            MatrixType.COO,
-        )
+        return factorise(self.K[self.free][:, self.free], self.sparse_solver)
 
     @property
     def factorised(self) -> bool:
         """True once the stiffness has been factorised (the first solve)."""
-        return "_chol" in self.__dict__
+        return "_factor" in self.__dict__
 
     def _solve_free(self, rhs: FloatArray) -> FloatArray:
         """K_ff^-1 rhs for rhs of shape (n_free,) or (n_free, k)."""
-        b = np.ascontiguousarray(rhs, dtype=np.float64)
-        x = np.zeros_like(b)
-        self._chol.solve(b, x)
-        return x
+        return self._factor.solve(rhs)
 
     @property
     def n_dofs(self) -> int:

@@ -28,6 +28,7 @@ __all__ = [
     "Plane",
     "Region",
     "RegionShape",
+    "SparseSolver",
     "Tissue",
 ]
 
@@ -43,6 +44,9 @@ on it (z only in 3D)."""
 
 Mesher = Literal["gmsh", "structured"]
 """How the 3D block is meshed (:class:`MeshSettings`)."""
+
+SparseSolver = Literal["auto", "cholmod", "pardiso"]
+"""The sparse factorisation of the stiffness (:mod:`needlesteer.tissue.factor`)."""
 
 Loads = Literal["point", "distributed"]
 """Where the needle's loads act on the tissue (:class:`InteractionParameters`): on single
@@ -190,6 +194,10 @@ class MeshSettings:
         3D only: ``"gmsh"`` (a tube of fine elements of radius ``corridor_half_width_mm``
         around the insertion line) or ``"structured"`` (a graded tensor grid, symmetric
         about the needle's planes).
+    sparse_solver : SparseSolver
+        The sparse factorisation of the stiffness: ``"auto"`` (MKL PARDISO in 3D where it
+        is installed, else CHOLMOD), ``"cholmod"`` or ``"pardiso"``
+        (:mod:`needlesteer.tissue.factor`). The results agree to about 1e-13.
     """
 
     element_size_mm: float = 2.0
@@ -201,3 +209,4 @@ class MeshSettings:
     file: str = ""
     dimension: int = 2
     mesher: Mesher = "gmsh"
+    sparse_solver: SparseSolver = "auto"

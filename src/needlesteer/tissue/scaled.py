@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from needlesteer.tissue.compliance import Compliance
+from needlesteer.tissue.factor import resolve_solver
 from needlesteer.tissue.fe import ElasticModel
 
 if TYPE_CHECKING:
@@ -58,7 +59,14 @@ def stiffness(
         return share.mesh, *lent, False
     ms = model.mesh_settings
     elastic = ElasticModel(
-        model.mesh, lam, mu, ms.fixed_edges, ms.order, model.modulus_factor, ms.roller_faces
+        model.mesh,
+        lam,
+        mu,
+        ms.fixed_edges,
+        ms.order,
+        model.modulus_factor,
+        ms.roller_faces,
+        ms.sparse_solver,
     )
     return model.mesh, elastic, Compliance(elastic, np.zeros(0, dtype=np.int64)), True
 
@@ -73,6 +81,11 @@ def stiffness_key(model: Any, modulus: tuple[float, ...]) -> str:
     h.update(repr((*modulus, model._material, ms.order, tuple(ms.fixed_edges))).encode())
     if ms.roller_faces:  # (so that a model without rollers keeps its key)
         h.update(repr(("rollers", *ms.roller_faces)).encode())
+    # the factorisation's columns differ from another's in the last digits; CHOLMOD's
+    # models keep the keys they had before there was a choice
+    solver = resolve_solver(ms.sparse_solver, model.mesh.p.shape[0])
+    if solver != "cholmod":
+        h.update(repr(("solver", solver)).encode())
     return h.hexdigest()
 
 
@@ -92,7 +105,7 @@ class ScaledElastic(ElasticModel):
             raise ValueError(f"a compliance scale of {scale!r}: it must be > 0")
         # the geometry and its lazy caches as they are now (the point location caches are
         # rebuilt on first use where the base had not built them); no stiffness of its own
-        shared = {k: v for k, v in base.__dict__.items() if k not in ("K", "_chol")}
+        shared = {k: v for k, v in base.__dict__.items() if k not in ("K", "_factor")}
         self.__dict__.update(shared)
         self.base = base
         self.scale = float(scale)
