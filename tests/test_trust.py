@@ -3,9 +3,9 @@ contract, no user file is lost, and a cache cannot poison a later run."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ from needlesteer.cli import main
 from needlesteer.output import atomic_write
 from needlesteer.planning.rolling import plan_dynamic
 from needlesteer.scenario import load_scenario
+from needlesteer.tissue import cache as cache_module
 from needlesteer.tissue.cache import ComplianceCache
 from needlesteer.tissue.model import TissueModel
 
@@ -341,15 +342,51 @@ def test_a_warm_cache_needs_no_factorisation_and_gives_the_same_plan(tmp_path: P
     assert warm.compliance.n_solves == 0
     np.testing.assert_array_equal(plan_warm.rotations_rad, plan_cold.rotations_rad)
     np.testing.assert_array_equal(plan_warm.lengths_mm, plan_cold.lengths_mm)
-    # the entry's checksum is the SHA-256 of its arrays' bytes in order, as entries written
-    # before hold it (hashed in place now, not through a copy): they stay usable
+    # the entry's checksum is the CRC-32 of each of its arrays' bytes (the block's computed
+    # by the reader as it reads, in chunks, on another thread): the same as zlib's
     (entry,) = (tmp_path / "c").glob("compliance-*.npz")
     with np.load(entry) as data:
-        digest = hashlib.sha256()
-        for name in ("dofs", "block", "history"):
-            digest.update(data[name].tobytes())
-        assert str(data["checksum"]) == digest.hexdigest()
+        crcs = [f"{zlib.crc32(data[name].tobytes()):08x}" for name in ("dofs", "block", "history")]
+        assert str(data["checksum"]) == "crc32:" + "-".join(crcs)
         assert data["block"].shape == (len(data["dofs"]),) * 2 and len(data["dofs"]) > 0
+
+
+def test_a_block_read_in_chunks_is_the_block_written_and_a_flipped_byte_is_caught(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    s = _fast_scenario(tmp_path)
+    model = TissueModel.from_scenario(s)
+    plan_dynamic(s, model=model)
+    ComplianceCache(tmp_path / "c").store(model.fingerprint, model.compliance)
+    dofs, block, _ = model.compliance.export()
+    # chunks that do not divide the block, nor a float: every boundary case of the reader
+    monkeypatch.setattr(cache_module, "_CHUNK", 4099)
+    again = TissueModel.from_scenario(s, cache=ComplianceCache(tmp_path / "c"))
+    got_dofs, got_block, _ = again.compliance.export()
+    np.testing.assert_array_equal(got_dofs, dofs)
+    np.testing.assert_array_equal(got_block, block)
+    # one byte of the block changed in the file itself (not a new file: the zip's own CRC,
+    # which zipfile would check, is not what the reader relies on)
+    (entry,) = (tmp_path / "c").glob("compliance-*.npz")
+    raw = bytearray(entry.read_bytes())
+    at = raw.find(block.tobytes()[:64]) + 8 * block.size // 2
+    raw[at] ^= 0x01
+    entry.write_bytes(bytes(raw))
+    cache = ComplianceCache(tmp_path / "c")
+    rebuilt = TissueModel.from_scenario(s, cache=cache)
+    assert len(rebuilt.compliance.held()[0]) < len(dofs)  # only what its set-up computes
+    assert len(cache.warnings) == 1 and "do not match its checksum" in cache.warnings[0]
+
+
+def test_a_compliance_with_a_non_finite_value_is_not_written(tmp_path: Path) -> None:
+    s = _fast_scenario(tmp_path)
+    model = TissueModel.from_scenario(s)
+    plan_dynamic(s, model=model)
+    model.compliance._buf[0, 0] = np.nan
+    cache = ComplianceCache(tmp_path / "c")
+    cache.store(model.fingerprint, model.compliance)
+    assert not list((tmp_path / "c").glob("*")) if (tmp_path / "c").exists() else True
+    assert len(cache.warnings) == 1 and "non-finite" in cache.warnings[0]
 
 
 def _simulate_argv(tmp_path: Path, cache: Path, out: str) -> list[str]:

@@ -19,14 +19,19 @@ material, element order, supports; :attr:`TissueModel.fingerprint`), the package
 and the cache format. The key names the file and is stored inside it, so an entry of
 another model or another version is never read as this one's.
 
-Safety. Entries are written atomically (:mod:`needlesteer.output`), with a SHA-256 of their
-arrays. An entry that cannot be used (truncated, not an ``.npz``, another key inside,
-arrays of the wrong shape, with non-finite values or that do not match the checksum) is
-ignored with a one-line warning and rebuilt by the run; it never
-stops the run. Cost: reading is one ``np.load`` of |S|^2 floats; writing happens only when
-the folder's entry does not already hold the same dofs by the same history (its history
-and dofs are read to tell, not its block), and an entry is not written past
-:data:`MAX_CACHED_DOFS` dofs.
+Safety. Entries are written atomically (:mod:`needlesteer.output`), with a CRC-32 of their
+arrays, and only with finite values. An entry that cannot be used (truncated, not an
+``.npz``, another key inside, arrays of the wrong shape, or numbers that do not match the
+checksum: a flipped bit, another writer) is ignored with a one-line warning and rebuilt by
+the run; it never stops the run.
+
+Cost. Reading an entry is one pass over its |S|^2 floats: the block is read from the file
+straight into its array, in chunks, while a second thread runs the checksum over the
+chunks already read (zlib's CRC-32 releases the GIL). For a 2.9 GB block that is about
+1.5 s, most of it the kernel zeroing the new array's pages; through ``np.load``, a SHA-256
+and a finite check it was 5.6 s. Writing happens only when the folder's entry does not
+already hold the same dofs by the same history (its history and dofs are read to tell, not
+its block), and an entry is not written past :data:`MAX_CACHED_DOFS` dofs.
 """
 
 from __future__ import annotations
@@ -34,9 +39,13 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import struct
+import zipfile
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
 
@@ -50,7 +59,8 @@ __all__ = ["CACHE_ENV", "MAX_CACHED_DOFS", "ComplianceCache", "default_cache_dir
 
 log = logging.getLogger(__name__)
 
-CACHE_FORMAT = 3  # 2: a checksum of the arrays; 3: the block's history
+# 2: a checksum of the arrays; 3: the block's history; 4: the checksum a CRC-32 (was SHA-256)
+CACHE_FORMAT = 4
 CACHE_ENV = "NEEDLESTEER_CACHE_DIR"  # overrides the platform's user cache folder
 # an entry of n dofs is 8 n^2 bytes: 24000 is 4.6 GB; larger ones are not written. A 3D
 # model of the paper's phantom holds about 7,200 dofs along the paper's path at a 2.5 mm
@@ -108,15 +118,13 @@ class ComplianceCache:
         key = self.key(fingerprint)
         n_dofs = compliance.model.n_dofs
         try:
-            # the file opened here, so that it is closed whatever np.load makes of it
-            with path.open("rb") as fh, np.load(fh, allow_pickle=False) as data:
-                stored = str(data["key"])
-                dofs = np.asarray(data["dofs"])
-                block = np.asarray(data["block"])
-                history = np.asarray(data["history"])
-                checksum = str(data["checksum"])
+            # the file opened here, so that it is closed whatever zipfile makes of it
+            with path.open("rb") as fh, zipfile.ZipFile(fh) as zf:
+                stored, checksum = str(_member(zf, "key")), str(_member(zf, "checksum"))
+                dofs, history = _member(zf, "dofs"), _member(zf, "history")
+                block, crc = _read_block(fh, zf.getinfo("block.npy"))
             problem = _check(stored, key, dofs, block, n_dofs) or _check_history(history, dofs)
-            if not problem and checksum != _checksum(dofs, block, history):
+            if not problem and checksum != _checksum_text(dofs, crc, history):
                 problem = "its numbers do not match its checksum"
         except Exception as exc:  # a cache must never stop a run: any failure is a rebuild
             problem = f"it cannot be read ({type(exc).__name__}: {exc})"
@@ -124,7 +132,7 @@ class ComplianceCache:
             self.warnings.append(f"tissue cache {path} is not usable ({problem}); rebuilding it")
             self._unusable.add(path)
             return False
-        block = block.astype(np.float64, copy=False)  # read here: restore() may keep it
+        # the block was read into an array of its own here: restore() may keep it
         if not compliance.restore(dofs.astype(np.int64), block, history, copy=False):
             self.warnings.append(
                 f"tissue cache {path} was built in another order than this model's columns "
@@ -149,8 +157,15 @@ class ComplianceCache:
         if path not in self._unusable and self._holds(path, self.key(fingerprint), held, sizes):
             return
         dofs, block, history = compliance.export()
+        # a pass over the block: one NaN or infinity makes the sum non-finite (compliances
+        # are far from overflowing it); a reader trusts an entry whose checksum holds
+        if not np.isfinite(block.sum()):
+            self.warnings.append(
+                f"tissue cache {path} not written: the compliance has non-finite values"
+            )
+            return
         key = np.array(self.key(fingerprint))
-        checksum = np.array(_checksum(dofs, block, history))
+        checksum = np.array(_checksum_text(dofs, zlib.crc32(_bytes(block, np.float64)), history))
 
         def write(tmp: Path) -> None:
             np.savez(tmp, key=key, dofs=dofs, block=block, history=history, checksum=checksum)
@@ -180,14 +195,63 @@ class ComplianceCache:
             return False
 
 
-def _checksum(dofs: np.ndarray, block: np.ndarray, history: np.ndarray) -> str:
-    """SHA-256 of an entry's arrays, as stored: a changed bit is a rebuilt entry. The
-    arrays' memory is hashed in place (``tobytes`` would copy a block of gigabytes first);
-    the digest is the same."""
-    h = hashlib.sha256()
-    for a, dtype in ((dofs, np.int64), (block, np.float64), (history, np.int64)):
-        h.update(np.ascontiguousarray(a, dtype=dtype).reshape(-1).view(np.uint8).data)
-    return h.hexdigest()
+def _bytes(a: np.ndarray, dtype: type) -> memoryview:
+    """The bytes of ``a`` as ``dtype``, C order, without a copy where it already is."""
+    return np.ascontiguousarray(a, dtype=dtype).reshape(-1).view(np.uint8).data
+
+
+def _checksum_text(dofs: np.ndarray, block_crc: int, history: np.ndarray) -> str:
+    """An entry's checksum: the CRC-32 of its dofs' bytes, of its block's (``block_crc``,
+    computed as the block is read) and of its history's, as stored; a changed bit is a
+    rebuilt entry."""
+    crc = [zlib.crc32(_bytes(dofs, np.int64)), block_crc, zlib.crc32(_bytes(history, np.int64))]
+    return "crc32:" + "-".join(f"{c:08x}" for c in crc)
+
+
+def _member(zf: zipfile.ZipFile, name: str) -> np.ndarray:
+    """A small array of the entry, through zipfile (which checks the zip's own CRC)."""
+    with zf.open(f"{name}.npy") as fh:
+        return np.asarray(np.lib.format.read_array(fh, allow_pickle=False))
+
+
+_CHUNK = 1 << 26  # 64 MiB: the checksum of one chunk runs while the next is read
+
+
+def _read_block(fh: IO[bytes], info: zipfile.ZipInfo) -> tuple[np.ndarray, int]:
+    """The block and the CRC-32 of its bytes, read from the entry's file ``fh`` straight
+    into the array (np.savez stores members uncompressed; zipfile's own reader copies
+    through 2 MB chunks and a CRC of its own, twice the passes)."""
+    if info.compress_type != zipfile.ZIP_STORED:
+        raise ValueError("its block is compressed")
+    fh.seek(info.header_offset)
+    local = fh.read(30)
+    if len(local) != 30 or local[:4] != b"PK\x03\x04":
+        raise ValueError("its block's zip header is damaged")
+    name_len, extra_len = struct.unpack("<HH", local[26:30])
+    fh.seek(info.header_offset + 30 + name_len + extra_len)
+    version = np.lib.format.read_magic(fh)
+    read_header = {
+        (1, 0): np.lib.format.read_array_header_1_0,
+        (2, 0): np.lib.format.read_array_header_2_0,
+    }.get(version)
+    if read_header is None:
+        raise ValueError(f"its block is in .npy format {version}")
+    shape, fortran, dtype = read_header(fh)
+    if fortran or dtype != np.float64 or len(shape) != 2:
+        raise ValueError("its block is not a C-ordered 2D array of float64")
+    block = np.empty(shape, dtype=np.float64)
+    view = block.reshape(-1).view(np.uint8).data
+    crc = 0
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = None
+        for start in range(0, len(view), _CHUNK):
+            chunk = view[start : start + _CHUNK]
+            if fh.readinto(chunk) != len(chunk):  # type: ignore[attr-defined]
+                raise ValueError("its block is truncated")
+            crc = pending.result() if pending else crc
+            pending = pool.submit(zlib.crc32, chunk, crc)
+        crc = pending.result() if pending else crc
+    return block, crc
 
 
 def _check_history(history: np.ndarray, dofs: np.ndarray) -> str:
@@ -215,8 +279,5 @@ def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: i
         return "its dofs do not fit the model"
     if block.shape != (len(dofs), len(dofs)):
         return "its block has the wrong shape"
-    # one NaN or infinity makes the sum non-finite (compliances are far from overflowing
-    # it): a pass over the block, not a boolean array of its size
-    if not (np.issubdtype(block.dtype, np.floating) and np.isfinite(block.sum())):
-        return "its block has non-finite values"
+    # (its values are finite if its checksum holds: only finite blocks are written)
     return ""
