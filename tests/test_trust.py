@@ -451,6 +451,39 @@ def test_a_damaged_cache_is_rebuilt_with_one_warning(
     assert rc == 0 and "cache" not in err, err
 
 
+def test_the_cache_command_lists_the_entries_and_clears_only_the_caches_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cache = tmp_path / "cache"
+    rc, _, err = _run(_simulate_argv(tmp_path, cache, "a"), capsys)
+    assert rc == 0, err
+    (entry,) = cache.glob("compliance-*.npz")
+    # an entry of format 3 (no meta member), a write that was killed, and a user's file
+    with np.load(entry) as data:
+        old = {k: data[k] for k in data.files if k != "meta"}
+    np.savez(cache / ("compliance-" + "0" * 32 + ".npz"), **old)
+    (cache / ".compliance-1234.abcd.partial.npz").write_bytes(b"half")
+    (cache / "notes.txt").write_text("mine", encoding="utf-8")
+    rc, out, err = _run(["cache", "--cache", str(cache)], capsys)
+    assert rc == 0 and not err, err
+    lines = out.splitlines()
+    assert lines[0].startswith(f"tissue cache {cache}: 3 entries")
+    (usable,) = [line for line in lines if entry.name in line]
+    assert "dofs" in usable and "stale" not in usable
+    assert sum("stale:" in line for line in lines) == 2
+    assert "a write that did not finish" in out and "an older format" in out
+    rc, out, _ = _run(["cache", "--cache", str(cache), "--clear-stale"], capsys)
+    assert rc == 0 and "removed 2 entries" in out and "1 kept" in out
+    assert sorted(p.name for p in cache.iterdir()) == sorted([entry.name, "notes.txt"])
+    rc, _, err = _run(_simulate_argv(tmp_path, cache, "b"), capsys)  # the entry still used
+    assert rc == 0 and "cache" not in err, err
+    rc, out, _ = _run(["cache", "--cache", str(cache), "--clear"], capsys)
+    assert rc == 0 and "removed 1 entry" in out
+    assert [p.name for p in cache.iterdir()] == ["notes.txt"]
+    _one_error(*_run(["cache", "--cache", str(tmp_path / "a" / "markers.csv")], capsys)[::2],
+               "--cache", "markers.csv", "not a folder")  # fmt: skip
+
+
 def test_cache_pointing_at_a_file_is_named(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -6,8 +6,8 @@ collision: the plan file still says why), 2 bad input (one line per problem, no 
 
 The argument tree is :mod:`needlesteer.cli.parser`; each command is a module (``plan``,
 ``simulate``, ``calibrate``, ``closed_loop``, ``reach`` with ``evaluate``, ``reproduce``,
-``scenarios``, ``study``) whose ``cmd_<name>(args) -> int`` reads the flags, calls the library and
-writes the files; :mod:`needlesteer.cli.report` prints the tables and
+``scenarios``, ``study``, ``cache``) whose ``cmd_<name>(args) -> int`` reads the flags, calls
+the library and writes the files; :mod:`needlesteer.cli.report` prints the tables and
 :mod:`needlesteer.cli.common` holds what they share. ``python -m needlesteer.cli`` runs
 :func:`main`.
 """
@@ -20,6 +20,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
+from needlesteer.cli.cache import cmd_cache
 from needlesteer.cli.calibrate import cmd_calibrate
 from needlesteer.cli.closed_loop import cmd_closed_loop
 from needlesteer.cli.common import (
@@ -58,6 +59,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "closed-loop": cmd_closed_loop,
     "scenarios": cmd_scenarios,
     "study": cmd_study,
+    "cache": cmd_cache,
 }
 """The command each subcommand name runs."""
 

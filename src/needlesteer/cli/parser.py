@@ -3,8 +3,7 @@
 :func:`build_parser` makes the whole tree; the value types (:func:`int_in`,
 :func:`number_list`, :func:`folder`) refuse a bad flag with one line naming it and what is
 allowed, and a usage error exits with the input-error code. :func:`join_negative_lists`
-lets a list that starts with a minus sign follow its flag. Cost: building the tree is a few
-hundred argparse calls, once a run.
+lets a list that starts with a minus sign follow its flag. Cost: a few hundred argparse calls.
 """
 
 from __future__ import annotations
@@ -473,9 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce_parser(sub)
     _add_closed_loop_parser(sub)
     sub.add_parser("scenarios", help="list the built-in scenarios")
+    from needlesteer.cli.cache import add_cache_parser
     from needlesteer.cli.study import add_study_parser
 
     add_study_parser(sub)
+    add_cache_parser(sub)
     return p
 
 

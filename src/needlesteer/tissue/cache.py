@@ -27,16 +27,19 @@ the run; it never stops the run.
 
 Cost. Reading an entry is one pass over its |S|^2 floats: the block is read from the file
 straight into its array, in chunks, while a second thread runs the checksum over the
-chunks already read (zlib's CRC-32 releases the GIL). For a 2.9 GB block that is about
-1.5 s, most of it the kernel zeroing the new array's pages; through ``np.load``, a SHA-256
-and a finite check it was 5.6 s. Writing happens only when the folder's entry does not
-already hold the same dofs by the same history (its history and dofs are read to tell, not
-its block), and an entry is not written past :data:`MAX_CACHED_DOFS` dofs.
+chunks already read (zlib's CRC-32 releases the GIL). A 2.9 GB block in the page cache
+reads in about 0.9 s, most of it the kernel zeroing the new array's pages; through
+``np.load``, a SHA-256 and a finite check it took 5.6 s. A 51k-node model's whole reload
+is 1.8 s (``benchmarks/RESULTS.md``, "Tissue model in 3D"). Writing happens only when the
+folder's entry does not already hold the same dofs by the same history (its history and
+dofs are read to tell, not its block), and an entry is not written past
+:data:`MAX_CACHED_DOFS` dofs.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import struct
@@ -166,9 +169,15 @@ class ComplianceCache:
             return
         key = np.array(self.key(fingerprint))
         checksum = np.array(_checksum_text(dofs, zlib.crc32(_bytes(block, np.float64)), history))
+        # what wrote it, for `needlesteer cache` (:mod:`~needlesteer.tissue.cache_entries`)
+        meta = {"format": CACHE_FORMAT, "version": __version__, "dofs": len(dofs)}
+        meta_text = np.array(json.dumps({**meta, "model_dofs": compliance.model.n_dofs}))
 
         def write(tmp: Path) -> None:
-            np.savez(tmp, key=key, dofs=dofs, block=block, history=history, checksum=checksum)
+            np.savez(
+                tmp, key=key, dofs=dofs, block=block, history=history, checksum=checksum,
+                meta=meta_text,
+            )  # fmt: skip
 
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
