@@ -8,9 +8,10 @@ K_ff is symmetric positive definite. Two factorisations of it, chosen by
   factor's fronts are large, it is slow: 205 s for 147k free dofs.
 - ``"pardiso"``: MKL PARDISO through pypardiso, a supernodal Cholesky (matrix type 2, real
   symmetric positive definite, given its upper triangle) on MKL's BLAS and threads. For the
-  same 147k dofs it factorises in 7.4 s. Batched columns cost 62 ms each against
-  cholespy's 76 ms. PARDISO is installed with needlesteer where MKL has wheels (Linux and
-  Windows on x86-64).
+  same 147k dofs it factorises in 7.4 s on its own, 15 s as the 3D benchmark times it
+  (taking K_ff out of K included). Batched columns cost 62 ms each against cholespy's
+  76 ms. PARDISO is installed with needlesteer where MKL has wheels (Linux and Windows on
+  x86-64).
 - ``"auto"`` (the default): PARDISO in 3D when it is installed, CHOLMOD otherwise. The 2D
   model factorises in well under a second with either, and it keeps CHOLMOD so that its
   results are those of its golden files on every install.
