@@ -5,6 +5,7 @@ asks for a factorisation it cannot have is refused by name; the cache keeps the 
 
 from __future__ import annotations
 
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -20,7 +21,10 @@ from needlesteer.tissue.mesh import block_mesh
 from needlesteer.tissue.mesh3d import block_mesh_3d
 from needlesteer.tissue.model import TissueModel
 
-pytest.importorskip("pypardiso", reason="MKL PARDISO has wheels for x86-64 Linux and Windows")
+needs_pardiso = pytest.mark.skipif(
+    not factor_module.pardiso_installed(),
+    reason="MKL PARDISO has wheels for x86-64 Linux and Windows only",
+)
 
 LAM, MU = lame_parameters_mpa(30.0, 0.45)
 
@@ -30,6 +34,7 @@ def _block(solver: str) -> ElasticModel:
     return ElasticModel(mesh, LAM, MU, fixed_edges=FACES[:5], sparse_solver=solver)
 
 
+@needs_pardiso
 def test_pardiso_and_cholmod_give_the_same_columns_and_fields() -> None:
     chol, pard = _block("cholmod"), _block("pardiso")
     assert (chol.sparse_solver, pard.sparse_solver) == ("cholmod", "pardiso")
@@ -47,6 +52,7 @@ def test_pardiso_and_cholmod_give_the_same_columns_and_fields() -> None:
     assert np.linalg.norm(K @ b - rhs) <= 1e-10 * np.linalg.norm(rhs)
 
 
+@needs_pardiso
 def test_a_second_pardiso_factorisation_gives_the_same_bits() -> None:
     first, second = _block("pardiso"), _block("pardiso")
     rhs = np.eye(len(first.free))[:, ::37].copy()
@@ -56,7 +62,8 @@ def test_a_second_pardiso_factorisation_gives_the_same_bits() -> None:
 def test_auto_is_pardiso_in_3d_where_installed_and_cholmod_otherwise(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    assert factor_module.resolve_solver("auto", 3) == "pardiso"
+    installed = factor_module.pardiso_installed()
+    assert factor_module.resolve_solver("auto", 3) == ("pardiso" if installed else "cholmod")
     assert factor_module.resolve_solver("auto", 2) == "cholmod"
     assert factor_module.resolve_solver("cholmod", 3) == "cholmod"
     monkeypatch.setattr(factor_module, "pardiso_installed", lambda: False)
@@ -65,6 +72,20 @@ def test_auto_is_pardiso_in_3d_where_installed_and_cholmod_otherwise(
         factor_module.resolve_solver("pardiso", 3)
     with pytest.raises(ValueError, match=r"must be one of auto, cholmod, pardiso"):
         factor_module.resolve_solver("superlu", 3)
+
+
+def test_a_pypardiso_that_does_not_import_counts_as_not_installed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # None in sys.modules makes `import pypardiso` raise ImportError, as a pypardiso whose
+    # MKL cannot be loaded does (OSError from ctypes)
+    factor_module.pardiso_installed.cache_clear()
+    monkeypatch.setitem(sys.modules, "pypardiso", None)
+    try:
+        assert not factor_module.pardiso_installed()
+        assert factor_module.resolve_solver("auto", 3) == "cholmod"
+    finally:
+        factor_module.pardiso_installed.cache_clear()
 
 
 def test_the_2d_model_keeps_cholmod_and_its_key() -> None:
@@ -102,6 +123,7 @@ def test_a_scenario_names_its_factorisation_and_a_bad_one_is_refused(
         scenario_from_dict(_scenario_3d(sparse_solver="pardiso"))
 
 
+@needs_pardiso
 def test_the_two_factorisations_have_their_own_cache_keys_and_the_same_steps() -> None:
     s = load_scenario("paper-phantom-3d")
     s = replace(s, mesh=replace(s.mesh, element_size_mm=8.0, corridor_element_size_mm=4.0))

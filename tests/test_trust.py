@@ -462,24 +462,32 @@ def test_the_cache_command_lists_the_entries_and_clears_only_the_caches_files(
     with np.load(entry) as data:
         old = {k: data[k] for k in data.files if k != "meta"}
     np.savez(cache / ("compliance-" + "0" * 32 + ".npz"), **old)
-    (cache / ".compliance-1234.abcd.partial.npz").write_bytes(b"half")
-    (cache / "notes.txt").write_text("mine", encoding="utf-8")
+    killed = cache / f".compliance-{'1' * 32}.abcd0123.partial.npz"
+    killed.write_bytes(b"half")
+    os.utime(killed, (killed.stat().st_mtime - 7200.0,) * 2)  # two hours before its write
+    running = cache / f".compliance-{'2' * 32}.abcd0123.partial.npz"  # a write under way
+    running.write_bytes(b"half")
+    mine = ["notes.txt", "compliance-mine.npz", f"compliance-{'3' * 32}.npz.bak"]
+    for name in mine:
+        (cache / name).write_bytes(good_bytes := entry.read_bytes())
     rc, out, err = _run(["cache", "--cache", str(cache)], capsys)
     assert rc == 0 and not err, err
     lines = out.splitlines()
-    assert lines[0].startswith(f"tissue cache {cache}: 3 entries")
+    assert lines[0].startswith(f"tissue cache {cache}: 4 entries")
     (usable,) = [line for line in lines if entry.name in line]
     assert "dofs" in usable and "stale" not in usable
     assert sum("stale:" in line for line in lines) == 2
     assert "a write that did not finish" in out and "an older format" in out
+    assert "a write in progress" in out and not any(n in out for n in mine)
     rc, out, _ = _run(["cache", "--cache", str(cache), "--clear-stale"], capsys)
-    assert rc == 0 and "removed 2 entries" in out and "1 kept" in out
-    assert sorted(p.name for p in cache.iterdir()) == sorted([entry.name, "notes.txt"])
+    assert rc == 0 and "removed 2 entries" in out and "2 kept" in out
+    assert sorted(p.name for p in cache.iterdir()) == sorted([entry.name, running.name, *mine])
     rc, _, err = _run(_simulate_argv(tmp_path, cache, "b"), capsys)  # the entry still used
     assert rc == 0 and "cache" not in err, err
     rc, out, _ = _run(["cache", "--cache", str(cache), "--clear"], capsys)
     assert rc == 0 and "removed 1 entry" in out
-    assert [p.name for p in cache.iterdir()] == ["notes.txt"]
+    assert sorted(p.name for p in cache.iterdir()) == sorted([running.name, *mine])
+    assert all((cache / name).read_bytes() == good_bytes for name in mine)
     _one_error(*_run(["cache", "--cache", str(tmp_path / "a" / "markers.csv")], capsys)[::2],
                "--cache", "markers.csv", "not a folder")  # fmt: skip
 

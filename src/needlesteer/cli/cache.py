@@ -13,7 +13,7 @@ import argparse
 import time
 from typing import Any
 
-from needlesteer.cli.common import EXIT_OK, InputError
+from needlesteer.cli.common import EXIT_OK, InputError, warn
 from needlesteer.cli.parser import folder
 
 __all__ = ["add_cache_parser", "cmd_cache"]
@@ -50,19 +50,30 @@ def _entries(n: int) -> str:
 
 def cmd_cache(args: argparse.Namespace) -> int:
     """Run ``needlesteer cache``; the exit code."""
-    from needlesteer.tissue.cache import default_cache_dir
+    import os
+
+    from needlesteer.tissue.cache import CACHE_ENV, default_cache_dir
     from needlesteer.tissue.cache_entries import cache_entries, remove_entries
 
     where = args.cache or default_cache_dir()
     if where.exists() and not where.is_dir():
-        raise InputError(f"--cache {where} is a file, not a folder")
+        source = (
+            "--cache"
+            if args.cache
+            else f"${CACHE_ENV}"
+            if os.environ.get(CACHE_ENV, "").strip()
+            else "the user cache folder"
+        )
+        raise InputError(f"{source} {where} is a file, not a folder")
     entries = cache_entries(where)
     if args.clear or args.clear_stale:
         chosen = [e for e in entries if args.clear or e.stale]
-        freed = remove_entries(chosen)
-        kept = len(entries) - len(chosen)
+        removed, freed, problems = remove_entries(chosen)
+        for line in problems:
+            warn(line)
         print(
-            f"tissue cache {where}: removed {_entries(len(chosen))} ({_size(freed)}), {kept} kept"
+            f"tissue cache {where}: removed {_entries(removed)} ({_size(freed)}), "
+            f"{len(entries) - removed} kept"
         )
         return EXIT_OK
     total = sum(e.size_bytes for e in entries)
@@ -70,7 +81,9 @@ def cmd_cache(args: argparse.Namespace) -> int:
     for e in entries:
         when = time.strftime("%Y-%m-%d %H:%M", time.localtime(e.modified))
         what = (
-            f"stale: {e.why_stale}"
+            "a write in progress"
+            if e.in_progress
+            else f"stale: {e.why_stale}"
             if e.stale
             else f"{e.dofs:,} of the model's {e.model_dofs:,} dofs"
         )

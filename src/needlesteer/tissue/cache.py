@@ -15,9 +15,9 @@ own in its place (two commands that take turns on one tissue recompute what foll
 point where their histories part).
 
 Keys. An entry is keyed by everything the block depends on: the model's fingerprint (mesh,
-material, element order, supports; :attr:`TissueModel.fingerprint`), the package version
-and the cache format. The key names the file and is stored inside it, so an entry of
-another model or another version is never read as this one's.
+material, element order, supports, the factorisation; :attr:`TissueModel.fingerprint`),
+the package version and the cache format. The key names the file and is stored inside it,
+so an entry of another model or another version is never read as this one's.
 
 Safety. Entries are written atomically (:mod:`needlesteer.output`), with a CRC-32 of their
 arrays, and only with finite values. An entry that cannot be used (truncated, not an
@@ -125,10 +125,13 @@ class ComplianceCache:
             with path.open("rb") as fh, zipfile.ZipFile(fh) as zf:
                 stored, checksum = str(_member(zf, "key")), str(_member(zf, "checksum"))
                 dofs, history = _member(zf, "dofs"), _member(zf, "history")
-                block, crc = _read_block(fh, zf.getinfo("block.npy"))
-            problem = _check(stored, key, dofs, block, n_dofs) or _check_history(history, dofs)
+                problem = _check(stored, key, dofs, n_dofs) or _check_history(history, dofs)
+                if not problem:
+                    block, crc = _read_block(fh, zf.getinfo("block.npy"), len(dofs))
             if not problem and checksum != _checksum_text(dofs, crc, history):
                 problem = "its numbers do not match its checksum"
+        except _UnusableError as exc:
+            problem = str(exc)
         except Exception as exc:  # a cache must never stop a run: any failure is a rebuild
             problem = f"it cannot be read ({type(exc).__name__}: {exc})"
         if problem:
@@ -226,10 +229,16 @@ def _member(zf: zipfile.ZipFile, name: str) -> np.ndarray:
 _CHUNK = 1 << 26  # 64 MiB: the checksum of one chunk runs while the next is read
 
 
-def _read_block(fh: IO[bytes], info: zipfile.ZipInfo) -> tuple[np.ndarray, int]:
-    """The block and the CRC-32 of its bytes, read from the entry's file ``fh`` straight
-    into the array (np.savez stores members uncompressed; zipfile's own reader copies
-    through 2 MB chunks and a CRC of its own, twice the passes)."""
+class _UnusableError(ValueError):
+    """What makes an entry unusable, found while reading it (the warning's reason)."""
+
+
+def _read_block(fh: IO[bytes], info: zipfile.ZipInfo, n: int) -> tuple[np.ndarray, int]:
+    """The (n, n) block and the CRC-32 of its bytes, read from the entry's file ``fh``
+    straight into the array (np.savez stores members uncompressed; zipfile's own reader
+    copies through 2 MB chunks and a CRC of its own, twice the passes). The shape in the
+    member's header is checked against ``n`` and the member's size before anything is
+    allocated."""
     if info.compress_type != zipfile.ZIP_STORED:
         raise ValueError("its block is compressed")
     fh.seek(info.header_offset)
@@ -247,7 +256,9 @@ def _read_block(fh: IO[bytes], info: zipfile.ZipInfo) -> tuple[np.ndarray, int]:
         raise ValueError(f"its block is in .npy format {version}")
     shape, fortran, dtype = read_header(fh)
     if fortran or dtype != np.float64 or len(shape) != 2:
-        raise ValueError("its block is not a C-ordered 2D array of float64")
+        raise _UnusableError("its block is not a C-ordered 2D array of float64")
+    if tuple(shape) != (n, n) or 8 * n * n > info.file_size:
+        raise _UnusableError("its block has the wrong shape")
     block = np.empty(shape, dtype=np.float64)
     view = block.reshape(-1).view(np.uint8).data
     crc = 0
@@ -278,15 +289,14 @@ def _check_history(history: np.ndarray, dofs: np.ndarray) -> str:
     return ""
 
 
-def _check(stored: str, key: str, dofs: np.ndarray, block: np.ndarray, n_dofs: int) -> str:
-    """What makes an entry unusable, or "" if nothing does."""
+def _check(stored: str, key: str, dofs: np.ndarray, n_dofs: int) -> str:
+    """What makes an entry unusable, or "" if nothing does (its block is checked as it is
+    read, :func:`_read_block`)."""
     if stored != key:
         return "it belongs to another model or version"
     if dofs.ndim != 1 or not np.issubdtype(dofs.dtype, np.integer):
         return "its dofs are not a list of integers"
     if len(dofs) and (dofs.min() < 0 or dofs.max() >= n_dofs or len(np.unique(dofs)) < len(dofs)):
         return "its dofs do not fit the model"
-    if block.shape != (len(dofs), len(dofs)):
-        return "its block has the wrong shape"
-    # (its values are finite if its checksum holds: only finite blocks are written)
+    # (the block's values are finite if its checksum holds: only finite blocks are written)
     return ""

@@ -9,14 +9,18 @@ version cannot use it. A write that was killed can leave a hidden ``.partial`` f
 (:func:`needlesteer.output.atomic_write` removes its own on any error it sees); those are
 stale too.
 
-Only names the cache writes are listed or removed (``compliance-*.npz`` and their partial
-files): a folder shared with other files keeps them. Cost: each entry's zip directory and
-meta member, not its block.
+Only names the cache writes are listed or removed: ``compliance-`` and 32 hexadecimal
+digits ``.npz``, and the partial files of those; a folder shared with other files keeps
+them, ``compliance-mine.npz`` included. A partial file written to in the last hour may be
+a write still running: it is listed as such and never removed. Cost: each entry's zip
+directory and meta member, not its block.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +31,11 @@ from needlesteer import __version__
 from needlesteer.tissue.cache import CACHE_FORMAT
 
 __all__ = ["CacheEntry", "cache_entries", "remove_entries"]
+
+# exactly the names ComplianceCache.path gives, and atomic_write's partial files of them
+_ENTRY = re.compile(r"compliance-[0-9a-f]{32}\.npz")
+_PARTIAL = re.compile(r"\.compliance-[0-9a-f]{32}\.[0-9a-f]{8}\.partial\.npz")
+IN_PROGRESS_S = 3600.0  # a partial file written to this recently may be a running write
 
 
 @dataclass(frozen=True)
@@ -55,9 +64,23 @@ class CacheEntry:
     model_dofs: int = 0
 
     @property
+    def in_progress(self) -> bool:
+        """A partial file written to in the last :data:`IN_PROGRESS_S` seconds: perhaps a
+        write still running (never removed)."""
+        return self.partial and time.time() - self.modified < IN_PROGRESS_S
+
+    @property
+    def partial(self) -> bool:
+        """A write's temporary file, not an entry."""
+        return _PARTIAL.fullmatch(self.path.name) is not None
+
+    @property
     def stale(self) -> bool:
-        """True if this version cannot read it (another format or version, or a partial
-        or unreadable file)."""
+        """True if this version cannot read it (another format or version, of an older or
+        a newer needlesteer, or a partial or unreadable file) and it is not a write still
+        running."""
+        if self.in_progress:
+            return False
         return self.format != CACHE_FORMAT or self.version != __version__
 
     @property
@@ -65,7 +88,7 @@ class CacheEntry:
         """Why it is stale, in a few words ("" if it is not)."""
         if not self.stale:
             return ""
-        if ".partial" in self.path.name:
+        if self.partial:
             return "a write that did not finish"
         if not self.format:
             return "an older format, or unreadable"
@@ -74,10 +97,13 @@ class CacheEntry:
         return f"written by needlesteer {self.version}"
 
 
-def _read(path: Path) -> CacheEntry:
-    st = path.stat()
+def _read(path: Path) -> CacheEntry | None:
+    try:
+        st = path.stat()
+    except OSError:  # gone since the folder was listed (a write renamed into place)
+        return None
     entry = CacheEntry(path, st.st_size, st.st_mtime)
-    if ".partial" in path.name:
+    if entry.partial:
         return entry
     try:
         with zipfile.ZipFile(path) as zf, zf.open("meta.npy") as fh:
@@ -99,17 +125,27 @@ def cache_entries(folder: Path) -> list[CacheEntry]:
     """The cache's files in ``folder`` (none if it does not exist), by name."""
     if not folder.is_dir():
         return []
-    names = [*folder.glob("compliance-*.npz"), *folder.glob(".compliance-*.partial.npz")]
-    return [_read(p) for p in sorted(names) if p.is_file()]
+    names = sorted(
+        p for p in folder.iterdir() if _ENTRY.fullmatch(p.name) or _PARTIAL.fullmatch(p.name)
+    )
+    return [e for e in map(_read, names) if e is not None]
 
 
-def remove_entries(entries: list[CacheEntry]) -> int:
-    """Delete the entries' files; the bytes freed (a file already gone frees none)."""
-    freed = 0
+def remove_entries(entries: list[CacheEntry]) -> tuple[int, int, list[str]]:
+    """Delete the entries' files, but not a write still running: how many were removed,
+    the bytes freed, and one line for each that could not be (a file in use elsewhere)."""
+    removed = freed = 0
+    problems = []
     for e in entries:
+        if e.in_progress:
+            continue
         try:
             e.path.unlink()
-        except FileNotFoundError:
+        except FileNotFoundError:  # removed by someone else meanwhile
             continue
+        except OSError as exc:
+            problems.append(f"{e.path} could not be removed ({exc.strerror or exc})")
+            continue
+        removed += 1
         freed += e.size_bytes
-    return freed
+    return removed, freed, problems

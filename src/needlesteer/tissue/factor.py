@@ -1,7 +1,7 @@
 """The sparse direct factorisation of the free stiffness block K_ff, behind one seam.
 
 K_ff is symmetric positive definite. Two factorisations of it, chosen by
-:attr:`MeshSettings.solver <needlesteer.tissue.params.MeshSettings>`:
+:attr:`MeshSettings.sparse_solver <needlesteer.tissue.params.MeshSettings>`:
 
 - ``"cholmod"``: CHOLMOD through cholespy, a simplicial LL' in a nested-dissection order.
   It installs everywhere. Its factorisation uses no dense kernels, so in 3D, where the
@@ -17,8 +17,11 @@ K_ff is symmetric positive definite. Two factorisations of it, chosen by
   results are those of its golden files on every install.
 
 The two give the same columns to about 1e-13 relative (a test checks 1e-10). Each is
-deterministic: the same matrix gives the same factor and the same columns, bit for bit. A
-model's cache key names the factorisation, so a cache entry holds one solver's columns.
+deterministic on a given machine and number of threads: the same matrix gives the same
+factor and the same columns, bit for bit (a test factorises twice). PARDISO's parallel
+factorisation is not promised to give the same bits on another number of threads (MKL's
+conditional reproducibility is not turned on). A model's cache key names the
+factorisation, so a cache entry holds one solver's columns.
 
 Cost: the factorisation is paid once per model, at its first solve. A solve of k
 right-hand sides is two triangular solves with the factor; PARDISO's batched solve runs on
@@ -27,7 +30,7 @@ BLAS-3 kernels. Numbers: ``benchmarks/RESULTS.md``, "Sparse solvers for the 3D s
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 import weakref
 from typing import Protocol
 
@@ -53,9 +56,15 @@ class Factor(Protocol):
     def solve(self, b: FloatArray) -> FloatArray: ...
 
 
+@functools.cache
 def pardiso_installed() -> bool:
-    """True where pypardiso (and so MKL PARDISO) can be imported."""
-    return importlib.util.find_spec("pypardiso") is not None
+    """True where pypardiso imports and loads MKL (its import builds a solver); found out
+    once a process. A pypardiso without a loadable MKL counts as not installed."""
+    try:
+        import pypardiso  # noqa: F401
+    except Exception:  # ImportError, or OSError from loading mkl_rt
+        return False
+    return True
 
 
 def resolve_solver(solver: str, dim: int) -> str:

@@ -342,7 +342,8 @@ class TissueModel:
 
     @property
     def fingerprint(self) -> str:
-        """A hash of everything the stiffness depends on (mesh, material, order, supports)."""
+        """A hash of everything the stiffness and its columns depend on (mesh, material,
+        order, supports, the factorisation)."""
         return stiffness_key(self, (self.youngs_modulus_kpa,))
 
     @property
