@@ -22,7 +22,7 @@ import json
 import re
 import time
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -108,14 +108,12 @@ def _read(path: Path) -> CacheEntry | None:
     try:
         with zipfile.ZipFile(path) as zf, zf.open("meta.npy") as fh:
             meta = json.loads(str(np.lib.format.read_array(fh, allow_pickle=False)))
-        return CacheEntry(
-            path,
-            st.st_size,
-            st.st_mtime,
-            int(meta["format"]),
-            str(meta["version"]),
-            int(meta["dofs"]),
-            int(meta["model_dofs"]),
+        return replace(
+            entry,
+            format=int(meta["format"]),
+            version=str(meta["version"]),
+            dofs=int(meta["dofs"]),
+            model_dofs=int(meta["model_dofs"]),
         )
     except Exception:  # no meta member (format 3 or older) or not an entry at all
         return entry
